@@ -1,0 +1,70 @@
+"""Atomic file writes: write a temporary file beside the target, then rename.
+
+A reader never sees half a file, and an interrupted write leaves the old file (or none)
+in place. Every writer in spoofbench (caches, run folders, downloads, checkpoints) goes
+through these helpers.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from spoofbench.errors import ConfigError
+
+
+@contextmanager
+def atomic_path(target: str | Path, suffix: str = "") -> Iterator[Path]:
+    """Yield a temporary path beside ``target``; rename it onto ``target`` on success."""
+    target = Path(target)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix + ".tmp",
+                                   dir=target.parent)
+    except OSError as exc:
+        raise ConfigError(f"{target.parent}: cannot write here ({exc.strerror}); "
+                          "choose a writable folder") from None
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, target)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def write_bytes(target: str | Path, data: bytes) -> None:
+    with atomic_path(target) as tmp:
+        tmp.write_bytes(data)
+
+
+def write_text(target: str | Path, text: str) -> None:
+    write_bytes(target, text.encode("utf-8"))
+
+
+def write_json(target: str | Path, obj: Any) -> None:
+    write_text(target, json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n")
+
+
+def write_with(target: str | Path, writer: Callable[[Path], None], suffix: str = "") -> None:
+    """Let ``writer`` fill a temporary path (e.g. ``df.to_csv``), then publish it."""
+    with atomic_path(target, suffix=suffix) as tmp:
+        writer(tmp)
+
+
+def _json_default(obj: Any) -> Any:
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")

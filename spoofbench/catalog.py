@@ -1,0 +1,57 @@
+"""The TOML catalogs: scenario specs (``envs/``) and attack presets (``attacks/``).
+
+The catalogs live at the top of the repository so users can read and extend them; a
+wheel ships them inside the package as ``spoofbench/_catalog/``. A name resolves to the
+packaged file; a path to a ``.toml`` file is loaded as given, so a user's own spec
+needs no installation.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from spoofbench.errors import ConfigError
+
+Kind = Literal["envs", "attacks"]
+
+
+def catalog_dir(kind: Kind) -> Path:
+    """The folder holding the packaged catalog of ``kind`` (wheel or source checkout)."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "_catalog" / kind, here.parent / kind):
+        if candidate.is_dir():
+            return candidate
+    raise ConfigError(f"spoofbench's {kind}/ catalog is missing; reinstall spoofbench")
+
+
+def catalog_names(kind: Kind) -> list[str]:
+    return sorted(p.stem for p in catalog_dir(kind).glob("*.toml"))
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """Parse a TOML file; a syntax error names the file and line."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: malformed TOML: {exc}; fix the file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+
+
+def resolve(kind: Kind, name_or_path: str | Path) -> tuple[str, dict[str, Any], Path]:
+    """Return ``(name, table, path)`` for a catalog name or a path to a TOML file."""
+    text = str(name_or_path)
+    if text.endswith(".toml") or "/" in text:
+        path = Path(text)
+        if not path.is_file():
+            raise ConfigError(f"{path}: no such {kind[:-1]} spec file")
+        return path.stem, read_toml(path), path
+    path = catalog_dir(kind) / f"{text}.toml"
+    if not path.is_file():
+        known = ", ".join(catalog_names(kind)) or "(none)"
+        label = "scenario" if kind == "envs" else "attack preset"
+        raise ConfigError(f"unknown {label} {text!r}; known: {known} (or give a .toml path)")
+    return text, read_toml(path), path

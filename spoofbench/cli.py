@@ -1,0 +1,65 @@
+"""The ``spoofbench`` command line.
+
+Each subcommand lives in :mod:`spoofbench.commands` as a module with
+``add_parser(subparsers)``; the parser it adds sets ``func``. Errors a user can fix are
+printed as one line (``spoofbench: error: …``) with exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from importlib import import_module
+
+from spoofbench.errors import SpoofbenchError
+
+#: Subcommand modules, in the order ``spoofbench --help`` lists them.
+COMMANDS = ("run", "episode", "detectors", "check", "data", "eval", "train", "ablate")
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are a single line that points at ``--help``."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(
+        prog="spoofbench",
+        description="Benchmark detectors of gradual GNSS spoofing on road vehicles.",
+    )
+    from spoofbench import __version__
+
+    parser.add_argument("--version", action="version", version=f"spoofbench {__version__}")
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=OneLineParser)
+    for name in COMMANDS:
+        try:
+            module = import_module(f"spoofbench.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"spoofbench.commands.{name}":
+                continue  # command not built yet
+            raise
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "func"):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except SpoofbenchError as exc:
+        print(f"spoofbench: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("spoofbench: interrupted; finished work is kept", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

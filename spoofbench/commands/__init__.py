@@ -1,0 +1,1 @@
+"""One module per ``spoofbench`` subcommand; see :mod:`spoofbench.cli`."""

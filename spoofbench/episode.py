@@ -1,0 +1,195 @@
+"""The Episode: one table schema for synthetic and real (AV-GPS) data.
+
+An Episode is a pandas table sampled at the detector rate (the GNSS rate), in SI units:
+planar local east/north in metres, angles in radians, time in seconds. Observation
+columns are what a detector may see; truth columns are for scoring only. Keeping both in
+one table makes a run easy to inspect and plot, and :meth:`Episode.observations` is the
+only door through which detectors receive data.
+
+``segment`` marks continuous stretches; nothing (differences, windows, detector state)
+may cross a segment boundary.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from spoofbench import atomic
+from spoofbench.errors import DataError
+
+#: Columns every episode has and a detector may see.
+OBS_COLUMNS: tuple[str, ...] = (
+    "t", "segment", "gnss_e", "gnss_n", "gnss_valid", "gnss_hdop", "gnss_sats",
+    "speed", "yaw_rate", "heading", "accel_long", "accel_lat", "steering",
+)
+#: Observation columns an episode may add (GNSS-reported velocity and course).
+OPTIONAL_OBS_COLUMNS: tuple[str, ...] = ("gnss_speed", "gnss_course")
+#: Truth columns: scoring only, never passed to a detector. ``label`` is required.
+TRUTH_COLUMNS: tuple[str, ...] = (
+    "label", "true_e", "true_n", "offset_e", "offset_n", "true_heading", "true_speed",
+)
+
+#: Columns that must be finite on every row (GNSS position may be NaN while invalid).
+_FINITE = ("t", "segment", "gnss_valid", "gnss_hdop", "gnss_sats", "speed", "yaw_rate",
+           "heading", "accel_long", "accel_lat", "steering")
+#: Plausible ranges in SI units; values outside usually mean degrees or km/h slipped in.
+_RANGES: dict[str, tuple[float, float, str]] = {
+    "heading": (-2 * math.pi - 1e-6, 2 * math.pi + 1e-6, "radians (not degrees)"),
+    "yaw_rate": (-6.0, 6.0, "rad/s (not deg/s)"),
+    "steering": (-math.pi / 2, math.pi / 2, "radians (not degrees)"),
+    "gnss_course": (-2 * math.pi - 1e-6, 2 * math.pi + 1e-6, "radians (not degrees)"),
+    "speed": (-5.0, 90.0, "m/s (not km/h)"),
+    "gnss_valid": (0, 1, "0 or 1"),
+    "label": (0, 1, "0 or 1"),
+    "gnss_hdop": (0.0, 1000.0, "a dilution of precision"),
+    "gnss_sats": (0, 200, "a satellite count"),
+}
+
+
+@dataclass
+class Episode:
+    """A validated episode table plus metadata (scenario, seeds, attack, rate, …)."""
+
+    frame: pd.DataFrame
+    meta: dict[str, Any] = field(default_factory=dict)
+    source: str = "<episode>"
+
+    def __post_init__(self) -> None:
+        self.frame = validate_frame(self.frame, self.source)
+
+    # -- views -------------------------------------------------------------------------
+    @property
+    def obs_columns(self) -> list[str]:
+        return [c for c in (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS) if c in self.frame]
+
+    def observations(self) -> pd.DataFrame:
+        """What a detector may see: observation columns only, never truth."""
+        return self.frame[self.obs_columns]
+
+    def truth(self) -> pd.DataFrame:
+        return self.frame[[c for c in TRUTH_COLUMNS if c in self.frame]]
+
+    @property
+    def labels(self) -> np.ndarray:
+        return self.frame["label"].to_numpy(dtype=np.int8)
+
+    @property
+    def rate_hz(self) -> float:
+        """Nominal sample rate: from metadata, else the median step of ``t``."""
+        if "rate_hz" in self.meta:
+            return float(self.meta["rate_hz"])
+        dt = np.diff(self.frame["t"].to_numpy())
+        same = np.diff(self.frame["segment"].to_numpy()) == 0
+        return float(1.0 / np.median(dt[same])) if same.any() else 1.0
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    def segments(self) -> Iterator[tuple[int, slice]]:
+        """Yield ``(segment_id, row_slice)`` for each continuous stretch, in order."""
+        yield from segment_slices(self.frame["segment"].to_numpy())
+
+    # -- files -------------------------------------------------------------------------
+    def to_csv(self, path: str | Path) -> None:
+        """Write the table atomically, with metadata in a ``.json`` file beside it."""
+        path = Path(path)
+        atomic.write_with(path, lambda tmp: self.frame.to_csv(tmp, index=False))
+        atomic.write_json(path.with_suffix(path.suffix + ".json"), self.meta)
+
+    @classmethod
+    def read_csv(cls, path: str | Path) -> Episode:
+        path = Path(path)
+        try:
+            frame = pd.read_csv(path)
+        except (OSError, pd.errors.ParserError, UnicodeDecodeError) as exc:
+            raise DataError(f"{path}: cannot read episode CSV: {exc}") from None
+        meta_path = path.with_suffix(path.suffix + ".json")
+        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+        return cls(frame, meta, source=str(path))
+
+
+def segment_slices(segment: np.ndarray) -> Iterator[tuple[int, slice]]:
+    """Continuous runs of equal segment ids as ``(id, slice)``."""
+    if len(segment) == 0:
+        return
+    cuts = np.flatnonzero(np.diff(segment) != 0) + 1
+    starts = np.concatenate(([0], cuts))
+    stops = np.concatenate((cuts, [len(segment)]))
+    for a, b in zip(starts, stops, strict=True):
+        yield int(segment[a]), slice(int(a), int(b))
+
+
+def segment_starts(segment: np.ndarray) -> np.ndarray:
+    """Boolean mask, True on the first row of every segment."""
+    first = np.ones(len(segment), dtype=bool)
+    first[1:] = segment[1:] != segment[:-1]
+    return first
+
+
+def _fail(source: str, column: str, rows: np.ndarray, problem: str, fix: str) -> DataError:
+    shown = ", ".join(str(int(r)) for r in rows[:5])
+    more = f" (+{len(rows) - 5} more)" if len(rows) > 5 else ""
+    return DataError(f"{source}: column {column!r}, row {shown}{more}: {problem}; {fix}")
+
+
+def validate_frame(frame: pd.DataFrame, source: str = "<episode>") -> pd.DataFrame:
+    """Check the schema and return the frame with canonical dtypes.
+
+    Raises :class:`DataError` naming the column and the first bad rows.
+    """
+    if not isinstance(frame, pd.DataFrame):
+        raise DataError(f"{source}: an episode must be a pandas DataFrame, got "
+                        f"{type(frame).__name__}")
+    missing = [c for c in (*OBS_COLUMNS, "label") if c not in frame.columns]
+    if missing:
+        raise DataError(f"{source}: missing column(s) {', '.join(missing)}; an episode needs "
+                        f"{', '.join((*OBS_COLUMNS, 'label'))}")
+    if len(frame) == 0:
+        raise DataError(f"{source}: the episode has no rows")
+    frame = frame.reset_index(drop=True)
+    for col in (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS, *TRUTH_COLUMNS):
+        if col not in frame:
+            continue
+        values = pd.to_numeric(frame[col], errors="coerce")
+        bad = np.flatnonzero(values.isna().to_numpy() & frame[col].notna().to_numpy())
+        if len(bad):
+            raise _fail(source, col, bad, f"not a number ({frame[col].iloc[bad[0]]!r})",
+                        "give numeric values")
+        frame[col] = values.astype(float)
+    for col in _FINITE + ("label",):
+        bad = np.flatnonzero(~np.isfinite(frame[col].to_numpy()))
+        if len(bad):
+            raise _fail(source, col, bad, "missing or non-finite value",
+                        "fill or drop those rows")
+    valid = frame["gnss_valid"].to_numpy() > 0
+    for col in ("gnss_e", "gnss_n"):
+        bad = np.flatnonzero(valid & ~np.isfinite(frame[col].to_numpy()))
+        if len(bad):
+            raise _fail(source, col, bad, "non-finite position on a row with gnss_valid=1",
+                        "set gnss_valid=0 there or give the position")
+    for col, (lo, hi, unit) in _RANGES.items():
+        if col not in frame:
+            continue
+        v = frame[col].to_numpy()
+        bad = np.flatnonzero(np.isfinite(v) & ((v < lo) | (v > hi)))
+        if len(bad):
+            raise _fail(source, col, bad, f"value {v[bad[0]]:g} outside [{lo:g}, {hi:g}]",
+                        f"expected {unit}")
+    t = frame["t"].to_numpy()
+    seg = frame["segment"].to_numpy()
+    same = seg[1:] == seg[:-1]
+    bad = np.flatnonzero(same & (np.diff(t) <= 0)) + 1
+    if len(bad):
+        raise _fail(source, "t", bad, "time does not increase within its segment",
+                    "sort by time or start a new segment there")
+    for col in ("segment", "gnss_valid", "gnss_sats", "label"):
+        frame[col] = frame[col].astype(np.int64)
+    return frame

@@ -1,0 +1,183 @@
+"""GNSS–motion residual evidence (paper Eqs. 2–8), shared by every residual detector.
+
+The residual compares the displacement between consecutive GNSS fixes with the
+displacement the onboard motion sensors imply over the same interval:
+
+    r_t = Δp^g_t − Δt · v^u_t,      v^u_t = s_t [cos ψ_t, sin ψ_t]
+
+in the east/north frame of the fixes (speed and heading averaged over the interval, which
+removes the first-order error of a turning car). ``η_t = (Σ + εI)^{-1/2} r_t`` whitens
+it with Σ estimated on normal reference data, and ``η^(1) = Δη``, ``η^(2) = Δ²η`` are its
+within-segment differences. Wherever a quantity needs a frame that is missing (the first
+frame of a segment, an invalid fix) it is zero and flagged unavailable: nothing crosses a
+segment boundary.
+
+There is one batch implementation (:func:`compute_evidence`, vectorised over an episode)
+and one streaming implementation (:class:`EvidenceStream`, one frame at a time for the
+gym wrappers); the tests hold them equal.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from spoofbench.episode import segment_starts
+from spoofbench.errors import DataError
+
+#: Names of the per-frame evidence features, in the order of :func:`compute_evidence`'s
+#: matrix. ``acc_norm`` is the absolute-consistency cue (DESIGN §7): the norm of a leaky
+#: per-segment sum of η, which keeps a frozen or jumped fix visible after the jump.
+FEATURES: tuple[str, ...] = (
+    "eta0_e", "eta0_n", "eta0_norm",
+    "eta1_e", "eta1_n", "eta1_norm",
+    "eta2_e", "eta2_n", "eta2_norm",
+    "r_norm", "gnss_disp", "motion_disp", "acc_norm",
+    "avail0", "avail1", "avail2",
+)
+
+
+def _wrap(angle: np.ndarray | float) -> np.ndarray | float:
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _interval_motion(speed0, speed1, head0, head1, dt):
+    """Onboard displacement over one interval (mean speed along the mean heading)."""
+    s = 0.5 * (speed0 + speed1)
+    psi = head0 + 0.5 * _wrap(head1 - head0)
+    return dt * s * np.cos(psi), dt * s * np.sin(psi)
+
+
+def raw_residuals(obs: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Return ``(r, available, gnss_disp, motion_disp)``; r is ``(n, 2)``, zero if unavailable."""
+    t = obs["t"].to_numpy(float)
+    e, n = obs["gnss_e"].to_numpy(float), obs["gnss_n"].to_numpy(float)
+    valid = obs["gnss_valid"].to_numpy() > 0
+    spd, psi = obs["speed"].to_numpy(float), obs["heading"].to_numpy(float)
+    first = segment_starts(obs["segment"].to_numpy())
+    avail = np.zeros(len(obs), dtype=bool)
+    avail[1:] = ~first[1:] & valid[1:] & valid[:-1]
+    r = np.zeros((len(obs), 2))
+    gd = np.zeros(len(obs))
+    md = np.zeros(len(obs))
+    if len(obs) > 1:
+        de, dn = np.diff(e), np.diff(n)
+        me, mn = _interval_motion(spd[:-1], spd[1:], psi[:-1], psi[1:], np.diff(t))
+        ok = avail[1:]
+        r[1:, 0] = np.where(ok, de - me, 0.0)
+        r[1:, 1] = np.where(ok, dn - mn, 0.0)
+        gd[1:] = np.where(ok, np.hypot(de, dn), 0.0)
+        md[1:] = np.where(ok, np.hypot(me, mn), 0.0)
+    return r, avail, gd, md
+
+
+@dataclass
+class ResidualNormalizer:
+    """Estimates Σ on normal reference data and whitens residuals with (Σ + εI)^{-1/2}.
+
+    scikit-learn style: :meth:`fit` learns ``sigma_`` and ``whitener_``; nothing else
+    is learned, so a fitted normalizer can be stored in a checkpoint as two matrices.
+    """
+
+    eps: float = 1e-6
+    sigma_: np.ndarray | None = field(default=None, repr=False)
+    whitener_: np.ndarray | None = field(default=None, repr=False)
+
+    def fit(self, frames: Iterable[pd.DataFrame]) -> ResidualNormalizer:
+        """Fit on clean observation tables (never on attacked or labelled rows)."""
+        chunks = []
+        for obs in frames:
+            r, avail, _, _ = raw_residuals(obs)
+            chunks.append(r[avail])
+        data = np.concatenate(chunks) if chunks else np.zeros((0, 2))
+        if len(data) < 3:
+            raise DataError("cannot estimate the residual covariance Σ: fewer than 3 "
+                            "usable frames of normal reference data; give longer episodes")
+        return self.set_sigma(np.cov(data, rowvar=False))
+
+    def set_sigma(self, sigma: np.ndarray) -> ResidualNormalizer:
+        sigma = np.asarray(sigma, dtype=float)
+        w, v = np.linalg.eigh(sigma + self.eps * np.eye(2))
+        if np.any(w <= 0):
+            raise DataError("residual covariance Σ is not positive definite")
+        self.sigma_ = sigma
+        self.whitener_ = (v / np.sqrt(w)) @ v.T
+        return self
+
+    def transform(self, r: np.ndarray) -> np.ndarray:
+        if self.whitener_ is None:
+            raise DataError("ResidualNormalizer is not fitted; call fit() on clean episodes")
+        return r @ self.whitener_.T
+
+
+def compute_evidence(obs: pd.DataFrame, normalizer: ResidualNormalizer,
+                     leak: float = 0.95) -> np.ndarray:
+    """The ``(n, len(FEATURES))`` evidence matrix of one observation table (batch path)."""
+    r, a0, gd, md = raw_residuals(obs)
+    eta0 = normalizer.transform(r)
+    first = segment_starts(obs["segment"].to_numpy())
+    a1 = np.zeros_like(a0)
+    a1[1:] = a0[1:] & a0[:-1] & ~first[1:]
+    eta1 = np.zeros_like(eta0)
+    eta1[1:] = np.where(a1[1:, None], eta0[1:] - eta0[:-1], 0.0)
+    a2 = np.zeros_like(a0)
+    a2[1:] = a1[1:] & a1[:-1] & ~first[1:]
+    eta2 = np.zeros_like(eta0)
+    eta2[1:] = np.where(a2[1:, None], eta1[1:] - eta1[:-1], 0.0)
+    acc = np.zeros_like(eta0)
+    run = np.zeros(2)
+    for i in range(len(obs)):
+        run = eta0[i] if first[i] else leak * run + eta0[i]
+        acc[i] = run
+    norm = np.linalg.norm
+    return np.column_stack([
+        eta0, norm(eta0, axis=1), eta1, norm(eta1, axis=1), eta2, norm(eta2, axis=1),
+        norm(r, axis=1), gd, md, norm(acc, axis=1), a0, a1, a2,
+    ])
+
+
+class EvidenceStream:
+    """Streaming twin of :func:`compute_evidence`: feed frames, get the same rows."""
+
+    def __init__(self, normalizer: ResidualNormalizer, leak: float = 0.95) -> None:
+        if normalizer.whitener_ is None:
+            raise DataError("ResidualNormalizer is not fitted; call fit() on clean episodes")
+        self.normalizer = normalizer
+        self.leak = leak
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev: Mapping[str, float] | None = None
+        self._eta0 = np.zeros(2)
+        self._eta1 = np.zeros(2)
+        self._a0 = self._a1 = False
+        self._acc = np.zeros(2)
+
+    def update(self, frame: Mapping[str, float]) -> np.ndarray:
+        prev = self._prev
+        new_segment = prev is None or frame["segment"] != prev["segment"]
+        valid = frame["gnss_valid"] > 0
+        a0 = (not new_segment) and valid and prev["gnss_valid"] > 0
+        r = np.zeros(2)
+        gd = md = 0.0
+        if a0:
+            de, dn = frame["gnss_e"] - prev["gnss_e"], frame["gnss_n"] - prev["gnss_n"]
+            me, mn = _interval_motion(prev["speed"], frame["speed"], prev["heading"],
+                                      frame["heading"], frame["t"] - prev["t"])
+            r = np.array([de - me, dn - mn])
+            gd, md = float(np.hypot(de, dn)), float(np.hypot(me, mn))
+        eta0 = self.normalizer.transform(r[None, :])[0]
+        a1 = a0 and self._a0 and not new_segment
+        eta1 = eta0 - self._eta0 if a1 else np.zeros(2)
+        a2 = a1 and self._a1 and not new_segment
+        eta2 = eta1 - self._eta1 if a2 else np.zeros(2)
+        self._acc = eta0 if new_segment else self.leak * self._acc + eta0
+        self._prev, self._eta0, self._eta1, self._a0, self._a1 = dict(frame), eta0, eta1, a0, a1
+        norm = np.linalg.norm
+        return np.array([
+            *eta0, norm(eta0), *eta1, norm(eta1), *eta2, norm(eta2),
+            norm(r), gd, md, norm(self._acc), float(a0), float(a1), float(a2),
+        ])
