@@ -1,0 +1,79 @@
+"""Synthetic episodes: the world → sensors → attack stages composed for one seed.
+
+Simulation is the slow stage, so trajectories come from the on-disk cache; sensor noise
+and the attack are cheap and applied afterwards. That makes *paired* episodes free: the
+same ``(scenario, seed, sensor_seed)`` with and without an attack differ only where the
+attack acts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from spoofbench.attacks import Attack, make_attack
+from spoofbench.episode import Episode
+from spoofbench.sensors import emulate
+from spoofbench.world import Scenario, load_scenario, load_trajectories, load_trajectory
+
+
+@dataclass(frozen=True)
+class EpisodeRecipe:
+    """Everything that determines one synthetic episode, bit for bit."""
+
+    scenario: Scenario
+    seed: int
+    sensor_seed: int
+    profile: str
+    attack: Attack | None = None
+
+
+def as_scenario(scenario: str | Path | Scenario) -> Scenario:
+    return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+
+
+def as_attack(attack: str | Attack | None, **options: object) -> Attack | None:
+    if attack is None or isinstance(attack, Attack):
+        return attack
+    return make_attack(attack, **options)
+
+
+def recipe(scenario: str | Path | Scenario, seed: int, *, sensor_seed: int | None = None,
+           profile: str | None = None, attack: Attack | None = None) -> EpisodeRecipe:
+    sc = as_scenario(scenario)
+    return EpisodeRecipe(sc, int(seed), int(seed if sensor_seed is None else sensor_seed),
+                         profile or sc.profile, attack)
+
+
+def build(rec: EpisodeRecipe, trajectory=None, cache_dir: str | Path | None = None) -> Episode:
+    """Build one episode from its recipe (``trajectory`` skips the cache lookup)."""
+    traj = trajectory if trajectory is not None else load_trajectory(rec.scenario, rec.seed,
+                                                                     cache_dir=cache_dir)
+    clean = emulate(traj, rec.scenario, profile=rec.profile, seed=rec.sensor_seed,
+                    traffic_seed=rec.seed)
+    return rec.attack.apply(clean) if rec.attack is not None else clean
+
+
+def make_episode(scenario: str | Path | Scenario, seed: int, *, sensor_seed: int | None = None,
+                 profile: str | None = None, attack: str | Attack | None = None,
+                 cache_dir: str | Path | None = None, **attack_options: object) -> Episode:
+    """One synthetic episode; ``attack`` is a preset/family name or an :class:`Attack`."""
+    rec = recipe(scenario, seed, sensor_seed=sensor_seed, profile=profile,
+                 attack=as_attack(attack, **attack_options))
+    return build(rec, cache_dir=cache_dir)
+
+
+def build_many(recipes: Sequence[EpisodeRecipe], cache_dir: str | Path | None = None,
+               workers: int | None = None, progress: bool = False) -> list[Episode]:
+    """Build many episodes; missing trajectories are simulated in parallel first."""
+    by_scenario: dict[str, tuple[Scenario, set[int]]] = {}
+    for rec in recipes:
+        by_scenario.setdefault(rec.scenario.spec_hash, (rec.scenario, set()))[1].add(rec.seed)
+    trajectories = {}
+    for key, (sc, seeds) in by_scenario.items():
+        ordered = sorted(seeds)
+        trajs = load_trajectories(sc, ordered, cache_dir=cache_dir, workers=workers,
+                                  progress=progress)
+        trajectories.update({(key, s): tr for s, tr in zip(ordered, trajs, strict=True)})
+    return [build(rec, trajectories[(rec.scenario.spec_hash, rec.seed)]) for rec in recipes]
