@@ -8,12 +8,15 @@ through these helpers.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from spoofbench.errors import ConfigError
 
@@ -48,8 +51,14 @@ def write_text(target: str | Path, text: str) -> None:
     write_bytes(target, text.encode("utf-8"))
 
 
+def dumps_json(obj: Any) -> str:
+    """Strict JSON (NaN and infinities become ``null``), numpy values as plain numbers."""
+    return json.dumps(_finite(obj), indent=2, sort_keys=True, default=_json_default,
+                      allow_nan=False)
+
+
 def write_json(target: str | Path, obj: Any) -> None:
-    write_text(target, json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n")
+    write_text(target, dumps_json(obj) + "\n")
 
 
 def write_with(target: str | Path, writer: Callable[[Path], None], suffix: str = "") -> None:
@@ -58,13 +67,23 @@ def write_with(target: str | Path, writer: Callable[[Path], None], suffix: str =
         writer(tmp)
 
 
-def _json_default(obj: Any) -> Any:
-    import numpy as np
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, np.floating):
+        return _finite(float(obj))
+    return obj
 
+
+def _json_default(obj: Any) -> Any:
     if isinstance(obj, np.generic):
-        return obj.item()
+        return _finite(obj.item())
     if isinstance(obj, np.ndarray):
-        return obj.tolist()
+        return _finite(obj.tolist())
     if isinstance(obj, Path):
         return str(obj)
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")

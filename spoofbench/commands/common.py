@@ -1,0 +1,118 @@
+"""Options shared by several subcommands, with value checks that give one-line errors."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+from spoofbench.attacks import Attack, make_attack
+
+
+def finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def positive_float(text: str) -> float:
+    value = finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return value
+
+
+def nonnegative_float(text: str) -> float:
+    value = finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+def fraction(text: str) -> float:
+    value = finite_float(text)
+    if not 0 <= value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in [0, 1)")
+    return value
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return value
+
+
+def nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+def add_scenario_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--env", default="highway", metavar="SCENARIO",
+                        help="scenario name from envs/ or a path to a .toml spec "
+                             "(default: highway)")
+    parser.add_argument("--profile", default=None,
+                        help="sensor profile: consumer, automotive, rtk, av-gps-rover "
+                             "(default: the scenario's)")
+    parser.add_argument("--seed", type=nonnegative_int, default=0,
+                        help="traffic and sensor seed (default: 0)")
+    parser.add_argument("--cache-dir", default=None,
+                        help="trajectory cache folder (default: $SPOOFBENCH_CACHE or the "
+                             "per-user cache)")
+
+
+def add_attack_options(parser: argparse.ArgumentParser, *, default: str | None) -> None:
+    group = parser.add_argument_group("attack")
+    group.add_argument("--attack", default=default,
+                       help="attack preset from attacks/, a family (ramp, drift, meander, "
+                            "step), a registered plugin, or a .toml path"
+                            + (f" (default: {default})" if default else " (default: none)"))
+    group.add_argument("--rate", type=positive_float, default=None,
+                       help="attack rate: m/s (ramp, meander), m/s^2 (drift), m (step)")
+    onset = group.add_mutually_exclusive_group()
+    onset.add_argument("--onset", type=nonnegative_float, default=None, metavar="SECONDS",
+                       help="attack onset in seconds from the episode start")
+    onset.add_argument("--onset-fraction", type=fraction, default=None, metavar="F",
+                       help="attack onset as a fraction of the episode duration")
+    group.add_argument("--direction", default=None,
+                       help="lateral (default), longitudinal, bearing, random")
+    group.add_argument("--bearing", type=finite_float, default=None, metavar="DEG",
+                       help="bearing in degrees clockwise from north (with --direction "
+                            "bearing)")
+    group.add_argument("--cap", type=nonnegative_float, default=None, metavar="M",
+                       help="maximum offset magnitude in metres")
+    group.add_argument("--duration", type=positive_float, default=None, metavar="SECONDS",
+                       help="attack duration in seconds (default: until the end)")
+    group.add_argument("--quality", default=None, choices=("nominal", "loss-of-lock"),
+                       help="what the spoofed receiver reports as HDOP/satellites")
+    group.add_argument("--consistent-velocity", action="store_true", default=None,
+                       help="the spoofer also fakes GNSS velocity/course to match its track")
+
+
+def attack_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The attack overrides the user gave (unset ones are left to the preset)."""
+    return {
+        "rate": args.rate, "onset_s": args.onset, "onset_fraction": args.onset_fraction,
+        "direction": args.direction, "bearing_deg": args.bearing, "cap": args.cap,
+        "duration_s": args.duration, "quality": args.quality,
+        "consistent_velocity": args.consistent_velocity,
+    }
+
+
+def attack_from_args(args: argparse.Namespace) -> Attack | None:
+    if args.attack is None:
+        return None
+    return make_attack(args.attack, **attack_options(args))

@@ -1,0 +1,356 @@
+"""The main job: score detectors on attacked synthetic episodes at a calibrated FAR.
+
+One run is:
+
+1. **episodes** — ``episodes`` test seeds of one scenario, each built twice (paired):
+   attacked and clean, from the same cached traffic and the same sensor noise;
+2. **calibration** — clean episodes on the *same cached traffic* with *fresh sensor
+   seeds* (disjoint from the test's), repeated until ``calibration_hours`` of driving:
+   sensor noise costs no simulation. Each detector is fitted (reference statistics such
+   as Σ) and, if its score is a statistic, thresholded to ``target_far_per_hour`` there.
+   Labels are never used;
+3. **scoring** — every detector is stacked as a gymnasium wrapper on a
+   :class:`~spoofbench.env.SpoofEnv` replaying each test episode, so all detectors see
+   identical frames;
+4. **metrics** — per step, per attack event, and false alarms per hour on the paired
+   clean episodes (held out from calibration), written to a run folder.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from spoofbench import atomic, scoring
+from spoofbench.detectors import DETECTORS, Detector, builtin_detectors, make_detector
+from spoofbench.env import SpoofEnv
+from spoofbench.episode import Episode
+from spoofbench.errors import ConfigError
+from spoofbench.provenance import provenance
+from spoofbench.synth import EpisodeRecipe, as_attack, build_many, recipe
+from spoofbench.world import load_scenario
+
+#: Calibration sensor seeds start here, far from any test seed.
+CALIBRATION_SEED_BASE = 1_000_000
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Every option of a run; recorded verbatim in the run folder's ``config.json``."""
+
+    env: str = "highway"
+    profile: str | None = None
+    attack: str = "ramp"
+    attack_options: dict[str, Any] = field(default_factory=dict)
+    episodes: int = 20
+    detectors: tuple[str, ...] = ()
+    seed: int = 0
+    target_far_per_hour: float = 1.0
+    calibration_hours: float = 4.0
+    out: str | None = None
+    cache_dir: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
+        if not (self.target_far_per_hour > 0 and math.isfinite(self.target_far_per_hour)):
+            raise ConfigError(f"--target-far must be a positive number of false alarms per "
+                              f"hour, got {self.target_far_per_hour}")
+        if not (self.calibration_hours > 0 and math.isfinite(self.calibration_hours)):
+            raise ConfigError(f"--calibration-hours must be > 0, got {self.calibration_hours}")
+
+    @property
+    def run_name(self) -> str:
+        rate = self.attack_options.get("rate")
+        rate_txt = f"-r{rate:g}" if rate is not None else ""
+        return f"{Path(self.env).stem}-{Path(self.attack).stem}{rate_txt}-seed{self.seed}"
+
+
+@dataclass
+class DetectorResult:
+    """Everything measured about one detector in one run."""
+
+    name: str
+    description: str
+    score_kind: str
+    is_bound: bool
+    threshold: float
+    calibration: dict[str, Any] | None
+    step: dict[str, float]
+    events: dict[str, Any]
+    false_alarms_per_hour: float
+    error: str | None = None
+
+    def row(self) -> dict[str, Any]:
+        """The leaderboard row printed by ``spoofbench run``."""
+        return {
+            "detector": self.name + (" (bound)" if self.is_bound else ""),
+            "detection_rate": self.events.get("detection_rate", math.nan),
+            "median_delay_s": self.events.get("median_delay_s", math.nan),
+            "median_offset_m": self.events.get("median_offset_at_detection_m", math.nan),
+            "false_alarms_per_h": self.false_alarms_per_hour,
+            "f1": self.step.get("f1", math.nan),
+            "roc_auc": self.step.get("roc_auc", math.nan),
+            "error": self.error or "",
+        }
+
+
+@dataclass
+class RunResult:
+    config: RunConfig
+    folder: Path
+    detectors: list[DetectorResult]
+    calibration_hours: float
+    timings: dict[str, float]
+
+    def table(self) -> pd.DataFrame:
+        rows = [d.row() for d in self.detectors]
+        frame = pd.DataFrame(rows)
+        frame["_bound"] = [d.is_bound for d in self.detectors]
+        frame = frame.sort_values(["_bound", "detection_rate", "median_delay_s"],
+                                  ascending=[True, False, True], na_position="last")
+        return frame.drop(columns="_bound").reset_index(drop=True)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "config": asdict(self.config),
+            "folder": str(self.folder),
+            "calibration_hours": self.calibration_hours,
+            "detectors": [asdict(d) for d in self.detectors],
+            "timings_s": self.timings,
+        }
+
+
+def score_stack(episode: Episode, detectors: Sequence[Detector]
+                ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Stream one episode through a stack of detector wrappers.
+
+    Returns the scores per detector key, and the failure message of every detector that
+    raised or returned a non-finite score (its later scores are NaN; the others go on).
+    """
+    env: Any = SpoofEnv(episode)
+    for det in detectors:
+        env = det.wrap(env)
+    scores: dict[str, list[float]] = {d.info_key: [] for d in detectors}
+    _, info = env.reset()
+    done = False
+    while True:
+        for key, value in info["spoof_score"].items():
+            scores[key].append(value)
+        if done:
+            break
+        _, _, terminated, truncated, info = env.step(0)
+        done = terminated or truncated
+    errors = {d.info_key: str(d.error_) for d in detectors if d.error_ is not None}
+    return {k: np.asarray(v, dtype=float) for k, v in scores.items()}, errors
+
+
+def resolve_detectors(names: Iterable[str]) -> list[str]:
+    names = list(names) or builtin_detectors()
+    for name in names:
+        DETECTORS.get(name)  # unknown names fail here, listing the known ones
+    return names
+
+
+def _stretches(episodes: Sequence[Episode], values: Sequence[np.ndarray]
+               ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Split per-episode arrays into continuous stretches (segments) with their times."""
+    out_v, out_t = [], []
+    for ep, v in zip(episodes, values, strict=True):
+        t = ep.frame["t"].to_numpy()
+        for _, sl in ep.segments():
+            out_v.append(v[sl])
+            out_t.append(t[sl])
+    return out_v, out_t
+
+
+def _offset_norm(ep: Episode) -> np.ndarray:
+    if "offset_e" not in ep.frame:
+        return np.full(len(ep), np.nan)
+    return np.hypot(ep.frame["offset_e"].to_numpy(), ep.frame["offset_n"].to_numpy())
+
+
+def check_writable(folder: Path) -> None:
+    """Fail early, before any work, if the run folder cannot be written."""
+    probe = folder / ".spoofbench-write-test"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(f"--out {folder}: cannot write there ({exc.strerror}); choose a "
+                          "writable folder") from None
+
+
+def run(config: RunConfig, progress: bool = True,
+        log: Callable[[str], None] | None = None) -> RunResult:
+    """Execute one run and write its folder; see the module docstring for the steps."""
+    say = log or (lambda _msg: None)
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+    folder = Path(config.out) if config.out else Path("results") / "runs" / config.run_name
+    check_writable(folder)
+    scenario = load_scenario(config.env)
+    attack = as_attack(config.attack, **config.attack_options)
+    names = resolve_detectors(config.detectors)
+    seeds = list(range(config.seed, config.seed + config.episodes))
+
+    test = [recipe(scenario, s, profile=config.profile, attack=attack) for s in seeds]
+    clean = [recipe(scenario, s, profile=config.profile) for s in seeds]
+    passes = max(1, math.ceil(config.calibration_hours * 3600
+                              / (scenario.duration_s * config.episodes)))
+    calib = [recipe(scenario, s, sensor_seed=CALIBRATION_SEED_BASE + k * config.episodes + i,
+                    profile=config.profile)
+             for k in range(passes) for i, s in enumerate(seeds)]
+    say(f"building {len(test)} attacked + {len(clean)} clean test episodes and "
+        f"{len(calib)} clean calibration episodes ({scenario.name})")
+    built = build_many([*test, *clean, *calib], cache_dir=config.cache_dir, progress=progress)
+    test_eps, clean_eps = built[: len(test)], built[len(test): 2 * len(test)]
+    calib_eps = built[2 * len(test):]
+    calib_hours = sum(ep.frame["t"].iloc[-1] + 1 / ep.rate_hz for ep in calib_eps) / 3600
+    timings["episodes"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    detectors = [make_detector(n, **_context_params(n, attack, scenario)) for n in names]
+    calibrations, calibration_failures = _calibrate(detectors, calib_eps,
+                                                    config.target_far_per_hour, progress)
+    timings["calibration"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    attacked_scores, clean_scores = [], []
+    failures = dict(calibration_failures)
+    for ep_a, ep_c in tqdm(list(zip(test_eps, clean_eps, strict=True)), desc="scoring",
+                           unit="episode", disable=not progress, leave=False):
+        for ep, bucket in ((ep_a, attacked_scores), (ep_c, clean_scores)):
+            scores, errors = score_stack(ep, detectors)
+            bucket.append(scores)
+            for key, msg in errors.items():
+                failures.setdefault(key, msg)
+    timings["scoring"] = time.perf_counter() - clock
+
+    results = [_summarise(det, calibrations.get(det.info_key), failures.get(det.info_key),
+                          test_eps, clean_eps, attacked_scores, clean_scores)
+               for det in detectors]
+    result = RunResult(config, folder, results, calib_hours, timings)
+    _write_folder(result, test, test_eps, clean_eps, attacked_scores, clean_scores)
+    return result
+
+
+def _context_params(name: str, attack: Any, scenario: Any) -> dict[str, Any]:
+    """Bounds (oracles) are told the true attack shape; competitors are told nothing."""
+    cls = DETECTORS.get(name)
+    if cls.is_bound and attack is not None and hasattr(cls, "params_for_attack"):
+        return cls.params_for_attack(attack)
+    return {}
+
+
+def _calibrate(detectors: Sequence[Detector], calib_eps: Sequence[Episode], target: float,
+               progress: bool) -> tuple[dict[str, scoring.Calibration], dict[str, str]]:
+    """Fit each detector on clean episodes and set statistic thresholds to the target FAR."""
+    out: dict[str, scoring.Calibration] = {}
+    failures: dict[str, str] = {}
+    observations = [ep.observations() for ep in calib_eps]
+    for det in tqdm(detectors, desc="calibrating", unit="detector", disable=not progress,
+                    leave=False):
+        try:
+            det.fit(observations)
+        except Exception as exc:  # one broken detector must not sink the run
+            failures[det.info_key] = f"detector {det.info_key!r} failed to fit: {exc}"
+            continue
+        if det.score_kind == "probability":
+            continue
+        scores = []
+        for obs in observations:
+            scores.append(det.score_batch(obs))
+            if det.error_ is not None:
+                failures[det.info_key] = f"{det.error_} (calibration)"
+                break
+        if det.info_key in failures:
+            continue
+        values, times = _stretches(calib_eps, scores)
+        cal = scoring.calibrate_threshold(values, times, target_per_hour=target)
+        det.threshold = cal.threshold
+        out[det.info_key] = cal
+    return out, failures
+
+
+def _summarise(det: Detector, cal: scoring.Calibration | None, error: str | None,
+               test_eps, clean_eps, attacked_scores, clean_scores) -> DetectorResult:
+    key = det.info_key
+    thr = det.alarm_threshold
+    a_scores = [s[key] for s in attacked_scores]
+    c_scores = [s[key] for s in clean_scores]
+    step: dict[str, float] = {}
+    events: dict[str, Any] = {}
+    far = math.nan
+    if error is None:
+        labels = np.concatenate([ep.labels for ep in test_eps])
+        scores = np.concatenate(a_scores)
+        step = scoring.step_metrics(labels, scoring.alarms_from_scores(scores, thr), scores)
+        tables = [scoring.event_metrics(ep.labels, scoring.alarms_from_scores(s, thr),
+                                        ep.frame["t"].to_numpy(), ep.frame["segment"].to_numpy(),
+                                        _offset_norm(ep))
+                  for ep, s in zip(test_eps, a_scores, strict=True)]
+        events = scoring.summarize_events(pd.concat(tables, ignore_index=True))
+        values, times = _stretches(clean_eps, c_scores)
+        far = scoring.false_alarms_per_hour([scoring.alarms_from_scores(v, thr) for v in values],
+                                            times)
+    return DetectorResult(
+        name=key, description=type(det).description, score_kind=det.score_kind,
+        is_bound=det.is_bound, threshold=thr,
+        calibration=asdict(cal) if cal is not None else None,
+        step=step, events=events, false_alarms_per_hour=far, error=error)
+
+
+def _write_folder(result: RunResult, recipes: Sequence[EpisodeRecipe], test_eps, clean_eps,
+                  attacked_scores, clean_scores) -> None:
+    folder = result.folder
+    config = {
+        "options": asdict(result.config),
+        "scenario": {"name": recipes[0].scenario.name,
+                     "spec_hash": recipes[0].scenario.spec_hash},
+        "seeds": {"traffic": [r.seed for r in recipes],
+                  "sensor": [r.sensor_seed for r in recipes],
+                  "calibration_sensor_seed_base": CALIBRATION_SEED_BASE},
+        "attack": test_eps[0].meta.get("attack"),
+        "detectors": {d.name: {"threshold": d.threshold, "calibration": d.calibration}
+                      for d in result.detectors},
+        "provenance": provenance(),
+    }
+    atomic.write_json(folder / "config.json", config)
+    frames = []
+    for kind, eps, scores in (("attacked", test_eps, attacked_scores),
+                              ("clean", clean_eps, clean_scores)):
+        for rec, ep, sc in zip(recipes, eps, scores, strict=True):
+            table = pd.DataFrame({"kind": kind, "seed": rec.seed, "t": ep.frame["t"],
+                                  "label": ep.labels, "offset_m": _offset_norm(ep)})
+            for key, values in sc.items():
+                table[key] = values
+            frames.append(table)
+    scores_table = pd.concat(frames, ignore_index=True)
+    atomic.write_with(folder / "scores.csv.gz",
+                      lambda tmp: scores_table.to_csv(tmp, index=False, compression="gzip"))
+    atomic.write_json(folder / "metrics.json", result.to_json())
+    atomic.write_text(folder / "table.txt", format_table(result.table()) + "\n")
+
+
+def format_table(table: pd.DataFrame) -> str:
+    """A fixed-width table a person can read (NaN shown as '-')."""
+    shown = table.copy()
+    if not shown["error"].astype(bool).any():
+        shown = shown.drop(columns="error")
+    formats = {"detection_rate": "{:.2f}", "median_delay_s": "{:.1f}",
+               "median_offset_m": "{:.2f}", "false_alarms_per_h": "{:.2f}", "f1": "{:.3f}",
+               "roc_auc": "{:.3f}"}
+    for col, fmt in formats.items():
+        shown[col] = [("-" if (isinstance(v, float) and math.isnan(v)) else fmt.format(v))
+                      for v in shown[col]]
+    return shown.to_string(index=False)

@@ -1,0 +1,463 @@
+"""Scoring: per-step metrics, per-event delays, false alarms per hour, calibration.
+
+This module is the reference for every scoring convention in spoofbench. It takes plain
+arrays (labels, alarms, scores, times, segment ids), so it works the same on synthetic and
+real episodes and never needs the simulator.
+
+Inputs
+    ``labels`` and ``alarms`` are 1-D arrays of 0/1 (or bool); ``scores``, ``t`` and
+    ``offset_norm`` are 1-D floats, one value per frame. Lengths must match, scores must be
+    finite, ``t`` must increase strictly within a segment. ``segment`` (optional) marks
+    continuous stretches as in :class:`spoofbench.episode.Episode`; nothing crosses a
+    segment boundary. Violations raise a one-line :class:`~spoofbench.errors.DataError`
+    naming the argument and the first bad row.
+
+Alarm rule
+    A frame alarms when ``score >= threshold`` (:func:`alarms_from_scores`, the only place
+    the comparison is made).
+
+Per-step metrics (:func:`step_metrics`)
+    Positive = attacked frame (label 1), predicted positive = alarm. FAR is the
+    false-positive rate on normal frames, FP / (FP + TN); FNR = FN / (FN + TP).
+    Undefined ratios are NaN, never a silent 0, and never an exception:
+
+    - no positives: recall, FNR, ROC-AUC and PR-AUC are NaN;
+    - no negatives: FAR is NaN;
+    - no alarms: precision is NaN (0/0). F1 is computed as 2TP / (2TP + FP + FN), which
+      equals the harmonic mean of precision and recall wherever both are defined, and is 0
+      for a detector that never alarms on attacked frames; it is NaN only when
+      TP + FP + FN = 0;
+    - ROC-AUC and PR-AUC (scikit-learn ``roc_auc_score`` and ``average_precision_score``)
+      need both classes: NaN when the labels are all 0 or all 1, or no scores are given.
+
+Attack events (:func:`attack_events`, :func:`event_metrics`, :func:`summarize_events`)
+    An event is a maximal run of label 1 inside one segment; a run that spans a segment
+    boundary is two events. The event is detected at the first alarmed frame at or after
+    its onset *while it is active*: alarms after the event ends do not count. An alarm that
+    was raised before onset and is still on at onset is therefore a detection at onset
+    (delay 0); its rising edge before onset is also counted in ``alarms_before_onset``,
+    so the false alarm stays visible. Delay = detection − onset, in frames and in seconds
+    of ``t``. ``alarms_before_onset`` counts alarm onsets (rising edges) on the normal
+    frames between the previous event of the same segment (or the segment start) and this
+    onset, so per-event counts add up without double counting.
+
+Alarm onsets and false alarms per hour (:func:`alarm_onsets`, :func:`false_alarms_per_hour`)
+    An alarm onset is a rising edge of the alarm sequence; an alarm already on at the first
+    frame of a stretch counts as one. A stretch of N frames lasts ``t[-1] - t[0] + dt``
+    seconds (each frame stands for one sample interval, so stretches add up), with ``dt``
+    the median step of ``t`` unless given. Clean data are passed as a list of arrays, one
+    per continuous stretch (split segmented episodes with ``Episode.segments()``).
+    False alarms per hour = total onsets / total hours.
+
+Calibration (:func:`calibrate_threshold`)
+    Thresholds are fitted on clean data only (the function takes no labels). The onset
+    count is not monotone in the threshold (lowering it can merge two alarms into one),
+    so the rule is: the threshold is the smallest value θ such that *every* threshold
+    ≥ θ gives at most ``target_per_hour × hours`` onsets on the calibration data. It is
+    found exactly, from the scores themselves, in O(n log n): θ is the next float above
+    the highest score level whose count exceeds the budget (so frames at that level do
+    not alarm), or the lowest clean score when no level does. If that budget is below one
+    alarm the target cannot be resolved (the threshold only says "no alarm on these
+    data"): ``Calibration.resolved`` is False and a :class:`CalibrationWarning` is issued.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike
+from sklearn.metrics import average_precision_score, roc_auc_score
+
+from spoofbench.episode import segment_slices, segment_starts
+from spoofbench.errors import ConfigError, DataError
+
+__all__ = [
+    "STEP_METRICS", "EVENT_COLUMNS", "AttackEvent", "Calibration", "CalibrationWarning",
+    "alarm_onsets", "alarms_from_scores", "attack_events", "calibrate_threshold",
+    "event_metrics", "false_alarms_per_hour", "step_metrics", "summarize_events",
+]
+
+#: Keys of :func:`step_metrics`'s result, in order.
+STEP_METRICS: tuple[str, ...] = (
+    "n", "tp", "fp", "tn", "fn", "accuracy", "precision", "recall", "f1", "far", "fnr",
+    "roc_auc", "pr_auc",
+)
+#: Columns of :func:`event_metrics`'s table, in order.
+EVENT_COLUMNS: tuple[str, ...] = (
+    "segment", "onset_row", "stop_row", "onset_s", "detected", "detection_row",
+    "detection_s", "delay_steps", "delay_s", "offset_at_detection_m", "alarms_before_onset",
+)
+_SECONDS_PER_HOUR = 3600.0
+
+
+class CalibrationWarning(UserWarning):
+    """The calibration data are too short to resolve the target false-alarm rate."""
+
+
+# -- input validation ------------------------------------------------------------------
+
+
+def _first_bad(mask: np.ndarray) -> int:
+    return int(np.flatnonzero(mask)[0])
+
+
+def _vector(x: ArrayLike, name: str, n: int | None = None) -> np.ndarray:
+    """A 1-D numeric array of length ``n`` (if given), non-empty."""
+    try:
+        a = np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        raise DataError(f"{name}: not a numeric array; pass one number per frame") from None
+    if a.ndim != 1:
+        raise DataError(f"{name}: expected a 1-D array (one value per frame), got shape "
+                        f"{a.shape}")
+    if n is None and len(a) == 0:
+        raise DataError(f"{name}: empty array; pass at least one frame")
+    if n is not None and len(a) != n:
+        raise DataError(f"{name}: length {len(a)} differs from the other inputs' length {n}; "
+                        "pass one value per frame")
+    return a
+
+
+def _binary(x: ArrayLike, name: str, n: int | None = None) -> np.ndarray:
+    a = _vector(x, name, n)
+    bad = (a != 0) & (a != 1)
+    if bad.any():
+        row = _first_bad(bad)
+        raise DataError(f"{name}, row {row}: value {a[row]:g} is not 0 or 1; pass a binary "
+                        "array")
+    return a.astype(bool)
+
+
+def _finite(x: ArrayLike, name: str, n: int | None = None) -> np.ndarray:
+    a = _vector(x, name, n)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        row = _first_bad(bad)
+        raise DataError(f"{name}, row {row}: non-finite value {a[row]:g}; scores and times "
+                        "must be finite")
+    return a
+
+
+def _segment_ids(segment: ArrayLike | None, n: int, name: str = "segment") -> np.ndarray:
+    if segment is None:
+        return np.zeros(n, dtype=np.int64)
+    return _finite(segment, name, n)
+
+
+def _times(t: ArrayLike, n: int, segment: np.ndarray, name: str = "t") -> np.ndarray:
+    a = _finite(t, name, n)
+    bad = np.zeros(n, dtype=bool)
+    bad[1:] = (np.diff(a) <= 0) & ~segment_starts(segment)[1:]
+    if bad.any():
+        row = _first_bad(bad)
+        raise DataError(f"{name}, row {row}: time does not increase within its segment; "
+                        "sort by time or mark a new segment")
+    return a
+
+
+def _stretches(x: Any, name: str) -> list[Any]:
+    """A list of per-stretch arrays; a single 1-D array is one stretch."""
+    if isinstance(x, np.ndarray | pd.Series):
+        return [x]
+    items = list(x)
+    if not items:
+        raise DataError(f"{name}: no episodes given; pass a list of per-episode arrays")
+    return items
+
+
+def _paired(values: Any, times: Any, vname: str, tname: str) -> list[tuple[Any, Any]]:
+    values, times = _stretches(values, vname), _stretches(times, tname)
+    if len(values) != len(times):
+        raise DataError(f"{vname} has {len(values)} episodes but {tname} has {len(times)}; "
+                        "pass one time array per episode")
+    return list(zip(values, times, strict=True))
+
+
+def _duration_s(t: np.ndarray, dt: float | None, name: str) -> float:
+    """Seconds of driving a stretch represents: ``t[-1] - t[0] + dt``."""
+    if dt is None:
+        if len(t) < 2:
+            raise DataError(f"{name}: a single frame has no duration; pass dt= (the sample "
+                            "interval in seconds)")
+        dt = float(np.median(np.diff(t)))
+    return float(t[-1] - t[0]) + dt
+
+
+def _check_dt(dt: float | None) -> None:
+    if dt is not None and not (math.isfinite(dt) and dt > 0):
+        raise ConfigError(f"dt={dt!r}: the sample interval must be a positive number of "
+                          "seconds")
+
+
+# -- per step ------------------------------------------------------------------------------
+
+
+def _ratio(num: int, den: int) -> float:
+    return num / den if den else math.nan
+
+
+def alarms_from_scores(scores: ArrayLike, threshold: float) -> np.ndarray:
+    """Alarm where ``score >= threshold`` — the one comparison used everywhere."""
+    if not isinstance(threshold, int | float | np.number) or math.isnan(threshold):
+        raise ConfigError(f"threshold={threshold!r}: pass a number (e.g. "
+                          "Calibration.threshold)")
+    return _finite(scores, "scores") >= threshold
+
+
+def step_metrics(labels: ArrayLike, alarms: ArrayLike,
+                 scores: ArrayLike | None = None) -> dict[str, float]:
+    """Per-frame confusion counts and rates; keys :data:`STEP_METRICS`.
+
+    Undefined ratios are NaN (see the module docstring). ``scores`` (any monotone
+    statistic, higher = more suspicious) feed ROC-AUC and PR-AUC; without them both are NaN.
+    """
+    y = _binary(labels, "labels")
+    a = _binary(alarms, "alarms", len(y))
+    s = None if scores is None else _finite(scores, "scores", len(y))
+    tp = int(np.sum(y & a))
+    fp = int(np.sum(~y & a))
+    fn = int(np.sum(y & ~a))
+    tn = int(np.sum(~y & ~a))
+    both_classes = 0 < tp + fn < len(y)
+    roc = pr = math.nan
+    if s is not None and both_classes:
+        roc = float(roc_auc_score(y, s))
+        pr = float(average_precision_score(y, s))
+    return {
+        "n": len(y), "tp": tp, "fp": fp, "tn": tn, "fn": fn,
+        "accuracy": (tp + tn) / len(y),
+        "precision": _ratio(tp, tp + fp),
+        "recall": _ratio(tp, tp + fn),
+        "f1": _ratio(2 * tp, 2 * tp + fp + fn),
+        "far": _ratio(fp, fp + tn),
+        "fnr": _ratio(fn, fn + tp),
+        "roc_auc": roc,
+        "pr_auc": pr,
+    }
+
+
+# -- alarm onsets and false alarms per hour ---------------------------------------------
+
+
+def alarm_onsets(alarms: ArrayLike, segment: ArrayLike | None = None) -> np.ndarray:
+    """Boolean mask of rising edges; an alarm on at a segment's first frame is an onset."""
+    a = _binary(alarms, "alarms")
+    seg = _segment_ids(segment, len(a))
+    onset = a.copy()
+    onset[1:] &= ~a[:-1] | segment_starts(seg)[1:]
+    return onset
+
+
+def false_alarms_per_hour(alarms_list: Sequence[ArrayLike] | np.ndarray,
+                          t_list: Sequence[ArrayLike] | np.ndarray,
+                          dt: float | None = None) -> float:
+    """Alarm onsets per hour of clean driving, pooled over stretches.
+
+    Each list item is one continuous stretch (its alarms and its times); ``dt`` is the
+    sample interval, by default the median step of each stretch's ``t``.
+    """
+    _check_dt(dt)
+    onsets = 0
+    seconds = 0.0
+    for i, (alarms, t) in enumerate(_paired(alarms_list, t_list, "alarms_list", "t_list")):
+        a = _binary(alarms, f"alarms_list[{i}]")
+        times = _times(t, len(a), np.zeros(len(a)), f"t_list[{i}]")
+        onsets += int(alarm_onsets(a).sum())
+        seconds += _duration_s(times, dt, f"t_list[{i}]")
+    return onsets / (seconds / _SECONDS_PER_HOUR)
+
+
+# -- attack events -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AttackEvent:
+    """One contiguous run of label 1 within a segment (rows ``start:stop``)."""
+
+    segment: int
+    start: int
+    stop: int
+    #: First row of the normal stretch before the event (previous event's stop in the same
+    #: segment, or the segment's first row); the window for ``alarms_before_onset``.
+    normal_start: int
+    onset_s: float = math.nan
+
+
+def attack_events(labels: ArrayLike, t: ArrayLike | None = None,
+                  segment: ArrayLike | None = None) -> list[AttackEvent]:
+    """The attack events of one episode, in row order."""
+    y = _binary(labels, "labels")
+    seg = _segment_ids(segment, len(y))
+    times = None if t is None else _times(t, len(y), seg)
+    events = []
+    for seg_id, rows in segment_slices(seg):
+        lab = np.concatenate(([False], y[rows], [False])).astype(np.int8)
+        edges = np.diff(lab)
+        normal_start = rows.start
+        for a, b in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
+            start, stop = rows.start + int(a), rows.start + int(b)
+            onset_s = math.nan if times is None else float(times[start])
+            events.append(AttackEvent(int(seg_id), start, stop, normal_start, onset_s))
+            normal_start = stop
+    return events
+
+
+def event_metrics(labels: ArrayLike, alarms: ArrayLike, t: ArrayLike,
+                  segment: ArrayLike | None = None,
+                  offset_norm: ArrayLike | None = None) -> pd.DataFrame:
+    """One row per attack event, columns :data:`EVENT_COLUMNS`.
+
+    ``offset_norm`` is the true offset magnitude per frame in metres (NaN where unknown);
+    without it ``offset_at_detection_m`` is NaN. Missed events have ``detected`` False and
+    missing (``<NA>``/NaN) detection fields.
+    """
+    y = _binary(labels, "labels")
+    a = _binary(alarms, "alarms", len(y))
+    seg = _segment_ids(segment, len(y))
+    times = _times(t, len(y), seg)
+    offset = np.full(len(y), math.nan) if offset_norm is None else _vector(
+        offset_norm, "offset_norm", len(y))
+    if (offset < 0).any():
+        row = _first_bad(offset < 0)
+        raise DataError(f"offset_norm, row {row}: negative magnitude {offset[row]:g}; pass "
+                        "the norm of the offset in metres")
+    onsets = alarm_onsets(a, seg)
+    rows = []
+    for ev in attack_events(y, times, seg):
+        hits = np.flatnonzero(a[ev.start:ev.stop])
+        det = ev.start + int(hits[0]) if len(hits) else None
+        rows.append({
+            "segment": ev.segment, "onset_row": ev.start, "stop_row": ev.stop,
+            "onset_s": ev.onset_s, "detected": det is not None,
+            "detection_row": det,
+            "detection_s": math.nan if det is None else float(times[det]),
+            "delay_steps": None if det is None else det - ev.start,
+            "delay_s": math.nan if det is None else float(times[det] - times[ev.start]),
+            "offset_at_detection_m": math.nan if det is None else float(offset[det]),
+            "alarms_before_onset": int(onsets[ev.normal_start:ev.start].sum()),
+        })
+    table = pd.DataFrame(rows, columns=list(EVENT_COLUMNS))
+    return table.astype({
+        "segment": "int64", "onset_row": "int64", "stop_row": "int64", "onset_s": "float64",
+        "detected": "bool", "detection_row": "Int64", "detection_s": "float64",
+        "delay_steps": "Int64", "delay_s": "float64", "offset_at_detection_m": "float64",
+        "alarms_before_onset": "int64",
+    })
+
+
+def _median(values: pd.Series) -> float:
+    values = values.dropna().astype(float)
+    return float(values.median()) if len(values) else math.nan
+
+
+def summarize_events(events: pd.DataFrame) -> dict[str, float]:
+    """Detection rate, missed events, median delay and offset over an events table.
+
+    Concatenate several episodes' :func:`event_metrics` tables to pool them. Medians are
+    over detected events (offsets: those with a known offset); NaN when there are none.
+    """
+    missing = [c for c in EVENT_COLUMNS if c not in events]
+    if missing:
+        raise DataError(f"events table lacks column(s) {', '.join(missing)}; pass the "
+                        "output of event_metrics")
+    detected = events[events["detected"].astype(bool)]
+    n = len(events)
+    return {
+        "n_events": n,
+        "n_detected": len(detected),
+        "n_missed": n - len(detected),
+        "detection_rate": len(detected) / n if n else math.nan,
+        "median_delay_s": _median(detected["delay_s"]),
+        "median_delay_steps": _median(detected["delay_steps"]),
+        "median_offset_at_detection_m": _median(detected["offset_at_detection_m"]),
+        "alarms_before_onset": int(events["alarms_before_onset"].sum()),
+    }
+
+
+# -- calibration ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A threshold fixed on clean data, with the evidence behind it."""
+
+    threshold: float
+    target_per_hour: float
+    #: False-alarm onsets per hour the threshold gives on the calibration data (≤ target).
+    achieved_per_hour: float
+    hours: float
+    n_episodes: int
+    n_false_alarms: int
+    #: False when target × hours < 1: too little clean data to resolve the target.
+    resolved: bool
+
+
+def _onset_counts(scores: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct score levels (descending) and the onset count with each as threshold.
+
+    Lowering the threshold admits frames in descending score order; a frame admitted next
+    to k ∈ {0, 1, 2} already-alarmed neighbours (same stretch) changes the number of alarm
+    runs by 1 − k. A cumulative sum over that order gives every count at once.
+    """
+    order = np.argsort(-scores, kind="stable")
+    rank = np.empty(len(scores), dtype=np.int64)
+    rank[order] = np.arange(len(scores))
+    joined = ~first[1:] & (rank[1:] > rank[:-1])  # frame i+1 admitted after frame i
+    delta = np.ones(len(scores), dtype=np.int64)
+    delta[1:] -= joined
+    delta[:-1] -= ~first[1:] & (rank[:-1] > rank[1:])
+    counts = np.cumsum(delta[order])
+    ranked = scores[order]
+    group_end = np.flatnonzero(np.append(ranked[1:] != ranked[:-1], True))
+    return ranked[group_end], counts[group_end]
+
+
+def calibrate_threshold(clean_scores: Sequence[ArrayLike] | np.ndarray,
+                        clean_t: Sequence[ArrayLike] | np.ndarray,
+                        target_per_hour: float = 1.0,
+                        dt: float | None = None) -> Calibration:
+    """Smallest threshold whose false alarms per hour on clean data stay ≤ the target.
+
+    ``clean_scores`` and ``clean_t`` hold one array per clean stretch; ``dt`` is as in
+    :func:`false_alarms_per_hour`. No labels: calibration sees clean data only.
+    """
+    if not (isinstance(target_per_hour, int | float) and math.isfinite(target_per_hour)
+            and target_per_hour > 0):
+        raise ConfigError(f"target_per_hour={target_per_hour!r}: pass a positive number of "
+                          "false alarms per hour (default 1)")
+    _check_dt(dt)
+    scores, firsts, seconds = [], [], 0.0
+    pairs = _paired(clean_scores, clean_t, "clean_scores", "clean_t")
+    for i, (s, t) in enumerate(pairs):
+        s = _finite(s, f"clean_scores[{i}]")
+        times = _times(t, len(s), np.zeros(len(s)), f"clean_t[{i}]")
+        seconds += _duration_s(times, dt, f"clean_t[{i}]")
+        first = np.zeros(len(s), dtype=bool)
+        first[0] = True
+        scores.append(s)
+        firsts.append(first)
+    hours = seconds / _SECONDS_PER_HOUR
+    budget = target_per_hour * hours
+    levels, counts = _onset_counts(np.concatenate(scores), np.concatenate(firsts))
+    over = np.flatnonzero(counts > budget * (1 + 1e-12))  # slack for rounding in hours
+    if len(over):
+        j = int(over[0])
+        threshold = float(np.nextafter(levels[j], np.inf))
+        n_false = int(counts[j - 1]) if j else 0
+    else:
+        threshold, n_false = float(levels[-1]), int(counts[-1])
+    resolved = budget >= 1.0
+    if not resolved:
+        warnings.warn(f"{hours:.3g} h of clean data cannot resolve {target_per_hour:g} false "
+                      f"alarms per hour (need ≥ {1 / target_per_hour:.3g} h); the threshold "
+                      "only guarantees no alarm on the calibration data",
+                      CalibrationWarning, stacklevel=2)
+    return Calibration(threshold=threshold, target_per_hour=float(target_per_hour),
+                       achieved_per_hour=n_false / hours, hours=hours,
+                       n_episodes=len(pairs), n_false_alarms=n_false, resolved=resolved)
