@@ -56,6 +56,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SpoofbenchError as exc:
         print(f"spoofbench: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # e.g. `spoofbench detectors | head`
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print("spoofbench: interrupted; finished work is kept", file=sys.stderr)
         return 130

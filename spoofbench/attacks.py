@@ -1,0 +1,464 @@
+"""GNSS spoofing attacks: an offset d(t) added to the reported GNSS position (DESIGN §4).
+
+With τ = t − onset, an attack family gives the signed magnitude m(τ) of the offset along a
+unit direction u fixed at onset, so d(t) = m(τ)·u for onset ≤ t (< onset + duration) and
+0 otherwise:
+
+==========  =========================  ==========  ===========================
+family      m(τ)                       rate unit   residual signature
+==========  =========================  ==========  ===========================
+ramp        rate·τ                     m/s         constant bias (0th order)
+drift       ½·rate·τ²                  m/s²        linearly growing bias
+meander     rate·τ·sin(2πτ/P)          m/s         oscillation (2nd order)
+step        rate                       m           one spike (non-gradual)
+==========  =========================  ==========  ===========================
+
+Directions: ``lateral`` (left of the true heading at onset, i.e. u = (−sin ψ, cos ψ) in
+east/north), ``longitudinal`` (along it), ``bearing`` (``bearing_deg`` clockwise from
+north) or ``random`` (an angle drawn from ``seed``). ``cap`` bounds |d|. ``quality``
+``loss-of-lock`` makes the receiver report HDOP 100 and 0 satellites while active, as the
+AV-GPS attacks do; ``consistent_velocity`` also shifts the GNSS velocity by ḋ(t), so the
+fake track's Doppler agrees with its positions.
+
+Streaming (:meth:`Attack.step`, one frame at a time, for the live environment) and batch
+(:meth:`Attack.apply`, vectorised over an episode) share one elementwise kernel, so they
+agree to the bit. Families are registered by name in :data:`ATTACKS` (entry-point group
+``spoofbench.attacks``); :func:`make_attack` builds one from a preset in ``attacks/``, a
+TOML path, or a family name.
+"""
+
+from __future__ import annotations
+
+import abc
+import inspect
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from spoofbench.catalog import catalog_names, resolve
+from spoofbench.episode import Episode
+from spoofbench.errors import ConfigError, DataError
+from spoofbench.registry import Registry
+from spoofbench.sensors import wrap_angle
+
+DIRECTIONS: tuple[str, ...] = ("lateral", "longitudinal", "bearing", "random")
+QUALITIES: tuple[str, ...] = ("nominal", "loss-of-lock")
+#: What a receiver that lost lock reports (AV-GPS attack rows).
+LOSS_OF_LOCK_HDOP = 100.0
+LOSS_OF_LOCK_SATS = 0
+#: Preset keys that are not constructor options.
+_PRESET_ONLY = ("family", "description")
+
+
+def _number(name: str, value: Any, *, optional: bool = False) -> float | None:
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or \
+            not math.isfinite(value):
+        raise ConfigError(f"attack option {name} = {value!r} must be a finite number")
+    return float(value)
+
+
+class Attack(abc.ABC):
+    """Base class: subclasses give :meth:`magnitude` (and ideally :meth:`magnitude_rate`).
+
+    Parameters
+    ----------
+    rate:
+        Growth rate of the offset, in the family's :attr:`rate_unit`; must be > 0.
+    onset_s, onset_fraction:
+        Exactly one: onset in seconds, or as a fraction in [0, 1) of the episode duration.
+    direction, bearing_deg, seed:
+        Offset direction (see the module doc); ``bearing_deg`` only with ``bearing``,
+        ``seed`` draws the ``random`` angle.
+    cap:
+        Largest offset magnitude in metres (≥ 0), or None.
+    duration_s:
+        Length of the active interval in seconds, or None (until the end).
+    quality:
+        ``nominal`` keeps HDOP/satellites; ``loss-of-lock`` reports HDOP 100, 0 satellites.
+    consistent_velocity:
+        Also shift ``gnss_speed``/``gnss_course`` by the offset's rate of change.
+    """
+
+    family: ClassVar[str] = ""
+    rate_unit: ClassVar[str] = "m/s"
+
+    def __init__(self, rate: float, *, onset_s: float | None = None,
+                 onset_fraction: float | None = None, direction: str = "lateral",
+                 bearing_deg: float | None = None, cap: float | None = None,
+                 duration_s: float | None = None, quality: str = "nominal",
+                 consistent_velocity: bool = False, seed: int = 0) -> None:
+        self.name = self.family
+        self.rate = _number("rate", rate)
+        if self.rate <= 0:
+            raise ConfigError(f"attack rate must be > 0 ({self.rate_unit}), got {rate!r}; "
+                              "e.g. rate=0.2 or --rate 0.2")
+        if (onset_s is None) == (onset_fraction is None):
+            raise ConfigError("give exactly one attack onset: onset_s (seconds, --onset) or "
+                              "onset_fraction (of the episode duration, --onset-fraction)")
+        self.onset_s = _number("onset_s", onset_s, optional=True)
+        self.onset_fraction = _number("onset_fraction", onset_fraction, optional=True)
+        if self.onset_s is not None and self.onset_s < 0:
+            raise ConfigError(f"attack onset_s must be >= 0 s, got {onset_s!r}")
+        if self.onset_fraction is not None and not 0 <= self.onset_fraction < 1:
+            raise ConfigError(f"attack onset_fraction must be in [0, 1), got {onset_fraction!r}")
+        if direction not in DIRECTIONS:
+            raise ConfigError(f"unknown attack direction {direction!r}; known: "
+                              f"{', '.join(DIRECTIONS)}")
+        self.direction = direction
+        self.bearing_deg = _number("bearing_deg", bearing_deg, optional=True)
+        if (direction == "bearing") != (self.bearing_deg is not None):
+            raise ConfigError("direction 'bearing' needs bearing_deg (degrees clockwise from "
+                              "north, --bearing) and bearing_deg needs direction 'bearing'")
+        self.cap = _number("cap", cap, optional=True)
+        if self.cap is not None and self.cap < 0:
+            raise ConfigError(f"attack cap must be >= 0 m, got {cap!r}; omit it for no cap")
+        self.duration_s = _number("duration_s", duration_s, optional=True)
+        if self.duration_s is not None and self.duration_s <= 0:
+            raise ConfigError(f"attack duration_s must be > 0 s, got {duration_s!r}; omit "
+                              "it to attack until the end")
+        if quality not in QUALITIES:
+            raise ConfigError(f"unknown attack quality {quality!r}; known: "
+                              f"{', '.join(QUALITIES)}")
+        self.quality = quality
+        if not isinstance(consistent_velocity, bool):
+            raise ConfigError("attack option consistent_velocity must be true or false, got "
+                              f"{consistent_velocity!r}")
+        self.consistent_velocity = consistent_velocity
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise ConfigError(f"attack seed must be a whole number >= 0, got {seed!r}")
+        self.seed = seed
+        self.onset_s_: float | None = None
+        self.unit_: tuple[float, float] | None = None
+
+    # -- the family's shape ------------------------------------------------------------
+    @abc.abstractmethod
+    def magnitude(self, tau: np.ndarray) -> np.ndarray:
+        """Signed offset magnitude m(τ) in metres for τ ≥ 0 (elementwise)."""
+
+    def magnitude_rate(self, tau: np.ndarray) -> np.ndarray:
+        """dm/dτ in m/s; a central difference unless a family gives the closed form."""
+        h = 1e-3
+        return (self.magnitude(tau + h) - self.magnitude(tau - h)) / (2 * h)
+
+    def _shape(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Capped magnitude and its rate (zero while the cap holds)."""
+        m = np.asarray(self.magnitude(tau), dtype=float)
+        dm = np.asarray(self.magnitude_rate(tau), dtype=float) if self.consistent_velocity \
+            else np.zeros_like(m)
+        if self.cap is not None:
+            held = np.abs(m) > self.cap
+            m = np.clip(m, -self.cap, self.cap)
+            dm = np.where(held, 0.0, dm)
+        return m, dm
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def reset(self, duration_s: float) -> Attack:
+        """Start an episode of ``duration_s`` seconds: resolve the onset, forget the direction."""
+        duration = _number("duration_s", duration_s)
+        if duration <= 0:
+            raise ConfigError(f"episode duration must be > 0 s, got {duration_s!r}")
+        onset = self.onset_s if self.onset_s is not None else self.onset_fraction * duration
+        if onset >= duration:
+            raise ConfigError(f"attack onset {onset:g} s is past the episode end "
+                              f"({duration:g} s); give an onset below {duration:g} s or an "
+                              "onset_fraction < 1")
+        self.onset_s_ = onset
+        self.unit_ = self._fixed_unit()
+        return self
+
+    def _fixed_unit(self) -> tuple[float, float] | None:
+        """The direction when it does not depend on the heading at onset."""
+        if self.direction == "bearing":
+            b = math.radians(self.bearing_deg)
+            return math.sin(b), math.cos(b)
+        if self.direction == "random":
+            a = float(np.random.default_rng(self.seed).uniform(0.0, 2 * math.pi))
+            return math.cos(a), math.sin(a)
+        return None
+
+    def _unit_at_onset(self, heading: Any, where: str) -> tuple[float, float]:
+        if heading is None or not math.isfinite(float(heading)):
+            raise DataError(f"{where}: a {self.direction} attack needs a finite "
+                            "'true_heading' at onset; use direction 'bearing' or 'random' "
+                            "for data without it")
+        psi = float(heading)
+        if self.direction == "lateral":
+            return -math.sin(psi), math.cos(psi)
+        return math.cos(psi), math.sin(psi)
+
+    def _check_ready(self) -> float:
+        if self.onset_s_ is None:
+            raise ConfigError("call attack.reset(duration_s) before attack.step()")
+        return self.onset_s_
+
+    # -- the shared elementwise kernel -----------------------------------------------------
+    def _corrupt(self, cols: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Attacked GNSS columns plus ``label``/``offset_e``/``offset_n`` (elementwise only)."""
+        onset = self._check_ready()
+        t = cols["t"]
+        active = t >= onset
+        if self.duration_s is not None:
+            active &= (t - onset) < self.duration_s
+        m, dm = self._shape(np.where(active, t - onset, 0.0))
+        m, dm = np.where(active, m, 0.0), np.where(active, dm, 0.0)
+        ue, un = self.unit_ if self.unit_ is not None else (0.0, 0.0)
+        d_e, d_n = m * ue, m * un
+        hit = active & (cols["gnss_valid"] > 0)
+        out = {
+            "label": active.astype(np.int64), "offset_e": d_e, "offset_n": d_n,
+            "gnss_e": np.where(hit, cols["gnss_e"] + d_e, cols["gnss_e"]),
+            "gnss_n": np.where(hit, cols["gnss_n"] + d_n, cols["gnss_n"]),
+        }
+        if self.quality == "loss-of-lock":
+            out["gnss_hdop"] = np.where(active, LOSS_OF_LOCK_HDOP, cols["gnss_hdop"])
+            out["gnss_sats"] = np.where(active, LOSS_OF_LOCK_SATS, cols["gnss_sats"])
+        if self.consistent_velocity:
+            s, c = cols["gnss_speed"], cols["gnss_course"]
+            ve = s * np.cos(c) + dm * ue
+            vn = s * np.sin(c) + dm * un
+            out["gnss_speed"] = np.where(hit, np.hypot(ve, vn), s)
+            out["gnss_course"] = np.where(hit, wrap_angle(np.arctan2(vn, ve)), c)
+        return out
+
+    def _inputs(self) -> tuple[str, ...]:
+        cols = ("t", "gnss_e", "gnss_n", "gnss_valid", "gnss_hdop", "gnss_sats")
+        return cols + (("gnss_speed", "gnss_course") if self.consistent_velocity else ())
+
+    def _missing(self, present: Any, where: str) -> None:
+        missing = [c for c in self._inputs() if c not in present]
+        if missing:
+            raise DataError(f"{where}: column(s) {', '.join(missing)} missing; the attack "
+                            f"needs {', '.join(self._inputs())}")
+
+    # -- streaming and batch ---------------------------------------------------------------
+    def step(self, frame: Mapping[str, Any]) -> dict[str, Any]:
+        """The attacked copy of one frame (call :meth:`reset` first, frames in time order)."""
+        onset = self._check_ready()
+        self._missing(frame, "attack.step frame")
+        if self.unit_ is None and float(frame["t"]) >= onset:
+            self.unit_ = self._unit_at_onset(frame.get("true_heading"), "attack.step frame")
+        cols = {c: np.array([frame[c]], dtype=float) for c in self._inputs()}
+        out = dict(frame)
+        for c, v in self._corrupt(cols).items():
+            out[c] = int(v[0]) if c in ("label", "gnss_sats") else float(v[0])
+        return out
+
+    def apply(self, episode: Episode) -> Episode:
+        """The attacked copy of a clean episode (batch; equal to :meth:`step` per frame)."""
+        if episode.meta.get("attack"):
+            raise DataError(f"{episode.source}: the episode is already attacked "
+                            f"({episode.meta['attack'].get('name')}); apply attacks to the "
+                            "clean episode")
+        frame = episode.frame.copy()
+        self._missing(frame.columns, episode.source)
+        t = frame["t"].to_numpy(dtype=float)
+        self.reset(episode.meta.get("duration_s", float(t.max())))
+        first = np.flatnonzero(t >= self.onset_s_)
+        if self.unit_ is None and len(first):
+            heading = frame["true_heading"].iloc[first[0]] if "true_heading" in frame else None
+            self.unit_ = self._unit_at_onset(heading, episode.source)
+        cols = {c: frame[c].to_numpy(dtype=float) for c in self._inputs()}
+        for c, v in self._corrupt(cols).items():
+            frame[c] = v
+        meta = {**episode.meta, "attack": self.describe()}
+        return Episode(frame, meta, source=episode.source)
+
+    def describe(self) -> dict[str, Any]:
+        """The attack as episode metadata (JSON-ready)."""
+        unit = self.unit_
+        return {
+            "name": self.name, "family": self.family, "rate": self.rate,
+            "rate_unit": self.rate_unit, "onset_s": self.onset_s_ if self.onset_s_ is not None
+            else self.onset_s, "onset_fraction": self.onset_fraction,
+            "direction": self.direction,
+            "direction_e": None if unit is None else unit[0],
+            "direction_n": None if unit is None else unit[1],
+            "bearing_deg": None if unit is None
+            else math.degrees(math.atan2(unit[0], unit[1])) % 360.0,
+            "cap": self.cap, "duration_s": self.duration_s, "quality": self.quality,
+            "consistent_velocity": self.consistent_velocity, "seed": self.seed,
+            "period_s": None,
+        }
+
+    def __repr__(self) -> str:
+        d = self.describe()
+        shown = ", ".join(f"{k}={d[k]!r}" for k in ("rate", "onset_s", "onset_fraction",
+                                                      "direction", "cap", "duration_s",
+                                                      "quality") if d[k] is not None)
+        return f"{type(self).__name__}({shown})"
+
+
+class Ramp(Attack):
+    """d = rate·τ: the offset grows at a constant speed (FusionRipper-style)."""
+
+    family = "ramp"
+    rate_unit = "m/s"
+
+    def magnitude(self, tau: np.ndarray) -> np.ndarray:
+        return self.rate * tau
+
+    def magnitude_rate(self, tau: np.ndarray) -> np.ndarray:
+        return np.full_like(tau, self.rate)
+
+
+class Drift(Attack):
+    """d = ½·rate·τ²: constant acceleration of the fake track."""
+
+    family = "drift"
+    rate_unit = "m/s²"
+
+    def magnitude(self, tau: np.ndarray) -> np.ndarray:
+        return 0.5 * self.rate * tau * tau
+
+    def magnitude_rate(self, tau: np.ndarray) -> np.ndarray:
+        return self.rate * tau
+
+
+class Meander(Attack):
+    """d = rate·τ·sin(2πτ/P): a growing oscillation, lateral by default."""
+
+    family = "meander"
+    rate_unit = "m/s"
+
+    def __init__(self, rate: float, *, period_s: float = 30.0, **options: Any) -> None:
+        super().__init__(rate, **options)
+        self.period_s = _number("period_s", period_s)
+        if self.period_s <= 0:
+            raise ConfigError(f"meander period_s must be > 0 s, got {period_s!r}")
+
+    def magnitude(self, tau: np.ndarray) -> np.ndarray:
+        return self.rate * tau * np.sin((2 * math.pi / self.period_s) * tau)
+
+    def magnitude_rate(self, tau: np.ndarray) -> np.ndarray:
+        w = 2 * math.pi / self.period_s
+        return self.rate * (np.sin(w * tau) + w * tau * np.cos(w * tau))
+
+    def describe(self) -> dict[str, Any]:
+        return {**super().describe(), "period_s": self.period_s}
+
+
+class Step(Attack):
+    """d = rate (metres) from onset: a jump, the non-gradual control."""
+
+    family = "step"
+    rate_unit = "m"
+
+    def magnitude(self, tau: np.ndarray) -> np.ndarray:
+        return np.full_like(tau, self.rate)
+
+    def magnitude_rate(self, tau: np.ndarray) -> np.ndarray:
+        return np.zeros_like(tau)
+
+
+#: Attack families by name; plugins add theirs through the entry-point group.
+ATTACKS: Registry[type[Attack]] = Registry("attack", "spoofbench.attacks")
+
+
+def register_attack(name: str, cls: type[Attack], *, overwrite: bool = False) -> type[Attack]:
+    """Make ``cls`` (an :class:`Attack` subclass) usable by ``name`` in :func:`make_attack`."""
+    if not (isinstance(cls, type) and issubclass(cls, Attack)):
+        raise ConfigError(f"attack {name!r}: {cls!r} is not a subclass of "
+                          "spoofbench.attacks.Attack")
+    return ATTACKS.register(name, cls, overwrite=overwrite)
+
+
+for _cls in (Ramp, Drift, Meander, Step):
+    register_attack(_cls.family, _cls)
+
+
+def attack_options(cls: type[Attack]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``(all options, required options)`` of an attack class, following ``**options``."""
+    names: list[str] = []
+    required: list[str] = []
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        params = list(inspect.signature(init).parameters.values())[1:]
+        for p in params:
+            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in names:
+                names.append(p.name)
+                if p.default is p.empty:
+                    required.append(p.name)
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            break
+    return tuple(names), tuple(required)
+
+
+def _merge(defaults: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Preset defaults updated by overrides; an overridden onset or direction replaces the
+    preset's whole onset or direction (so ``--onset`` beats a preset ``onset_fraction``)."""
+    merged = dict(defaults)
+    if {"onset_s", "onset_fraction"} & overrides.keys():
+        merged.pop("onset_s", None)
+        merged.pop("onset_fraction", None)
+    if "bearing_deg" in overrides and "direction" not in overrides:
+        merged["direction"] = "bearing"
+    if overrides.get("direction", "bearing") != "bearing":
+        merged.pop("bearing_deg", None)
+    merged.update(overrides)
+    return merged
+
+
+def _build(cls: type[Attack], family: str, name: str, defaults: Mapping[str, Any],
+           overrides: Mapping[str, Any], where: str) -> Attack:
+    allowed, required = attack_options(cls)
+    checks = ((defaults, where, "key", (*_PRESET_ONLY, *allowed)),
+              (overrides, f"attack {name!r}", "option", allowed))
+    for keys, prefix, what, known in checks:
+        unknown = [k for k in keys if k not in allowed]
+        if unknown:
+            raise ConfigError(f"{prefix}: unknown {what} {unknown[0]!r}; allowed: "
+                              f"{', '.join(known)}")
+    params = _merge(defaults, overrides)
+    missing = [k for k in required if k not in params]
+    if missing:
+        raise ConfigError(f"attack {name!r}: give {', '.join(missing)} (a preset key, a "
+                          "keyword, or a CLI option such as --rate 0.2)")
+    try:
+        attack = cls(**params)
+    except ConfigError as exc:
+        raise ConfigError(f"attack {name!r} ({where}): {exc}") from None
+    attack.name = name
+    if not attack.family:
+        attack.family = family
+    return attack
+
+
+def _from_preset(name: str, table: dict[str, Any], path: Path,
+                 overrides: Mapping[str, Any]) -> Attack:
+    family = table.get("family")
+    if not isinstance(family, str):
+        raise ConfigError(f"{path}: needs family = \"...\" (one of {', '.join(ATTACKS)})")
+    if not isinstance(table.get("description", ""), str):
+        raise ConfigError(f"{path}: description must be a string")
+    try:
+        cls = ATTACKS.get(family)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    defaults = {k: v for k, v in table.items() if k not in _PRESET_ONLY}
+    return _build(cls, family, name, defaults, overrides, str(path))
+
+
+def make_attack(name_or_path: str | Path, **overrides: Any) -> Attack:
+    """An attack from a preset name (``attacks/NAME.toml``), a TOML path, or a family name.
+
+    ``overrides`` replace preset defaults; ``None`` values are ignored (unset CLI options).
+    Presets take precedence over families of the same name (``ramp`` is both: the preset
+    supplies defaults such as the onset).
+    """
+    given = {k: v for k, v in overrides.items() if v is not None}
+    text = str(name_or_path)
+    if text.endswith(".toml") or "/" in text or text in catalog_names("attacks"):
+        name, table, path = resolve("attacks", name_or_path)
+        return _from_preset(name, table, path, given)
+    if text in ATTACKS:
+        return _build(ATTACKS.get(text), text, text, {}, given, f"family {text!r}")
+    raise ConfigError(f"unknown attack {text!r}; presets: "
+                      f"{', '.join(catalog_names('attacks')) or '(none)'}; families: "
+                      f"{', '.join(ATTACKS)} (or give a .toml path)")
