@@ -1,0 +1,46 @@
+"""``spoofbench check NAME``: run the detector conformance check and print its report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from spoofbench.commands.common import nonnegative_int
+
+
+def detector_param(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE``; VALUE is read as JSON when it parses (numbers, lists, null), else
+    kept as a string."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. rate=0.5)")
+    try:
+        parsed = json.loads(value)
+    except json.JSONDecodeError:
+        parsed = value
+    return key.strip(), parsed
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "check", help="check that a detector is causal, deterministic and blind to truth",
+        description="Run the conformance check on a registered detector: causality, "
+                    "determinism under a seed, reset between episodes and segments, "
+                    "blindness to info['truth'], batch equal to streaming, declared "
+                    "columns, and per-step latency. Exits 1 when a check fails.")
+    parser.add_argument("name", help="registered detector name (see 'spoofbench detectors')")
+    parser.add_argument("--seed", type=nonnegative_int, default=0,
+                        help="seed of the check episodes and perturbations (default 0)")
+    parser.add_argument("--param", "-p", type=detector_param, action="append", default=[],
+                        metavar="KEY=VALUE",
+                        help="detector parameter, repeatable (e.g. -p rate=0.5)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from spoofbench.detectors.check import check_detector
+
+    report = check_detector(args.name, seed=args.seed, **dict(args.param))
+    print(report)
+    return 0 if report.passed else 1

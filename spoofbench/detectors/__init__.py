@@ -1,0 +1,39 @@
+"""Detectors: the wrapper API, the registry, and the built-in classical baselines.
+
+Importing this package registers every built-in detector; third-party packages add theirs
+through :func:`register_detector` or the entry-point group ``spoofbench.detectors``.
+"""
+
+from spoofbench.detectors.base import (
+    ALARM_KEY,
+    DETECTORS,
+    ERROR_KEY,
+    SCORE_KEY,
+    Detector,
+    make_detector,
+    register_detector,
+)
+from spoofbench.detectors.baselines import Null, Quality, Random
+from spoofbench.detectors.kalman import EkfGate, Nis, NisWindow
+from spoofbench.detectors.oracle import Oracle
+from spoofbench.detectors.residual import Cusum, Residual
+
+#: The classical detectors shipped with spoofbench, in the order tables list them.
+BUILTIN_DETECTORS: tuple[type[Detector], ...] = (
+    Null, Random, Quality, Residual, Cusum, Nis, NisWindow, EkfGate, Oracle,
+)
+
+for _cls in BUILTIN_DETECTORS:
+    register_detector(_cls.name, _cls)
+
+
+def builtin_detectors() -> list[str]:
+    """Names of the built-in detectors (what ``spoofbench run`` scores by default)."""
+    return [cls.name for cls in BUILTIN_DETECTORS]
+
+
+__all__ = [
+    "ALARM_KEY", "BUILTIN_DETECTORS", "DETECTORS", "ERROR_KEY", "SCORE_KEY", "Cusum",
+    "Detector", "EkfGate", "Nis", "NisWindow", "Null", "Oracle", "Quality", "Random",
+    "Residual", "builtin_detectors", "make_detector", "register_detector",
+]

@@ -1,0 +1,233 @@
+"""The conformance check: every built-in passes, and each broken detector is caught by
+the check that names its defect (the checks that depend on a broken property are
+skipped, not failed)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+import pytest
+
+from spoofbench.detectors import BUILTIN_DETECTORS, Detector
+from spoofbench.detectors.check import CheckReport, check_detector, default_episodes
+from spoofbench.detectors.handmade import handmade_episode
+from spoofbench.errors import ConfigError
+
+CLI = str(Path(sys.executable).parent / "spoofbench")
+CHECKS = ["api", "finite", "determinism", "causality", "episode-reset", "segment-reset",
+          "truth-blind", "batch-stream", "uses"]
+
+
+def statuses(report: CheckReport) -> dict[str, str]:
+    return {r.name: r.status for r in report.results}
+
+
+@pytest.mark.parametrize("cls", BUILTIN_DETECTORS, ids=lambda c: c.name)
+def test_every_builtin_detector_passes(cls):
+    report = check_detector(cls.name)
+    assert report.passed, str(report)
+    assert [r.name for r in report.results] == CHECKS
+    assert report.latency_us is not None and 0 < report.latency_us < 50_000
+
+
+# -- deliberately broken detectors -----------------------------------------------------------
+class Base(Detector):
+    description = "a deliberately broken detector"
+    uses: ClassVar[tuple[str, ...]] = ("speed",)
+
+    def update(self, frame):
+        return frame["speed"]
+
+
+class FuturePeeker(Base):
+    """Scores each frame with the speed five frames ahead: from the table in batch, from
+    the environment's episode when stepped as a wrapper."""
+
+    name = "future-peeker"
+    _table = None
+
+    def score_batch(self, obs):
+        self._table = obs
+        try:
+            return super().score_batch(obs)
+        finally:
+            self._table = None
+
+    def update(self, frame):
+        table = self._table if self._table is not None else self.unwrapped.episode.frame
+        return float(table["speed"].iloc[min(self._step + 4, len(table) - 1)])
+
+
+class GlobalRandom(Base):
+    name = "global-random"
+
+    def update(self, frame):
+        return frame["speed"] + np.random.random()  # unseeded global state
+
+
+class EpisodeLeak(Base):
+    """Counts frames since construction: never reset."""
+
+    name = "episode-leak"
+
+    def __init__(self, env=None, **kwargs):
+        super().__init__(env, **kwargs)
+        self._count = 0
+
+    def update(self, frame):
+        self._count += 1
+        return float(self._count)
+
+
+class SegmentLeak(Base):
+    """Resets at each episode but sums speed straight across segment boundaries."""
+
+    name = "segment-leak"
+
+    def begin_episode(self):
+        super().begin_episode()
+        self._sum = 0.0
+
+    def update(self, frame):
+        self._sum += frame["speed"]
+        return self._sum
+
+
+class TruthPeeker(Base):
+    """Overrides ``step`` to read the label out of ``info["truth"]``."""
+
+    name = "truth-peeker"
+    _label = 0.0
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._label = float(info.get("truth", {}).get("label", 0.0))
+        return obs, reward, terminated, truncated, self._annotate(obs, info)
+
+    def update(self, frame):
+        return frame["speed"] + self._label
+
+
+class BatchDiffers(Base):
+    name = "batch-differs"
+
+    def score_batch(self, obs):
+        return 1.01 * super().score_batch(obs)
+
+
+class UndeclaredColumn(Base):
+    name = "undeclared"
+
+    def update(self, frame):
+        return frame["speed"] + frame["gnss_hdop"]
+
+
+class NanAtStep(Base):
+    name = "nan-at-step"
+    uses = ("speed", "t")
+
+    def update(self, frame):
+        return np.nan if frame["t"] > 2.0 else frame["speed"]
+
+
+class NoDescription(Base):
+    name = "no-description"
+    description = ""
+
+
+@pytest.mark.parametrize("cls, failing", [
+    (FuturePeeker, {"causality"}),
+    (GlobalRandom, {"determinism"}),
+    (EpisodeLeak, {"episode-reset", "segment-reset"}),
+    (SegmentLeak, {"segment-reset"}),
+    (TruthPeeker, {"truth-blind", "batch-stream"}),
+    (BatchDiffers, {"batch-stream"}),
+    (UndeclaredColumn, {"uses"}),
+    (NanAtStep, {"finite"}),
+    (NoDescription, {"api"}),
+], ids=lambda x: x.__name__ if isinstance(x, type) else "")
+def test_the_right_check_catches_each_broken_detector(cls, failing):
+    report = check_detector(cls)
+    status = statuses(report)
+    assert not report.passed
+    assert {name for name, s in status.items() if s == "fail"} == failing, str(report)
+    needs_determinism = {"causality", "episode-reset", "segment-reset", "truth-blind",
+                         "batch-stream", "uses"}
+    if "determinism" in failing:
+        assert all(status[name] == "skip" for name in needs_determinism)
+    if "api" in failing:
+        assert all(s == "skip" for name, s in status.items() if name != "api")
+    assert all(s == "pass" for name, s in status.items()
+               if name not in failing and s != "skip")
+
+
+def test_failure_reasons_are_specific():
+    causality = check_detector(FuturePeeker)["causality"].reason
+    assert "perturbing frames after step" in causality and "first difference at step" in causality
+    assert "unseeded" in check_detector(GlobalRandom)["determinism"].reason
+    truth = check_detector(TruthPeeker)["truth-blind"].reason
+    assert "truth was" in truth
+    finite = check_detector(NanAtStep)["finite"].reason
+    assert "'nan-at-step' failed at step 21" in finite
+    assert "gnss_hdop" in check_detector(UndeclaredColumn)["uses"].reason
+
+
+# -- the report and the options --------------------------------------------------------------
+def test_report_prints_a_table_with_a_verdict():
+    good, bad = str(check_detector("null")), str(check_detector(EpisodeLeak))
+    assert good.splitlines()[0] == "spoofbench check: null"
+    assert all(f"  {name}" in good for name in CHECKS)
+    assert "µs per step" in good and good.rstrip().endswith("PASSED")
+    assert "FAIL" in bad and bad.rstrip().endswith("FAILED (episode-reset, segment-reset)")
+
+
+def test_user_episodes_parameters_and_seed():
+    clean = handmade_episode(11, duration_s=30)
+    attacked = handmade_episode(12, duration_s=30, attack="drift", rate=0.05, onset_s=10)
+    report = check_detector("oracle", episodes=[clean.observations(), attacked],
+                            family="drift", rate=0.05)
+    assert report.passed, str(report)
+    assert check_detector("random", seed=3).passed
+    eps_a, fit_a = default_episodes(5)
+    eps_b, _ = default_episodes(5)
+    assert eps_a[1].frame.equals(eps_b[1].frame) and eps_a[1].labels.any()
+    assert not eps_a[0].labels.any() and not fit_a[0].empty
+
+
+def test_bad_requests_are_one_line_errors():
+    with pytest.raises(ConfigError, match="unknown detector 'nope'; known: .*cusum"):
+        check_detector("nope")
+    with pytest.raises(ConfigError, match="no parameter.*kk; its parameters: k, "):
+        check_detector("cusum", kk=1)
+    with pytest.raises(ConfigError, match="option k must be"):
+        check_detector("cusum", k=-1)
+    with pytest.raises(ConfigError, match="Detector subclass"):
+        check_detector(dict)
+    with pytest.raises(ConfigError, match=r"episodes\[0\] is a str"):
+        check_detector("null", episodes=["x"])
+
+
+# -- the CLI ---------------------------------------------------------------------------------
+def test_cli_check_and_detectors():
+    ok = subprocess.run([CLI, "check", "cusum", "--seed", "2", "-p", "k=0.2"],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert "spoofbench check: cusum" in ok.stdout and "PASSED" in ok.stdout
+    unknown = subprocess.run([CLI, "check", "nope"], capture_output=True, text=True, timeout=60)
+    assert unknown.returncode == 2 and unknown.stderr.count("\n") == 1
+    assert unknown.stderr.startswith("spoofbench: error: unknown detector 'nope'")
+    bad = subprocess.run([CLI, "check", "cusum", "-p", "k"], capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 2 and "KEY=VALUE" in bad.stderr
+    listed = subprocess.run([CLI, "detectors"], capture_output=True, text=True, timeout=60)
+    assert listed.returncode == 0
+    lines = listed.stdout.splitlines()
+    assert lines[0].split() == ["detector", "kind", "bound", "description"]
+    rows = {ln.split()[0]: ln for ln in lines[1:]}
+    for cls in BUILTIN_DETECTORS:
+        assert cls.score_kind in rows[cls.name] and cls.description in rows[cls.name]
+        assert ("  bound  " in rows[cls.name]) == cls.is_bound
