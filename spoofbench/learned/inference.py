@@ -1,0 +1,131 @@
+"""Scoring with a trained model: the batch path over windows and its streaming twin.
+
+:func:`predict_proba` scores a set of windows in batches. :func:`score_rows` scores every
+row of a (scaled) feature table over padded windows, and :class:`StreamingScorer` gives
+the same probabilities fed one row at a time (the tests hold them equal to 1e-5).
+The streaming scorer keeps the last L rows of the current segment, or, for liquid-HO,
+advances the L in-flight windows together (:class:`~spoofbench.learned.liquid_ho.LiquidStream`).
+It runs torch single-threaded while it steps: on a batch of one, waking a second thread
+costs more than it saves.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numpy as np
+import torch
+
+from spoofbench.errors import ConfigError, DataError
+from spoofbench.learned.base import WindowModel
+from spoofbench.learned.baselines import SnapshotClassifier
+from spoofbench.learned.features import FeatureScaler
+from spoofbench.learned.windows import Windows, make_windows
+
+Model = WindowModel | SnapshotClassifier
+
+
+@contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """Run torch with ``n`` intra-op threads inside the block (None: leave as is)."""
+    if n is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def probability(logit: np.ndarray | float) -> np.ndarray:
+    """σ(logit) in float64 (one definition for the batch and the streaming path)."""
+    return 1.0 / (1.0 + np.exp(-np.asarray(logit, dtype=np.float64)))
+
+
+def predict_logits(model: WindowModel, windows: Windows, batch_size: int = 4096) -> np.ndarray:
+    """Endpoint logits of every window, in eval mode and without autograd."""
+    was_training = model.training
+    model.eval()
+    out = np.empty(len(windows), dtype=np.float32)
+    try:
+        with torch.inference_mode():
+            for a in range(0, len(windows), batch_size):
+                batch = torch.from_numpy(windows.take(slice(a, a + batch_size)))
+                out[a:a + batch_size] = model(batch).numpy()
+    finally:
+        model.train(was_training)
+    return out
+
+
+def predict_proba(model: Model, windows: Windows, batch_size: int = 4096) -> np.ndarray:
+    """P(attack) of every window's endpoint."""
+    if isinstance(model, SnapshotClassifier):
+        return model.predict_proba(windows.endpoint_rows()[:, None, :])
+    return probability(predict_logits(model, windows, batch_size))
+
+
+def score_rows(model: Model, rows: np.ndarray, segment: np.ndarray,
+               batch_size: int = 4096) -> np.ndarray:
+    """P(attack) at every row of a scaled feature table, over zero-padded windows."""
+    return predict_proba(model, make_windows(rows, segment, model.window), batch_size)
+
+
+class StreamingScorer:
+    """Feed one feature row at a time; get the probability the batch path gives that row.
+
+    ``scaler`` (if given) standardises raw rows first. A change of ``segment`` starts a
+    new segment: the window restarts from zero padding, as in :func:`make_windows`.
+    """
+
+    def __init__(self, model: Model, scaler: FeatureScaler | None = None, *,
+                 threads: int | None = 1) -> None:
+        self.model = model
+        self.scaler = scaler
+        self.threads = threads
+        self.window = model.window
+        if isinstance(model, WindowModel):
+            model.eval()
+        self._fast = model.streamer() if hasattr(model, "streamer") else None
+        self.reset()
+
+    @property
+    def fast_path(self) -> bool:
+        """True when the model streams natively (liquid-HO) instead of re-scoring a window."""
+        return self._fast is not None
+
+    def reset(self) -> None:
+        self._segment: object = None
+        self._rows: deque[np.ndarray] = deque(maxlen=self.window)
+        if self._fast is not None:
+            self._fast.reset()
+
+    def update(self, row: np.ndarray, segment: object = 0) -> float:
+        row = np.asarray(row, dtype=np.float32)
+        if row.shape != (self.model.spec.n_features,):
+            raise ConfigError(f"{self.model.arch}: expected a feature row of "
+                              f"{self.model.spec.n_features} values for input set "
+                              f"{self.model.spec.name!r}, got shape {row.shape}")
+        if not np.isfinite(row).all():
+            raise DataError(f"feature row has non-finite values at column(s) "
+                            f"{np.flatnonzero(~np.isfinite(row)).tolist()}; check the frame")
+        if self.scaler is not None:
+            row = self.scaler.transform(row[None, :])[0]
+        if segment != self._segment:
+            self.reset()
+            self._segment = segment
+        with torch_threads(self.threads):
+            if self._fast is not None:
+                logit = self._fast.step(torch.from_numpy(row))
+                return float(probability(logit))
+            self._rows.append(row)
+            window = np.zeros((1, self.window, len(row)), dtype=np.float32)
+            window[0, self.window - len(self._rows):] = np.stack(self._rows)
+            if isinstance(self.model, SnapshotClassifier):
+                return float(self.model.predict_proba(window)[0])
+            with torch.inference_mode():
+                logit = float(self.model(torch.from_numpy(window))[0])
+            return float(probability(logit))

@@ -1,0 +1,304 @@
+"""liquid-HO: the paper's high-order liquid evidence detector (Eqs. 9–15), in torch.
+
+Equation numbers count every numbered equation of the paper from the first (Eq. 1, the
+causal evidence operator).
+
+Per evidence order k ∈ {0, 1, 2} an adaptive liquid encoder runs over the window from a
+zero state (Eqs. 11–12):
+
+    τ_ℓ = τ_min + softplus(A_ξ ξ_ℓ + A_h h_{ℓ−1} + b_τ),   λ_ℓ = 1 − exp(−δ_L / τ_ℓ)
+    h_ℓ = (1 − λ_ℓ) ⊙ h_{ℓ−1} + λ_ℓ ⊙ tanh(W_ξ ξ_ℓ + W_h h_{ℓ−1} + b_h)
+
+then, at every position ℓ (Eqs. 13–14), hierarchical coupling and fusion
+
+    h̄0 = h0,  h̄1 = tanh(W_c1 [h1; h̄0] + b_c1),  h̄2 = tanh(W_c2 [h2; h̄1] + b_c2)
+    f = tanh(W_f [h̄0; h̄1; h̄2] + b_f)
+
+and the endpoint logit o = ρ_ψ(f_L) (Eq. 15; ρ_ψ is a linear map here, the paper leaves
+it open). Coupling never feeds back into the encoders, so the endpoint logit needs the
+coupling at ℓ = L only: :meth:`LiquidHO.forward` computes just that, and
+:meth:`LiquidHO.fused_sequence` returns the paper's whole sequence F_t.
+
+Choices the paper leaves open: δ_L = 1 (one window position per unit time; the paper
+gives no value), d_f = d_h, parameters initialised like ``nn.Linear`` on the concatenated
+input. Options reproducing the authors' public code where it is cheap: ``tau_min=0.05``,
+a longer window, the ``eta-only`` input set (no χ); Σ is already static (estimated once
+on normal data by :class:`~spoofbench.evidence.ResidualNormalizer`). Their second-order
+liquid cell is not reproduced (its equations are not published). ``encoder="lstm"`` or
+``"gru"`` swaps the three liquid encoders for recurrent ones, everything else kept (the
+paper's encoder-swap ablation).
+
+Speed: the three encoders run as one fused recurrence. Their weights are stacked into
+one ``(3, 2d_h, d_h + d_x)`` matrix acting on ``[h; 1; ξ]`` per stream, so a window
+position is one batched matmul for all three streams, for τ and the candidate together;
+states are kept feature-major ``(3, d_h, B)`` so every element-wise operation runs on
+contiguous memory. ``tanh`` is computed as ``2σ(2x) − 1`` and ``exp`` as ``exp2``, which
+are several times faster than ``torch.tanh`` / ``torch.exp`` on this CPU. Without autograd
+the recurrence runs in preallocated buffers (:meth:`LiquidHO._final_state_inplace`). The
+tests hold both paths equal to a per-equation reference.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from spoofbench.errors import ConfigError
+from spoofbench.learned.base import WindowModel, positive
+from spoofbench.learned.features import InputSpec
+
+ENCODERS = ("liquid", "lstm", "gru")
+_LOG2E = 1.4426950408889634
+
+
+def _tanh(x: torch.Tensor) -> torch.Tensor:
+    """tanh; on large tensors as 2σ(2x) − 1 (equal to float rounding, much faster than
+    ``torch.tanh`` on this CPU), on small ones directly (one operation beats four)."""
+    if x.numel() < 4096:
+        return torch.tanh(x)
+    return torch.sigmoid(2.0 * x) * 2.0 - 1.0
+
+
+class LiquidEncoderParams(nn.Module):
+    """The parameters of one order's liquid encoder (Eqs. 11–12), named as in the paper."""
+
+    def __init__(self, d_in: int, d_h: int) -> None:
+        super().__init__()
+        bound = 1.0 / math.sqrt(d_in + d_h)
+
+        def param(*shape: int) -> nn.Parameter:
+            return nn.Parameter(torch.empty(shape).uniform_(-bound, bound))
+
+        self.A_xi, self.A_h, self.b_tau = param(d_h, d_in), param(d_h, d_h), param(d_h)
+        self.W_xi, self.W_h, self.b_h = param(d_h, d_in), param(d_h, d_h), param(d_h)
+
+
+class LiquidHO(WindowModel):
+    """Three order-specific encoders, hierarchical coupling, fusion and an endpoint head."""
+
+    arch = "liquid-ho"
+
+    def __init__(self, spec: InputSpec, window: int = 10, *, d_h: int = 64,
+                 d_f: int | None = None, tau_min: float = 0.10, delta_l: float = 1.0,
+                 encoder: str = "liquid") -> None:
+        d_f = d_h if d_f is None else d_f
+        super().__init__(spec, window, d_h=d_h, d_f=d_f, tau_min=tau_min, delta_l=delta_l,
+                         encoder=encoder)
+        positive("d_h", d_h, integer=True)
+        positive("d_f", d_f, integer=True)
+        positive("tau_min", tau_min)
+        positive("delta_l", delta_l)
+        if encoder not in ENCODERS:
+            raise ConfigError(f"unknown encoder {encoder!r}; choose one of {', '.join(ENCODERS)}")
+        self.d_h, self.d_f, self.encoder = d_h, d_f, encoder
+        self.tau_min, self.delta_l = float(tau_min), float(delta_l)
+        streams = spec.stream_indices()
+        for k, idx in enumerate(streams):
+            self.register_buffer(f"index{k}", torch.tensor(idx, dtype=torch.long),
+                                 persistent=False)
+        #: Rows of a stream's input block: a constant 1 (the biases), its columns, zeros.
+        self.d_x = max(len(i) for i in streams) + 1
+        if encoder == "liquid":
+            self.encoders = nn.ModuleList(LiquidEncoderParams(len(i), d_h) for i in streams)
+        else:
+            rnn = nn.LSTM if encoder == "lstm" else nn.GRU
+            # An order with no input column (e.g. ξ^(2) in ``aux-only``) reads a constant
+            # zero: the encoder then runs on its biases alone, like an empty liquid stream.
+            self.encoders = nn.ModuleList(rnn(max(len(i), 1), d_h, batch_first=True)
+                                          for i in streams)
+        self.coupling1 = nn.Linear(2 * d_h, d_h)
+        self.coupling2 = nn.Linear(2 * d_h, d_h)
+        self.fusion = nn.Linear(3 * d_h, d_f)
+        self.readout = nn.Linear(d_f, 1)
+
+    # -- the fused liquid recurrence -----------------------------------------------------
+    def fused_weights(self) -> torch.Tensor:
+        """All three encoders as one stacked matrix ``(3, 2d_h, d_h + d_x)``.
+
+        Block k maps ``[h^(k); 1; ξ^(k); 0…]`` to ``[τ pre-activation; 2 × candidate
+        pre-activation]`` (the 2 serves ``tanh(c) = 2σ(2c) − 1``).
+        """
+        blocks = []
+        for enc in self.encoders:
+            pad = enc.A_xi.new_zeros(self.d_h, self.d_x - 1 - enc.A_xi.shape[1])
+            tau = torch.cat([enc.A_h, enc.b_tau[:, None], enc.A_xi, pad], dim=1)
+            cand = torch.cat([enc.W_h, enc.b_h[:, None], enc.W_xi, pad], dim=1)
+            blocks.append(torch.cat([tau, 2.0 * cand]))
+        return torch.stack(blocks)
+
+    def stream_inputs(self, windows: torch.Tensor) -> torch.Tensor:
+        """Each position's three input blocks ``(L, 3, d_x, B)``: 1, then ξ^(k), then 0s."""
+        batch, length, _ = windows.shape
+        x = windows.new_zeros(length, 3, self.d_x, batch)
+        for k in range(3):
+            idx = getattr(self, f"index{k}")
+            x[:, k, 0] = 1.0
+            if len(idx):
+                x[:, k, 1:1 + len(idx)] = windows.index_select(-1, idx).permute(1, 2, 0)
+        return x
+
+    def liquid_update(self, tau_pre: torch.Tensor, cand_pre: torch.Tensor,
+                      h: torch.Tensor | None) -> torch.Tensor:
+        """One liquid step (Eqs. 11–12) from the τ and (doubled) candidate pre-activations.
+
+        ``h`` None is the zero state. 1 − λ = exp(−δ_L/τ) is computed as
+        2^(−δ_L log2(e)/τ): exp2 is several times cheaper than exp here.
+        """
+        keep = torch.exp2(torch.reciprocal(F.softplus(tau_pre) + self.tau_min) *
+                          (-self.delta_l * _LOG2E))
+        cand = torch.sigmoid(cand_pre) * 2.0 - 1.0
+        return cand - keep * cand if h is None else torch.addcmul(cand, keep, h - cand)
+
+    def _liquid_states(self, windows: torch.Tensor, sequence: bool) -> torch.Tensor:
+        w = self.fused_weights()
+        x = self.stream_inputs(windows)
+        if not (sequence or torch.is_grad_enabled()):
+            return self._final_state_inplace(w, x)
+        d_h = self.d_h
+        z = torch.bmm(w[:, :, d_h:], x[0])
+        h = self.liquid_update(z[:, :d_h], z[:, d_h:], None)
+        states = [h]
+        for pos in range(1, len(x)):
+            z = torch.bmm(w, torch.cat([h, x[pos]], dim=1))
+            h = self.liquid_update(z[:, :d_h], z[:, d_h:], h)
+            states.append(h)
+        if not sequence:
+            return h                                                   # (3, d_h, B)
+        # (L, 3, d_h, B) -> (3, d_h, L·B), column = position · B + window
+        length, batch = len(x), windows.shape[0]
+        return torch.stack(states).permute(1, 2, 0, 3).reshape(3, self.d_h, length * batch)
+
+    def _final_state_inplace(self, w: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """The inference path: the same steps in preallocated buffers (no autograd).
+
+        The state lives inside the GEMM's input ``s = [u; 1; ξ]`` in the shifted form
+        u = (h + 1)/2, which turns the candidate into a plain sigmoid and the update into
+        u ← σ + (1 − λ)(u − σ): W_h h = 2W_h u − W_h 1 is folded into the weights. A step
+        is then one batched matmul and eight in-place passes, with no allocation.
+        """
+        d_h = self.d_h
+        length, _, d_x, batch = x.shape
+        w_u = w.clone()
+        w_u[:, :, :d_h] *= 2.0                                          # 2 W_h
+        w_u[:, :, d_h] -= w[:, :, :d_h].sum(dim=2)                      # b − W_h 1
+        s = x.new_empty(3, d_h + d_x, batch)
+        z = x.new_empty(3, 2 * d_h, batch)
+        keep = x.new_empty(3, d_h, batch)
+        scale = torch.tensor(-self.delta_l * _LOG2E)
+        u, tau, sig = s[:, :d_h], z[:, :d_h], z[:, d_h:]
+        for pos in range(length):
+            if pos == 0:                                                # h = 0
+                torch.bmm(w[:, :, d_h:], x[0], out=z)
+            else:
+                s[:, d_h:] = x[pos]
+                torch.bmm(w_u, s, out=z)
+            torch._C._nn.softplus(tau, 1.0, 20.0, out=keep)            # = F.softplus(tau)
+            torch.div(scale, keep.add_(self.tau_min), out=keep).exp2_()  # 1 − λ
+            sig.sigmoid_()                                              # (tanh(c) + 1)/2
+            if pos == 0:
+                torch.mul(sig, keep, out=u)
+                torch.sub(sig, u, out=u).add_(keep, alpha=0.5)          # from u = ½
+            else:
+                u.sub_(sig).mul_(keep).add_(sig)
+        return u.mul_(2.0).sub_(1.0)
+
+    def _rnn_states(self, windows: torch.Tensor, sequence: bool) -> torch.Tensor:
+        batch, length, _ = windows.shape
+        out = []
+        for k, rnn in enumerate(self.encoders):
+            idx = getattr(self, f"index{k}")
+            xk = windows.index_select(-1, idx) if len(idx) else windows.new_zeros(
+                batch, length, 1)
+            seq, _ = rnn(xk)                                           # (B, L, d_h)
+            seq = seq if sequence else seq[:, -1:]
+            out.append(seq.permute(2, 1, 0).reshape(self.d_h, -1))
+        return torch.stack(out)
+
+    def _states(self, windows: torch.Tensor, sequence: bool) -> torch.Tensor:
+        self.check_input(windows)
+        if self.encoder == "liquid":
+            return self._liquid_states(windows, sequence)
+        return self._rnn_states(windows, sequence)
+
+    # -- coupling, fusion, readout (feature-major: columns are windows) -------------------
+    def fuse(self, h: torch.Tensor) -> torch.Tensor:
+        """Eqs. 13–14 on states ``h (3, d_h, N)``: the fused representation ``(d_f, N)``."""
+        def linear(layer: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+            return torch.addmm(layer.bias[:, None], layer.weight, x)
+
+        h0 = h[0]
+        h1 = _tanh(linear(self.coupling1, torch.cat([h[1], h0])))
+        h2 = _tanh(linear(self.coupling2, torch.cat([h[2], h1])))
+        return _tanh(linear(self.fusion, torch.cat([h0, h1, h2])))
+
+    def head(self, h: torch.Tensor) -> torch.Tensor:
+        """Endpoint logits ``(N,)`` from final encoder states ``(3, d_h, N)``."""
+        f = self.fuse(h)
+        return torch.addmm(self.readout.bias[:, None], self.readout.weight, f)[0]
+
+    def forward(self, windows: torch.Tensor) -> torch.Tensor:
+        return self.head(self._states(windows, sequence=False))
+
+    def fused_sequence(self, windows: torch.Tensor) -> torch.Tensor:
+        """The paper's fused sequence F_t ``(B, L, d_f)``: coupling at every position."""
+        batch, length, _ = windows.shape
+        f = self.fuse(self._states(windows, sequence=True))           # (d_f, L·B)
+        return f.view(self.d_f, length, batch).permute(2, 1, 0)
+
+    def streamer(self) -> LiquidStream | None:
+        """A fast exact streaming evaluator (liquid encoder only; None otherwise)."""
+        return LiquidStream(self) if self.encoder == "liquid" else None
+
+
+class LiquidStream:
+    """Scores a stream frame by frame, exactly as independent zero-state windows would.
+
+    The L windows that are in progress at any time advance together: each new row is one
+    batched liquid step over L states (column i has consumed i rows), the column holding
+    L rows is read out and a fresh zero state enters. At a segment start the columns hold
+    the states after 0…L−1 zero rows: the left padding of :func:`make_windows`. A step
+    thus costs one position of a batch of L, not L positions. Weights are captured at
+    construction (inference only).
+    """
+
+    def __init__(self, model: LiquidHO) -> None:
+        self.model = model
+        with torch.no_grad():
+            w = model.fused_weights()
+        # Batch-major (3, L, ·) here: for so few columns it multiplies several times faster.
+        self.w_rec = w[:, :, :model.d_h].transpose(1, 2).contiguous()      # (3, d_h, 2d_h)
+        # The input projection is affine in the row: precompute it as one matrix.
+        with torch.no_grad():
+            n_features = model.spec.n_features
+            rows = torch.cat([torch.zeros(1, n_features), torch.eye(n_features)])
+            proj = torch.bmm(w[:, :, model.d_h:], model.stream_inputs(rows[:, None])[0])
+            proj = proj.permute(2, 0, 1).reshape(n_features + 1, -1)   # (1 + F, 6d_h)
+        self.bias = proj[0].contiguous()
+        self.w_in = (proj[1:] - proj[:1]).T.contiguous()                # (6d_h, F)
+        h = torch.zeros(3, model.window, model.d_h)
+        for _ in range(model.window - 1):
+            h, _ = self._advance(torch.zeros(n_features), h)
+        self._padded = h
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new segment."""
+        self._h = self._padded
+
+    def _advance(self, row: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        d_h = self.model.d_h
+        with torch.no_grad():
+            proj = torch.addmv(self.bias, self.w_in, row).view(3, 1, -1)
+            z = torch.baddbmm(proj, h, self.w_rec)                         # (3, L, 2d_h)
+            new = self.model.liquid_update(z[..., :d_h], z[..., d_h:], h)
+            done = new[:, -1:]
+            return torch.cat([torch.zeros_like(done), new[:, :-1]], dim=1), done
+
+    def step(self, row: torch.Tensor) -> float:
+        """Consume one (scaled) feature row ``(F,)``; return the logit of its window."""
+        self._h, done = self._advance(row, self._h)
+        with torch.no_grad():
+            return float(self.model.head(done.transpose(1, 2))[0])
