@@ -5,6 +5,9 @@ Registered as ``spoofbench/SpoofEnv-v0``. The observation is a ``Dict`` of scala
 position, attack offset — is only in ``info["truth"]``; detectors are wrappers that read
 the observation and must not look there.
 
+While a frame has no fix (``gnss_valid = 0``) its GNSS fields read 0.0, since a
+gymnasium space cannot hold NaN; the Episode table keeps NaN there.
+
 Two modes give the same frames for the same seeds:
 
 - ``replay`` (default, fast): steps a prebuilt :class:`~spoofbench.episode.Episode`,
@@ -38,9 +41,20 @@ TRUTH_KEY = "truth"
 MODES = ("replay", "live")
 
 
+#: Observation bounds, SI units. Positions are local east/north metres.
+BOUNDS: dict[str, tuple[float, float]] = {
+    "t": (0.0, 1e9), "segment": (0.0, 1e9), "gnss_e": (-1e8, 1e8), "gnss_n": (-1e8, 1e8),
+    "gnss_valid": (0.0, 1.0), "gnss_hdop": (0.0, 1000.0), "gnss_sats": (0.0, 200.0),
+    "speed": (-5.0, 90.0), "yaw_rate": (-6.0, 6.0), "heading": (-2 * np.pi, 2 * np.pi),
+    "accel_long": (-100.0, 100.0), "accel_lat": (-100.0, 100.0),
+    "steering": (-np.pi / 2, np.pi / 2), "gnss_speed": (0.0, 200.0),
+    "gnss_course": (-2 * np.pi, 2 * np.pi),
+}
+
+
 def observation_space(columns: list[str]) -> spaces.Dict:
-    return spaces.Dict({c: spaces.Box(-np.inf, np.inf, shape=(), dtype=np.float64)
-                        for c in columns})
+    return spaces.Dict({c: spaces.Box(*BOUNDS.get(c, (-np.inf, np.inf)), shape=(),
+                                      dtype=np.float64) for c in columns})
 
 
 class SpoofEnv(gym.Env):
@@ -130,7 +144,7 @@ class SpoofEnv(gym.Env):
 
     def _load_arrays(self, episode: Episode) -> None:
         frame = episode.frame
-        self._obs = frame[self.columns].to_numpy(dtype=np.float64)
+        self._obs = np.nan_to_num(frame[self.columns].to_numpy(dtype=np.float64), nan=0.0)
         truth_cols = [c for c in TRUTH_COLUMNS if c in frame]
         self._truth_cols = truth_cols
         self._truth = frame[truth_cols].to_numpy(dtype=np.float64)
@@ -144,7 +158,8 @@ class SpoofEnv(gym.Env):
             obs = {c: row[j, ...] for j, c in enumerate(self.columns)}
             truth = dict(zip(self._truth_cols, self._truth[i].tolist(), strict=True))
         else:
-            obs = {c: np.array(frame[c], dtype=np.float64) for c in self.columns}
+            obs = {c: np.array(np.nan_to_num(frame[c], nan=0.0), dtype=np.float64)
+                   for c in self.columns}
             truth = {c: float(frame[c]) for c in TRUTH_COLUMNS if c in frame}
         return obs, {TRUTH_KEY: truth, "step": i, "t": float(obs["t"])}
 

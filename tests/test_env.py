@@ -1,0 +1,106 @@
+"""SpoofEnv: gymnasium conformance, replay == live, paired seeds, truth only in info."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from spoofbench.attacks import make_attack
+from spoofbench.env import ENV_ID, TRUTH_KEY, SpoofEnv
+from spoofbench.episode import TRUTH_COLUMNS
+from spoofbench.errors import ConfigError
+from spoofbench.synth import make_episode
+
+
+def ramp():
+    return make_attack("ramp", rate=0.5, onset_s=5.0)
+
+
+def rollout(env: gym.Env, seed: int | None = None):
+    obs, info = env.reset(seed=seed)
+    frames, infos = [obs], [info]
+    done = False
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(0)
+        assert reward == 0.0
+        frames.append(obs)
+        infos.append(info)
+        done = terminated or truncated
+    return frames, infos
+
+
+def stack(frames) -> dict[str, np.ndarray]:
+    return {k: np.array([float(f[k]) for f in frames]) for k in frames[0]}
+
+
+@pytest.mark.parametrize("mode", ["replay", "live"])
+def test_check_env_passes(mode, highway_short, cache_dir) -> None:
+    env = SpoofEnv(scenario=highway_short, attack=ramp(), mode=mode, cache_dir=cache_dir)
+    check_env(env, skip_render_check=True)
+
+
+def test_registered_id_makes_the_env(highway_short, cache_dir) -> None:
+    env = gym.make(ENV_ID, scenario=highway_short, cache_dir=cache_dir)
+    obs, info = env.reset(seed=3)
+    assert set(obs) == set(env.observation_space.spaces)
+
+
+def test_live_equals_replay(highway_short, cache_dir) -> None:
+    kw = dict(scenario=highway_short, seed=4, sensor_seed=40, cache_dir=cache_dir)
+    replay = stack(rollout(SpoofEnv(attack=ramp(), **kw), seed=None)[0])
+    live = stack(rollout(SpoofEnv(attack=ramp(), mode="live", **kw), seed=None)[0])
+    assert replay.keys() == live.keys()
+    for key in replay:
+        np.testing.assert_array_equal(live[key], replay[key], err_msg=key)
+
+
+def test_observation_has_no_truth_and_info_has_it(highway_short, cache_dir) -> None:
+    frames, infos = rollout(SpoofEnv(scenario=highway_short, attack=ramp(), cache_dir=cache_dir))
+    assert not set(frames[0]) & set(TRUTH_COLUMNS)
+    labels = np.array([i[TRUTH_KEY]["label"] for i in infos])
+    t = np.array([float(f["t"]) for f in frames])
+    np.testing.assert_array_equal(labels, (t >= 5.0).astype(int))
+    assert {"true_e", "true_n", "offset_e", "offset_n"} <= set(infos[-1][TRUTH_KEY])
+
+
+def test_paired_seeds_differ_only_where_the_attack_acts(highway_short, cache_dir) -> None:
+    attacked = make_episode(highway_short, 2, attack=ramp(), cache_dir=cache_dir).frame
+    clean = make_episode(highway_short, 2, cache_dir=cache_dir).frame
+    active = attacked["label"].to_numpy() == 1
+    off = np.hypot(attacked["offset_e"], attacked["offset_n"]).to_numpy()
+    for col in ("gnss_e", "gnss_n"):
+        moved = attacked[col].to_numpy() - clean[col].to_numpy()
+        np.testing.assert_allclose(moved[~active], 0.0, atol=0)
+    np.testing.assert_allclose(
+        np.hypot(attacked["gnss_e"] - clean["gnss_e"], attacked["gnss_n"] - clean["gnss_n"]),
+        off, atol=1e-9)
+    same = [c for c in clean if c not in ("gnss_e", "gnss_n", "label", "offset_e", "offset_n")]
+    assert attacked[same].equals(clean[same])
+
+
+def test_reset_seeds(highway_short, cache_dir) -> None:
+    env = SpoofEnv(scenario=highway_short, cache_dir=cache_dir)
+    a, _ = env.reset(seed=1)
+    b, _ = env.reset(seed=1)
+    c, _ = env.reset()  # moves on to seed 2
+    d, _ = env.reset(seed=2)
+    assert float(a["gnss_e"]) == float(b["gnss_e"])
+    assert float(c["gnss_e"]) == float(d["gnss_e"]) != float(a["gnss_e"])
+
+
+def test_replays_a_given_episode_and_refuses_stepping_past_the_end(highway_short,
+                                                                   cache_dir) -> None:
+    ep = make_episode(highway_short, 0, cache_dir=cache_dir)
+    env = SpoofEnv(ep)
+    frames, _ = rollout(env)
+    assert len(frames) == len(ep)
+    np.testing.assert_array_equal(stack(frames)["gnss_e"], ep.frame["gnss_e"].to_numpy())
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(0)
+
+
+def test_bad_mode_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="unknown SpoofEnv mode 'fast'; known: replay, live"):
+        SpoofEnv(mode="fast")
