@@ -91,8 +91,6 @@ class SpoofEnv(gym.Env):
             self._recipe = synth.recipe(
                 scenario, seed, sensor_seed=sensor_seed, profile=profile,
                 attack=synth.as_attack(attack, **(attack_options or {})))
-            if profile is not None:
-                get_profile(profile)
             columns = [*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS]
         else:
             self._recipe = None

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from spoofbench.attacks import Attack, make_attack
 from spoofbench.episode import Episode
-from spoofbench.sensors import emulate
+from spoofbench.sensors import emulate, get_profile
 from spoofbench.world import Scenario, load_scenario, load_trajectories, load_trajectory
 
 
@@ -41,7 +41,11 @@ def as_attack(attack: str | Attack | None, **options: object) -> Attack | None:
 
 def recipe(scenario: str | Path | Scenario, seed: int, *, sensor_seed: int | None = None,
            profile: str | None = None, attack: Attack | None = None) -> EpisodeRecipe:
+    """Check every part of an episode recipe before any simulation is spent on it."""
     sc = as_scenario(scenario)
+    get_profile(profile or sc.profile)
+    if attack is not None:
+        attack.reset(sc.duration_s)  # an onset past the episode end fails here
     return EpisodeRecipe(sc, int(seed), int(seed if sensor_seed is None else sensor_seed),
                          profile or sc.profile, attack)
 
