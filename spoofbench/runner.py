@@ -9,9 +9,10 @@ One run is:
    sensor noise costs no simulation. Each detector is fitted (reference statistics such
    as Σ) and, if its score is a statistic, thresholded to ``target_far_per_hour`` there.
    Labels are never used;
-3. **scoring** — every detector is stacked as a gymnasium wrapper on a
-   :class:`~spoofbench.env.SpoofEnv` replaying each test episode, so all detectors see
-   identical frames;
+3. **scoring** — every detector scores the same frames of each test episode: by default
+   through its batch path (equal to streaming, which :func:`~spoofbench.check_detector`
+   proves for every built-in), or with ``stream=True`` stacked as gymnasium wrappers on
+   a :class:`~spoofbench.env.SpoofEnv` replaying the episode, one frame per step;
 4. **metrics** — per step, per attack event, and false alarms per hour on the paired
    clean episodes (held out from calibration), written to a run folder.
 """
@@ -19,6 +20,7 @@ One run is:
 from __future__ import annotations
 
 import math
+import multiprocessing
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -57,6 +59,8 @@ class RunConfig:
     calibration_hours: float = 4.0
     out: str | None = None
     cache_dir: str | None = None
+    stream: bool = False
+    workers: int = 2
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
@@ -66,6 +70,8 @@ class RunConfig:
                               f"hour, got {self.target_far_per_hour}")
         if not (self.calibration_hours > 0 and math.isfinite(self.calibration_hours)):
             raise ConfigError(f"--calibration-hours must be > 0, got {self.calibration_hours}")
+        if not (isinstance(self.workers, int) and self.workers >= 1):
+            raise ConfigError(f"--workers must be a positive integer, got {self.workers!r}")
 
     @property
     def run_name(self) -> str:
@@ -153,6 +159,15 @@ def score_stack(episode: Episode, detectors: Sequence[Detector]
     return {k: np.asarray(v, dtype=float) for k, v in scores.items()}, errors
 
 
+def batch_scores(det: Detector, obs: pd.DataFrame) -> tuple[np.ndarray, str | None]:
+    """``det.score_batch(obs)``, with a failure turned into NaN scores and its message."""
+    try:
+        values = np.asarray(det.score_batch(obs), dtype=float)
+    except Exception as exc:  # one broken detector must not sink the run
+        return np.full(len(obs), np.nan), f"detector {det.info_key!r} failed: {exc}"
+    return values, None if det.error_ is None else str(det.error_)
+
+
 def resolve_detectors(names: Iterable[str]) -> list[str]:
     names = list(names) or builtin_detectors()
     for name in names:
@@ -220,21 +235,32 @@ def run(config: RunConfig, progress: bool = True,
 
     clock = time.perf_counter()
     detectors = [make_detector(n, **_context_params(n, attack, scenario)) for n in names]
-    calibrations, calibration_failures = _calibrate(detectors, calib_eps,
-                                                    config.target_far_per_hour, progress)
-    timings["calibration"] = time.perf_counter() - clock
+    calib_obs = [ep.observations() for ep in calib_eps]
+    # Streaming stacks every fitted detector on one env, so they must be fitted here; the
+    # batch path judges each detector on its own, in parallel processes.
+    scored = [] if config.stream else [*test_eps, *clean_eps]
+    judged = judge_all(detectors, (calib_obs, calib_eps, scored, config.target_far_per_hour),
+                       workers=1 if config.stream else config.workers, progress=progress)
+    pairs = list(zip(detectors, judged, strict=True))
+    failures = {d.info_key: j.failure for d, j in pairs if j.failure is not None}
+    calibrations = {d.info_key: j.calibration for d, j in pairs if j.calibration is not None}
+    for det, j in pairs:
+        det.threshold = j.threshold
+    n = len(test_eps) if scored else 0
+    attacked_scores = [{d.info_key: j.scores[i] for d, j in pairs} for i in range(n)]
+    clean_scores = [{d.info_key: j.scores[n + i] for d, j in pairs} for i in range(n)]
+    timings["detectors"] = time.perf_counter() - clock  # fit, calibrate and (batch) score
 
-    clock = time.perf_counter()
-    attacked_scores, clean_scores = [], []
-    failures = dict(calibration_failures)
-    for ep_a, ep_c in tqdm(list(zip(test_eps, clean_eps, strict=True)), desc="scoring",
-                           unit="episode", disable=not progress, leave=False):
-        for ep, bucket in ((ep_a, attacked_scores), (ep_c, clean_scores)):
-            scores, errors = score_stack(ep, detectors)
-            bucket.append(scores)
-            for key, msg in errors.items():
-                failures.setdefault(key, msg)
-    timings["scoring"] = time.perf_counter() - clock
+    if config.stream:
+        clock = time.perf_counter()
+        for ep_a, ep_c in tqdm(list(zip(test_eps, clean_eps, strict=True)), desc="streaming",
+                               unit="episode", disable=not progress, leave=False):
+            for ep, bucket in ((ep_a, attacked_scores), (ep_c, clean_scores)):
+                scores, errors = score_stack(ep, detectors)
+                bucket.append(scores)
+                for key, msg in errors.items():
+                    failures.setdefault(key, msg)
+        timings["streaming"] = time.perf_counter() - clock
 
     results = [_summarise(det, calibrations.get(det.info_key), failures.get(det.info_key),
                           test_eps, clean_eps, attacked_scores, clean_scores)
@@ -252,34 +278,79 @@ def _context_params(name: str, attack: Any, scenario: Any) -> dict[str, Any]:
     return {}
 
 
-def _calibrate(detectors: Sequence[Detector], calib_eps: Sequence[Episode], target: float,
-               progress: bool) -> tuple[dict[str, scoring.Calibration], dict[str, str]]:
-    """Fit each detector on clean episodes and set statistic thresholds to the target FAR."""
-    out: dict[str, scoring.Calibration] = {}
-    failures: dict[str, str] = {}
-    observations = [ep.observations() for ep in calib_eps]
-    for det in tqdm(detectors, desc="calibrating", unit="detector", disable=not progress,
-                    leave=False):
-        try:
-            det.fit(observations)
-        except Exception as exc:  # one broken detector must not sink the run
-            failures[det.info_key] = f"detector {det.info_key!r} failed to fit: {exc}"
-            continue
-        if det.score_kind == "probability":
-            continue
-        scores = []
-        for obs in observations:
-            scores.append(det.score_batch(obs))
-            if det.error_ is not None:
-                failures[det.info_key] = f"{det.error_} (calibration)"
-                break
-        if det.info_key in failures:
-            continue
-        values, times = _stretches(calib_eps, scores)
-        cal = scoring.calibrate_threshold(values, times, target_per_hour=target)
+@dataclass
+class Judged:
+    """One detector's calibration and scores (what a worker process sends back)."""
+
+    threshold: float | None
+    calibration: scoring.Calibration | None
+    scores: list[np.ndarray]
+    failure: str | None
+
+
+def judge(det: Detector, calib_obs: Sequence[pd.DataFrame], calib_eps: Sequence[Episode],
+          episodes: Sequence[Episode], target: float) -> Judged:
+    """Fit ``det`` on clean calibration tables, set a statistic's threshold to the target
+    FAR there (labels are never read), then batch-score ``episodes``.
+
+    A detector that fails anywhere gets NaN scores from there on and a message; it never
+    sinks the run.
+    """
+    nan_scores = [np.full(len(ep.frame), np.nan) for ep in episodes]
+    try:
+        det.fit(calib_obs)
+    except Exception as exc:
+        return Judged(det.threshold, None, nan_scores, f"detector {det.info_key!r} failed to "
+                                                       f"fit: {exc}")
+    cal = None
+    if det.score_kind != "probability":
+        values = []
+        for obs in calib_obs:
+            scores, error = batch_scores(det, obs)
+            if error is not None:
+                return Judged(det.threshold, None, nan_scores, f"{error} (calibration)")
+            values.append(scores)
+        stretches, times = _stretches(calib_eps, values)
+        cal = scoring.calibrate_threshold(stretches, times, target_per_hour=target)
         det.threshold = cal.threshold
-        out[det.info_key] = cal
-    return out, failures
+    out, failure = [], None
+    for ep in episodes:
+        scores, error = batch_scores(det, ep.observations())
+        out.append(scores)
+        failure = failure or error
+    return Judged(det.threshold, cal, out, failure)
+
+
+#: What the worker processes of :func:`judge_all` read (inherited through fork, not pickled).
+_JOB: tuple[Sequence[Detector], tuple[Any, ...]] | None = None
+
+
+def _judge_one(index: int) -> Judged:
+    assert _JOB is not None
+    detectors, args = _JOB
+    return judge(detectors[index], *args)
+
+
+def judge_all(detectors: Sequence[Detector], args: tuple[Any, ...], *, workers: int,
+              progress: bool) -> list[Judged]:
+    """:func:`judge` every detector, over ``workers`` forked processes where possible.
+
+    Each detector is judged alone on the same frames, so the numbers do not depend on
+    ``workers``. Forking shares the built episodes with the workers without copying them;
+    where fork is unavailable the detectors are judged here, one after the other.
+    """
+    global _JOB
+    bar = {"desc": "calibrating and scoring", "unit": "detector", "total": len(detectors),
+           "disable": not progress, "leave": False}
+    workers = min(workers, len(detectors))
+    if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
+        return [judge(det, *args) for det in tqdm(detectors, **bar)]
+    _JOB = (detectors, args)
+    try:
+        with multiprocessing.get_context("fork").Pool(workers) as pool:
+            return list(tqdm(pool.imap(_judge_one, range(len(detectors))), **bar))
+    finally:
+        _JOB = None
 
 
 def _summarise(det: Detector, cal: scoring.Calibration | None, error: str | None,

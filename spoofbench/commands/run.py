@@ -38,6 +38,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                      help="hours of clean calibration driving (default: 4)")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="run folder to write (default: results/runs/<name>)")
+    parser.add_argument("--stream", action="store_true",
+                        help="score by stepping every detector as a stacked gymnasium "
+                             "wrapper on the replayed episode, one frame at a time (slower; "
+                             "the same numbers as the default batch path)")
+    parser.add_argument("--workers", type=positive_int, default=2,
+                        help="processes that calibrate and score detectors in parallel "
+                             "(default: 2; the numbers do not depend on it)")
     parser.add_argument("--json", action="store_true",
                         help="print the metrics as JSON on stdout instead of the table")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -53,7 +60,8 @@ def run(args: argparse.Namespace) -> int:
         env=args.env, profile=args.profile, attack=args.attack, attack_options=options,
         episodes=args.episodes, detectors=tuple(args.detector), seed=args.seed,
         target_far_per_hour=args.target_far, calibration_hours=args.calibration_hours,
-        out=args.out, cache_dir=args.cache_dir)
+        out=args.out, cache_dir=args.cache_dir, stream=args.stream,
+        workers=args.workers)
     progress = not args.no_progress and not args.json
     result = run_job(config, progress=progress,
                      log=None if args.json else lambda m: print(m, file=sys.stderr))
