@@ -77,7 +77,7 @@ def test_every_table_has_the_expected_rows(evaluation: AvgpsEvaluation) -> None:
     assert [(r.dataset, r.track) for r in evaluation.results] == [
         ("2", "normal"), ("2", "blind"), ("3", "normal"), ("3", "blind")]
     names = ["ekf-recorded", "null", "random", "quality", "residual", "cusum", "nis",
-             "nis-window", "ekf-gate"]
+             "nis-window", "ekf-gate", "liquid-ho"]
     assert default_detectors() == names  # the oracle bound is left out
     for result in evaluation.results:
         assert [d.detector for d in result.detectors] == names

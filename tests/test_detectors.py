@@ -68,7 +68,7 @@ def fitted(name: str, fit_on, **params) -> Detector:
 def test_every_builtin_is_registered_with_its_attributes():
     names = set(builtin_detectors())
     assert names == {"null", "random", "quality", "residual", "cusum", "nis", "nis-window",
-                     "ekf-gate", "oracle"}
+                     "ekf-gate", "liquid-ho", "oracle"}
     known = set(OBS_COLUMNS) | set(OPTIONAL_OBS_COLUMNS)
     for cls in BUILTIN_DETECTORS:
         assert DETECTORS.get(cls.name) is cls
@@ -78,7 +78,10 @@ def test_every_builtin_is_registered_with_its_attributes():
         assert math.isfinite(cls.default_threshold)
     assert [c.name for c in BUILTIN_DETECTORS if c.is_bound] == ["oracle"]
     quality_cols = {"gnss_hdop", "gnss_sats"}
-    assert [c.name for c in BUILTIN_DETECTORS if quality_cols & set(c.uses)] == ["quality"]
+    # liquid-HO's full input set takes HDOP as a context cue (the paper's χ); its
+    # quality-blind variant, liquid-ho-blind, is not a default
+    assert [c.name for c in BUILTIN_DETECTORS if quality_cols & set(c.uses)] == [
+        "quality", "liquid-ho"]
 
 
 def test_parameters_round_trip_and_bad_values_are_one_line_errors():

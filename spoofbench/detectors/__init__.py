@@ -1,4 +1,4 @@
-"""Detectors: the wrapper API, the registry, and the built-in classical baselines.
+"""Detectors: the wrapper API, the registry, the classical baselines and the learned ones.
 
 Importing this package registers every built-in detector; third-party packages add theirs
 through :func:`register_detector` or the entry-point group ``spoofbench.detectors``.
@@ -15,15 +15,17 @@ from spoofbench.detectors.base import (
 )
 from spoofbench.detectors.baselines import Null, Quality, Random
 from spoofbench.detectors.kalman import EkfGate, Nis, NisWindow
+from spoofbench.detectors.learned import LEARNED_DETECTORS, LiquidHODetector
 from spoofbench.detectors.oracle import Oracle
 from spoofbench.detectors.residual import Cusum, Residual
 
-#: The classical detectors shipped with spoofbench, in the order tables list them.
+#: The detectors ``spoofbench run`` scores by default, in the order tables list them: the
+#: classical ones and liquid-HO (its shipped checkpoint for the data's rate).
 BUILTIN_DETECTORS: tuple[type[Detector], ...] = (
-    Null, Random, Quality, Residual, Cusum, Nis, NisWindow, EkfGate, Oracle,
+    Null, Random, Quality, Residual, Cusum, Nis, NisWindow, EkfGate, LiquidHODetector, Oracle,
 )
 
-for _cls in BUILTIN_DETECTORS:
+for _cls in (*BUILTIN_DETECTORS, *LEARNED_DETECTORS):
     register_detector(_cls.name, _cls)
 
 
@@ -34,6 +36,6 @@ def builtin_detectors() -> list[str]:
 
 __all__ = [
     "ALARM_KEY", "BUILTIN_DETECTORS", "DETECTORS", "ERROR_KEY", "SCORE_KEY", "Cusum",
-    "Detector", "EkfGate", "Nis", "NisWindow", "Null", "Oracle", "Quality", "Random",
-    "Residual", "builtin_detectors", "make_detector", "register_detector",
+    "Detector", "EkfGate", "LiquidHODetector", "Nis", "NisWindow", "Null", "Oracle", "Quality",
+    "Random", "Residual", "builtin_detectors", "make_detector", "register_detector",
 ]

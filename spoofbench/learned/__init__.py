@@ -9,26 +9,41 @@ Layers, each consuming only the ones above it::
     inference   batch scoring and the streaming scorer (equal to 1e-5)
     train       weighted-BCE training with validation-F1 selection
     checkpoint  safetensors checkpoints with config, statistics and provenance
+    synthetic   labelled training data from synthetic episodes and AV-GPS files
+    jobs        one training job end to end (data → windows → fit → checkpoint)
+
+The names below are imported on first use (PEP 562): importing
+``spoofbench.learned.features`` (what the detector registry needs at start-up) must not
+pay for torch and scikit-learn, which only training and scoring use.
 """
 
-from spoofbench.learned.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
-from spoofbench.learned.features import (
-    INPUT_SPECS,
-    FeatureScaler,
-    FeatureStream,
-    InputSpec,
-    build_features,
-    get_input_spec,
-)
-from spoofbench.learned.inference import StreamingScorer, predict_proba, score_rows
-from spoofbench.learned.liquid_ho import LiquidHO
-from spoofbench.learned.models import MODELS, architectures, build_model
-from spoofbench.learned.train import TrainResult, fit
-from spoofbench.learned.windows import Windows, concat, make_windows
+from __future__ import annotations
 
-__all__ = [
-    "INPUT_SPECS", "MODELS", "Checkpoint", "FeatureScaler", "FeatureStream", "InputSpec",
-    "LiquidHO", "StreamingScorer", "TrainResult", "Windows", "architectures", "build_model",
-    "build_features", "concat", "fit", "get_input_spec", "load_checkpoint", "make_windows",
-    "predict_proba", "save_checkpoint", "score_rows",
-]
+from importlib import import_module
+from typing import Any
+
+_EXPORTS: dict[str, str] = {
+    "Checkpoint": "checkpoint", "load_checkpoint": "checkpoint", "save_checkpoint": "checkpoint",
+    "INPUT_SPECS": "features", "FeatureScaler": "features", "FeatureStream": "features",
+    "InputSpec": "features", "build_features": "features", "get_input_spec": "features",
+    "StreamingScorer": "inference", "predict_proba": "inference", "score_rows": "inference",
+    "LiquidHO": "liquid_ho",
+    "MODELS": "models", "architectures": "models", "build_model": "models",
+    "TrainResult": "train", "fit": "train",
+    "Windows": "windows", "concat": "windows", "make_windows": "windows",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])

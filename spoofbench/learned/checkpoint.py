@@ -146,8 +146,11 @@ def _open(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
         raise DataError(f"checkpoint {path} not found; train one with `spoofbench train` or "
                         "give the path of an existing .safetensors file")
     with path.open("rb") as fh:
-        head = fh.read(8)
-    if head.startswith(b"PK\x03\x04") or head[:1] == b"\x80":
+        head = fh.read(9)
+    # A safetensors file is an 8-byte header length, then the JSON header ("{"); its first
+    # byte may well be 0x80, so only a file that is not safetensors-shaped can be a pickle.
+    safetensors_shaped = head[8:9] == b"{"
+    if not safetensors_shaped and (head.startswith(b"PK\x03\x04") or head[:1] == b"\x80"):
         raise DataError(f"{path}: a torch pickle checkpoint; spoofbench refuses pickles "
                         "(loading one can run arbitrary code); use a .safetensors checkpoint "
                         "written by spoofbench")

@@ -7,6 +7,9 @@ The streaming scorer keeps the last L rows of the current segment, or, for liqui
 advances the L in-flight windows together (:class:`~spoofbench.learned.liquid_ho.LiquidStream`).
 It runs torch single-threaded while it steps: on a batch of one, waking a second thread
 costs more than it saves.
+
+Both paths compute in the model's dtype (float32 as trained; a detector may score with a
+float64 copy, ``model.double()``, so that batch and streaming agree to float64 rounding).
 """
 
 from __future__ import annotations
@@ -46,15 +49,21 @@ def probability(logit: np.ndarray | float) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-np.asarray(logit, dtype=np.float64)))
 
 
+def model_dtype(model: WindowModel) -> torch.dtype:
+    """The floating dtype of a model's parameters (what its inputs are cast to)."""
+    return next(model.parameters()).dtype
+
+
 def predict_logits(model: WindowModel, windows: Windows, batch_size: int = 4096) -> np.ndarray:
     """Endpoint logits of every window, in eval mode and without autograd."""
     was_training = model.training
     model.eval()
-    out = np.empty(len(windows), dtype=np.float32)
+    dtype = model_dtype(model)
+    out = np.empty(len(windows), dtype=np.float64)
     try:
         with torch.inference_mode():
             for a in range(0, len(windows), batch_size):
-                batch = torch.from_numpy(windows.take(slice(a, a + batch_size)))
+                batch = torch.from_numpy(windows.take(slice(a, a + batch_size))).to(dtype)
                 out[a:a + batch_size] = model(batch).numpy()
     finally:
         model.train(was_training)
@@ -89,6 +98,7 @@ class StreamingScorer:
         self.window = model.window
         if isinstance(model, WindowModel):
             model.eval()
+            self._dtype = model_dtype(model)
         self._fast = model.streamer() if hasattr(model, "streamer") else None
         self.reset()
 
@@ -117,15 +127,13 @@ class StreamingScorer:
         if segment != self._segment:
             self.reset()
             self._segment = segment
-        with torch_threads(self.threads):
-            if self._fast is not None:
-                logit = self._fast.step(torch.from_numpy(row))
-                return float(probability(logit))
-            self._rows.append(row)
-            window = np.zeros((1, self.window, len(row)), dtype=np.float32)
-            window[0, self.window - len(self._rows):] = np.stack(self._rows)
-            if isinstance(self.model, SnapshotClassifier):
-                return float(self.model.predict_proba(window)[0])
-            with torch.inference_mode():
-                logit = float(self.model(torch.from_numpy(window))[0])
-            return float(probability(logit))
+        if self._fast is not None:
+            return float(probability(self._fast.step(row)))
+        self._rows.append(row)
+        window = np.zeros((1, self.window, len(row)), dtype=np.float32)
+        window[0, self.window - len(self._rows):] = np.stack(self._rows)
+        if isinstance(self.model, SnapshotClassifier):
+            return float(self.model.predict_proba(window)[0])
+        with torch_threads(self.threads), torch.inference_mode():
+            logit = float(self.model(torch.from_numpy(window).to(self._dtype))[0])
+        return float(probability(logit))

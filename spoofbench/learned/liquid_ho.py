@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -187,7 +188,7 @@ class LiquidHO(WindowModel):
         s = x.new_empty(3, d_h + d_x, batch)
         z = x.new_empty(3, 2 * d_h, batch)
         keep = x.new_empty(3, d_h, batch)
-        scale = torch.tensor(-self.delta_l * _LOG2E)
+        scale = torch.tensor(-self.delta_l * _LOG2E, dtype=x.dtype)
         u, tau, sig = s[:, :d_h], z[:, :d_h], z[:, d_h:]
         for pos in range(length):
             if pos == 0:                                                # h = 0
@@ -260,27 +261,42 @@ class LiquidStream:
     batched liquid step over L states (column i has consumed i rows), the column holding
     L rows is read out and a fresh zero state enters. At a segment start the columns hold
     the states after 0…L−1 zero rows: the left padding of :func:`make_windows`. A step
-    thus costs one position of a batch of L, not L positions. Weights are captured at
-    construction (inference only).
+    thus costs one position of a batch of L, not L positions.
+
+    The step runs in numpy, in the model's dtype, on weights captured at construction
+    (inference only): for arrays this small, numpy's per-call cost is a fraction of
+    torch's dispatch, so a step takes about a third of the time of the same step in torch.
+    The arithmetic is that of :meth:`LiquidHO.liquid_update` and :meth:`LiquidHO.fuse`,
+    rearranged: 2σ(2x) − 1 = tanh x with the ½ folded into the candidate weights, and
+    softplus as ``logaddexp(0, x)`` (torch returns x itself above 20, a relative
+    difference below 1e-9).
     """
 
     def __init__(self, model: LiquidHO) -> None:
         self.model = model
+        d_h, n_features = model.d_h, model.spec.n_features
         with torch.no_grad():
             w = model.fused_weights()
-        # Batch-major (3, L, ·) here: for so few columns it multiplies several times faster.
-        self.w_rec = w[:, :, :model.d_h].transpose(1, 2).contiguous()      # (3, d_h, 2d_h)
-        # The input projection is affine in the row: precompute it as one matrix.
-        with torch.no_grad():
-            n_features = model.spec.n_features
-            rows = torch.cat([torch.zeros(1, n_features), torch.eye(n_features)])
-            proj = torch.bmm(w[:, :, model.d_h:], model.stream_inputs(rows[:, None])[0])
+            # The input projection is affine in the row: precompute it as one matrix.
+            rows = torch.cat([w.new_zeros(1, n_features), torch.eye(n_features, dtype=w.dtype)])
+            proj = torch.bmm(w[:, :, d_h:], model.stream_inputs(rows[:, None])[0])
             proj = proj.permute(2, 0, 1).reshape(n_features + 1, -1)   # (1 + F, 6d_h)
-        self.bias = proj[0].contiguous()
-        self.w_in = (proj[1:] - proj[:1]).T.contiguous()                # (6d_h, F)
-        h = torch.zeros(3, model.window, model.d_h)
+
+            def numpy(t: torch.Tensor):
+                return t.detach().numpy().copy()
+
+            # Halve the (doubled) candidate pre-activations: the step then takes tanh.
+            half = torch.cat([w.new_ones(d_h), w.new_full((d_h,), 0.5)])
+            self.w_rec = numpy(w[:, :, :d_h].transpose(1, 2) * half)          # (3, d_h, 2d_h)
+            self.bias = numpy(proj[0].view(3, 2 * d_h) * half).reshape(3, 1, 2 * d_h)
+            self.w_in = numpy(((proj[1:] - proj[:1]).view(n_features, 3, 2 * d_h) * half)
+                              .reshape(n_features, -1).T)                    # (6d_h, F)
+            self.layers = [(numpy(layer.weight), numpy(layer.bias)) for layer in
+                           (model.coupling1, model.coupling2, model.fusion, model.readout)]
+        self.dtype = self.w_rec.dtype
+        h = np.zeros((3, model.window, d_h), dtype=self.dtype)
         for _ in range(model.window - 1):
-            h, _ = self._advance(torch.zeros(n_features), h)
+            h, _ = self._advance(np.zeros(n_features, dtype=self.dtype), h)
         self._padded = h
         self.reset()
 
@@ -288,17 +304,27 @@ class LiquidStream:
         """Start a new segment."""
         self._h = self._padded
 
-    def _advance(self, row: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        d_h = self.model.d_h
-        with torch.no_grad():
-            proj = torch.addmv(self.bias, self.w_in, row).view(3, 1, -1)
-            z = torch.baddbmm(proj, h, self.w_rec)                         # (3, L, 2d_h)
-            new = self.model.liquid_update(z[..., :d_h], z[..., d_h:], h)
-            done = new[:, -1:]
-            return torch.cat([torch.zeros_like(done), new[:, :-1]], dim=1), done
+    def _advance(self, row: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One liquid step of the L in-flight states; returns (shifted states, finished)."""
+        d_h, model = self.model.d_h, self.model
+        z = np.matmul(h, self.w_rec)                                         # (3, L, 2d_h)
+        z += (self.w_in @ row).reshape(3, 1, 2 * d_h)
+        z += self.bias
+        keep = np.logaddexp(0.0, z[..., :d_h])                                # softplus
+        keep += model.tau_min
+        np.exp(np.divide(-model.delta_l, keep, out=keep), out=keep)          # 1 − λ
+        cand = np.tanh(z[..., d_h:])
+        new = cand + keep * (h - cand)
+        shifted = np.empty_like(new)
+        shifted[:, 0] = 0.0
+        shifted[:, 1:] = new[:, :-1]
+        return shifted, new[:, -1]
 
-    def step(self, row: torch.Tensor) -> float:
+    def step(self, row: np.ndarray) -> float:
         """Consume one (scaled) feature row ``(F,)``; return the logit of its window."""
-        self._h, done = self._advance(row, self._h)
-        with torch.no_grad():
-            return float(self.model.head(done.transpose(1, 2))[0])
+        self._h, done = self._advance(np.asarray(row, dtype=self.dtype), self._h)
+        (w1, b1), (w2, b2), (wf, bf), (wo, bo) = self.layers
+        h1 = np.tanh(w1 @ np.concatenate([done[1], done[0]]) + b1)
+        h2 = np.tanh(w2 @ np.concatenate([done[2], h1]) + b2)
+        f = np.tanh(wf @ np.concatenate([done[0], h1, h2]) + bf)
+        return float(wo[0] @ f + bo[0])

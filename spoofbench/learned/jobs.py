@@ -1,0 +1,160 @@
+"""One training job end to end: data → windows → model → validation-F1 fit → checkpoint.
+
+``spoofbench train`` and ``spoofbench ablate`` both run :func:`train_model` on a
+:class:`TrainJob`, so an ablation cell is trained by exactly the code path that trains a
+shipped checkpoint. A job names an architecture (:func:`~spoofbench.learned.models.
+architectures`), where the data come from (:data:`SOURCES`), the input set, the window
+length and the hyper-parameters the command line exposes; ``hidden`` maps to each
+architecture's width (``d_h``, ``channels``, ``d_model`` or ``units``).
+"""
+
+from __future__ import annotations
+
+import shlex
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from spoofbench.errors import ConfigError
+from spoofbench.evidence import ResidualNormalizer
+from spoofbench.learned.base import WindowModel
+from spoofbench.learned.baselines import SnapshotClassifier
+from spoofbench.learned.checkpoint import save_checkpoint
+from spoofbench.learned.features import FeatureScaler, InputSpec, get_input_spec
+from spoofbench.learned.models import architectures, build_model
+from spoofbench.learned.synthetic import (
+    LabelledData,
+    PreparedWindows,
+    avgps_data,
+    prepare_windows,
+    synthetic_data,
+)
+from spoofbench.learned.train import TrainResult, fit
+
+#: Where training data can come from.
+SOURCES: tuple[str, ...] = ("synthetic", "av-gps-2", "av-gps-1")
+#: The constructor keyword that ``hidden`` sets, per architecture.
+WIDTH_PARAM: dict[str, str] = {"liquid-ho": "d_h", "lstm": "d_h", "gru": "d_h",
+                               "tcn": "channels", "transformer": "d_model", "cfc": "units"}
+
+
+@dataclass(frozen=True)
+class TrainJob:
+    """Everything that determines a trained model (recorded in its checkpoint)."""
+
+    arch: str
+    on: str = "synthetic"
+    env: str = "highway"
+    profile: str | None = None
+    inputs: str = "full"
+    window: int = 10
+    hidden: int | None = None
+    tau_min: float | None = None
+    encoder: str | None = None
+    epochs: int = 30
+    batch_size: int = 256
+    lr: float = 1e-3
+    patience: int = 5
+    seed: int = 0
+    episodes: int = 40
+    val_episodes: int = 10
+    attacked_per_seed: int = 3
+
+    def __post_init__(self) -> None:
+        known = architectures()
+        if self.arch not in known:
+            raise ConfigError(f"unknown model {self.arch!r}; known: {', '.join(known)}")
+        if self.on not in SOURCES:
+            raise ConfigError(f"--on {self.on!r}: give one of {', '.join(SOURCES)}")
+        get_input_spec(self.inputs)
+        if self.arch != "liquid-ho" and (self.tau_min is not None or self.encoder is not None):
+            raise ConfigError(f"--tau-min and --encoder apply to liquid-ho only, not "
+                              f"{self.arch}")
+        if self.hidden is not None and self.arch not in WIDTH_PARAM:
+            raise ConfigError(f"--hidden does not apply to {self.arch}")
+
+    @property
+    def spec(self) -> InputSpec:
+        return get_input_spec(self.inputs)
+
+    def hparams(self) -> dict[str, Any]:
+        """Constructor keywords of the model (only those the job sets)."""
+        out: dict[str, Any] = {}
+        if self.hidden is not None:
+            out[WIDTH_PARAM[self.arch]] = self.hidden
+        if self.tau_min is not None:
+            out["tau_min"] = self.tau_min
+        if self.encoder is not None:
+            out["encoder"] = self.encoder
+        return out
+
+    def with_options(self, **changes: Any) -> TrainJob:
+        return replace(self, **changes)
+
+
+@dataclass
+class TrainedModel:
+    """A trained model with the statistics and provenance its checkpoint will hold."""
+
+    job: TrainJob
+    model: WindowModel | SnapshotClassifier
+    normalizer: ResidualNormalizer
+    scaler: FeatureScaler
+    rate_hz: float
+    result: TrainResult
+    data_info: dict[str, Any]
+
+    def save(self, path: str | Path) -> Path:
+        """Write the checkpoint (torch models only; snapshot classifiers are retrained)."""
+        provenance = {"job": asdict(self.job), "data": self.data_info,
+                      "train_command": command_line(self.job, path)}
+        return save_checkpoint(path, self.model, scaler=self.scaler,
+                               normalizer=self.normalizer, rate_hz=self.rate_hz,
+                               provenance=provenance, train_result=self.result)
+
+
+#: Job fields that only matter for synthetic data.
+_SYNTHETIC_ONLY = ("env", "profile", "episodes", "val_episodes", "attacked_per_seed")
+
+
+def command_line(job: TrainJob, out: str | Path | None = None) -> str:
+    """The ``spoofbench train`` command that runs ``job`` (options at their default left
+    out), so a checkpoint records a command that retrains it exactly."""
+    words = ["spoofbench", "train", job.arch]
+    defaults = TrainJob(job.arch)
+    for name in ("on", *_SYNTHETIC_ONLY, "inputs", "window", "hidden", "tau_min", "encoder",
+                 "epochs", "batch_size", "lr", "patience", "seed"):
+        value = getattr(job, name)
+        if value is None or (value == getattr(defaults, name) and name != "on") or (
+                name in _SYNTHETIC_ONLY and job.on != "synthetic"):
+            continue
+        words += [f"--{name.replace('_', '-')}", f"{value:g}" if isinstance(value, float)
+                  else str(value)]
+    if out is not None:
+        words += ["--out", str(out)]
+    return shlex.join(words)
+
+
+def load_data(job: TrainJob, *, data_dir: str | Path | None = None,
+              cache_dir: str | Path | None = None, progress: bool = False) -> LabelledData:
+    """The labelled tables a job trains on (blind copies for a quality-blind input set)."""
+    blind = job.spec.quality_blind
+    if job.on == "synthetic":
+        return synthetic_data(job.env, profile=job.profile, episodes=job.episodes,
+                              val_episodes=job.val_episodes,
+                              attacked_per_seed=job.attacked_per_seed, seed=job.seed,
+                              blind=blind, cache_dir=cache_dir, progress=progress)
+    return avgps_data(job.on, data_dir=data_dir, blind=blind, seed=job.seed)
+
+
+def train_model(job: TrainJob, data: LabelledData, *, windows: PreparedWindows | None = None,
+                progress: bool = False, threads: int | None = 1) -> TrainedModel:
+    """Train ``job``'s model on ``data`` (``windows``: already prepared for its spec and L)."""
+    prepared = windows or prepare_windows(data, job.spec, job.window)
+    model = build_model(job.arch, job.spec, job.window, seed=job.seed, **job.hparams())
+    result = fit(model, prepared.train, prepared.val, epochs=job.epochs,
+                 batch_size=job.batch_size, lr=job.lr, patience=job.patience, seed=job.seed,
+                 progress=progress, threads=threads)
+    info = {**data.info, "windows": {"train": len(prepared.train), "val": len(prepared.val)}}
+    return TrainedModel(job, model, prepared.normalizer, prepared.scaler, data.rate_hz, result,
+                        info)
