@@ -1,20 +1,25 @@
-"""The main job's three scoring paths give the same numbers, bit for bit."""
+"""The main job: its three scoring paths agree bit for bit; a broken detector sinks only
+itself."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict
 
 import pandas as pd
+import pytest
 
+from spoofbench.detectors import Detector, register_detector
 from spoofbench.runner import RunConfig, run
 
 DETECTORS = ("null", "random", "cusum", "nis", "oracle")
 
 
 def _run(tmp_path, spec, cache, name: str, **options) -> tuple[list[dict], pd.DataFrame]:
+    options = {"detectors": DETECTORS, **options}
     config = RunConfig(env=str(spec), attack="ramp", attack_options={"rate": 0.5, "onset_s": 5},
-                       episodes=2, detectors=DETECTORS, calibration_hours=0.05,
-                       out=str(tmp_path / name), cache_dir=str(cache), **options)
+                       episodes=2, calibration_hours=0.05, out=str(tmp_path / name),
+                       cache_dir=str(cache), **options)
     result = run(config, progress=False)
     metrics = [asdict(d) for d in result.detectors]
     return metrics, pd.read_csv(tmp_path / name / "scores.csv.gz")
@@ -34,3 +39,48 @@ def test_batch_on_any_number_of_workers_equals_the_streamed_wrapper_stack(
     by_name = {d["name"]: d for d in serial}
     assert by_name["cusum"]["events"]["detection_rate"] > 0
     assert by_name["null"]["events"]["detection_rate"] == 0
+
+
+class NaNAtStep30(Detector):
+    """Scores 0 until its 31st frame of an episode, then NaN (a detector bug)."""
+
+    name = "nan-at-30"
+    description = "test detector that breaks at step 30"
+
+    def begin_episode(self) -> None:
+        super().begin_episode()
+        self.n = 0
+
+    def update(self, frame) -> float:
+        self.n += 1
+        return math.nan if self.n > 30 else 0.0
+
+
+class FailsToFit(Detector):
+    name = "fails-to-fit"
+    description = "test detector whose fit raises"
+
+    def fit(self, clean):
+        raise RuntimeError("boom")
+
+    def update(self, frame) -> float:
+        return 0.0
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_broken_detector_is_named_with_its_step_and_the_others_are_kept(
+        tmp_path, highway_short, cache_dir, workers):
+    for cls in (NaNAtStep30, FailsToFit):
+        register_detector(cls.name, cls, overwrite=True)
+    config = RunConfig(env=str(highway_short), attack="ramp",
+                       attack_options={"rate": 0.5, "onset_s": 5}, episodes=2,
+                       detectors=("cusum", "nan-at-30", "fails-to-fit"),
+                       calibration_hours=0.05, out=str(tmp_path / "broken"),
+                       cache_dir=str(cache_dir), workers=workers)
+    result = {d.name: d for d in run(config, progress=False).detectors}
+    assert "detector 'nan-at-30' failed at step 30" in result["nan-at-30"].error
+    assert "non-finite" in result["nan-at-30"].error
+    assert result["fails-to-fit"].error == "detector 'fails-to-fit' failed to fit: boom"
+    alone, _ = _run(tmp_path, highway_short, cache_dir, f"alone{workers}", workers=workers,
+                    detectors=("cusum",))
+    assert asdict(result["cusum"]) == alone[0]
