@@ -100,7 +100,7 @@ def draw_attack(rng: np.random.Generator) -> Attack:
     return make_attack(family, **options)
 
 
-def _observed(ep: Episode, blind: bool) -> pd.DataFrame:
+def observed_table(ep: Episode, blind: bool) -> pd.DataFrame:
     """What a detector sees of ``ep`` (on the blind track if ``blind``), plus ``label``."""
     shown = blind_episode(ep) if blind else ep
     return shown.observations().assign(label=shown.labels.astype(np.int8))
@@ -136,7 +136,7 @@ def synthetic_split(env: str | Path, split: str, episodes: int, *, profile: str 
                 "family": attack.family, "rate": attack.rate, "direction": attack.direction,
                 "onset_fraction": attack.onset_fraction, "quality": attack.quality})
     built = build_many(recipes, cache_dir=cache_dir, progress=progress)
-    tables = [_observed(ep, blind) for ep in built]
+    tables = [observed_table(ep, blind) for ep in built]
     clean = [t for t, a in zip(tables, attacks, strict=True) if a is None]
     families = Counter(a["family"] for a in attacks if a is not None)
     info = {"scenario": scenario.name, "spec_hash": scenario.spec_hash,
@@ -232,7 +232,7 @@ def avgps_data(dataset: str, *, data_dir: str | Path | None = None, blind: bool 
     info: dict[str, Any] = {"source": f"av-gps-{key}", "file": path.name,
                             "blob": episode.meta.get("blob"), "blind": blind}
     if key == "2":
-        table = _observed(episode, blind).assign(clock_s=episode.frame["clock_s"])
+        table = observed_table(episode, blind).assign(clock_s=episode.frame["clock_s"])
         d3 = folder / AVGPS_FILES["3"].name
         info["dropped_rows_in_d3"] = None
         if exclude_d3 and d3.is_file():
@@ -247,8 +247,8 @@ def avgps_data(dataset: str, *, data_dir: str | Path | None = None, blind: bool 
     else:
         split = split_segments(episode, seed)
         info["split"] = {"rule": "paper 21/5/3 segment split", **split.to_dict()}
-        train_tables = [_observed(select_segments(episode, split.train), blind)]
-        val_tables = [_observed(select_segments(episode, split.validation), blind)]
+        train_tables = [observed_table(select_segments(episode, split.train), blind)]
+        val_tables = [observed_table(select_segments(episode, split.validation), blind)]
     reference = [r for t in train_tables for r in _normal_runs(t)]
     if not reference:
         raise DataError(f"{path}: the training part has no normal stretch to fit Σ on")
