@@ -3,7 +3,7 @@
 *Cold*: an empty trajectory cache, so every highway drive is simulated first. *Warm*: the
 same command again on that cache (what a user sees from the second run on). Each run is a
 fresh ``spoofbench`` process with the embedded defaults (20 episodes, every built-in
-detector, 4 h of calibration), so import time is included. The run's own phase timings
+detector, 2 h of calibration), so import time is included. The run's own phase timings
 (``metrics.json``) are printed too. Goal: warm ≤ 15 s on 2 cores.
 
 Usage: ``python benchmarks/bench_run.py [--warm-repeats N] [-- extra spoofbench run options]``

@@ -20,7 +20,6 @@ One run is:
 from __future__ import annotations
 
 import math
-import multiprocessing
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -36,6 +35,7 @@ from spoofbench.detectors import DETECTORS, Detector, builtin_detectors, make_de
 from spoofbench.env import SpoofEnv
 from spoofbench.episode import Episode
 from spoofbench.errors import ConfigError
+from spoofbench.parallel import fork_map
 from spoofbench.provenance import provenance
 from spoofbench.synth import EpisodeRecipe, as_attack, build_many, recipe
 from spoofbench.world import load_scenario
@@ -56,7 +56,7 @@ class RunConfig:
     detectors: tuple[str, ...] = ()
     seed: int = 0
     target_far_per_hour: float = 1.0
-    calibration_hours: float = 4.0
+    calibration_hours: float = 2.0
     out: str | None = None
     cache_dir: str | None = None
     stream: bool = False
@@ -227,7 +227,8 @@ def run(config: RunConfig, progress: bool = True,
              for k in range(passes) for i, s in enumerate(seeds)]
     say(f"building {len(test)} attacked + {len(clean)} clean test episodes and "
         f"{len(calib)} clean calibration episodes ({scenario.name})")
-    built = build_many([*test, *clean, *calib], cache_dir=config.cache_dir, progress=progress)
+    built = build_many([*test, *clean, *calib], cache_dir=config.cache_dir,
+                       workers=config.workers, progress=progress)
     test_eps, clean_eps = built[: len(test)], built[len(test): 2 * len(test)]
     calib_eps = built[2 * len(test):]
     calib_hours = sum(ep.frame["t"].iloc[-1] + 1 / ep.rate_hz for ep in calib_eps) / 3600
@@ -321,36 +322,20 @@ def judge(det: Detector, calib_obs: Sequence[pd.DataFrame], calib_eps: Sequence[
     return Judged(det.threshold, cal, out, failure)
 
 
-#: What the worker processes of :func:`judge_all` read (inherited through fork, not pickled).
-_JOB: tuple[Sequence[Detector], tuple[Any, ...]] | None = None
-
-
-def _judge_one(index: int) -> Judged:
-    assert _JOB is not None
-    detectors, args = _JOB
+def _judge_task(shared: tuple[Sequence[Detector], tuple[Any, ...]], index: int) -> Judged:
+    detectors, args = shared
     return judge(detectors[index], *args)
 
 
 def judge_all(detectors: Sequence[Detector], args: tuple[Any, ...], *, workers: int,
               progress: bool) -> list[Judged]:
-    """:func:`judge` every detector, over ``workers`` forked processes where possible.
+    """:func:`judge` every detector on its own, over ``workers`` forked processes.
 
     Each detector is judged alone on the same frames, so the numbers do not depend on
-    ``workers``. Forking shares the built episodes with the workers without copying them;
-    where fork is unavailable the detectors are judged here, one after the other.
+    ``workers``.
     """
-    global _JOB
-    bar = {"desc": "calibrating and scoring", "unit": "detector", "total": len(detectors),
-           "disable": not progress, "leave": False}
-    workers = min(workers, len(detectors))
-    if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
-        return [judge(det, *args) for det in tqdm(detectors, **bar)]
-    _JOB = (detectors, args)
-    try:
-        with multiprocessing.get_context("fork").Pool(workers) as pool:
-            return list(tqdm(pool.imap(_judge_one, range(len(detectors))), **bar))
-    finally:
-        _JOB = None
+    return fork_map(_judge_task, (detectors, args), len(detectors), workers=workers,
+                    desc="calibrating and scoring", unit="detector", progress=progress)
 
 
 def _summarise(det: Detector, cal: scoring.Calibration | None, error: str | None,

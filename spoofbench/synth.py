@@ -8,12 +8,16 @@ attack acts.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import pandas as pd
+
 from spoofbench.attacks import Attack, make_attack
 from spoofbench.episode import Episode
+from spoofbench.parallel import fork_map
 from spoofbench.sensors import emulate, get_profile
 from spoofbench.world import Scenario, load_scenario, load_trajectories, load_trajectory
 
@@ -70,7 +74,8 @@ def make_episode(scenario: str | Path | Scenario, seed: int, *, sensor_seed: int
 
 def build_many(recipes: Sequence[EpisodeRecipe], cache_dir: str | Path | None = None,
                workers: int | None = None, progress: bool = False) -> list[Episode]:
-    """Build many episodes; missing trajectories are simulated in parallel first."""
+    """Build many episodes: missing trajectories are simulated first, then the sensors
+    are emulated; both over ``workers`` processes (default: every core), same results."""
     by_scenario: dict[str, tuple[Scenario, set[int]]] = {}
     for rec in recipes:
         by_scenario.setdefault(rec.scenario.spec_hash, (rec.scenario, set()))[1].add(rec.seed)
@@ -80,4 +85,10 @@ def build_many(recipes: Sequence[EpisodeRecipe], cache_dir: str | Path | None = 
         trajs = load_trajectories(sc, ordered, cache_dir=cache_dir, workers=workers,
                                   progress=progress)
         trajectories.update({(key, s): tr for s, tr in zip(ordered, trajs, strict=True)})
-    return [build(rec, trajectories[(rec.scenario.spec_hash, rec.seed)]) for rec in recipes]
+    pairs = [(rec, trajectories[(rec.scenario.spec_hash, rec.seed)]) for rec in recipes]
+    return fork_map(_build_task, pairs, len(pairs), workers=workers or os.cpu_count() or 1,
+                    desc="emulating sensors", unit="episode", progress=progress)
+
+
+def _build_task(pairs: Sequence[tuple[EpisodeRecipe, pd.DataFrame]], index: int) -> Episode:
+    return build(*pairs[index])

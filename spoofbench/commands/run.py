@@ -33,9 +33,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     cal.add_argument("--target-far", type=positive_float, default=1.0, metavar="PER_HOUR",
                      help="false alarms per hour of clean driving that statistic "
                           "thresholds are set to (default: 1)")
-    cal.add_argument("--calibration-hours", type=positive_float, default=4.0,
+    cal.add_argument("--calibration-hours", type=positive_float, default=2.0,
                      metavar="HOURS",
-                     help="hours of clean calibration driving (default: 4)")
+                     help="hours of clean calibration driving (default: 2, enough to "
+                          "resolve 1 false alarm per hour; more give a steadier threshold)")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="run folder to write (default: results/runs/<name>)")
     parser.add_argument("--stream", action="store_true",
