@@ -156,3 +156,15 @@ def test_every_torch_model_maps_windows_to_one_logit_each():
         assert out.shape == (5,) and torch.isfinite(out).all(), arch
     w = Windows.from_arrays(x.numpy())
     assert len(w) == 5
+
+
+def test_random_forest_fast_path_equals_scikit_learn_bit_for_bit():
+    spec = INPUT_SPECS["full"]
+    rng = np.random.default_rng(3)
+    windows = rng.normal(size=(400, 4, spec.n_features)).astype(np.float32)
+    labels = (windows[:, -1, 0] + 0.3 * rng.normal(size=400) > 0).astype(int)
+    model = build_model("snapshot-rf", spec, 4, n_estimators=30).fit(windows, labels)
+    probe = rng.normal(size=(256, 4, spec.n_features))
+    want = model.model_.predict_proba(probe[:, -1, :])[:, 1]
+    assert np.array_equal(model.predict_proba(probe), want)
+    assert 0.0 < want.mean() < 1.0

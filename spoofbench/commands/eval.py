@@ -294,6 +294,23 @@ def split_text(split: dict[str, Any]) -> str:
             f"{split['train']}, validation {split['validation']}, test {split['test']}")
 
 
+def result_sections(report: dict[str, Any], heading: str = "##") -> list[str]:
+    """Markdown of every dataset × track result: the metrics, their notes, the onsets."""
+    lines: list[str] = []
+    for result in report["results"]:
+        headings, rows, notes = metric_rows(result)
+        head = header_lines(result, report)
+        lines += [f"{heading} {head[0]}", "", *head[1:], "", *render_markdown(headings, rows),
+                  ""]
+        lines += [*notes, ""] if notes else []
+        if result["onsets"]:
+            lines += [_onset_caption(result) + ":", "",
+                      *render_markdown(list(ONSET_COLUMNS), onset_rows(result)), ""]
+        else:
+            lines += [_no_onsets(result) + ".", ""]
+    return lines
+
+
 def format_markdown(report: dict[str, Any]) -> str:
     """``README.md`` of an ``--out`` folder: how to regenerate it, then every table."""
     protocol = report["protocol"]
@@ -330,16 +347,7 @@ def format_markdown(report: dict[str, Any]) -> str:
     ]
     if report["split"] is not None:
         lines += [split_text(report["split"]), ""]
-    for result in report["results"]:
-        headings, rows, notes = metric_rows(result)
-        head = header_lines(result, report)
-        lines += [f"## {head[0]}", "", *head[1:], "", *render_markdown(headings, rows), ""]
-        lines += [*notes, ""] if notes else []
-        if result["onsets"]:
-            lines += [_onset_caption(result) + ":", "",
-                      *render_markdown(list(ONSET_COLUMNS), onset_rows(result)), ""]
-        else:
-            lines += [_no_onsets(result) + ".", ""]
+    lines += result_sections(report)
     packages = ", ".join(f"{k} {v}" for k, v in report["packages"].items() if v)
     lines += [f"Package versions: {packages}.", ""]
     return "\n".join(lines)

@@ -189,4 +189,21 @@ class SnapshotClassifier:
         """P(attack) per window, from its endpoint frame."""
         if self.model_ is None:
             raise DataError(f"{self.arch} is not fitted; call fit() first")
-        return self.model_.predict_proba(np.asarray(windows)[:, -1, :])[:, 1]
+        rows = np.asarray(windows)[:, -1, :]
+        if self.kind == "rf":
+            return _forest_proba(self.model_[-1], rows)
+        return self.model_.predict_proba(rows)[:, 1]
+
+
+def _forest_proba(forest: RandomForestClassifier, rows: np.ndarray) -> np.ndarray:
+    """The forest's P(class 1), summed tree by tree in their order.
+
+    This is what ``RandomForestClassifier.predict_proba`` computes with ``n_jobs=1``, bit
+    for bit, without its per-call input validation and joblib dispatch: ~2 ms instead of
+    ~30 ms for one frame, which is what streaming asks for (the tests hold the two equal).
+    """
+    rows = np.ascontiguousarray(rows, dtype=np.float32)
+    proba = np.zeros((len(rows), forest.n_classes_))
+    for tree in forest.estimators_:
+        proba += tree.tree_.predict(rows)[:, :forest.n_classes_]
+    return (proba / len(forest.estimators_))[:, 1]
