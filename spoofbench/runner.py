@@ -118,12 +118,23 @@ class RunResult:
     timings: dict[str, float]
 
     def table(self) -> pd.DataFrame:
+        """One row per detector, ranked: within the false-alarm budget first (detection
+        rate, then delay, then ROC-AUC), then those over it, then bounds, never ranked."""
         rows = [d.row() for d in self.detectors]
         frame = pd.DataFrame(rows)
         frame["_bound"] = [d.is_bound for d in self.detectors]
-        frame = frame.sort_values(["_bound", "detection_rate", "median_delay_s"],
-                                  ascending=[True, False, True], na_position="last")
-        return frame.drop(columns="_bound").reset_index(drop=True)
+        frame["_over"] = ~(frame["false_alarms_per_h"] <= self.over_budget_far)
+        frame = frame.sort_values(
+            ["_bound", "_over", "detection_rate", "median_delay_s", "roc_auc"],
+            ascending=[True, True, False, True, False], na_position="last", kind="stable")
+        return frame.drop(columns=["_bound", "_over"]).reset_index(drop=True)
+
+    @property
+    def over_budget_far(self) -> float:
+        """False alarms per hour above which a detector is ranked after the others: twice
+        the calibration target (a calibrated threshold lands near the target on held-out
+        clean driving; a fixed γ = 0.5 may land anywhere)."""
+        return 2.0 * self.config.target_far_per_hour
 
     def to_json(self) -> dict[str, Any]:
         return {

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from spoofbench.detectors import Detector, register_detector
-from spoofbench.runner import RunConfig, run
+from spoofbench.runner import DetectorResult, RunConfig, RunResult, run
 
 DETECTORS = ("null", "random", "cusum", "nis", "oracle")
 
@@ -84,3 +84,21 @@ def test_a_broken_detector_is_named_with_its_step_and_the_others_are_kept(
     alone, _ = _run(tmp_path, highway_short, cache_dir, f"alone{workers}", workers=workers,
                     detectors=("cusum",))
     assert asdict(result["cusum"]) == alone[0]
+
+
+def _result(name: str, rate: float, delay: float, far: float, auc: float,
+            bound: bool = False) -> DetectorResult:
+    return DetectorResult(name=name, description="", score_kind="statistic", is_bound=bound,
+                          threshold=1.0, calibration=None, step={"f1": 0.0, "roc_auc": auc},
+                          events={"detection_rate": rate, "median_delay_s": delay},
+                          false_alarms_per_hour=far)
+
+
+def test_table_ranks_within_the_false_alarm_budget_first_and_bounds_last(tmp_path):
+    rows = [_result("noisy", 1.0, 1.0, 800.0, 0.6), _result("slow", 0.8, 20.0, 1.0, 0.9),
+            _result("fast", 0.8, 10.0, 1.5, 0.8), _result("blind", 0.0, math.nan, 0.0, 0.5),
+            _result("sharp", 0.0, math.nan, 0.0, 0.7), _result("bound", 1.0, 5.0, 0.0, 1.0,
+                                                                bound=True)]
+    result = RunResult(RunConfig(target_far_per_hour=1.0), tmp_path, rows, 2.0, {})
+    assert result.table()["detector"].tolist() == [
+        "fast", "slow", "sharp", "blind", "noisy", "bound (bound)"]

@@ -73,6 +73,11 @@ def run(args: argparse.Namespace) -> int:
           f"calibrated on {result.calibration_hours:.1f} h of clean driving to "
           f"{config.target_far_per_hour:g} false alarm/h")
     print(format_table(result.table()))
+    over = [d.name for d in result.detectors
+            if not d.is_bound and not d.false_alarms_per_hour <= result.over_budget_far]
+    if over:
+        print(f"ranked last, over {result.over_budget_far:g} false alarms/h on the clean "
+              f"twins: {', '.join(over)}")
     print(f"run folder: {result.folder}")
     for det in result.detectors:
         if det.error:
