@@ -14,6 +14,9 @@ from spoofbench.runner import DetectorResult, RunConfig, RunResult, run
 
 DETECTORS = ("null", "random", "cusum", "nis", "oracle")
 
+# The runs here calibrate on minutes, not hours, of clean driving: the warning is expected.
+pytestmark = pytest.mark.filterwarnings("ignore::spoofbench.scoring.CalibrationWarning")
+
 
 def _run(tmp_path, spec, cache, name: str, **options) -> tuple[list[dict], pd.DataFrame]:
     options = {"detectors": DETECTORS, **options}
