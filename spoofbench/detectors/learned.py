@@ -96,14 +96,56 @@ def train_command(arch: str, inputs: str, rate_hz: float, out: Path | str) -> st
     return f"spoofbench train {arch} --on synthetic --env {env} --inputs {inputs} --out {out}"
 
 
-class LearnedDetector(Detector):
+class FeatureModelDetector(Detector):
+    """A trained model over the learned feature rows: the streaming and batch plumbing.
+
+    ``fit`` (in a subclass) sets ``rate_hz_``, the streaming pair ``_features`` /
+    ``_scorer``, and what the batch path needs (:meth:`_statistics`,
+    :meth:`_score_segment`); both paths then score the same rows.
+    """
+
+    score_kind = "probability"
+    #: What ``fit`` does, for the not-fitted message.
+    fit_hint: ClassVar[str] = ""
+
+    def _statistics(self) -> tuple[ResidualNormalizer, InputSpec, FeatureScaler]:
+        raise NotImplementedError
+
+    def _score_segment(self, rows: np.ndarray, segment: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _require_fitted(self) -> None:
+        if not hasattr(self, "rate_hz_"):
+            raise DetectorError(f"detector {self.info_key!r} is not fitted; call "
+                                f"fit(clean_observation_tables) first{self.fit_hint}")
+
+    def reset_state(self) -> None:
+        if hasattr(self, "rate_hz_"):
+            self._features.reset()
+            self._scorer.reset()
+
+    def update(self, frame: Mapping[str, float]) -> float:
+        self._require_fitted()
+        return self._scorer.update(self._features.update(frame), frame["segment"])
+
+    def score_batch(self, obs: pd.DataFrame) -> np.ndarray:
+        self._require_fitted()
+        self.begin_episode()
+        normalizer, spec, scaler = self._statistics()
+        rows, bad = _finite_rows(build_features(obs, normalizer, spec))
+        scores = per_segment(self._score_segment, scaler.transform(rows),
+                             obs["segment"].to_numpy())
+        return finish_batch(self, _poison(scores, bad))
+
+
+class LearnedDetector(FeatureModelDetector):
     """Base of the checkpoint-backed detectors; a subclass names ``arch`` and ``inputs``."""
 
     #: Architecture in :data:`spoofbench.learned.models.MODELS`.
     arch: ClassVar[str] = ""
     #: Default input set (``full`` or ``blind``); the ``inputs`` parameter overrides it.
     default_inputs: ClassVar[str] = "full"
-    score_kind = "probability"
+    fit_hint = " (it picks the checkpoint)"
 
     def __init__(self, env=None, *, checkpoint: str | None = None, inputs: str | None = None,
                  allow_mismatch: bool = False, **kwargs: Any) -> None:
@@ -148,34 +190,17 @@ class LearnedDetector(Detector):
         self._features, self._scorer = ck.streamers()
         return self
 
-    def _require_fitted(self) -> Checkpoint:
-        if not hasattr(self, "checkpoint_"):
-            raise DetectorError(f"detector {self.info_key!r} is not fitted; call "
-                                "fit(clean_observation_tables) first (it picks the checkpoint)")
-        return self.checkpoint_
+    def _statistics(self) -> tuple[ResidualNormalizer, InputSpec, FeatureScaler]:
+        ck = self.checkpoint_
+        return ck.normalizer, ck.spec, ck.scaler
 
-    # -- scoring -----------------------------------------------------------------------
-    def reset_state(self) -> None:
-        if hasattr(self, "checkpoint_"):
-            self._features.reset()
-            self._scorer.reset()
-
-    def update(self, frame: Mapping[str, float]) -> float:
-        self._require_fitted()
-        return self._scorer.update(self._features.update(frame), frame["segment"])
-
-    def score_batch(self, obs: pd.DataFrame) -> np.ndarray:
-        ck = self._require_fitted()
-        self.begin_episode()
+    def _score_segment(self, rows: np.ndarray, segment: np.ndarray) -> np.ndarray:
         from spoofbench.learned.inference import score_rows, torch_threads
 
-        rows, bad = _finite_rows(build_features(obs, ck.normalizer, ck.spec))
         # One episode's windows are a small batch: a second torch thread costs more than it
         # saves (5x more when other processes share the cores).
         with torch_threads(1):
-            scores = per_segment(lambda x, seg: score_rows(ck.model, x, seg),
-                                 ck.scaler.transform(rows), obs["segment"].to_numpy())
-        return finish_batch(self, _poison(scores, bad))
+            return score_rows(self.checkpoint_.model, rows, segment)
 
 
 def per_segment(score: Callable[[np.ndarray, np.ndarray], np.ndarray], rows: np.ndarray,
@@ -254,14 +279,13 @@ class TrainedSnapshot:
         return self.classifier.spec
 
 
-class SnapshotDetector(Detector):
+class SnapshotDetector(FeatureModelDetector):
     """A GPS-IDS-style classifier of the current frame alone (no window, no memory).
 
     Built by :func:`snapshot_detector` around an in-memory :class:`TrainedSnapshot`; it
     refuses data at another sensor rate than it was trained on unless ``allow_mismatch``.
     """
 
-    score_kind = "probability"
     trained: ClassVar[TrainedSnapshot | None] = None
 
     def __init__(self, env=None, *, model: TrainedSnapshot | None = None,
@@ -289,28 +313,12 @@ class SnapshotDetector(Detector):
         self.rate_hz_ = rate
         return self
 
-    def _require_fitted(self) -> None:
-        if not hasattr(self, "rate_hz_"):
-            raise DetectorError(f"detector {self.info_key!r} is not fitted; call "
-                                "fit(clean_observation_tables) first")
-
-    def reset_state(self) -> None:
-        if hasattr(self, "rate_hz_"):
-            self._features.reset()
-            self._scorer.reset()
-
-    def update(self, frame: Mapping[str, float]) -> float:
-        self._require_fitted()
-        return self._scorer.update(self._features.update(frame), frame["segment"])
-
-    def score_batch(self, obs: pd.DataFrame) -> np.ndarray:
-        self._require_fitted()
-        self.begin_episode()
+    def _statistics(self) -> tuple[ResidualNormalizer, InputSpec, FeatureScaler]:
         trained = self._trained
-        rows, bad = _finite_rows(build_features(obs, trained.normalizer, trained.spec))
-        proba = per_segment(lambda x, _seg: trained.classifier.predict_proba(x[:, None, :]),
-                            trained.scaler.transform(rows), obs["segment"].to_numpy())
-        return finish_batch(self, _poison(proba, bad))
+        return trained.normalizer, trained.spec, trained.scaler
+
+    def _score_segment(self, rows: np.ndarray, segment: np.ndarray) -> np.ndarray:
+        return self._trained.classifier.predict_proba(rows[:, None, :])
 
 
 def snapshot_detector(name: str, trained: TrainedSnapshot) -> type[SnapshotDetector]:
