@@ -69,9 +69,21 @@ def add_scenario_options(parser: argparse.ArgumentParser) -> None:
                              "(default: the scenario's)")
     parser.add_argument("--seed", type=nonnegative_int, default=0,
                         help="traffic and sensor seed (default: 0)")
+    add_cache_dir_option(parser)
+
+
+def add_cache_dir_option(parser: argparse._ActionsContainer) -> None:
+    """``--cache-dir``, spelled the same by every command that builds episodes."""
     parser.add_argument("--cache-dir", default=None,
                         help="trajectory cache folder (default: $SPOOFBENCH_CACHE or the "
                              "per-user cache)")
+
+
+def add_data_dir_option(parser: argparse._ActionsContainer, note: str = "") -> None:
+    """``--data-dir``, spelled the same by every command that reads AV-GPS."""
+    parser.add_argument("--data-dir", default=None, metavar="DIR",
+                        help="spoofbench data folder holding av-gps/ (default: "
+                             f"$SPOOFBENCH_DATA or the per-user data folder){note}")
 
 
 def add_attack_options(parser: argparse.ArgumentParser, *, default: str | None) -> None:

@@ -6,7 +6,7 @@ import argparse
 import json
 import math
 
-from spoofbench.commands.common import positive_int
+from spoofbench.commands.common import add_data_dir_option, positive_int
 
 
 def _gap_seconds(text: str) -> float:
@@ -36,9 +36,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     fetch.add_argument("source", choices=("av-gps",), help="the dataset to fetch")
     fetch.add_argument("--dest", default=None, metavar="DIR",
                        help="folder to put the CSVs in (default: <data folder>/av-gps)")
-    fetch.add_argument("--data-dir", default=None, metavar="DIR",
-                       help="spoofbench data folder (default: $SPOOFBENCH_DATA or the "
-                            "per-user data folder)")
+    add_data_dir_option(fetch)
     fetch.add_argument("--only", default=None, metavar="KEYS",
                        help="comma-separated subset of 1, d1-normal, 2, 3 (default: all)")
     fetch.add_argument("--base-url", default=None, metavar="URL",
@@ -55,9 +53,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     "score the 'GPS HDOP >= 99' rule and the recorded EKF Detector.")
     audit.add_argument("dataset", metavar="DATASET",
                        help="av-gps-1, av-gps-d1-normal, av-gps-2, av-gps-3, or a CSV path")
-    audit.add_argument("--data-dir", default=None, metavar="DIR",
-                       help="spoofbench data folder (default: $SPOOFBENCH_DATA or the "
-                            "per-user data folder)")
+    add_data_dir_option(audit)
     audit.add_argument("--window", type=positive_int, default=None, metavar="L",
                        help="window length in rows; windows are scored at their endpoints "
                             "(default: the paper's, 10)")

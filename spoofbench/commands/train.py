@@ -6,7 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from spoofbench.commands.common import nonnegative_int, positive_float, positive_int
+from spoofbench.commands.common import (
+    add_cache_dir_option,
+    add_data_dir_option,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+)
 
 
 def add_job_options(parser: argparse.ArgumentParser) -> None:
@@ -27,12 +33,8 @@ def add_job_options(parser: argparse.ArgumentParser) -> None:
     data.add_argument("--attacked-per-seed", type=nonnegative_int, default=None,
                       help="attacked episodes per traffic seed, next to one clean one "
                            "(default: 3)")
-    data.add_argument("--data-dir", default=None, metavar="DIR",
-                      help="spoofbench data folder holding av-gps/ (default: "
-                           "$SPOOFBENCH_DATA or the per-user data folder)")
-    data.add_argument("--cache-dir", default=None,
-                      help="trajectory cache folder (default: $SPOOFBENCH_CACHE or the "
-                           "per-user cache)")
+    add_data_dir_option(data)
+    add_cache_dir_option(data)
     parser.add_argument("--seed", type=nonnegative_int, default=0,
                         help="seed of the attack mixture, the weights and the shuffling "
                              "(default: 0)")
