@@ -9,8 +9,9 @@ Prints, in one process:
    on liquid-HO (goal ≤ 0.3 ms);
 3. training seconds per epoch on a stated number of windows.
 
-Timings interleave the two models and keep the best of ``--repeats`` rounds (and report
-the median), so a neighbour's load on a shared machine biases both alike. Inputs are
+Timings interleave the two models round by round, so a neighbour's load on a shared
+machine biases both alike; the headline ratio is the median over rounds of the two
+models' time ratio within a round, and the best and median rates are printed too. Inputs are
 random standardised features: speed does not depend on their values.
 
     python benchmarks/bench_liquid.py --threads 1
@@ -61,11 +62,14 @@ def batched(args: argparse.Namespace, spec, x: torch.Tensor) -> None:
                 times[name].append(time.perf_counter() - t0)
     rate = {k: len(x) / min(v) for k, v in times.items()}
     median = {k: len(x) / statistics.median(v) for k, v in times.items()}
+    paired = statistics.median(
+        b / a for a, b in zip(times["liquid-HO"], times["nn.LSTM"], strict=True))
     print(f"batched inference: batch {len(x)} windows × L={args.window} × F={spec.n_features}"
-          f", d_h={args.d_h}, {torch.get_num_threads()} thread(s)")
+          f", d_h={args.d_h}, {torch.get_num_threads()} thread(s), {args.repeats} rounds")
     for name in models:
         print(f"  {name:10s} {rate[name]:10.0f} windows/s (best)  {median[name]:10.0f} (median)")
-    print(f"  ratio liquid-HO / LSTM: {rate['liquid-HO'] / rate['nn.LSTM']:.3f} (best), "
+    print(f"  ratio liquid-HO / LSTM: {paired:.3f} (median of per-round ratios), "
+          f"{rate['liquid-HO'] / rate['nn.LSTM']:.3f} (best), "
           f"{median['liquid-HO'] / median['nn.LSTM']:.3f} (median); goal ≥ 0.66")
 
 
@@ -112,7 +116,7 @@ def main() -> None:
     parser.add_argument("--window", type=int, default=10, help="window length L")
     parser.add_argument("--d-h", type=int, default=64, help="hidden size (both models)")
     parser.add_argument("--inputs", default="full", help="input set (default full)")
-    parser.add_argument("--repeats", type=int, default=30, help="timed rounds per model")
+    parser.add_argument("--repeats", type=int, default=100, help="timed rounds per model")
     parser.add_argument("--stream-steps", type=int, default=2000)
     parser.add_argument("--train-windows", type=int, default=20000)
     parser.add_argument("--batch-size", type=int, default=256, help="training batch size")

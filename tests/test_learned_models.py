@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
 
 from spoofbench.errors import ConfigError, DataError
+from spoofbench.learned import liquid_ho
 from spoofbench.learned.features import INPUT_SPECS, FeatureScaler
 from spoofbench.learned.inference import StreamingScorer, score_rows
 from spoofbench.learned.liquid_ho import LiquidHO
@@ -56,6 +59,44 @@ def test_fused_liquid_ho_equals_the_per_equation_reference(inputs, options):
     model32 = model.float()
     with torch.no_grad():
         assert (model32(x.float()).double() - logit).abs().max() < 1e-5
+
+
+def test_fast_path_routes_windows_that_could_overflow_to_the_reference(monkeypatch):
+    """Huge inputs push τ's pre-activation past float32's exp range: those windows, and
+    only those, take the reference path and still match the equations."""
+    spec = INPUT_SPECS["full"]
+    model = build_model("liquid-ho", spec, 10, seed=5).double()
+    x = torch.randn(40, 10, spec.n_features, dtype=torch.float64,
+                    generator=torch.Generator().manual_seed(2))
+    x[::3, -1] *= 300.0                                  # every third window: an outlier row
+    with torch.no_grad():
+        logit, _ = reference(model, x)
+        model32, x32 = model.float(), x.float()
+        unsafe = model32._may_overflow(x32)
+        assert unsafe.tolist() == [i % 3 == 0 for i in range(40)]
+        assert model32._may_overflow(x32[1::3]) is None         # a batch of safe windows
+        assert (model32(x32).double() - logit).abs().max() < 1e-5
+        monkeypatch.setattr(liquid_ho, "_SAFE_EXP", math.inf)    # no routing: e^a' = ∞
+        error = (model32(x32).double() - logit).abs()
+    assert error[unsafe].min() > 1e-5 and error[~unsafe].max() < 1e-5
+
+
+def test_fast_path_sees_every_change_of_the_weights():
+    """The inference path caches its fused weights: an in-place update, a new state dict
+    or a dtype change must all reach the next call."""
+    spec = INPUT_SPECS["full"]
+    model = build_model("liquid-ho", spec, 10, seed=4).eval()
+    other = build_model("liquid-ho", spec, 10, seed=9)
+    x = torch.randn(16, 10, spec.n_features, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        before = model(x)
+        model.encoders[1].A_h.add_(0.3)                  # what an optimiser step does
+        stepped = model(x)
+        assert (stepped - before).abs().max() > 1e-3
+        model.double()                                   # new tensors of another dtype
+        assert (model(x.double()) - reference(model, x.double())[0]).abs().max() < 1e-6
+        model.load_state_dict(other.double().state_dict())
+        assert (model(x.double()) - reference(other, x.double())[0]).abs().max() < 1e-6
 
 
 def test_liquid_ho_defaults_follow_the_paper():

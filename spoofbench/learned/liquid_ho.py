@@ -32,10 +32,9 @@ Speed: the three encoders run as one fused recurrence. Their weights are stacked
 one ``(3, 2d_h, d_h + d_x)`` matrix acting on ``[h; 1; ξ]`` per stream, so a window
 position is one batched matmul for all three streams, for τ and the candidate together;
 states are kept feature-major ``(3, d_h, B)`` so every element-wise operation runs on
-contiguous memory. ``tanh`` is computed as ``2σ(2x) − 1`` and ``exp`` as ``exp2``, which
-are several times faster than ``torch.tanh`` / ``torch.exp`` on this CPU. Without autograd
-the recurrence runs in preallocated buffers (:meth:`LiquidHO._final_state_inplace`). The
-tests hold both paths equal to a per-equation reference.
+contiguous memory. Without autograd the recurrence runs in place in two buffers small
+enough to stay in cache (:meth:`LiquidHO._final_state_inplace`). The tests hold both
+paths equal to a per-equation reference.
 """
 
 from __future__ import annotations
@@ -52,15 +51,8 @@ from spoofbench.learned.base import WindowModel, positive
 from spoofbench.learned.features import InputSpec
 
 ENCODERS = ("liquid", "lstm", "gru")
-_LOG2E = 1.4426950408889634
-
-
-def _tanh(x: torch.Tensor) -> torch.Tensor:
-    """tanh; on large tensors as 2σ(2x) − 1 (equal to float rounding, much faster than
-    ``torch.tanh`` on this CPU), on small ones directly (one operation beats four)."""
-    if x.numel() < 4096:
-        return torch.tanh(x)
-    return torch.sigmoid(2.0 * x) * 2.0 - 1.0
+#: Bound on the fast path's exponent (float32's exp overflows just above 88.7).
+_SAFE_EXP = 80.0
 
 
 class LiquidEncoderParams(nn.Module):
@@ -114,50 +106,57 @@ class LiquidHO(WindowModel):
         self.coupling2 = nn.Linear(2 * d_h, d_h)
         self.fusion = nn.Linear(3 * d_h, d_f)
         self.readout = nn.Linear(d_f, 1)
+        self._fast_cache: tuple | None = None
 
     # -- the fused liquid recurrence -----------------------------------------------------
-    def fused_weights(self) -> torch.Tensor:
+    def fused_weights(self, tau_shift: float = 0.0) -> torch.Tensor:
         """All three encoders as one stacked matrix ``(3, 2d_h, d_h + d_x)``.
 
-        Block k maps ``[h^(k); 1; ξ^(k); 0…]`` to ``[τ pre-activation; 2 × candidate
-        pre-activation]`` (the 2 serves ``tanh(c) = 2σ(2c) − 1``).
+        Block k maps ``[h^(k); 1; ξ^(k); 0…]`` to ``[τ pre-activation + tau_shift;
+        candidate pre-activation]``.
         """
         blocks = []
         for enc in self.encoders:
             pad = enc.A_xi.new_zeros(self.d_h, self.d_x - 1 - enc.A_xi.shape[1])
-            tau = torch.cat([enc.A_h, enc.b_tau[:, None], enc.A_xi, pad], dim=1)
+            bias = enc.b_tau + tau_shift if tau_shift else enc.b_tau
+            tau = torch.cat([enc.A_h, bias[:, None], enc.A_xi, pad], dim=1)
             cand = torch.cat([enc.W_h, enc.b_h[:, None], enc.W_xi, pad], dim=1)
-            blocks.append(torch.cat([tau, 2.0 * cand]))
+            blocks.append(torch.cat([tau, cand]))
         return torch.stack(blocks)
+
+    def stream_columns(self) -> list[torch.Tensor]:
+        """Each stream's feature indices (some may be empty)."""
+        return [getattr(self, f"index{k}") for k in range(3)]
 
     def stream_inputs(self, windows: torch.Tensor) -> torch.Tensor:
         """Each position's three input blocks ``(L, 3, d_x, B)``: 1, then ξ^(k), then 0s."""
         batch, length, _ = windows.shape
+        rows = windows.permute(1, 2, 0)                                 # (L, F, B)
         x = windows.new_zeros(length, 3, self.d_x, batch)
-        for k in range(3):
-            idx = getattr(self, f"index{k}")
-            x[:, k, 0] = 1.0
-            if len(idx):
-                x[:, k, 1:1 + len(idx)] = windows.index_select(-1, idx).permute(1, 2, 0)
+        x[:, :, 0] = 1.0
+        for k, idx in enumerate(self.stream_columns()):
+            x[:, k, 1:1 + len(idx)] = rows.index_select(1, idx)
         return x
 
     def liquid_update(self, tau_pre: torch.Tensor, cand_pre: torch.Tensor,
                       h: torch.Tensor | None) -> torch.Tensor:
-        """One liquid step (Eqs. 11–12) from the τ and (doubled) candidate pre-activations.
+        """One liquid step (Eqs. 11–12) from the τ and candidate pre-activations.
 
-        ``h`` None is the zero state. 1 − λ = exp(−δ_L/τ) is computed as
-        2^(−δ_L log2(e)/τ): exp2 is several times cheaper than exp here.
+        ``h`` None is the zero state; ``keep`` is 1 − λ = exp(−δ_L/τ).
         """
-        keep = torch.exp2(torch.reciprocal(F.softplus(tau_pre) + self.tau_min) *
-                          (-self.delta_l * _LOG2E))
-        cand = torch.sigmoid(cand_pre) * 2.0 - 1.0
+        keep = torch.exp(-self.delta_l / (F.softplus(tau_pre) + self.tau_min))
+        cand = torch.tanh(cand_pre)
         return cand - keep * cand if h is None else torch.addcmul(cand, keep, h - cand)
 
     def _liquid_states(self, windows: torch.Tensor, sequence: bool) -> torch.Tensor:
-        w = self.fused_weights()
-        x = self.stream_inputs(windows)
-        if not (sequence or torch.is_grad_enabled()):
-            return self._final_state_inplace(w, x)
+        if sequence or torch.is_grad_enabled():
+            return self._reference_states(self.fused_weights(), self.stream_inputs(windows),
+                                          sequence)
+        return self._final_state_inplace(windows)
+
+    def _reference_states(self, w: torch.Tensor, x: torch.Tensor, sequence: bool
+                          ) -> torch.Tensor:
+        """The recurrence as written (autograd-friendly): final or all states."""
         d_h = self.d_h
         z = torch.bmm(w[:, :, d_h:], x[0])
         h = self.liquid_update(z[:, :d_h], z[:, d_h:], None)
@@ -169,42 +168,72 @@ class LiquidHO(WindowModel):
         if not sequence:
             return h                                                   # (3, d_h, B)
         # (L, 3, d_h, B) -> (3, d_h, L·B), column = position · B + window
-        length, batch = len(x), windows.shape[0]
+        length, batch = len(x), x.shape[-1]
         return torch.stack(states).permute(1, 2, 0, 3).reshape(3, self.d_h, length * batch)
 
-    def _final_state_inplace(self, w: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-        """The inference path: the same steps in preallocated buffers (no autograd).
+    def _final_state_inplace(self, windows: torch.Tensor) -> torch.Tensor:
+        """The inference path: the same steps in place in two buffers (no autograd).
 
-        The state lives inside the GEMM's input ``s = [u; 1; ξ]`` in the shifted form
-        u = (h + 1)/2, which turns the candidate into a plain sigmoid and the update into
-        u ← σ + (1 − λ)(u − σ): W_h h = 2W_h u − W_h 1 is folded into the weights. A step
-        is then one batched matmul and eight in-place passes, with no allocation.
+        The state lives inside the GEMM's input ``s = [h; 1; ξ; 0…]``, whose ξ rows each
+        position copies straight from the transposed windows, and the GEMM writes
+        ``z = [τ; c]``, which the step then overwrites: one batched matmul and seven
+        in-place passes a step, with no allocation, over a working set small enough to
+        stay in cache. τ_min is folded into the τ bias, so the pre-activation
+        a' = a + τ_min gives τ = log(e^τ_min + e^a') (``F.softplus`` costs several times
+        more than exp and log together), and the update is one ``lerp``. e^a' overflows
+        float32 above a' ≈ 88, so windows whose pre-activations are not provably below
+        :data:`_SAFE_EXP` are recomputed on the reference path.
         """
-        d_h = self.d_h
-        length, _, d_x, batch = x.shape
-        w_u = w.clone()
-        w_u[:, :, :d_h] *= 2.0                                          # 2 W_h
-        w_u[:, :, d_h] -= w[:, :, :d_h].sum(dim=2)                      # b − W_h 1
-        s = x.new_empty(3, d_h + d_x, batch)
-        z = x.new_empty(3, 2 * d_h, batch)
-        keep = x.new_empty(3, d_h, batch)
-        scale = torch.tensor(-self.delta_l * _LOG2E, dtype=x.dtype)
-        u, tau, sig = s[:, :d_h], z[:, :d_h], z[:, d_h:]
+        d_h, d_x = self.d_h, self.d_x
+        batch, length, _ = windows.shape
+        w = self._fast_weights()[0]
+        unsafe = self._may_overflow(windows)
+        rows = windows.permute(1, 2, 0).contiguous()                    # (L, F, B)
+        columns = [(k, idx, d_h + 1 + len(idx)) for k, idx in enumerate(self.stream_columns())
+                   if len(idx)]
+        s = windows.new_zeros(3, d_h + d_x, batch)
+        s[:, d_h] = 1.0
+        z = windows.new_empty(3, 2 * d_h, batch)
+        h, keep, cand = s[:, :d_h], z[:, :d_h], z[:, d_h:]
+        minus_delta = torch.tensor(-self.delta_l, dtype=windows.dtype)
         for pos in range(length):
+            for k, idx, end in columns:
+                torch.index_select(rows[pos], 0, idx, out=s[k, d_h + 1:end])
             if pos == 0:                                                # h = 0
-                torch.bmm(w[:, :, d_h:], x[0], out=z)
+                torch.bmm(w[:, :, d_h:], s[:, d_h:], out=z)
             else:
-                s[:, d_h:] = x[pos]
-                torch.bmm(w_u, s, out=z)
-            torch._C._nn.softplus(tau, 1.0, 20.0, out=keep)            # = F.softplus(tau)
-            torch.div(scale, keep.add_(self.tau_min), out=keep).exp2_()  # 1 − λ
-            sig.sigmoid_()                                              # (tanh(c) + 1)/2
-            if pos == 0:
-                torch.mul(sig, keep, out=u)
-                torch.sub(sig, u, out=u).add_(keep, alpha=0.5)          # from u = ½
-            else:
-                u.sub_(sig).mul_(keep).add_(sig)
-        return u.mul_(2.0).sub_(1.0)
+                torch.bmm(w, s, out=z)
+            keep.exp_().add_(math.exp(self.tau_min)).log_()             # τ
+            torch.div(minus_delta, keep, out=keep).exp_()               # 1 − λ
+            torch.lerp(cand.tanh_(), h, keep, out=h)                    # c + (1−λ)(h − c)
+        if unsafe is not None and unsafe.any():
+            h[:, :, unsafe] = self._reference_states(
+                self.fused_weights(), self.stream_inputs(windows[unsafe]), sequence=False)
+        return h
+
+    def _fast_weights(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``fused_weights(tau_shift=τ_min)`` and its overflow bound, cached until a
+        parameter changes (each inference call would otherwise rebuild them).
+
+        The bound: |a_i| ≤ |b_i| + ‖A_h,i‖₁ max|h| + ‖A_ξ,i‖₁ max|ξ|, and |h| ≤ 1 (a convex
+        mix of tanh values, from 0); returned as (max_i |b_i| + ‖A_h,i‖₁, max_i ‖A_ξ,i‖₁).
+        """
+        key = tuple((p.data_ptr(), p._version) for p in self.encoders.parameters())
+        if self._fast_cache is None or self._fast_cache[0] != key:
+            d_h = self.d_h
+            w = self.fused_weights(tau_shift=self.tau_min)
+            tau_rows = w[:, :d_h].abs()
+            self._fast_cache = (key, w, tau_rows[:, :, :d_h + 1].sum(dim=2).max(),
+                                tau_rows[:, :, d_h + 1:].sum(dim=2).max())
+        return self._fast_cache[1:]
+
+    def _may_overflow(self, windows: torch.Tensor) -> torch.Tensor | None:
+        """Windows ``(B,)`` whose fast-path exponent might reach :data:`_SAFE_EXP`, or None
+        when no window can (checked on the whole batch first: one cheap reduction)."""
+        _, bound, gain = self._fast_weights()
+        if bound + gain * torch.maximum(windows.max(), -windows.min()) < _SAFE_EXP:
+            return None
+        return bound + gain * windows.abs().amax(dim=(1, 2)) >= _SAFE_EXP
 
     def _rnn_states(self, windows: torch.Tensor, sequence: bool) -> torch.Tensor:
         batch, length, _ = windows.shape
@@ -227,13 +256,19 @@ class LiquidHO(WindowModel):
     # -- coupling, fusion, readout (feature-major: columns are windows) -------------------
     def fuse(self, h: torch.Tensor) -> torch.Tensor:
         """Eqs. 13–14 on states ``h (3, d_h, N)``: the fused representation ``(d_f, N)``."""
-        def linear(layer: nn.Linear, x: torch.Tensor) -> torch.Tensor:
-            return torch.addmm(layer.bias[:, None], layer.weight, x)
+        d_h = self.d_h
+
+        def linear(layer: nn.Linear, *blocks: torch.Tensor) -> torch.Tensor:
+            """``layer`` on the blocks stacked, as one GEMM per block (no concatenation)."""
+            out = torch.addmm(layer.bias[:, None], layer.weight[:, :d_h], blocks[0])
+            for i, block in enumerate(blocks[1:], 1):
+                out.addmm_(layer.weight[:, i * d_h:(i + 1) * d_h], block)
+            return out
 
         h0 = h[0]
-        h1 = _tanh(linear(self.coupling1, torch.cat([h[1], h0])))
-        h2 = _tanh(linear(self.coupling2, torch.cat([h[2], h1])))
-        return _tanh(linear(self.fusion, torch.cat([h0, h1, h2])))
+        h1 = torch.tanh(linear(self.coupling1, h[1], h0))
+        h2 = torch.tanh(linear(self.coupling2, h[2], h1))
+        return torch.tanh(linear(self.fusion, h0, h1, h2))
 
     def head(self, h: torch.Tensor) -> torch.Tensor:
         """Endpoint logits ``(N,)`` from final encoder states ``(3, d_h, N)``."""
@@ -267,8 +302,7 @@ class LiquidStream:
     (inference only): for arrays this small, numpy's per-call cost is a fraction of
     torch's dispatch, so a step takes about a third of the time of the same step in torch.
     The arithmetic is that of :meth:`LiquidHO.liquid_update` and :meth:`LiquidHO.fuse`,
-    rearranged: 2σ(2x) − 1 = tanh x with the ½ folded into the candidate weights, and
-    softplus as ``logaddexp(0, x)`` (torch returns x itself above 20, a relative
+    with softplus as ``logaddexp(0, x)`` (torch returns x itself above 20, a relative
     difference below 1e-9).
     """
 
@@ -285,12 +319,9 @@ class LiquidStream:
             def numpy(t: torch.Tensor):
                 return t.detach().numpy().copy()
 
-            # Halve the (doubled) candidate pre-activations: the step then takes tanh.
-            half = torch.cat([w.new_ones(d_h), w.new_full((d_h,), 0.5)])
-            self.w_rec = numpy(w[:, :, :d_h].transpose(1, 2) * half)          # (3, d_h, 2d_h)
-            self.bias = numpy(proj[0].view(3, 2 * d_h) * half).reshape(3, 1, 2 * d_h)
-            self.w_in = numpy(((proj[1:] - proj[:1]).view(n_features, 3, 2 * d_h) * half)
-                              .reshape(n_features, -1).T)                    # (6d_h, F)
+            self.w_rec = numpy(w[:, :, :d_h].transpose(1, 2))                # (3, d_h, 2d_h)
+            self.bias = numpy(proj[0].view(3, 1, 2 * d_h))
+            self.w_in = numpy((proj[1:] - proj[:1]).T)                        # (6d_h, F)
             self.layers = [(numpy(layer.weight), numpy(layer.bias)) for layer in
                            (model.coupling1, model.coupling2, model.fusion, model.readout)]
         self.dtype = self.w_rec.dtype
