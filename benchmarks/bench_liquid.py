@@ -4,15 +4,18 @@ Prints, in one process:
 
 1. batched inference windows/s of liquid-HO and of a ``torch.nn.LSTM`` (one layer, the
    same hidden size, plus a linear head) on the same batch of windows with the same
-   thread count, and their ratio (issue goal: liquid-HO ≥ 0.66× the LSTM);
+   thread count, and their ratio (issue goal: liquid-HO ≥ 0.66× the LSTM), for each
+   ``--batch`` size: by default 1024 and 4096, the batch
+   :func:`~spoofbench.learned.inference.predict_logits` scores in;
 2. streaming latency per step of :class:`~spoofbench.learned.inference.StreamingScorer`
    on liquid-HO (goal ≤ 0.3 ms);
 3. training seconds per epoch on a stated number of windows.
 
 Timings interleave the two models round by round, so a neighbour's load on a shared
 machine biases both alike; the headline ratio is the median over rounds of the two
-models' time ratio within a round, and the best and median rates are printed too. Inputs are
-random standardised features: speed does not depend on their values.
+models' time ratio within a round, and the best and median rates are printed too.
+Inputs are random standardised features, so no window takes liquid-HO's overflow
+fallback; otherwise speed does not depend on their values.
 
     python benchmarks/bench_liquid.py --threads 1
 """
@@ -112,7 +115,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threads", type=int, default=torch.get_num_threads(),
                         help="torch intra-op threads (default: torch's, here %(default)s)")
-    parser.add_argument("--batch", type=int, default=1024, help="windows per inference batch")
+    parser.add_argument("--batch", type=int, nargs="+", default=[1024, 4096],
+                        help="windows per inference batch, one measurement each (default: "
+                             "1024, and 4096, the batch spoofbench's scorer uses)")
     parser.add_argument("--window", type=int, default=10, help="window length L")
     parser.add_argument("--d-h", type=int, default=64, help="hidden size (both models)")
     parser.add_argument("--inputs", default="full", help="input set (default full)")
@@ -126,10 +131,10 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     spec = get_input_spec(args.inputs)
-    x = torch.randn(args.batch, args.window, spec.n_features,
-                    generator=torch.Generator().manual_seed(0))
     if "batched" not in args.skip:
-        batched(args, spec, x)
+        for size in args.batch:
+            batched(args, spec, torch.randn(size, args.window, spec.n_features,
+                                            generator=torch.Generator().manual_seed(0)))
     if "streaming" not in args.skip:
         streaming(args, spec)
     if "training" not in args.skip:
