@@ -16,9 +16,10 @@ step        rate                       m           one spike (non-gradual)
 Directions: ``lateral`` (left of the true heading at onset, i.e. u = (−sin ψ, cos ψ) in
 east/north), ``longitudinal`` (along it), ``bearing`` (``bearing_deg`` clockwise from
 north) or ``random`` (an angle drawn from ``seed``). ``cap`` bounds |d|. ``quality``
-``loss-of-lock`` makes the receiver report HDOP 100 and 0 satellites while active, as the
-AV-GPS attacks do; ``consistent_velocity`` also shifts the GNSS velocity by ḋ(t), so the
-fake track's Doppler agrees with its positions.
+``loss-of-lock`` makes the receiver report no fix (``gnss_valid`` 0), HDOP 100 and 0
+satellites while active, its position still reported and offset, as the AV-GPS attacks
+do (Satellite Locks 1, HDOP 100, Satellite Count 0); ``consistent_velocity`` also shifts
+the GNSS velocity by ḋ(t), so the fake track's Doppler agrees with its positions.
 
 Streaming (:meth:`Attack.step`, one frame at a time, for the live environment) and batch
 (:meth:`Attack.apply`, vectorised over an episode) share one elementwise kernel, so they
@@ -79,7 +80,8 @@ class Attack(abc.ABC):
     duration_s:
         Length of the active interval in seconds, or None (until the end).
     quality:
-        ``nominal`` keeps HDOP/satellites; ``loss-of-lock`` reports HDOP 100, 0 satellites.
+        ``nominal`` keeps the fix flag, HDOP and satellites; ``loss-of-lock`` reports no
+        fix, HDOP 100 and 0 satellites (the position is still reported, offset).
     consistent_velocity:
         Also shift ``gnss_speed``/``gnss_course`` by the offset's rate of change.
     """
@@ -215,6 +217,7 @@ class Attack(abc.ABC):
             "gnss_n": np.where(hit, cols["gnss_n"] + d_n, cols["gnss_n"]),
         }
         if self.quality == "loss-of-lock":
+            out["gnss_valid"] = np.where(active, 0, cols["gnss_valid"])
             out["gnss_hdop"] = np.where(active, LOSS_OF_LOCK_HDOP, cols["gnss_hdop"])
             out["gnss_sats"] = np.where(active, LOSS_OF_LOCK_SATS, cols["gnss_sats"])
         if self.consistent_velocity:
@@ -245,7 +248,7 @@ class Attack(abc.ABC):
         cols = {c: np.array([frame[c]], dtype=float) for c in self._inputs()}
         out = dict(frame)
         for c, v in self._corrupt(cols).items():
-            out[c] = int(v[0]) if c in ("label", "gnss_sats") else float(v[0])
+            out[c] = int(v[0]) if c in ("label", "gnss_valid", "gnss_sats") else float(v[0])
         return out
 
     def apply(self, episode: Episode) -> Episode:

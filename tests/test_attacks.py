@@ -27,7 +27,8 @@ from spoofbench.errors import ConfigError, DataError
 from spoofbench.sensors import SensorSuite, emulate, get_profile
 
 DURATION = 120.0
-GNSS_COLUMNS = ("gnss_e", "gnss_n", "gnss_hdop", "gnss_sats", "gnss_speed", "gnss_course")
+GNSS_COLUMNS = ("gnss_e", "gnss_n", "gnss_valid", "gnss_hdop", "gnss_sats", "gnss_speed",
+                "gnss_course")
 SCENARIO = types.SimpleNamespace(name="synthetic", duration_s=DURATION, policy_hz=10,
                                  gnss_hz=10, profile="consumer")
 #: A profile with frequent outages, so attacks meet frames without a fix.
@@ -183,12 +184,18 @@ def test_attacked_equals_clean_outside_the_attack(clean, preset):
         {k: v for k, v in clean.meta.items() if k != "attack"}
 
 
-def test_loss_of_lock_reports_no_satellites_while_active(clean):
+def test_loss_of_lock_reports_no_fix_and_no_satellites_while_active(clean):
     attacked = make_attack("loss-of-lock", onset_s=60.0, duration_s=30.0).apply(clean).frame
     active = attacked["label"].to_numpy() == 1
     assert (attacked.loc[active, "gnss_hdop"] == LOSS_OF_LOCK_HDOP).all()
     assert (attacked.loc[active, "gnss_sats"] == 0).all()
-    assert same(attacked.loc[~active, "gnss_hdop"], clean.frame.loc[~active, "gnss_hdop"])
+    assert (attacked.loc[active, "gnss_valid"] == 0).all()          # as AV-GPS: no fix ...
+    had_fix = active & (clean.frame["gnss_valid"].to_numpy() == 1)
+    moved = np.hypot(*(attacked.loc[had_fix, c] - clean.frame.loc[had_fix, c]
+                       for c in ("gnss_e", "gnss_n")))
+    assert had_fix.any() and (moved > 1.0).all()                     # ... yet a position
+    for column in ("gnss_hdop", "gnss_valid", "gnss_sats"):
+        assert same(attacked.loc[~active, column], clean.frame.loc[~active, column])
     nominal = make_attack("step", rate=50.0, onset_s=60.0).apply(clean).frame
     assert same(nominal["gnss_hdop"], clean.frame["gnss_hdop"])
     assert same(nominal["gnss_sats"], clean.frame["gnss_sats"])
