@@ -152,7 +152,8 @@ def test_handmade_quality_outage_and_segments():
     assert (f.loc[attacked, "gnss_hdop"] == 100).all() and (f.loc[attacked, "gnss_sats"] == 0).all()
     gap = (f["t"] >= 5) & (f["t"] < 6)
     assert (f.loc[gap, "gnss_valid"] == 0).all() and f.loc[gap, "gnss_e"].isna().all()
-    assert f["gnss_valid"].sum() == len(f) - 10
+    assert (f.loc[attacked, "gnss_valid"] == 0).all() and f.loc[attacked, "gnss_e"].notna().all()
+    assert f["gnss_valid"].sum() == len(f) - 10 - attacked.sum()
     assert [sid for sid, _ in ep.segments()] == [0, 1, 2]
     a = handmade_episode(3, duration_s=30).frame
     b = handmade_episode(3, duration_s=30).frame
