@@ -466,12 +466,13 @@ def format_markdown(report: dict[str, Any]) -> str:
             "",
             "Reading the normal track: AV-GPS attack rows are mostly loss of fix — the "
             "receiver's fix flag drops (`gnss_valid` = 0) with HDOP 100 and no satellites, "
-            "while the rover all but stands still. In the synthetic training mixture, "
-            "loss-of-lock attacks report HDOP 100 and 0 satellites but keep the fix flag, "
-            "and the only rows with the fix flag down are the clean episodes' outages "
-            "(label 0). Models trained there read a dropped fix flag as a benign outage, "
-            "which is what their normal-track ROC-AUC shows; the quality-blind track, where "
-            "the fix flag is 1 wherever a position is reported, tests the motion evidence.",
+            "while the rover all but stands still. The synthetic training mixture's "
+            "loss-of-lock attacks (12.5%) look the same (no fix, HDOP 100, 0 satellites, "
+            "the position still reported and offset), while its clean outages report no "
+            "fix with NaN positions and a few satellites; so the normal track mostly tests "
+            "whether a model learned those quality cues, and the `quality` rule of "
+            "`results/av-gps` is the bar. The quality-blind track, where the fix flag is 1 "
+            "wherever a position is reported, tests the motion evidence.",
             "",
         ]
         for track in [t for t in TRACKS if t in avgps]:
