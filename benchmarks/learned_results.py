@@ -29,8 +29,9 @@ defaults as the shipped checkpoints. Every model's training protocol (data, seed
 command, selection) goes into the outputs.
 
 Resumable: each piece (one attack, one AV-GPS track) is stored in ``results.json`` as
-soon as it is done, atomically, with a fingerprint of its configuration and of the
-checkpoint files it used; a rerun skips every piece whose fingerprint still matches.
+soon as it is done, atomically, with a fingerprint of its configuration, of spoofbench's
+code (:func:`~spoofbench.provenance.code_fingerprint`) and of the checkpoint files it
+used; a rerun skips every piece whose fingerprint still matches.
 Deterministic: the runs, the protocol, the snapshot training and the checkpoints are
 all seeded, so a rerun from scratch writes the same numbers.
 
@@ -78,7 +79,7 @@ from spoofbench.detectors.learned import (
 )
 from spoofbench.errors import ConfigError, DataError
 from spoofbench.learned.synthetic import LOSS_OF_LOCK_SHARE
-from spoofbench.provenance import package_versions
+from spoofbench.provenance import code_fingerprint, package_versions
 
 #: Bumped when the layout of a stored piece changes (old pieces are then recomputed).
 PIECE_FORMAT = 1
@@ -239,6 +240,7 @@ def model_protocol(row: Row, env: str, rate_hz: float, snapshots: Snapshots
 # -- pieces --------------------------------------------------------------------------------
 def fingerprint(config: dict[str, Any], rows: Sequence[Row], env: str, rate_hz: float) -> str:
     blob = atomic.dumps_json({"format": PIECE_FORMAT, "config": config,
+                              "code": code_fingerprint(),
                               "rows": [row_fingerprint(r, env, rate_hz) for r in rows]})
     return hashlib.sha256(blob.encode()).hexdigest()
 

@@ -135,6 +135,20 @@ def test_resume_skips_finished_cells_and_recomputes_a_corrupt_one(
     assert CellStore(out).load(key, gru)[1] == "done"
 
 
+def test_a_code_change_retrains_instead_of_reusing_stale_cells(
+        finished, base, cache_dir, tmp_path, monkeypatch) -> None:
+    src, first = finished
+    out = tmp_path / "out"
+    shutil.copytree(src, out)
+    calls = _counting(monkeypatch)
+    monkeypatch.setattr(ablation, "code_fingerprint", lambda: "edited-code")
+    again = run_ablation(base, ["encoder"], out=out, test_episodes=1, cache_dir=cache_dir)
+    assert len(calls) == 3 and again.reused == 0 and again.trained == 3
+    assert set(again.keys.values()).isdisjoint(first.keys.values())
+    for job, key in again.keys.items():  # same code underneath: the same numbers again
+        assert again.records[key]["test"] == first.records[first.keys[job]]["test"]
+
+
 def test_the_adopted_cell_is_shared_across_tables(finished, base, cache_dir, tmp_path,
                                                   monkeypatch) -> None:
     src, first = finished

@@ -20,7 +20,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     "adopted setting — and score each on held-out test data at γ = 0.5 "
                     "(synthetic: test traffic seeds 0…; av-gps-2: Dataset 3; av-gps-1: "
                     "its test segments). Finished cells are kept in OUT/cells/ and reused "
-                    "by a rerun; OUT/README.md and OUT/results.json hold the tables.")
+                    "by a rerun of the same spoofbench code; OUT/README.md and "
+                    "OUT/results.json hold the tables.")
     parser.add_argument("--table", action="append", default=None, metavar="NAME",
                         help="table to build: inputs, encoder, sensitivity or all "
                              "(repeatable; default: all)")

@@ -25,9 +25,11 @@ full windows (t − L + 1 ≥ segment start, the paper's rule), alarms at γ = 0
 probability: no threshold is fitted, least of all on test labels.
 
 Resuming: each finished cell is written atomically to ``cells/<key>.json`` under the
-output folder, where the key hashes the job, the test split, the scoring rule and the
-spoofbench version. A rerun loads finished cells instead of training them; a cell file
-that does not parse or does not match its job is recomputed.
+output folder, where the key hashes the job, the test split, the scoring rule, the
+spoofbench version and its code (:func:`~spoofbench.provenance.code_fingerprint`), so a
+code change retrains cells instead of reusing stale ones. A rerun loads finished cells
+instead of training them; a cell file that does not parse or does not match its job is
+recomputed.
 """
 
 from __future__ import annotations
@@ -65,7 +67,7 @@ from spoofbench.learned.synthetic import (
     table_windows,
 )
 from spoofbench.learned.train import GAMMA
-from spoofbench.provenance import provenance
+from spoofbench.provenance import code_fingerprint, provenance
 from spoofbench.scoring import STEP_METRICS, alarms_from_scores, step_metrics
 
 #: The architecture every cell trains.
@@ -207,7 +209,8 @@ def load_test(job: TrainJob, config: dict[str, Any], *, data_dir: str | Path | N
 
 def cell_key(job: TrainJob, test: dict[str, Any]) -> str:
     """A short hash of everything that determines a cell's numbers."""
-    ident = {"schema": SCHEMA, "spoofbench": __version__, "job": asdict(job), "test": test}
+    ident = {"schema": SCHEMA, "spoofbench": __version__, "code": code_fingerprint(),
+             "job": asdict(job), "test": test}
     return hashlib.sha256(atomic.dumps_json(ident).encode()).hexdigest()[:16]
 
 
@@ -481,7 +484,8 @@ def render_readme(ablation: Ablation, command: str) -> str:
     seconds = sum(rec["seconds"] for rec in ablation.records.values())
     return "\n".join([
         "# Ablations of liquid-HO", "",
-        "Regenerate (finished cells in `cells/` are reused; delete them to retrain):", "",
+        "Regenerate (finished cells in `cells/` are reused while the code is unchanged; "
+        "delete them to retrain):", "",
         "```sh", command, "```", "",
         "## Data and protocol", "",
         protocol_text(ablation.adopted()), "",
