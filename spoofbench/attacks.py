@@ -40,7 +40,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from spoofbench.catalog import catalog_names, resolve
-from spoofbench.episode import Episode
+from spoofbench.episode import Episode, frame_scalars
 from spoofbench.errors import ConfigError, DataError
 from spoofbench.registry import Registry
 from spoofbench.sensors import wrap_angle
@@ -246,10 +246,7 @@ class Attack(abc.ABC):
         if self.unit_ is None and float(frame["t"]) >= onset:
             self.unit_ = self._unit_at_onset(frame.get("true_heading"), "attack.step frame")
         cols = {c: np.array([frame[c]], dtype=float) for c in self._inputs()}
-        out = dict(frame)
-        for c, v in self._corrupt(cols).items():
-            out[c] = int(v[0]) if c in ("label", "gnss_valid", "gnss_sats") else float(v[0])
-        return out
+        return {**frame, **frame_scalars(self._corrupt(cols))}
 
     def apply(self, episode: Episode) -> Episode:
         """The attacked copy of a clean episode (batch; equal to :meth:`step` per frame)."""

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,6 +36,9 @@ OPTIONAL_OBS_COLUMNS: tuple[str, ...] = ("gnss_speed", "gnss_course")
 TRUTH_COLUMNS: tuple[str, ...] = (
     "label", "true_e", "true_n", "offset_e", "offset_n", "true_heading", "true_speed",
 )
+
+#: Columns stored as integers (every other column is float).
+INT_COLUMNS: tuple[str, ...] = ("segment", "gnss_valid", "gnss_sats", "label")
 
 #: Columns that must be finite on every row (GNSS position may be NaN while invalid).
 _FINITE = ("t", "segment", "gnss_valid", "gnss_hdop", "gnss_sats", "speed", "yaw_rate",
@@ -190,6 +193,12 @@ def validate_frame(frame: pd.DataFrame, source: str = "<episode>") -> pd.DataFra
     if len(bad):
         raise _fail(source, "t", bad, "time does not increase within its segment",
                     "sort by time or start a new segment there")
-    for col in ("segment", "gnss_valid", "gnss_sats", "label"):
+    for col in INT_COLUMNS:
         frame[col] = frame[col].astype(np.int64)
     return frame
+
+
+def frame_scalars(columns: Mapping[str, np.ndarray]) -> dict[str, int | float]:
+    """One frame's length-1 column arrays as Python scalars, with the schema's dtypes
+    (what the streaming paths hand on, frame by frame)."""
+    return {c: int(v[0]) if c in INT_COLUMNS else float(v[0]) for c, v in columns.items()}

@@ -44,7 +44,13 @@ import pandas as pd
 from filterpy.kalman import KalmanFilter
 from scipy.signal import lfilter
 
-from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
+from spoofbench.episode import (
+    OBS_COLUMNS,
+    OPTIONAL_OBS_COLUMNS,
+    TRUTH_COLUMNS,
+    Episode,
+    frame_scalars,
+)
 from spoofbench.errors import ConfigError, DataError
 
 DEG = math.pi / 180.0
@@ -63,7 +69,6 @@ TRUTH_INPUTS: tuple[str, ...] = (
 #: Frame columns in the order :meth:`SensorSuite.step` returns them: every observation and
 #: truth column of the Episode schema.
 FRAME_COLUMNS: tuple[str, ...] = (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS, *TRUTH_COLUMNS)
-_INT_COLUMNS = ("segment", "gnss_valid", "gnss_sats", "label")
 
 #: One independent random stream per noise source; append new ones at the end.
 STREAMS: tuple[str, ...] = (
@@ -483,7 +488,7 @@ class SensorSuite:
             raise DataError(f"SensorSuite.step: got {len(cols['t'])} truth rows, expected "
                             f"{need} ({what})")
         out = self._frames({c: v[None, :] for c, v in cols.items()})
-        return {c: (int(v[0]) if c in _INT_COLUMNS else float(v[0])) for c, v in out.items()}
+        return frame_scalars(out)
 
     def run(self, trajectory: pd.DataFrame) -> pd.DataFrame:
         """Reset, then the frames of a whole trajectory: the batch twin of :meth:`step`.
