@@ -238,8 +238,7 @@ class LiquidHO(WindowModel):
     def _rnn_states(self, windows: torch.Tensor, sequence: bool) -> torch.Tensor:
         batch, length, _ = windows.shape
         out = []
-        for k, rnn in enumerate(self.encoders):
-            idx = getattr(self, f"index{k}")
+        for rnn, idx in zip(self.encoders, self.stream_columns(), strict=True):
             xk = windows.index_select(-1, idx) if len(idx) else windows.new_zeros(
                 batch, length, 1)
             seq, _ = rnn(xk)                                           # (B, L, d_h)
