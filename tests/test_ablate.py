@@ -96,6 +96,15 @@ def finished(base, cache_dir, tmp_path_factory) -> tuple[Path, Ablation]:
     return out, result
 
 
+@pytest.fixture
+def resumed(finished, tmp_path, monkeypatch) -> tuple[Ablation, Path, list[TrainJob]]:
+    """A copy of the finished folder to rerun in, and the trainings a rerun starts."""
+    src, first = finished
+    out = tmp_path / "out"
+    shutil.copytree(src, out)
+    return first, out, _counting(monkeypatch)
+
+
 def test_cells_are_scored_on_the_test_split(finished) -> None:
     _, result = finished
     rec = result.adopted()
@@ -109,11 +118,8 @@ def test_cells_are_scored_on_the_test_split(finished) -> None:
 
 
 def test_resume_skips_finished_cells_and_recomputes_a_corrupt_one(
-        finished, base, cache_dir, tmp_path, monkeypatch) -> None:
-    src, first = finished
-    out = tmp_path / "out"
-    shutil.copytree(src, out)
-    calls = _counting(monkeypatch)
+        resumed, base, cache_dir) -> None:
+    first, out, calls = resumed
     again = run_ablation(base, ["encoder"], out=out, test_episodes=1, cache_dir=cache_dir)
     assert calls == [] and again.reused == 3 and again.trained == 0
 
@@ -136,11 +142,8 @@ def test_resume_skips_finished_cells_and_recomputes_a_corrupt_one(
 
 
 def test_a_code_change_retrains_instead_of_reusing_stale_cells(
-        finished, base, cache_dir, tmp_path, monkeypatch) -> None:
-    src, first = finished
-    out = tmp_path / "out"
-    shutil.copytree(src, out)
-    calls = _counting(monkeypatch)
+        resumed, base, cache_dir, monkeypatch) -> None:
+    first, out, calls = resumed
     monkeypatch.setattr(ablation, "code_fingerprint", lambda: "edited-code")
     again = run_ablation(base, ["encoder"], out=out, test_episodes=1, cache_dir=cache_dir)
     assert len(calls) == 3 and again.reused == 0 and again.trained == 3
@@ -149,12 +152,9 @@ def test_a_code_change_retrains_instead_of_reusing_stale_cells(
         assert again.records[key]["test"] == first.records[first.keys[job]]["test"]
 
 
-def test_the_adopted_cell_is_shared_across_tables(finished, base, cache_dir, tmp_path,
-                                                  monkeypatch) -> None:
-    src, first = finished
-    shutil.copytree(src, tmp_path / "out")
-    calls = _counting(monkeypatch)
-    both = run_ablation(base, ["inputs", "encoder"], out=tmp_path / "out", test_episodes=1,
+def test_the_adopted_cell_is_shared_across_tables(resumed, base, cache_dir) -> None:
+    first, out, calls = resumed
+    both = run_ablation(base, ["inputs", "encoder"], out=out, test_episodes=1,
                         cache_dir=cache_dir)
     assert [j.inputs for j in calls] == ["aux-only", "level-only", "level+first"]
     assert both.reused == 3 and both.trained == 3
