@@ -48,15 +48,15 @@ def main() -> None:
     fit_on = [handmade_episode(2, duration_s=120.0).observations()]
     obs = episode.observations()
     print(f"{len(episode)} frames at {episode.rate_hz:g} Hz (hand-made, ramp 0.5 m/s)")
-    print(f"{'detector':<12} {'stream µs/step':>15} {'stream frames/s':>16} "
-          f"{'batch frames/s':>15}")
+    print(f"{'detector':<12} {'stream µs/step':>15} {'stream frames/s':>16} {'batch frames/s':>15}")
     bare = stream_latency_us(SpoofEnv(episode))
     print(f"{'(bare env)':<12} {bare:>15.1f} {1e6 / bare:>16,.0f} {'':>15}")
     for cls in BUILTIN_DETECTORS:
         det = make_detector(cls.name).fit(fit_on)
         step_us = stream_latency_us(det.wrap(SpoofEnv(episode)))
-        print(f"{cls.name:<12} {step_us:>15.1f} {1e6 / step_us:>16,.0f} "
-              f"{batch_fps(det, obs):>15,.0f}")
+        print(
+            f"{cls.name:<12} {step_us:>15.1f} {1e6 / step_us:>16,.0f} {batch_fps(det, obs):>15,.0f}"
+        )
 
 
 if __name__ == "__main__":

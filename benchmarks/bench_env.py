@@ -101,14 +101,20 @@ def build_times(scenario, attack, cache: str) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", action="append", default=None,
-                        help="scenario to measure (repeatable; default: all)")
+    parser.add_argument(
+        "--scenario",
+        action="append",
+        default=None,
+        help="scenario to measure (repeatable; default: all)",
+    )
     parser.add_argument("--frames", type=int, default=300, help="frames per live measurement")
     args = parser.parse_args()
     names = args.scenario or scenario_names()
-    header = (f"{'scenario':<11}{'raw steps/s':>12}{'drive st/s':>11}{'live steps/s':>13}"
-              f"{'vs raw':>8}{'vs drive':>9}"
-              f"{'replay fr/s':>13}{'build cold s':>13}{'build warm s':>13}")
+    header = (
+        f"{'scenario':<11}{'raw steps/s':>12}{'drive st/s':>11}{'live steps/s':>13}"
+        f"{'vs raw':>8}{'vs drive':>9}"
+        f"{'replay fr/s':>13}{'build cold s':>13}{'build warm s':>13}"
+    )
     print(header)
     with tempfile.TemporaryDirectory() as cache:
         for name in names:
@@ -120,9 +126,11 @@ def main() -> None:
             live = live_steps_per_s(sc, attack, args.frames, cache)
             cold, warm = build_times(sc, attack, cache)
             replay = replay_frames_per_s(make_episode(sc, 123, attack=attack, cache_dir=cache))
-            print(f"{name:<11}{raw:>12.0f}{drive:>11.0f}{live:>13.0f}{raw / live - 1:>8.1%}"
-                  f"{drive / live - 1:>9.1%}{replay:>13.0f}"
-                  f"{cold:>13.2f}{warm:>13.3f}")
+            print(
+                f"{name:<11}{raw:>12.0f}{drive:>11.0f}{live:>13.0f}{raw / live - 1:>8.1%}"
+                f"{drive / live - 1:>9.1%}{replay:>13.0f}"
+                f"{cold:>13.2f}{warm:>13.3f}"
+            )
 
 
 if __name__ == "__main__":

@@ -66,14 +66,19 @@ def batched(args: argparse.Namespace, spec, x: torch.Tensor) -> None:
     rate = {k: len(x) / min(v) for k, v in times.items()}
     median = {k: len(x) / statistics.median(v) for k, v in times.items()}
     paired = statistics.median(
-        b / a for a, b in zip(times["liquid-HO"], times["nn.LSTM"], strict=True))
-    print(f"batched inference: batch {len(x)} windows × L={args.window} × F={spec.n_features}"
-          f", d_h={args.d_h}, {torch.get_num_threads()} thread(s), {args.repeats} rounds")
+        b / a for a, b in zip(times["liquid-HO"], times["nn.LSTM"], strict=True)
+    )
+    print(
+        f"batched inference: batch {len(x)} windows × L={args.window} × F={spec.n_features}"
+        f", d_h={args.d_h}, {torch.get_num_threads()} thread(s), {args.repeats} rounds"
+    )
     for name in models:
         print(f"  {name:10s} {rate[name]:10.0f} windows/s (best)  {median[name]:10.0f} (median)")
-    print(f"  ratio liquid-HO / LSTM: {paired:.3f} (median of per-round ratios), "
-          f"{rate['liquid-HO'] / rate['nn.LSTM']:.3f} (best), "
-          f"{median['liquid-HO'] / median['nn.LSTM']:.3f} (median); goal ≥ 0.66")
+    print(
+        f"  ratio liquid-HO / LSTM: {paired:.3f} (median of per-round ratios), "
+        f"{rate['liquid-HO'] / rate['nn.LSTM']:.3f} (best), "
+        f"{median['liquid-HO'] / median['nn.LSTM']:.3f} (median); goal ≥ 0.66"
+    )
 
 
 def streaming(args: argparse.Namespace, spec) -> None:
@@ -89,9 +94,11 @@ def streaming(args: argparse.Namespace, spec) -> None:
         scorer.update(row)
         lat.append(time.perf_counter() - t0)
     us = np.array(lat) * 1e6
-    print(f"streaming liquid-HO (d_h={args.d_h}, L={args.window}, 1 thread while stepping): "
-          f"median {np.median(us):.0f} µs, mean {us.mean():.0f} µs, "
-          f"p99 {np.percentile(us, 99):.0f} µs per step over {len(us)} steps; goal ≤ 300 µs")
+    print(
+        f"streaming liquid-HO (d_h={args.d_h}, L={args.window}, 1 thread while stepping): "
+        f"median {np.median(us):.0f} µs, mean {us.mean():.0f} µs, "
+        f"p99 {np.percentile(us, 99):.0f} µs per step over {len(us)} steps; goal ≤ 300 µs"
+    )
 
 
 def training(args: argparse.Namespace, spec) -> None:
@@ -103,21 +110,40 @@ def training(args: argparse.Namespace, spec) -> None:
     val = Windows.from_arrays(x[: n // 5], y[: n // 5])
     for arch in ("liquid-ho", "lstm"):
         model = build_model(arch, spec, args.window, d_h=args.d_h)
-        result = fit(model, train, val, epochs=args.epochs, batch_size=args.batch_size,
-                     patience=args.epochs, progress=False, threads=args.threads)
+        result = fit(
+            model,
+            train,
+            val,
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            patience=args.epochs,
+            progress=False,
+            threads=args.threads,
+        )
         per_epoch = statistics.median(h["seconds"] for h in result.history)
-        print(f"training {arch:9s}: {per_epoch:.2f} s/epoch on {n} windows (+ scoring "
-              f"{len(val)} validation windows), batch {args.batch_size}, "
-              f"{args.threads} thread(s)")
+        print(
+            f"training {arch:9s}: {per_epoch:.2f} s/epoch on {n} windows (+ scoring "
+            f"{len(val)} validation windows), batch {args.batch_size}, "
+            f"{args.threads} thread(s)"
+        )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--threads", type=int, default=torch.get_num_threads(),
-                        help="torch intra-op threads (default: torch's, here %(default)s)")
-    parser.add_argument("--batch", type=int, nargs="+", default=[1024, 4096],
-                        help="windows per inference batch, one measurement each (default: "
-                             "1024, and 4096, the batch spoofbench's scorer uses)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=torch.get_num_threads(),
+        help="torch intra-op threads (default: torch's, here %(default)s)",
+    )
+    parser.add_argument(
+        "--batch",
+        type=int,
+        nargs="+",
+        default=[1024, 4096],
+        help="windows per inference batch, one measurement each (default: "
+        "1024, and 4096, the batch spoofbench's scorer uses)",
+    )
     parser.add_argument("--window", type=int, default=10, help="window length L")
     parser.add_argument("--d-h", type=int, default=64, help="hidden size (both models)")
     parser.add_argument("--inputs", default="full", help="input set (default full)")
@@ -126,15 +152,25 @@ def main() -> None:
     parser.add_argument("--train-windows", type=int, default=20000)
     parser.add_argument("--batch-size", type=int, default=256, help="training batch size")
     parser.add_argument("--epochs", type=int, default=2, help="training epochs timed")
-    parser.add_argument("--skip", choices=("batched", "streaming", "training"), nargs="*",
-                        default=(), help="parts to skip")
+    parser.add_argument(
+        "--skip",
+        choices=("batched", "streaming", "training"),
+        nargs="*",
+        default=(),
+        help="parts to skip",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     spec = get_input_spec(args.inputs)
     if "batched" not in args.skip:
         for size in args.batch:
-            batched(args, spec, torch.randn(size, args.window, spec.n_features,
-                                            generator=torch.Generator().manual_seed(0)))
+            batched(
+                args,
+                spec,
+                torch.randn(
+                    size, args.window, spec.n_features, generator=torch.Generator().manual_seed(0)
+                ),
+            )
     if "streaming" not in args.skip:
         streaming(args, spec)
     if "training" not in args.skip:

@@ -26,8 +26,12 @@ COMMAND = ["run", "--attack", "ramp", "--rate", "0.2", "--no-progress"]
 def timed_run(cache: Path, out: Path, extra: list[str]) -> tuple[float, dict[str, float]]:
     env = {**os.environ, "SPOOFBENCH_CACHE": str(cache)}
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "spoofbench.cli", *COMMAND, *extra, "--out",
-                    str(out)], env=env, check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, "-m", "spoofbench.cli", *COMMAND, *extra, "--out", str(out)],
+        env=env,
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
     wall = time.perf_counter() - start
     return wall, json.loads((out / "metrics.json").read_text())["timings_s"]
 
@@ -41,12 +45,18 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cache, out = Path(tmp) / "cache", Path(tmp) / "run"
         wall, phases = timed_run(cache, out, args.extra)
-        print(f"cold  {wall:6.1f} s   phases: " + ", ".join(f"{k} {v:.1f} s"
-                                                       for k, v in phases.items()))
-        best = min((timed_run(cache, out, args.extra) for _ in range(args.warm_repeats)),
-                   key=lambda r: r[0])
-        print(f"warm  {best[0]:6.1f} s   phases: " + ", ".join(f"{k} {v:.1f} s"
-                                                          for k, v in best[1].items()))
+        print(
+            f"cold  {wall:6.1f} s   phases: "
+            + ", ".join(f"{k} {v:.1f} s" for k, v in phases.items())
+        )
+        best = min(
+            (timed_run(cache, out, args.extra) for _ in range(args.warm_repeats)),
+            key=lambda r: r[0],
+        )
+        print(
+            f"warm  {best[0]:6.1f} s   phases: "
+            + ", ".join(f"{k} {v:.1f} s" for k, v in best[1].items())
+        )
 
 
 if __name__ == "__main__":

@@ -95,11 +95,12 @@ SNAPSHOT_ARCHS: tuple[str, ...] = ("snapshot-mlp", "snapshot-rf")
 #: Row-name suffix of a learned model thresholded like a statistic (see ``calibrated``).
 CALIBRATED_SUFFIX = "@cal"
 SYNTHETIC_COLUMNS: tuple[tuple[str, str, str], ...] = (
-    ("detection rate", "detection_rate", "{:.2f}"), ("median delay (s)", "median_delay_s",
-                                                     "{:.1f}"),
-    ("median offset (m)", "median_offset_m", "{:.2f}"), ("FA/h", "false_alarms_per_h",
-                                                         "{:.1f}"),
-    ("F1", "f1", "{:.3f}"), ("ROC-AUC", "roc_auc", "{:.3f}"),
+    ("detection rate", "detection_rate", "{:.2f}"),
+    ("median delay (s)", "median_delay_s", "{:.1f}"),
+    ("median offset (m)", "median_offset_m", "{:.2f}"),
+    ("FA/h", "false_alarms_per_h", "{:.1f}"),
+    ("F1", "f1", "{:.3f}"),
+    ("ROC-AUC", "roc_auc", "{:.3f}"),
 )
 
 
@@ -138,23 +139,34 @@ def learned_row(arch: str, inputs: str, calibrated: bool = False) -> Row:
 def section_rows(inputs: Sequence[str]) -> list[Row]:
     """The reference rows, then every learned model for each input set at γ = 0.5, then
     the same models thresholded on clean calibration data."""
-    return [*(Row(n, n) for n in REFERENCE),
-            *(learned_row(a, i, cal) for cal in (False, True)
-              for a in (*SEQUENCE_ARCHS, *SNAPSHOT_ARCHS) for i in inputs)]
+    return [
+        *(Row(n, n) for n in REFERENCE),
+        *(
+            learned_row(a, i, cal)
+            for cal in (False, True)
+            for a in (*SEQUENCE_ARCHS, *SNAPSHOT_ARCHS)
+            for i in inputs
+        ),
+    ]
 
 
 #: The synthetic table: full-input models and liquid-HO's quality-blind variant.
-SYNTHETIC_ROWS: list[Row] = [r for r in section_rows(("full", "blind"))
-                             if r.inputs != "blind" or r.arch == "liquid-ho"]
-AVGPS_ROWS: dict[str, list[Row]] = {"normal": section_rows(("full",)),
-                                    "blind": section_rows(("blind",))}
+SYNTHETIC_ROWS: list[Row] = [
+    r for r in section_rows(("full", "blind")) if r.inputs != "blind" or r.arch == "liquid-ho"
+]
+AVGPS_ROWS: dict[str, list[Row]] = {
+    "normal": section_rows(("full",)),
+    "blind": section_rows(("blind",)),
+}
 
 
 def checkpoint_path(row: Row, rate_hz: float) -> Path:
     path = shipped_checkpoint(row.arch, row.inputs or "", rate_hz)
     if not path.is_file():
-        raise DataError(f"row {row.name!r}: no checkpoint {path}; train it with "
-                        f"`{train_command(row.arch, row.inputs or '', rate_hz, path)}`")
+        raise DataError(
+            f"row {row.name!r}: no checkpoint {path}; train it with "
+            f"`{train_command(row.arch, row.inputs or '', rate_hz, path)}`"
+        )
     return path
 
 
@@ -185,16 +197,23 @@ class Snapshots:
         if key not in self._models:
             job = self.job(arch, env, inputs)
             if (env, inputs) not in self._data:
-                self._data[(env, inputs)] = load_data(job, cache_dir=self.cache_dir,
-                                                      progress=self.progress)
+                self._data[(env, inputs)] = load_data(
+                    job, cache_dir=self.cache_dir, progress=self.progress
+                )
             trained = train_model(job, self._data[(env, inputs)], progress=self.progress)
             result = trained.result.to_dict()
             model = trained.model
             self._models[key] = TrainedSnapshot(
-                model, trained.normalizer, trained.scaler, trained.rate_hz,
-                provenance={"job": asdict(job), "data": trained.data_info,
-                            "train": {k: result[k] for k in ("best_val_f1", "n_train",
-                                                             "n_val", "seconds")}})
+                model,
+                trained.normalizer,
+                trained.scaler,
+                trained.rate_hz,
+                provenance={
+                    "job": asdict(job),
+                    "data": trained.data_info,
+                    "train": {k: result[k] for k in ("best_val_f1", "n_train", "n_val", "seconds")},
+                },
+            )
         return self._models[key]
 
 
@@ -208,40 +227,66 @@ def row_fingerprint(row: Row, env: str, rate_hz: float) -> dict[str, Any]:
     return {"row": row.name}
 
 
-def model_protocol(row: Row, env: str, rate_hz: float, snapshots: Snapshots
-                   ) -> dict[str, Any]:
+def model_protocol(row: Row, env: str, rate_hz: float, snapshots: Snapshots) -> dict[str, Any]:
     """How a row's model was trained, for the models table (no training for a classical)."""
     label = f"{row.base} @ {rate_hz:g} Hz" if row.learned else row.name
     if not row.learned:
-        return {"row": label, "kind": "classical",
-                "protocol": "no training; fit (Σ) and threshold on clean calibration data"}
+        return {
+            "row": label,
+            "kind": "classical",
+            "protocol": "no training; fit (Σ) and threshold on clean calibration data",
+        }
     if row.snapshot:
         info = snapshots.get(row.arch, env, row.inputs).provenance
-        return {"row": label, "kind": "snapshot", "arch": row.arch, "inputs": row.inputs,
-                "rate_hz": rate_hz, "job": info["job"], "data": info["data"],
-                "best_val_f1": info["train"]["best_val_f1"],
-                "protocol": f"trained on the fly by this script: TrainJob({row.arch!r}, "
-                            f"env={env!r}, inputs={row.inputs!r}) defaults; not persisted"}
+        return {
+            "row": label,
+            "kind": "snapshot",
+            "arch": row.arch,
+            "inputs": row.inputs,
+            "rate_hz": rate_hz,
+            "job": info["job"],
+            "data": info["data"],
+            "best_val_f1": info["train"]["best_val_f1"],
+            "protocol": f"trained on the fly by this script: TrainJob({row.arch!r}, "
+            f"env={env!r}, inputs={row.inputs!r}) defaults; not persisted",
+        }
     from spoofbench.learned.checkpoint import read_config
 
     path = checkpoint_path(row, rate_hz)
     config = read_config(path)
     prov, train = config["provenance"], config["train"]
-    return {"row": label, "kind": "checkpoint", "arch": row.arch, "inputs": row.inputs,
-            "rate_hz": config["rate_hz"], "checkpoint": path.name,
-            "sha256": file_sha256(path), "command": prov["train_command"],
-            "job": prov["job"], "data": prov["data"], "best_val_f1": train["best_val_f1"],
-            "best_epoch": train["best_epoch"], "epochs_run": train["epochs_run"],
-            "train_seconds": train["seconds"], "hparams": config["hparams"],
-            "window": config["window"], "protocol": "spoofbench train (weighted BCE, "
-            "Adam, epoch with the best validation F1 at γ = 0.5)"}
+    return {
+        "row": label,
+        "kind": "checkpoint",
+        "arch": row.arch,
+        "inputs": row.inputs,
+        "rate_hz": config["rate_hz"],
+        "checkpoint": path.name,
+        "sha256": file_sha256(path),
+        "command": prov["train_command"],
+        "job": prov["job"],
+        "data": prov["data"],
+        "best_val_f1": train["best_val_f1"],
+        "best_epoch": train["best_epoch"],
+        "epochs_run": train["epochs_run"],
+        "train_seconds": train["seconds"],
+        "hparams": config["hparams"],
+        "window": config["window"],
+        "protocol": "spoofbench train (weighted BCE, "
+        "Adam, epoch with the best validation F1 at γ = 0.5)",
+    }
 
 
 # -- pieces --------------------------------------------------------------------------------
 def fingerprint(config: dict[str, Any], rows: Sequence[Row], env: str, rate_hz: float) -> str:
-    blob = atomic.dumps_json({"format": PIECE_FORMAT, "config": config,
-                              "code": code_fingerprint(),
-                              "rows": [row_fingerprint(r, env, rate_hz) for r in rows]})
+    blob = atomic.dumps_json(
+        {
+            "format": PIECE_FORMAT,
+            "config": config,
+            "code": code_fingerprint(),
+            "rows": [row_fingerprint(r, env, rate_hz) for r in rows],
+        }
+    )
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -255,38 +300,62 @@ def detector_class(row: Row, env: str, snapshots: Snapshots) -> type[Detector]:
         cls = DETECTORS.get(row.base if row.base in DETECTORS else row.arch)
     if not row.calibrated:
         return cls
-    return type(f"Calibrated_{cls.__name__}", (cls,), {
-        "__module__": __name__, "name": row.name, "score_kind": "statistic",
-        "description": f"{cls.description}; thresholded at the target FA/h instead of 0.5"})
+    return type(
+        f"Calibrated_{cls.__name__}",
+        (cls,),
+        {
+            "__module__": __name__,
+            "name": row.name,
+            "score_kind": "statistic",
+            "description": f"{cls.description}; thresholded at the target FA/h instead of 0.5",
+        },
+    )
 
 
-def synthetic_piece(attack: str, args: argparse.Namespace, snapshots: Snapshots
-                    ) -> dict[str, Any]:
+def synthetic_piece(attack: str, args: argparse.Namespace, snapshots: Snapshots) -> dict[str, Any]:
     """One ``spoofbench run`` of every synthetic row on one attack preset."""
     from spoofbench.runner import RunConfig, run
 
     for row in SYNTHETIC_ROWS:
         if row.snapshot or row.calibrated:
-            register_detector(row.name, detector_class(row, SYNTHETIC_ENV, snapshots),
-                              overwrite=True)
+            register_detector(
+                row.name, detector_class(row, SYNTHETIC_ENV, snapshots), overwrite=True
+            )
     with tempfile.TemporaryDirectory(prefix="spoofbench-learned-") as tmp:
         folder = Path(args.runs_dir or tmp) / f"{SYNTHETIC_ENV}-{attack}"
-        config = RunConfig(env=SYNTHETIC_ENV, attack=attack, episodes=args.episodes,
-                           detectors=tuple(r.name for r in SYNTHETIC_ROWS),
-                           target_far_per_hour=args.target_far,
-                           calibration_hours=args.calibration_hours, out=str(folder),
-                           cache_dir=args.cache_dir)
+        config = RunConfig(
+            env=SYNTHETIC_ENV,
+            attack=attack,
+            episodes=args.episodes,
+            detectors=tuple(r.name for r in SYNTHETIC_ROWS),
+            target_far_per_hour=args.target_far,
+            calibration_hours=args.calibration_hours,
+            out=str(folder),
+            cache_dir=args.cache_dir,
+        )
         result = run(config, progress=args.progress)
         attack_meta = json.loads((folder / "config.json").read_text())["attack"]
     by_name = {d.name: d for d in result.detectors}
     detectors = []
     for row in SYNTHETIC_ROWS:
         det = by_name[row.name]
-        detectors.append({**det.row(), "detector": row.name, "score_kind": det.score_kind,
-                          "threshold": det.threshold, "step": det.step, "events": det.events})
-    return {"attack": attack_meta, "episodes": args.episodes,
-            "test_traffic_seeds": [0, args.episodes - 1],
-            "calibration_hours": result.calibration_hours, "detectors": detectors}
+        detectors.append(
+            {
+                **det.row(),
+                "detector": row.name,
+                "score_kind": det.score_kind,
+                "threshold": det.threshold,
+                "step": det.step,
+                "events": det.events,
+            }
+        )
+    return {
+        "attack": attack_meta,
+        "episodes": args.episodes,
+        "test_traffic_seeds": [0, args.episodes - 1],
+        "calibration_hours": result.calibration_hours,
+        "detectors": detectors,
+    }
 
 
 def avgps_detector(row: Row, snapshots: Snapshots) -> Detector:
@@ -299,8 +368,9 @@ def avgps_detector(row: Row, snapshots: Snapshots) -> Detector:
 def avgps_piece(track: str, args: argparse.Namespace, snapshots: Snapshots) -> dict[str, Any]:
     """Protocol (b) on D2 and D3, one track, every row of that track."""
     specs = [avgps_detector(r, snapshots) for r in AVGPS_ROWS[track]]
-    evaluation = evaluate_avgps(None, specs, config=ProtocolConfig(protocol="b"),
-                                tracks=(track,), data_dir=args.data_dir)
+    evaluation = evaluate_avgps(
+        None, specs, config=ProtocolConfig(protocol="b"), tracks=(track,), data_dir=args.data_dir
+    )
     return evaluation.to_dict()
 
 
@@ -321,16 +391,37 @@ def pieces(args: argparse.Namespace) -> list[Piece]:
     out = []
     if "synthetic" in args.sections:
         for attack in args.attacks:
-            config = {"attack": attack, "episodes": args.episodes, "env": SYNTHETIC_ENV,
-                      "target_far": args.target_far,
-                      "calibration_hours": args.calibration_hours}
-            out.append(Piece("synthetic", attack, tuple(SYNTHETIC_ROWS), SYNTHETIC_ENV, 10.0,
-                             config, lambda a, s, attack=attack: synthetic_piece(attack, a, s)))
+            config = {
+                "attack": attack,
+                "episodes": args.episodes,
+                "env": SYNTHETIC_ENV,
+                "target_far": args.target_far,
+                "calibration_hours": args.calibration_hours,
+            }
+            out.append(
+                Piece(
+                    "synthetic",
+                    attack,
+                    tuple(SYNTHETIC_ROWS),
+                    SYNTHETIC_ENV,
+                    10.0,
+                    config,
+                    lambda a, s, attack=attack: synthetic_piece(attack, a, s),
+                )
+            )
     if "av-gps" in args.sections:
         for track in TRACKS:
-            out.append(Piece("av-gps", track, tuple(AVGPS_ROWS[track]), AVGPS_ENV, 1.0,
-                             {"track": track, "protocol": "b"},
-                             lambda a, s, track=track: avgps_piece(track, a, s)))
+            out.append(
+                Piece(
+                    "av-gps",
+                    track,
+                    tuple(AVGPS_ROWS[track]),
+                    AVGPS_ENV,
+                    1.0,
+                    {"track": track, "protocol": "b"},
+                    lambda a, s, track=track: avgps_piece(track, a, s),
+                )
+            )
     return out
 
 
@@ -355,46 +446,77 @@ def trained_on(model: dict[str, Any]) -> str:
     data = model["data"]
     train, val = data["train"], data["val"]
     blind = "; quality-blind copies" if data.get("blind") else ""
-    return (f"`{train['scenario']}` ({train['profile']}): {train['episodes']} train episodes, "
-            f"traffic {'–'.join(map(str, train['traffic_seeds']))}; {val['episodes']} val, "
-            f"traffic {'–'.join(map(str, val['traffic_seeds']))}{blind}")
+    return (
+        f"`{train['scenario']}` ({train['profile']}): {train['episodes']} train episodes, "
+        f"traffic {'–'.join(map(str, train['traffic_seeds']))}; {val['episodes']} val, "
+        f"traffic {'–'.join(map(str, val['traffic_seeds']))}{blind}"
+    )
 
 
 def models_table(models: list[dict[str, Any]]) -> list[str]:
-    headings = ["row", "model", "inputs", "rate", "trained on (synthetic)", "val F1",
-                "best epoch (run)", "how"]
+    headings = [
+        "row",
+        "model",
+        "inputs",
+        "rate",
+        "trained on (synthetic)",
+        "val F1",
+        "best epoch (run)",
+        "how",
+    ]
     rows = []
     for m in models:
         if m["kind"] == "classical":
             rows.append([m["row"], "classical", "—", "—", "—", "—", "—", m["protocol"]])
             continue
-        epoch = (f"{m['best_epoch']} ({m['epochs_run']})" if "best_epoch" in m else "1")
+        epoch = f"{m['best_epoch']} ({m['epochs_run']})" if "best_epoch" in m else "1"
         how = f"`{m['command']}`" if m["kind"] == "checkpoint" else m["protocol"]
-        rows.append([m["row"], m["arch"], m["inputs"], f"{m['rate_hz']:g} Hz", trained_on(m),
-                     _num(m.get("best_val_f1"), "{:.4f}"), epoch, how])
+        rows.append(
+            [
+                m["row"],
+                m["arch"],
+                m["inputs"],
+                f"{m['rate_hz']:g} Hz",
+                trained_on(m),
+                _num(m.get("best_val_f1"), "{:.4f}"),
+                epoch,
+                how,
+            ]
+        )
     return render_markdown(headings, rows)
 
 
 def synthetic_table(piece: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     headings = ["detector", "kind", "threshold", *(h for h, _, _ in SYNTHETIC_COLUMNS)]
-    rows = [[d["detector"], d["score_kind"], _num(d["threshold"], "{:.4g}"),
-             *(_num(d[key], fmt) for _, key, fmt in SYNTHETIC_COLUMNS)]
-            for d in piece["detectors"]]
+    rows = [
+        [
+            d["detector"],
+            d["score_kind"],
+            _num(d["threshold"], "{:.4g}"),
+            *(_num(d[key], fmt) for _, key, fmt in SYNTHETIC_COLUMNS),
+        ]
+        for d in piece["detectors"]
+    ]
     return headings, rows
 
 
 def attack_caption(piece: dict[str, Any]) -> str:
     attack = piece["attack"]
     lo, hi = piece["test_traffic_seeds"]
-    keys = [f"rate {attack['rate']:g} {attack['rate_unit']}", f"onset {attack['onset_s']:g} s",
-            str(attack["direction"])]
+    keys = [
+        f"rate {attack['rate']:g} {attack['rate_unit']}",
+        f"onset {attack['onset_s']:g} s",
+        str(attack["direction"]),
+    ]
     if attack.get("period_s") is not None:
         keys.append(f"period {attack['period_s']:g} s")
     if attack.get("quality", "nominal") != "nominal":
         keys.append(str(attack["quality"]))
-    return (f"`{attack['family']}` ({', '.join(keys)}); {piece['episodes']} attacked + "
-            f"{piece['episodes']} paired clean test episodes, traffic seeds {lo}–{hi}; "
-            f"{piece['calibration_hours']:.1f} h of clean calibration driving")
+    return (
+        f"`{attack['family']}` ({', '.join(keys)}); {piece['episodes']} attacked + "
+        f"{piece['episodes']} paired clean test episodes, traffic seeds {lo}–{hi}; "
+        f"{piece['calibration_hours']:.1f} h of clean calibration driving"
+    )
 
 
 def avgps_tables(report: dict[str, Any]) -> list[str]:
@@ -403,8 +525,11 @@ def avgps_tables(report: dict[str, Any]) -> list[str]:
 
 def format_markdown(report: dict[str, Any]) -> str:
     lines = [
-        *generated_header("Learned detectors against every baseline",
-                          "benchmarks/learned_results.py", report["command"]),
+        *generated_header(
+            "Learned detectors against every baseline",
+            "benchmarks/learned_results.py",
+            report["command"],
+        ),
         "- **liquid-HO and the sequence baselines** (LSTM, GRU, TCN, Transformer, CfC) "
         "score with the checkpoints shipped in `spoofbench/checkpoints/`, each trained by "
         "the `spoofbench train` command recorded in it (table below): synthetic episodes "
@@ -450,8 +575,14 @@ def format_markdown(report: dict[str, Any]) -> str:
         for attack in [a for a in ATTACKS if a in synthetic]:
             piece = synthetic[attack]
             headings, rows = synthetic_table(piece)
-            lines += [f"### {attack}", "", attack_caption(piece), "",
-                      *render_markdown(headings, rows), ""]
+            lines += [
+                f"### {attack}",
+                "",
+                attack_caption(piece),
+                "",
+                *render_markdown(headings, rows),
+                "",
+            ]
     avgps = report["av_gps"]
     if avgps:
         lines += [
@@ -497,8 +628,14 @@ def print_summary(report: dict[str, Any]) -> None:
             print("\n" + "\n".join(header_lines(result, piece)[:1]))
             print("\n".join(render_text(headings, rows)))
             if result["onsets"]:
-                print("\n".join(render_text(["detector", "onset", "detected", "steps", "s",
-                                             "score"], onset_rows(result))))
+                print(
+                    "\n".join(
+                        render_text(
+                            ["detector", "onset", "detected", "steps", "s", "score"],
+                            onset_rows(result),
+                        )
+                    )
+                )
 
 
 # -- main ----------------------------------------------------------------------------------
@@ -518,31 +655,65 @@ def regenerate_command(args: argparse.Namespace) -> str:
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description="Score liquid-HO and every learned baseline on synthetic test seeds "
-                    "(ramp, drift, meander) and on AV-GPS D2/D3 (normal and quality-blind "
-                    "tracks); write OUT/results.json and OUT/README.md. Resumable.")
-    parser.add_argument("--out", default="results/learned", type=Path, metavar="DIR",
-                        help="folder of results.json and README.md (default: results/learned)")
-    parser.add_argument("--section", action="append", choices=("synthetic", "av-gps"),
-                        dest="sections", help="only this section (repeatable; default: both)")
-    parser.add_argument("--attack", action="append", choices=ATTACKS, dest="attacks",
-                        help="synthetic attack preset (repeatable; default: all three)")
-    parser.add_argument("--episodes", type=positive_int, default=20,
-                        help="synthetic test episodes per attack (traffic seeds 0…N−1; "
-                             "default: 20)")
-    parser.add_argument("--target-far", type=positive_float, default=1.0, metavar="PER_HOUR",
-                        help="false alarms per hour statistic thresholds are calibrated to "
-                             "(synthetic; default: 1)")
-    parser.add_argument("--calibration-hours", type=positive_float, default=4.0,
-                        help="hours of clean synthetic calibration driving (default: 4)")
+        "(ramp, drift, meander) and on AV-GPS D2/D3 (normal and quality-blind "
+        "tracks); write OUT/results.json and OUT/README.md. Resumable."
+    )
+    parser.add_argument(
+        "--out",
+        default="results/learned",
+        type=Path,
+        metavar="DIR",
+        help="folder of results.json and README.md (default: results/learned)",
+    )
+    parser.add_argument(
+        "--section",
+        action="append",
+        choices=("synthetic", "av-gps"),
+        dest="sections",
+        help="only this section (repeatable; default: both)",
+    )
+    parser.add_argument(
+        "--attack",
+        action="append",
+        choices=ATTACKS,
+        dest="attacks",
+        help="synthetic attack preset (repeatable; default: all three)",
+    )
+    parser.add_argument(
+        "--episodes",
+        type=positive_int,
+        default=20,
+        help="synthetic test episodes per attack (traffic seeds 0…N−1; default: 20)",
+    )
+    parser.add_argument(
+        "--target-far",
+        type=positive_float,
+        default=1.0,
+        metavar="PER_HOUR",
+        help="false alarms per hour statistic thresholds are calibrated to (synthetic; default: 1)",
+    )
+    parser.add_argument(
+        "--calibration-hours",
+        type=positive_float,
+        default=4.0,
+        help="hours of clean synthetic calibration driving (default: 4)",
+    )
     add_data_dir_option(parser)
     add_cache_dir_option(parser)
-    parser.add_argument("--runs-dir", default=None, metavar="DIR",
-                        help="keep the synthetic run folders here (default: a temporary "
-                             "folder, deleted)")
-    parser.add_argument("--force", action="store_true",
-                        help="recompute every piece, even those already in results.json")
-    parser.add_argument("--no-progress", dest="progress", action="store_false",
-                        help="hide progress bars")
+    parser.add_argument(
+        "--runs-dir",
+        default=None,
+        metavar="DIR",
+        help="keep the synthetic run folders here (default: a temporary folder, deleted)",
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="recompute every piece, even those already in results.json",
+    )
+    parser.add_argument(
+        "--no-progress", dest="progress", action="store_false", help="hide progress bars"
+    )
     args = parser.parse_args(argv)
     args.sections = args.sections or ["synthetic", "av-gps"]
     args.attacks = args.attacks or list(ATTACKS)
@@ -555,8 +726,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     previous = {} if args.force else load_previous(results_path)
     stored: dict[str, dict[str, Any]] = previous.get("pieces", {})
     snapshots = Snapshots(args.cache_dir, args.progress)
-    report: dict[str, Any] = {"benchmark": "learned", "command": regenerate_command(args),
-                              "packages": package_versions(), "pieces": stored}
+    report: dict[str, Any] = {
+        "benchmark": "learned",
+        "command": regenerate_command(args),
+        "packages": package_versions(),
+        "pieces": stored,
+    }
     todo = pieces(args)
     say = tqdm.write if args.progress else print
     for piece in tqdm(todo, desc="pieces", unit="piece", disable=not args.progress):
@@ -568,16 +743,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         say(f"{name}: computing")
         result = piece.compute(args, snapshots)
         models = [model_protocol(r, piece.env, piece.rate_hz, snapshots) for r in piece.rows]
-        stored[name] = {"fingerprint": digest, "config": piece.config, "models": models,
-                        "result": result}
+        stored[name] = {
+            "fingerprint": digest,
+            "config": piece.config,
+            "models": models,
+            "result": result,
+        }
         atomic.write_json(results_path, report)
     atomic.write_json(results_path, report)
     merged = {m["row"]: m for p in todo for m in stored[f"{p.section}/{p.key}"]["models"]}
-    view = {**report, "models": list(merged.values()),
-            "synthetic": {p.key: stored[f"synthetic/{p.key}"]["result"] for p in todo
-                          if p.section == "synthetic"},
-            "av_gps": {p.key: stored[f"av-gps/{p.key}"]["result"] for p in todo
-                       if p.section == "av-gps"}}
+    view = {
+        **report,
+        "models": list(merged.values()),
+        "synthetic": {
+            p.key: stored[f"synthetic/{p.key}"]["result"] for p in todo if p.section == "synthetic"
+        },
+        "av_gps": {
+            p.key: stored[f"av-gps/{p.key}"]["result"] for p in todo if p.section == "av-gps"
+        },
+    }
     atomic.write_text(args.out / "README.md", format_markdown(view))
     print_summary(view)
     print(f"\nwrote {results_path} and {args.out / 'README.md'}")

@@ -27,11 +27,13 @@ def atomic_path(target: str | Path, suffix: str = "") -> Iterator[Path]:
     target = Path(target)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix + ".tmp",
-                                   dir=target.parent)
+        fd, tmp = tempfile.mkstemp(
+            prefix=f".{target.name}.", suffix=suffix + ".tmp", dir=target.parent
+        )
     except OSError as exc:
-        raise ConfigError(f"{target.parent}: cannot write here ({exc.strerror}); "
-                          "choose a writable folder") from None
+        raise ConfigError(
+            f"{target.parent}: cannot write here ({exc.strerror}); choose a writable folder"
+        ) from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -60,8 +62,9 @@ def write_text(target: str | Path, text: str) -> None:
 
 def dumps_json(obj: Any) -> str:
     """Strict JSON (NaN and infinities become ``null``), numpy values as plain numbers."""
-    return json.dumps(_finite(obj), indent=2, sort_keys=True, default=_json_default,
-                      allow_nan=False)
+    return json.dumps(
+        _finite(obj), indent=2, sort_keys=True, default=_json_default, allow_nan=False
+    )
 
 
 def write_json(target: str | Path, obj: Any) -> None:

@@ -57,8 +57,7 @@ _PRESET_ONLY = ("family", "description")
 def _number(name: str, value: Any, *, optional: bool = False) -> float | None:
     if value is None and optional:
         return None
-    if isinstance(value, bool) or not isinstance(value, int | float) or \
-            not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise ConfigError(f"attack option {name} = {value!r} must be a finite number")
     return float(value)
 
@@ -89,19 +88,32 @@ class Attack(abc.ABC):
     family: ClassVar[str] = ""
     rate_unit: ClassVar[str] = "m/s"
 
-    def __init__(self, rate: float, *, onset_s: float | None = None,
-                 onset_fraction: float | None = None, direction: str = "lateral",
-                 bearing_deg: float | None = None, cap: float | None = None,
-                 duration_s: float | None = None, quality: str = "nominal",
-                 consistent_velocity: bool = False, seed: int = 0) -> None:
+    def __init__(
+        self,
+        rate: float,
+        *,
+        onset_s: float | None = None,
+        onset_fraction: float | None = None,
+        direction: str = "lateral",
+        bearing_deg: float | None = None,
+        cap: float | None = None,
+        duration_s: float | None = None,
+        quality: str = "nominal",
+        consistent_velocity: bool = False,
+        seed: int = 0,
+    ) -> None:
         self.name = self.family
         self.rate = _number("rate", rate)
         if self.rate <= 0:
-            raise ConfigError(f"attack rate must be > 0 ({self.rate_unit}), got {rate!r}; "
-                              "e.g. rate=0.2 or --rate 0.2")
+            raise ConfigError(
+                f"attack rate must be > 0 ({self.rate_unit}), got {rate!r}; "
+                "e.g. rate=0.2 or --rate 0.2"
+            )
         if (onset_s is None) == (onset_fraction is None):
-            raise ConfigError("give exactly one attack onset: onset_s (seconds, --onset) or "
-                              "onset_fraction (of the episode duration, --onset-fraction)")
+            raise ConfigError(
+                "give exactly one attack onset: onset_s (seconds, --onset) or "
+                "onset_fraction (of the episode duration, --onset-fraction)"
+            )
         self.onset_s = _number("onset_s", onset_s, optional=True)
         self.onset_fraction = _number("onset_fraction", onset_fraction, optional=True)
         if self.onset_s is not None and self.onset_s < 0:
@@ -109,27 +121,33 @@ class Attack(abc.ABC):
         if self.onset_fraction is not None and not 0 <= self.onset_fraction < 1:
             raise ConfigError(f"attack onset_fraction must be in [0, 1), got {onset_fraction!r}")
         if direction not in DIRECTIONS:
-            raise ConfigError(f"unknown attack direction {direction!r}; known: "
-                              f"{', '.join(DIRECTIONS)}")
+            raise ConfigError(
+                f"unknown attack direction {direction!r}; known: {', '.join(DIRECTIONS)}"
+            )
         self.direction = direction
         self.bearing_deg = _number("bearing_deg", bearing_deg, optional=True)
         if (direction == "bearing") != (self.bearing_deg is not None):
-            raise ConfigError("direction 'bearing' needs bearing_deg (degrees clockwise from "
-                              "north, --bearing) and bearing_deg needs direction 'bearing'")
+            raise ConfigError(
+                "direction 'bearing' needs bearing_deg (degrees clockwise from "
+                "north, --bearing) and bearing_deg needs direction 'bearing'"
+            )
         self.cap = _number("cap", cap, optional=True)
         if self.cap is not None and self.cap < 0:
             raise ConfigError(f"attack cap must be >= 0 m, got {cap!r}; omit it for no cap")
         self.duration_s = _number("duration_s", duration_s, optional=True)
         if self.duration_s is not None and self.duration_s <= 0:
-            raise ConfigError(f"attack duration_s must be > 0 s, got {duration_s!r}; omit "
-                              "it to attack until the end")
+            raise ConfigError(
+                f"attack duration_s must be > 0 s, got {duration_s!r}; omit "
+                "it to attack until the end"
+            )
         if quality not in QUALITIES:
-            raise ConfigError(f"unknown attack quality {quality!r}; known: "
-                              f"{', '.join(QUALITIES)}")
+            raise ConfigError(f"unknown attack quality {quality!r}; known: {', '.join(QUALITIES)}")
         self.quality = quality
         if not isinstance(consistent_velocity, bool):
-            raise ConfigError("attack option consistent_velocity must be true or false, got "
-                              f"{consistent_velocity!r}")
+            raise ConfigError(
+                "attack option consistent_velocity must be true or false, got "
+                f"{consistent_velocity!r}"
+            )
         self.consistent_velocity = consistent_velocity
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise ConfigError(f"attack seed must be a whole number >= 0, got {seed!r}")
@@ -150,8 +168,11 @@ class Attack(abc.ABC):
     def _shape(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Capped magnitude and its rate (zero while the cap holds)."""
         m = np.asarray(self.magnitude(tau), dtype=float)
-        dm = np.asarray(self.magnitude_rate(tau), dtype=float) if self.consistent_velocity \
+        dm = (
+            np.asarray(self.magnitude_rate(tau), dtype=float)
+            if self.consistent_velocity
             else np.zeros_like(m)
+        )
         if self.cap is not None:
             held = np.abs(m) > self.cap
             m = np.clip(m, -self.cap, self.cap)
@@ -166,9 +187,11 @@ class Attack(abc.ABC):
             raise ConfigError(f"episode duration must be > 0 s, got {duration_s!r}")
         onset = self.onset_s if self.onset_s is not None else self.onset_fraction * duration
         if onset >= duration:
-            raise ConfigError(f"attack onset {onset:g} s is past the episode end "
-                              f"({duration:g} s); give an onset below {duration:g} s or an "
-                              "onset_fraction < 1")
+            raise ConfigError(
+                f"attack onset {onset:g} s is past the episode end "
+                f"({duration:g} s); give an onset below {duration:g} s or an "
+                "onset_fraction < 1"
+            )
         self.onset_s_ = onset
         self.unit_ = self._fixed_unit()
         return self
@@ -185,9 +208,11 @@ class Attack(abc.ABC):
 
     def _unit_at_onset(self, heading: Any, where: str) -> tuple[float, float]:
         if heading is None or not math.isfinite(float(heading)):
-            raise DataError(f"{where}: a {self.direction} attack needs a finite "
-                            "'true_heading' at onset; use direction 'bearing' or 'random' "
-                            "for data without it")
+            raise DataError(
+                f"{where}: a {self.direction} attack needs a finite "
+                "'true_heading' at onset; use direction 'bearing' or 'random' "
+                "for data without it"
+            )
         psi = float(heading)
         if self.direction == "lateral":
             return -math.sin(psi), math.cos(psi)
@@ -212,7 +237,9 @@ class Attack(abc.ABC):
         d_e, d_n = m * ue, m * un
         hit = active & (cols["gnss_valid"] > 0)
         out = {
-            "label": active.astype(np.int64), "offset_e": d_e, "offset_n": d_n,
+            "label": active.astype(np.int64),
+            "offset_e": d_e,
+            "offset_n": d_n,
             "gnss_e": np.where(hit, cols["gnss_e"] + d_e, cols["gnss_e"]),
             "gnss_n": np.where(hit, cols["gnss_n"] + d_n, cols["gnss_n"]),
         }
@@ -235,8 +262,10 @@ class Attack(abc.ABC):
     def _missing(self, present: Any, where: str) -> None:
         missing = [c for c in self._inputs() if c not in present]
         if missing:
-            raise DataError(f"{where}: column(s) {', '.join(missing)} missing; the attack "
-                            f"needs {', '.join(self._inputs())}")
+            raise DataError(
+                f"{where}: column(s) {', '.join(missing)} missing; the attack "
+                f"needs {', '.join(self._inputs())}"
+            )
 
     # -- streaming and batch ---------------------------------------------------------------
     def step(self, frame: Mapping[str, Any]) -> dict[str, Any]:
@@ -251,9 +280,11 @@ class Attack(abc.ABC):
     def apply(self, episode: Episode) -> Episode:
         """The attacked copy of a clean episode (batch; equal to :meth:`step` per frame)."""
         if episode.meta.get("attack"):
-            raise DataError(f"{episode.source}: the episode is already attacked "
-                            f"({episode.meta['attack'].get('name')}); apply attacks to the "
-                            "clean episode")
+            raise DataError(
+                f"{episode.source}: the episode is already attacked "
+                f"({episode.meta['attack'].get('name')}); apply attacks to the "
+                "clean episode"
+            )
         frame = episode.frame.copy()
         self._missing(frame.columns, episode.source)
         t = frame["t"].to_numpy(dtype=float)
@@ -272,24 +303,41 @@ class Attack(abc.ABC):
         """The attack as episode metadata (JSON-ready)."""
         unit = self.unit_
         return {
-            "name": self.name, "family": self.family, "rate": self.rate,
-            "rate_unit": self.rate_unit, "onset_s": self.onset_s_ if self.onset_s_ is not None
-            else self.onset_s, "onset_fraction": self.onset_fraction,
+            "name": self.name,
+            "family": self.family,
+            "rate": self.rate,
+            "rate_unit": self.rate_unit,
+            "onset_s": self.onset_s_ if self.onset_s_ is not None else self.onset_s,
+            "onset_fraction": self.onset_fraction,
             "direction": self.direction,
             "direction_e": None if unit is None else unit[0],
             "direction_n": None if unit is None else unit[1],
-            "bearing_deg": None if unit is None
+            "bearing_deg": None
+            if unit is None
             else math.degrees(math.atan2(unit[0], unit[1])) % 360.0,
-            "cap": self.cap, "duration_s": self.duration_s, "quality": self.quality,
-            "consistent_velocity": self.consistent_velocity, "seed": self.seed,
+            "cap": self.cap,
+            "duration_s": self.duration_s,
+            "quality": self.quality,
+            "consistent_velocity": self.consistent_velocity,
+            "seed": self.seed,
             "period_s": None,
         }
 
     def __repr__(self) -> str:
         d = self.describe()
-        shown = ", ".join(f"{k}={d[k]!r}" for k in ("rate", "onset_s", "onset_fraction",
-                                                      "direction", "cap", "duration_s",
-                                                      "quality") if d[k] is not None)
+        shown = ", ".join(
+            f"{k}={d[k]!r}"
+            for k in (
+                "rate",
+                "onset_s",
+                "onset_fraction",
+                "direction",
+                "cap",
+                "duration_s",
+                "quality",
+            )
+            if d[k] is not None
+        )
         return f"{type(self).__name__}({shown})"
 
 
@@ -362,8 +410,9 @@ ATTACKS: Registry[type[Attack]] = Registry("attack", "spoofbench.attacks")
 def register_attack(name: str, cls: type[Attack], *, overwrite: bool = False) -> type[Attack]:
     """Make ``cls`` (an :class:`Attack` subclass) usable by ``name`` in :func:`make_attack`."""
     if not (isinstance(cls, type) and issubclass(cls, Attack)):
-        raise ConfigError(f"attack {name!r}: {cls!r} is not a subclass of "
-                          "spoofbench.attacks.Attack")
+        raise ConfigError(
+            f"attack {name!r}: {cls!r} is not a subclass of spoofbench.attacks.Attack"
+        )
     return ATTACKS.register(name, cls, overwrite=overwrite)
 
 
@@ -405,21 +454,32 @@ def _merge(defaults: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[st
     return merged
 
 
-def _build(cls: type[Attack], family: str, name: str, defaults: Mapping[str, Any],
-           overrides: Mapping[str, Any], where: str) -> Attack:
+def _build(
+    cls: type[Attack],
+    family: str,
+    name: str,
+    defaults: Mapping[str, Any],
+    overrides: Mapping[str, Any],
+    where: str,
+) -> Attack:
     allowed, required = attack_options(cls)
-    checks = ((defaults, where, "key", (*_PRESET_ONLY, *allowed)),
-              (overrides, f"attack {name!r}", "option", allowed))
+    checks = (
+        (defaults, where, "key", (*_PRESET_ONLY, *allowed)),
+        (overrides, f"attack {name!r}", "option", allowed),
+    )
     for keys, prefix, what, known in checks:
         unknown = [k for k in keys if k not in allowed]
         if unknown:
-            raise ConfigError(f"{prefix}: unknown {what} {unknown[0]!r}; allowed: "
-                              f"{', '.join(known)}")
+            raise ConfigError(
+                f"{prefix}: unknown {what} {unknown[0]!r}; allowed: {', '.join(known)}"
+            )
     params = _merge(defaults, overrides)
     missing = [k for k in required if k not in params]
     if missing:
-        raise ConfigError(f"attack {name!r}: give {', '.join(missing)} (a preset key, a "
-                          "keyword, or a CLI option such as --rate 0.2)")
+        raise ConfigError(
+            f"attack {name!r}: give {', '.join(missing)} (a preset key, a "
+            "keyword, or a CLI option such as --rate 0.2)"
+        )
     try:
         attack = cls(**params)
     except ConfigError as exc:
@@ -430,11 +490,12 @@ def _build(cls: type[Attack], family: str, name: str, defaults: Mapping[str, Any
     return attack
 
 
-def _from_preset(name: str, table: dict[str, Any], path: Path,
-                 overrides: Mapping[str, Any]) -> Attack:
+def _from_preset(
+    name: str, table: dict[str, Any], path: Path, overrides: Mapping[str, Any]
+) -> Attack:
     family = table.get("family")
     if not isinstance(family, str):
-        raise ConfigError(f"{path}: needs family = \"...\" (one of {', '.join(ATTACKS)})")
+        raise ConfigError(f'{path}: needs family = "..." (one of {", ".join(ATTACKS)})')
     if not isinstance(table.get("description", ""), str):
         raise ConfigError(f"{path}: description must be a string")
     try:
@@ -459,6 +520,8 @@ def make_attack(name_or_path: str | Path, **overrides: Any) -> Attack:
         return _from_preset(name, table, path, given)
     if text in ATTACKS:
         return _build(ATTACKS.get(text), text, text, {}, given, f"family {text!r}")
-    raise ConfigError(f"unknown attack {text!r}; presets: "
-                      f"{', '.join(catalog_names('attacks')) or '(none)'}; families: "
-                      f"{', '.join(ATTACKS)} (or give a .toml path)")
+    raise ConfigError(
+        f"unknown attack {text!r}; presets: "
+        f"{', '.join(catalog_names('attacks')) or '(none)'}; families: "
+        f"{', '.join(ATTACKS)} (or give a .toml path)"
+    )

@@ -43,18 +43,31 @@ MODES = ("replay", "live")
 
 #: Observation bounds, SI units. Positions are local east/north metres.
 BOUNDS: dict[str, tuple[float, float]] = {
-    "t": (0.0, 1e9), "segment": (0.0, 1e9), "gnss_e": (-1e8, 1e8), "gnss_n": (-1e8, 1e8),
-    "gnss_valid": (0.0, 1.0), "gnss_hdop": (0.0, 1000.0), "gnss_sats": (0.0, 200.0),
-    "speed": (-5.0, 90.0), "yaw_rate": (-6.0, 6.0), "heading": (-2 * np.pi, 2 * np.pi),
-    "accel_long": (-100.0, 100.0), "accel_lat": (-100.0, 100.0),
-    "steering": (-np.pi / 2, np.pi / 2), "gnss_speed": (0.0, 200.0),
+    "t": (0.0, 1e9),
+    "segment": (0.0, 1e9),
+    "gnss_e": (-1e8, 1e8),
+    "gnss_n": (-1e8, 1e8),
+    "gnss_valid": (0.0, 1.0),
+    "gnss_hdop": (0.0, 1000.0),
+    "gnss_sats": (0.0, 200.0),
+    "speed": (-5.0, 90.0),
+    "yaw_rate": (-6.0, 6.0),
+    "heading": (-2 * np.pi, 2 * np.pi),
+    "accel_long": (-100.0, 100.0),
+    "accel_lat": (-100.0, 100.0),
+    "steering": (-np.pi / 2, np.pi / 2),
+    "gnss_speed": (0.0, 200.0),
     "gnss_course": (-2 * np.pi, 2 * np.pi),
 }
 
 
 def observation_space(columns: list[str]) -> spaces.Dict:
-    return spaces.Dict({c: spaces.Box(*BOUNDS.get(c, (-np.inf, np.inf)), shape=(),
-                                      dtype=np.float64) for c in columns})
+    return spaces.Dict(
+        {
+            c: spaces.Box(*BOUNDS.get(c, (-np.inf, np.inf)), shape=(), dtype=np.float64)
+            for c in columns
+        }
+    )
 
 
 class SpoofEnv(gym.Env):
@@ -73,24 +86,38 @@ class SpoofEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, episode: Episode | None = None, *,
-                 scenario: str | Path | Scenario = "highway", seed: int = 0,
-                 sensor_seed: int | None = None, profile: str | None = None,
-                 attack: str | Attack | None = None, attack_options: dict | None = None,
-                 mode: str = "replay", cache_dir: str | Path | None = None) -> None:
+    def __init__(
+        self,
+        episode: Episode | None = None,
+        *,
+        scenario: str | Path | Scenario = "highway",
+        seed: int = 0,
+        sensor_seed: int | None = None,
+        profile: str | None = None,
+        attack: str | Attack | None = None,
+        attack_options: dict | None = None,
+        mode: str = "replay",
+        cache_dir: str | Path | None = None,
+    ) -> None:
         if mode not in MODES:
             raise ConfigError(f"unknown SpoofEnv mode {mode!r}; known: {', '.join(MODES)}")
         if mode == "live" and episode is not None:
-            raise ConfigError("live mode simulates its own episode; pass a scenario and "
-                              "seed instead of an episode")
+            raise ConfigError(
+                "live mode simulates its own episode; pass a scenario and "
+                "seed instead of an episode"
+            )
         self.mode = mode
         self.cache_dir = cache_dir
         self._fixed = episode
         self._sensor_offset = 0 if sensor_seed is None else int(sensor_seed) - int(seed)
         if episode is None:
             self._recipe = synth.recipe(
-                scenario, seed, sensor_seed=sensor_seed, profile=profile,
-                attack=synth.as_attack(attack, **(attack_options or {})))
+                scenario,
+                seed,
+                sensor_seed=sensor_seed,
+                profile=profile,
+                attack=synth.as_attack(attack, **(attack_options or {})),
+            )
             columns = [*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS]
         else:
             self._recipe = None
@@ -119,8 +146,11 @@ class SpoofEnv(gym.Env):
         if self.mode == "live":
             frame = self._start_live()
         else:
-            self.episode = self._fixed if self._fixed is not None else synth.build(
-                self._recipe, cache_dir=self.cache_dir)
+            self.episode = (
+                self._fixed
+                if self._fixed is not None
+                else synth.build(self._recipe, cache_dir=self.cache_dir)
+            )
             self._load_arrays(self.episode)
             frame = None
         return self._emit(frame)
@@ -137,8 +167,9 @@ class SpoofEnv(gym.Env):
     # -- internals -----------------------------------------------------------------------
     def _with_seed(self, seed: int) -> synth.EpisodeRecipe:
         rec = self._recipe
-        return synth.EpisodeRecipe(rec.scenario, seed, seed + self._sensor_offset, rec.profile,
-                                   rec.attack)
+        return synth.EpisodeRecipe(
+            rec.scenario, seed, seed + self._sensor_offset, rec.profile, rec.attack
+        )
 
     def _load_arrays(self, episode: Episode) -> None:
         frame = episode.frame
@@ -156,8 +187,10 @@ class SpoofEnv(gym.Env):
             obs = {c: row[j, ...] for j, c in enumerate(self.columns)}
             truth = dict(zip(self._truth_cols, self._truth[i].tolist(), strict=True))
         else:
-            obs = {c: np.array(np.nan_to_num(frame[c], nan=0.0), dtype=np.float64)
-                   for c in self.columns}
+            obs = {
+                c: np.array(np.nan_to_num(frame[c], nan=0.0), dtype=np.float64)
+                for c in self.columns
+            }
             truth = {c: float(frame[c]) for c in TRUTH_COLUMNS if c in frame}
         return obs, {TRUTH_KEY: truth, "step": i, "t": float(obs["t"])}
 
@@ -165,8 +198,9 @@ class SpoofEnv(gym.Env):
         rec = self._recipe
         sc = rec.scenario
         self._source = Drive(sc, rec.seed)
-        self._suite = SensorSuite(get_profile(rec.profile), sc.gnss_hz, sc.policy_hz,
-                                  rec.sensor_seed)
+        self._suite = SensorSuite(
+            get_profile(rec.profile), sc.gnss_hz, sc.policy_hz, rec.sensor_seed
+        )
         self._ratio = sc.policy_hz // sc.gnss_hz
         self._n = round(sc.duration_s * sc.gnss_hz) + 1
         self._suite.reset()

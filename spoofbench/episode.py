@@ -27,22 +27,50 @@ from spoofbench.errors import DataError
 
 #: Columns every episode has and a detector may see.
 OBS_COLUMNS: tuple[str, ...] = (
-    "t", "segment", "gnss_e", "gnss_n", "gnss_valid", "gnss_hdop", "gnss_sats",
-    "speed", "yaw_rate", "heading", "accel_long", "accel_lat", "steering",
+    "t",
+    "segment",
+    "gnss_e",
+    "gnss_n",
+    "gnss_valid",
+    "gnss_hdop",
+    "gnss_sats",
+    "speed",
+    "yaw_rate",
+    "heading",
+    "accel_long",
+    "accel_lat",
+    "steering",
 )
 #: Observation columns an episode may add (GNSS-reported velocity and course).
 OPTIONAL_OBS_COLUMNS: tuple[str, ...] = ("gnss_speed", "gnss_course")
 #: Truth columns: scoring only, never passed to a detector. ``label`` is required.
 TRUTH_COLUMNS: tuple[str, ...] = (
-    "label", "true_e", "true_n", "offset_e", "offset_n", "true_heading", "true_speed",
+    "label",
+    "true_e",
+    "true_n",
+    "offset_e",
+    "offset_n",
+    "true_heading",
+    "true_speed",
 )
 
 #: Columns stored as integers (every other column is float).
 INT_COLUMNS: tuple[str, ...] = ("segment", "gnss_valid", "gnss_sats", "label")
 
 #: Columns that must be finite on every row (GNSS position may be NaN while invalid).
-_FINITE = ("t", "segment", "gnss_valid", "gnss_hdop", "gnss_sats", "speed", "yaw_rate",
-           "heading", "accel_long", "accel_lat", "steering")
+_FINITE = (
+    "t",
+    "segment",
+    "gnss_valid",
+    "gnss_hdop",
+    "gnss_sats",
+    "speed",
+    "yaw_rate",
+    "heading",
+    "accel_long",
+    "accel_lat",
+    "steering",
+)
 #: Plausible ranges in SI units; values outside usually mean degrees or km/h slipped in.
 _RANGES: dict[str, tuple[float, float, str]] = {
     "heading": (-2 * math.pi - 1e-6, 2 * math.pi + 1e-6, "radians (not degrees)"),
@@ -149,12 +177,15 @@ def validate_frame(frame: pd.DataFrame, source: str = "<episode>") -> pd.DataFra
     Raises :class:`DataError` naming the column and the first bad rows.
     """
     if not isinstance(frame, pd.DataFrame):
-        raise DataError(f"{source}: an episode must be a pandas DataFrame, got "
-                        f"{type(frame).__name__}")
+        raise DataError(
+            f"{source}: an episode must be a pandas DataFrame, got {type(frame).__name__}"
+        )
     missing = [c for c in (*OBS_COLUMNS, "label") if c not in frame.columns]
     if missing:
-        raise DataError(f"{source}: missing column(s) {', '.join(missing)}; an episode needs "
-                        f"{', '.join((*OBS_COLUMNS, 'label'))}")
+        raise DataError(
+            f"{source}: missing column(s) {', '.join(missing)}; an episode needs "
+            f"{', '.join((*OBS_COLUMNS, 'label'))}"
+        )
     if len(frame) == 0:
         raise DataError(f"{source}: the episode has no rows")
     frame = frame.reset_index(drop=True)
@@ -164,35 +195,54 @@ def validate_frame(frame: pd.DataFrame, source: str = "<episode>") -> pd.DataFra
         values = pd.to_numeric(frame[col], errors="coerce")
         bad = np.flatnonzero(values.isna().to_numpy() & frame[col].notna().to_numpy())
         if len(bad):
-            raise _fail(source, col, bad, f"not a number ({frame[col].iloc[bad[0]]!r})",
-                        "give numeric values")
+            raise _fail(
+                source,
+                col,
+                bad,
+                f"not a number ({frame[col].iloc[bad[0]]!r})",
+                "give numeric values",
+            )
         frame[col] = values.astype(float)
     for col in _FINITE + ("label",):
         bad = np.flatnonzero(~np.isfinite(frame[col].to_numpy()))
         if len(bad):
-            raise _fail(source, col, bad, "missing or non-finite value",
-                        "fill or drop those rows")
+            raise _fail(source, col, bad, "missing or non-finite value", "fill or drop those rows")
     valid = frame["gnss_valid"].to_numpy() > 0
     for col in ("gnss_e", "gnss_n"):
         bad = np.flatnonzero(valid & ~np.isfinite(frame[col].to_numpy()))
         if len(bad):
-            raise _fail(source, col, bad, "non-finite position on a row with gnss_valid=1",
-                        "set gnss_valid=0 there or give the position")
+            raise _fail(
+                source,
+                col,
+                bad,
+                "non-finite position on a row with gnss_valid=1",
+                "set gnss_valid=0 there or give the position",
+            )
     for col, (lo, hi, unit) in _RANGES.items():
         if col not in frame:
             continue
         v = frame[col].to_numpy()
         bad = np.flatnonzero(np.isfinite(v) & ((v < lo) | (v > hi)))
         if len(bad):
-            raise _fail(source, col, bad, f"value {v[bad[0]]:g} outside [{lo:g}, {hi:g}]",
-                        f"expected {unit}")
+            raise _fail(
+                source,
+                col,
+                bad,
+                f"value {v[bad[0]]:g} outside [{lo:g}, {hi:g}]",
+                f"expected {unit}",
+            )
     t = frame["t"].to_numpy()
     seg = frame["segment"].to_numpy()
     same = seg[1:] == seg[:-1]
     bad = np.flatnonzero(same & (np.diff(t) <= 0)) + 1
     if len(bad):
-        raise _fail(source, "t", bad, "time does not increase within its segment",
-                    "sort by time or start a new segment there")
+        raise _fail(
+            source,
+            "t",
+            bad,
+            "time does not increase within its segment",
+            "sort by time or start a new segment there",
+        )
     for col in INT_COLUMNS:
         frame[col] = frame[col].astype(np.int64)
     return frame

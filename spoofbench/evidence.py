@@ -32,11 +32,22 @@ from spoofbench.errors import DataError
 #: matrix. ``acc_norm`` is the absolute-consistency cue (DESIGN §7): the norm of a leaky
 #: per-segment sum of η, which keeps a frozen or jumped fix visible after the jump.
 FEATURES: tuple[str, ...] = (
-    "eta0_e", "eta0_n", "eta0_norm",
-    "eta1_e", "eta1_n", "eta1_norm",
-    "eta2_e", "eta2_n", "eta2_norm",
-    "r_norm", "gnss_disp", "motion_disp", "acc_norm",
-    "avail0", "avail1", "avail2",
+    "eta0_e",
+    "eta0_n",
+    "eta0_norm",
+    "eta1_e",
+    "eta1_n",
+    "eta1_norm",
+    "eta2_e",
+    "eta2_n",
+    "eta2_norm",
+    "r_norm",
+    "gnss_disp",
+    "motion_disp",
+    "acc_norm",
+    "avail0",
+    "avail1",
+    "avail2",
 )
 
 
@@ -94,8 +105,10 @@ class ResidualNormalizer:
             chunks.append(r[avail])
         data = np.concatenate(chunks) if chunks else np.zeros((0, 2))
         if len(data) < 3:
-            raise DataError("cannot estimate the residual covariance Σ: fewer than 3 "
-                            "usable frames of normal reference data; give longer episodes")
+            raise DataError(
+                "cannot estimate the residual covariance Σ: fewer than 3 "
+                "usable frames of normal reference data; give longer episodes"
+            )
         return self.set_sigma(np.cov(data, rowvar=False))
 
     def set_sigma(self, sigma: np.ndarray) -> ResidualNormalizer:
@@ -113,8 +126,9 @@ class ResidualNormalizer:
         return r @ self.whitener_.T
 
 
-def compute_evidence(obs: pd.DataFrame, normalizer: ResidualNormalizer,
-                     leak: float = 0.95) -> np.ndarray:
+def compute_evidence(
+    obs: pd.DataFrame, normalizer: ResidualNormalizer, leak: float = 0.95
+) -> np.ndarray:
     """The ``(n, len(FEATURES))`` evidence matrix of one observation table (batch path)."""
     r, a0, gd, md = raw_residuals(obs)
     eta0 = normalizer.transform(r)
@@ -133,10 +147,23 @@ def compute_evidence(obs: pd.DataFrame, normalizer: ResidualNormalizer,
         run = eta0[i] if first[i] else leak * run + eta0[i]
         acc[i] = run
     norm = np.linalg.norm
-    return np.column_stack([
-        eta0, norm(eta0, axis=1), eta1, norm(eta1, axis=1), eta2, norm(eta2, axis=1),
-        norm(r, axis=1), gd, md, norm(acc, axis=1), a0, a1, a2,
-    ])
+    return np.column_stack(
+        [
+            eta0,
+            norm(eta0, axis=1),
+            eta1,
+            norm(eta1, axis=1),
+            eta2,
+            norm(eta2, axis=1),
+            norm(r, axis=1),
+            gd,
+            md,
+            norm(acc, axis=1),
+            a0,
+            a1,
+            a2,
+        ]
+    )
 
 
 class EvidenceStream:
@@ -165,8 +192,13 @@ class EvidenceStream:
         gd = md = 0.0
         if a0:
             de, dn = frame["gnss_e"] - prev["gnss_e"], frame["gnss_n"] - prev["gnss_n"]
-            me, mn = _interval_motion(prev["speed"], frame["speed"], prev["heading"],
-                                      frame["heading"], frame["t"] - prev["t"])
+            me, mn = _interval_motion(
+                prev["speed"],
+                frame["speed"],
+                prev["heading"],
+                frame["heading"],
+                frame["t"] - prev["t"],
+            )
             r = np.array([de - me, dn - mn])
             gd, md = float(np.hypot(de, dn)), float(np.hypot(me, mn))
         eta0 = self.normalizer.transform(r[None, :])[0]
@@ -177,7 +209,20 @@ class EvidenceStream:
         self._acc = eta0 if new_segment else self.leak * self._acc + eta0
         self._prev, self._eta0, self._eta1, self._a0, self._a1 = dict(frame), eta0, eta1, a0, a1
         norm = np.linalg.norm
-        return np.array([
-            *eta0, norm(eta0), *eta1, norm(eta1), *eta2, norm(eta2),
-            norm(r), gd, md, norm(self._acc), float(a0), float(a1), float(a2),
-        ])
+        return np.array(
+            [
+                *eta0,
+                norm(eta0),
+                *eta1,
+                norm(eta1),
+                *eta2,
+                norm(eta2),
+                norm(r),
+                gd,
+                md,
+                norm(self._acc),
+                float(a0),
+                float(a1),
+                float(a2),
+            ]
+        )

@@ -28,12 +28,19 @@ def _run_task(index: int) -> Any:
     return func(shared, index)
 
 
-def fork_map(func: Callable[[S, int], R], shared: S, n_tasks: int, *, workers: int,
-             desc: str = "", unit: str = "task", progress: bool = False) -> list[R]:
+def fork_map(
+    func: Callable[[S, int], R],
+    shared: S,
+    n_tasks: int,
+    *,
+    workers: int,
+    desc: str = "",
+    unit: str = "task",
+    progress: bool = False,
+) -> list[R]:
     """``[func(shared, i) for i in range(n_tasks)]``, over up to ``workers`` processes."""
     global _JOB
-    bar = {"desc": desc, "unit": unit, "total": n_tasks, "disable": not progress,
-           "leave": False}
+    bar = {"desc": desc, "unit": unit, "total": n_tasks, "disable": not progress, "leave": False}
     workers = min(workers, n_tasks)
     if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
         return [func(shared, i) for i in tqdm(range(n_tasks), **bar)]

@@ -17,8 +17,18 @@ from typing import Any
 from spoofbench.catalog import catalog_dir
 
 #: Packages whose versions can change spoofbench's numbers.
-PACKAGES = ("spoofbench", "gymnasium", "highway-env", "numpy", "pandas", "scipy", "filterpy",
-            "torch", "scikit-learn", "pymap3d")
+PACKAGES = (
+    "spoofbench",
+    "gymnasium",
+    "highway-env",
+    "numpy",
+    "pandas",
+    "scipy",
+    "filterpy",
+    "torch",
+    "scikit-learn",
+    "pymap3d",
+)
 
 
 def package_versions() -> dict[str, str | None]:
@@ -50,8 +60,11 @@ def code_fingerprint() -> str:
     """
     root = Path(__file__).resolve().parent
     files = [(p.relative_to(root).as_posix(), p) for p in sorted(root.rglob("*.py"))]
-    files += [(f"{kind}/{p.name}", p) for kind in ("envs", "attacks")
-              for p in sorted(catalog_dir(kind).glob("*.toml"))]
+    files += [
+        (f"{kind}/{p.name}", p)
+        for kind in ("envs", "attacks")
+        for p in sorted(catalog_dir(kind).glob("*.toml"))
+    ]
     digest = hashlib.sha256()
     for name, path in files:
         digest.update(name.encode() + b"\0" + path.read_bytes() + b"\0")

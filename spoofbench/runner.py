@@ -66,8 +66,10 @@ class RunConfig:
         if self.episodes < 1:
             raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
         if not (self.target_far_per_hour > 0 and math.isfinite(self.target_far_per_hour)):
-            raise ConfigError(f"--target-far must be a positive number of false alarms per "
-                              f"hour, got {self.target_far_per_hour}")
+            raise ConfigError(
+                f"--target-far must be a positive number of false alarms per "
+                f"hour, got {self.target_far_per_hour}"
+            )
         if not (self.calibration_hours > 0 and math.isfinite(self.calibration_hours)):
             raise ConfigError(f"--calibration-hours must be > 0, got {self.calibration_hours}")
         if not (isinstance(self.workers, int) and self.workers >= 1):
@@ -126,7 +128,10 @@ class RunResult:
         frame["_over"] = ~(frame["false_alarms_per_h"] <= self.over_budget_far)
         frame = frame.sort_values(
             ["_bound", "_over", "detection_rate", "median_delay_s", "roc_auc"],
-            ascending=[True, True, False, True, False], na_position="last", kind="stable")
+            ascending=[True, True, False, True, False],
+            na_position="last",
+            kind="stable",
+        )
         return frame.drop(columns=["_bound", "_over"]).reset_index(drop=True)
 
     @property
@@ -146,8 +151,9 @@ class RunResult:
         }
 
 
-def score_stack(episode: Episode, detectors: Sequence[Detector]
-                ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+def score_stack(
+    episode: Episode, detectors: Sequence[Detector]
+) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """Stream one episode through a stack of detector wrappers.
 
     Returns the scores per detector key, and the failure message of every detector that
@@ -186,8 +192,9 @@ def resolve_detectors(names: Iterable[str]) -> list[str]:
     return names
 
 
-def _stretches(episodes: Sequence[Episode], values: Sequence[np.ndarray]
-               ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def _stretches(
+    episodes: Sequence[Episode], values: Sequence[np.ndarray]
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Split per-episode arrays into continuous stretches (segments) with their times."""
     out_v, out_t = [], []
     for ep, v in zip(episodes, values, strict=True):
@@ -212,12 +219,14 @@ def check_writable(folder: Path) -> None:
         probe.write_text("")
         probe.unlink()
     except OSError as exc:
-        raise ConfigError(f"--out {folder}: cannot write there ({exc.strerror}); choose a "
-                          "writable folder") from None
+        raise ConfigError(
+            f"--out {folder}: cannot write there ({exc.strerror}); choose a writable folder"
+        ) from None
 
 
-def run(config: RunConfig, progress: bool = True,
-        log: Callable[[str], None] | None = None) -> RunResult:
+def run(
+    config: RunConfig, progress: bool = True, log: Callable[[str], None] | None = None
+) -> RunResult:
     """Execute one run and write its folder; see the module docstring for the steps."""
     say = log or (lambda _msg: None)
     timings: dict[str, float] = {}
@@ -231,17 +240,31 @@ def run(config: RunConfig, progress: bool = True,
 
     test = [recipe(scenario, s, profile=config.profile, attack=attack) for s in seeds]
     clean = [recipe(scenario, s, profile=config.profile) for s in seeds]
-    passes = max(1, math.ceil(config.calibration_hours * 3600
-                              / (scenario.duration_s * config.episodes)))
-    calib = [recipe(scenario, s, sensor_seed=CALIBRATION_SEED_BASE + k * config.episodes + i,
-                    profile=config.profile)
-             for k in range(passes) for i, s in enumerate(seeds)]
-    say(f"building {len(test)} attacked + {len(clean)} clean test episodes and "
-        f"{len(calib)} clean calibration episodes ({scenario.name})")
-    built = build_many([*test, *clean, *calib], cache_dir=config.cache_dir,
-                       workers=config.workers, progress=progress)
-    test_eps, clean_eps = built[: len(test)], built[len(test): 2 * len(test)]
-    calib_eps = built[2 * len(test):]
+    passes = max(
+        1, math.ceil(config.calibration_hours * 3600 / (scenario.duration_s * config.episodes))
+    )
+    calib = [
+        recipe(
+            scenario,
+            s,
+            sensor_seed=CALIBRATION_SEED_BASE + k * config.episodes + i,
+            profile=config.profile,
+        )
+        for k in range(passes)
+        for i, s in enumerate(seeds)
+    ]
+    say(
+        f"building {len(test)} attacked + {len(clean)} clean test episodes and "
+        f"{len(calib)} clean calibration episodes ({scenario.name})"
+    )
+    built = build_many(
+        [*test, *clean, *calib],
+        cache_dir=config.cache_dir,
+        workers=config.workers,
+        progress=progress,
+    )
+    test_eps, clean_eps = built[: len(test)], built[len(test) : 2 * len(test)]
+    calib_eps = built[2 * len(test) :]
     calib_hours = sum(ep.frame["t"].iloc[-1] + 1 / ep.rate_hz for ep in calib_eps) / 3600
     timings["episodes"] = time.perf_counter() - clock
 
@@ -251,8 +274,12 @@ def run(config: RunConfig, progress: bool = True,
     # Streaming stacks every fitted detector on one env, so they must be fitted here; the
     # batch path judges each detector on its own, in parallel processes.
     scored = [] if config.stream else [*test_eps, *clean_eps]
-    judged = judge_all(detectors, (calib_obs, calib_eps, scored, config.target_far_per_hour),
-                       workers=1 if config.stream else config.workers, progress=progress)
+    judged = judge_all(
+        detectors,
+        (calib_obs, calib_eps, scored, config.target_far_per_hour),
+        workers=1 if config.stream else config.workers,
+        progress=progress,
+    )
     pairs = list(zip(detectors, judged, strict=True))
     failures = {d.info_key: j.failure for d, j in pairs if j.failure is not None}
     calibrations = {d.info_key: j.calibration for d, j in pairs if j.calibration is not None}
@@ -265,8 +292,13 @@ def run(config: RunConfig, progress: bool = True,
 
     if config.stream:
         clock = time.perf_counter()
-        for ep_a, ep_c in tqdm(list(zip(test_eps, clean_eps, strict=True)), desc="streaming",
-                               unit="episode", disable=not progress, leave=False):
+        for ep_a, ep_c in tqdm(
+            list(zip(test_eps, clean_eps, strict=True)),
+            desc="streaming",
+            unit="episode",
+            disable=not progress,
+            leave=False,
+        ):
             for ep, bucket in ((ep_a, attacked_scores), (ep_c, clean_scores)):
                 scores, errors = score_stack(ep, detectors)
                 bucket.append(scores)
@@ -274,9 +306,18 @@ def run(config: RunConfig, progress: bool = True,
                     failures.setdefault(key, msg)
         timings["streaming"] = time.perf_counter() - clock
 
-    results = [_summarise(det, calibrations.get(det.info_key), failures.get(det.info_key),
-                          test_eps, clean_eps, attacked_scores, clean_scores)
-               for det in detectors]
+    results = [
+        _summarise(
+            det,
+            calibrations.get(det.info_key),
+            failures.get(det.info_key),
+            test_eps,
+            clean_eps,
+            attacked_scores,
+            clean_scores,
+        )
+        for det in detectors
+    ]
     result = RunResult(config, folder, results, calib_hours, timings)
     _write_folder(result, test, test_eps, clean_eps, attacked_scores, clean_scores)
     return result
@@ -300,8 +341,13 @@ class Judged:
     failure: str | None
 
 
-def judge(det: Detector, calib_obs: Sequence[pd.DataFrame], calib_eps: Sequence[Episode],
-          episodes: Sequence[Episode], target: float) -> Judged:
+def judge(
+    det: Detector,
+    calib_obs: Sequence[pd.DataFrame],
+    calib_eps: Sequence[Episode],
+    episodes: Sequence[Episode],
+    target: float,
+) -> Judged:
     """Fit ``det`` on clean calibration tables, set a statistic's threshold to the target
     FAR there (labels are never read), then batch-score ``episodes``.
 
@@ -312,8 +358,9 @@ def judge(det: Detector, calib_obs: Sequence[pd.DataFrame], calib_eps: Sequence[
     try:
         det.fit(calib_obs)
     except Exception as exc:
-        return Judged(det.threshold, None, nan_scores, f"detector {det.info_key!r} failed to "
-                                                       f"fit: {exc}")
+        return Judged(
+            det.threshold, None, nan_scores, f"detector {det.info_key!r} failed to fit: {exc}"
+        )
     cal = None
     if det.score_kind != "probability":
         values = []
@@ -338,19 +385,34 @@ def _judge_task(shared: tuple[Sequence[Detector], tuple[Any, ...]], index: int) 
     return judge(detectors[index], *args)
 
 
-def judge_all(detectors: Sequence[Detector], args: tuple[Any, ...], *, workers: int,
-              progress: bool) -> list[Judged]:
+def judge_all(
+    detectors: Sequence[Detector], args: tuple[Any, ...], *, workers: int, progress: bool
+) -> list[Judged]:
     """:func:`judge` every detector on its own, over ``workers`` forked processes.
 
     Each detector is judged alone on the same frames, so the numbers do not depend on
     ``workers``.
     """
-    return fork_map(_judge_task, (detectors, args), len(detectors), workers=workers,
-                    desc="calibrating and scoring", unit="detector", progress=progress)
+    return fork_map(
+        _judge_task,
+        (detectors, args),
+        len(detectors),
+        workers=workers,
+        desc="calibrating and scoring",
+        unit="detector",
+        progress=progress,
+    )
 
 
-def _summarise(det: Detector, cal: scoring.Calibration | None, error: str | None,
-               test_eps, clean_eps, attacked_scores, clean_scores) -> DetectorResult:
+def _summarise(
+    det: Detector,
+    cal: scoring.Calibration | None,
+    error: str | None,
+    test_eps,
+    clean_eps,
+    attacked_scores,
+    clean_scores,
+) -> DetectorResult:
     key = det.info_key
     thr = det.alarm_threshold
     a_scores = [s[key] for s in attacked_scores]
@@ -362,49 +424,83 @@ def _summarise(det: Detector, cal: scoring.Calibration | None, error: str | None
         labels = np.concatenate([ep.labels for ep in test_eps])
         scores = np.concatenate(a_scores)
         step = scoring.step_metrics(labels, scoring.alarms_from_scores(scores, thr), scores)
-        tables = [scoring.event_metrics(ep.labels, scoring.alarms_from_scores(s, thr),
-                                        ep.frame["t"].to_numpy(), ep.frame["segment"].to_numpy(),
-                                        _offset_norm(ep))
-                  for ep, s in zip(test_eps, a_scores, strict=True)]
+        tables = [
+            scoring.event_metrics(
+                ep.labels,
+                scoring.alarms_from_scores(s, thr),
+                ep.frame["t"].to_numpy(),
+                ep.frame["segment"].to_numpy(),
+                _offset_norm(ep),
+            )
+            for ep, s in zip(test_eps, a_scores, strict=True)
+        ]
         events = scoring.summarize_events(pd.concat(tables, ignore_index=True))
         values, times = _stretches(clean_eps, c_scores)
-        far = scoring.false_alarms_per_hour([scoring.alarms_from_scores(v, thr) for v in values],
-                                            times)
+        far = scoring.false_alarms_per_hour(
+            [scoring.alarms_from_scores(v, thr) for v in values], times
+        )
     return DetectorResult(
-        name=key, description=type(det).description, score_kind=det.score_kind,
-        is_bound=det.is_bound, threshold=thr,
+        name=key,
+        description=type(det).description,
+        score_kind=det.score_kind,
+        is_bound=det.is_bound,
+        threshold=thr,
         calibration=asdict(cal) if cal is not None else None,
-        step=step, events=events, false_alarms_per_hour=far, error=error)
+        step=step,
+        events=events,
+        false_alarms_per_hour=far,
+        error=error,
+    )
 
 
-def _write_folder(result: RunResult, recipes: Sequence[EpisodeRecipe], test_eps, clean_eps,
-                  attacked_scores, clean_scores) -> None:
+def _write_folder(
+    result: RunResult,
+    recipes: Sequence[EpisodeRecipe],
+    test_eps,
+    clean_eps,
+    attacked_scores,
+    clean_scores,
+) -> None:
     folder = result.folder
     config = {
         "options": asdict(result.config),
-        "scenario": {"name": recipes[0].scenario.name,
-                     "spec_hash": recipes[0].scenario.spec_hash},
-        "seeds": {"traffic": [r.seed for r in recipes],
-                  "sensor": [r.sensor_seed for r in recipes],
-                  "calibration_sensor_seed_base": CALIBRATION_SEED_BASE},
+        "scenario": {"name": recipes[0].scenario.name, "spec_hash": recipes[0].scenario.spec_hash},
+        "seeds": {
+            "traffic": [r.seed for r in recipes],
+            "sensor": [r.sensor_seed for r in recipes],
+            "calibration_sensor_seed_base": CALIBRATION_SEED_BASE,
+        },
         "attack": test_eps[0].meta.get("attack"),
-        "detectors": {d.name: {"threshold": d.threshold, "calibration": d.calibration}
-                      for d in result.detectors},
+        "detectors": {
+            d.name: {"threshold": d.threshold, "calibration": d.calibration}
+            for d in result.detectors
+        },
         "provenance": provenance(),
     }
     atomic.write_json(folder / "config.json", config)
     frames = []
-    for kind, eps, scores in (("attacked", test_eps, attacked_scores),
-                              ("clean", clean_eps, clean_scores)):
+    for kind, eps, scores in (
+        ("attacked", test_eps, attacked_scores),
+        ("clean", clean_eps, clean_scores),
+    ):
         for rec, ep, sc in zip(recipes, eps, scores, strict=True):
-            table = pd.DataFrame({"kind": kind, "seed": rec.seed, "t": ep.frame["t"],
-                                  "label": ep.labels, "offset_m": _offset_norm(ep)})
+            table = pd.DataFrame(
+                {
+                    "kind": kind,
+                    "seed": rec.seed,
+                    "t": ep.frame["t"],
+                    "label": ep.labels,
+                    "offset_m": _offset_norm(ep),
+                }
+            )
             for key, values in sc.items():
                 table[key] = values
             frames.append(table)
     scores_table = pd.concat(frames, ignore_index=True)
-    atomic.write_with(folder / "scores.csv.gz",
-                      lambda tmp: scores_table.to_csv(tmp, index=False, compression="gzip"))
+    atomic.write_with(
+        folder / "scores.csv.gz",
+        lambda tmp: scores_table.to_csv(tmp, index=False, compression="gzip"),
+    )
     atomic.write_json(folder / "metrics.json", result.to_json())
     atomic.write_text(folder / "table.txt", format_table(result.table()) + "\n")
 
@@ -414,10 +510,16 @@ def format_table(table: pd.DataFrame) -> str:
     shown = table.copy()
     if not shown["error"].astype(bool).any():
         shown = shown.drop(columns="error")
-    formats = {"detection_rate": "{:.2f}", "median_delay_s": "{:.1f}",
-               "median_offset_m": "{:.2f}", "false_alarms_per_h": "{:.2f}", "f1": "{:.3f}",
-               "roc_auc": "{:.3f}"}
+    formats = {
+        "detection_rate": "{:.2f}",
+        "median_delay_s": "{:.1f}",
+        "median_offset_m": "{:.2f}",
+        "false_alarms_per_h": "{:.2f}",
+        "f1": "{:.3f}",
+        "roc_auc": "{:.3f}",
+    }
     for col, fmt in formats.items():
-        shown[col] = [("-" if (isinstance(v, float) and math.isnan(v)) else fmt.format(v))
-                      for v in shown[col]]
+        shown[col] = [
+            ("-" if (isinstance(v, float) and math.isnan(v)) else fmt.format(v)) for v in shown[col]
+        ]
     return shown.to_string(index=False)

@@ -78,20 +78,50 @@ from spoofbench.episode import segment_slices, segment_starts
 from spoofbench.errors import ConfigError, DataError
 
 __all__ = [
-    "STEP_METRICS", "EVENT_COLUMNS", "AttackEvent", "Calibration", "CalibrationWarning",
-    "alarm_onsets", "alarms_from_scores", "attack_events", "calibrate_threshold",
-    "event_metrics", "false_alarms_per_hour", "step_metrics", "summarize_events",
+    "STEP_METRICS",
+    "EVENT_COLUMNS",
+    "AttackEvent",
+    "Calibration",
+    "CalibrationWarning",
+    "alarm_onsets",
+    "alarms_from_scores",
+    "attack_events",
+    "calibrate_threshold",
+    "event_metrics",
+    "false_alarms_per_hour",
+    "step_metrics",
+    "summarize_events",
 ]
 
 #: Keys of :func:`step_metrics`'s result, in order.
 STEP_METRICS: tuple[str, ...] = (
-    "n", "tp", "fp", "tn", "fn", "accuracy", "precision", "recall", "f1", "far", "fnr",
-    "roc_auc", "pr_auc",
+    "n",
+    "tp",
+    "fp",
+    "tn",
+    "fn",
+    "accuracy",
+    "precision",
+    "recall",
+    "f1",
+    "far",
+    "fnr",
+    "roc_auc",
+    "pr_auc",
 )
 #: Columns of :func:`event_metrics`'s table, in order.
 EVENT_COLUMNS: tuple[str, ...] = (
-    "segment", "onset_row", "stop_row", "onset_s", "detected", "detection_row",
-    "detection_s", "delay_steps", "delay_s", "offset_at_detection_m", "alarms_before_onset",
+    "segment",
+    "onset_row",
+    "stop_row",
+    "onset_s",
+    "detected",
+    "detection_row",
+    "detection_s",
+    "delay_steps",
+    "delay_s",
+    "offset_at_detection_m",
+    "alarms_before_onset",
 )
 _SECONDS_PER_HOUR = 3600.0
 
@@ -114,13 +144,14 @@ def _vector(x: ArrayLike, name: str, n: int | None = None) -> np.ndarray:
     except (TypeError, ValueError):
         raise DataError(f"{name}: not a numeric array; pass one number per frame") from None
     if a.ndim != 1:
-        raise DataError(f"{name}: expected a 1-D array (one value per frame), got shape "
-                        f"{a.shape}")
+        raise DataError(f"{name}: expected a 1-D array (one value per frame), got shape {a.shape}")
     if n is None and len(a) == 0:
         raise DataError(f"{name}: empty array; pass at least one frame")
     if n is not None and len(a) != n:
-        raise DataError(f"{name}: length {len(a)} differs from the other inputs' length {n}; "
-                        "pass one value per frame")
+        raise DataError(
+            f"{name}: length {len(a)} differs from the other inputs' length {n}; "
+            "pass one value per frame"
+        )
     return a
 
 
@@ -129,8 +160,7 @@ def _binary(x: ArrayLike, name: str, n: int | None = None) -> np.ndarray:
     bad = (a != 0) & (a != 1)
     if bad.any():
         row = _first_bad(bad)
-        raise DataError(f"{name}, row {row}: value {a[row]:g} is not 0 or 1; pass a binary "
-                        "array")
+        raise DataError(f"{name}, row {row}: value {a[row]:g} is not 0 or 1; pass a binary array")
     return a.astype(bool)
 
 
@@ -139,8 +169,9 @@ def _finite(x: ArrayLike, name: str, n: int | None = None) -> np.ndarray:
     bad = ~np.isfinite(a)
     if bad.any():
         row = _first_bad(bad)
-        raise DataError(f"{name}, row {row}: non-finite value {a[row]:g}; scores and times "
-                        "must be finite")
+        raise DataError(
+            f"{name}, row {row}: non-finite value {a[row]:g}; scores and times must be finite"
+        )
     return a
 
 
@@ -156,8 +187,10 @@ def _times(t: ArrayLike, n: int, segment: np.ndarray, name: str = "t") -> np.nda
     bad[1:] = (np.diff(a) <= 0) & ~segment_starts(segment)[1:]
     if bad.any():
         row = _first_bad(bad)
-        raise DataError(f"{name}, row {row}: time does not increase within its segment; "
-                        "sort by time or mark a new segment")
+        raise DataError(
+            f"{name}, row {row}: time does not increase within its segment; "
+            "sort by time or mark a new segment"
+        )
     return a
 
 
@@ -174,8 +207,10 @@ def _stretches(x: Any, name: str) -> list[Any]:
 def _paired(values: Any, times: Any, vname: str, tname: str) -> list[tuple[Any, Any]]:
     values, times = _stretches(values, vname), _stretches(times, tname)
     if len(values) != len(times):
-        raise DataError(f"{vname} has {len(values)} episodes but {tname} has {len(times)}; "
-                        "pass one time array per episode")
+        raise DataError(
+            f"{vname} has {len(values)} episodes but {tname} has {len(times)}; "
+            "pass one time array per episode"
+        )
     return list(zip(values, times, strict=True))
 
 
@@ -183,16 +218,16 @@ def _duration_s(t: np.ndarray, dt: float | None, name: str) -> float:
     """Seconds of driving a stretch represents: ``t[-1] - t[0] + dt``."""
     if dt is None:
         if len(t) < 2:
-            raise DataError(f"{name}: a single frame has no duration; pass dt= (the sample "
-                            "interval in seconds)")
+            raise DataError(
+                f"{name}: a single frame has no duration; pass dt= (the sample interval in seconds)"
+            )
         dt = float(np.median(np.diff(t)))
     return float(t[-1] - t[0]) + dt
 
 
 def _check_dt(dt: float | None) -> None:
     if dt is not None and not (math.isfinite(dt) and dt > 0):
-        raise ConfigError(f"dt={dt!r}: the sample interval must be a positive number of "
-                          "seconds")
+        raise ConfigError(f"dt={dt!r}: the sample interval must be a positive number of seconds")
 
 
 # -- per step ------------------------------------------------------------------------------
@@ -205,13 +240,13 @@ def _ratio(num: int, den: int) -> float:
 def alarms_from_scores(scores: ArrayLike, threshold: float) -> np.ndarray:
     """Alarm where ``score >= threshold`` — the one comparison used everywhere."""
     if not isinstance(threshold, int | float | np.number) or math.isnan(threshold):
-        raise ConfigError(f"threshold={threshold!r}: pass a number (e.g. "
-                          "Calibration.threshold)")
+        raise ConfigError(f"threshold={threshold!r}: pass a number (e.g. Calibration.threshold)")
     return _finite(scores, "scores") >= threshold
 
 
-def step_metrics(labels: ArrayLike, alarms: ArrayLike,
-                 scores: ArrayLike | None = None) -> dict[str, float]:
+def step_metrics(
+    labels: ArrayLike, alarms: ArrayLike, scores: ArrayLike | None = None
+) -> dict[str, float]:
     """Per-frame confusion counts and rates; keys :data:`STEP_METRICS`.
 
     Undefined ratios are NaN (see the module docstring). ``scores`` (any monotone
@@ -230,7 +265,11 @@ def step_metrics(labels: ArrayLike, alarms: ArrayLike,
         roc = float(roc_auc_score(y, s))
         pr = float(average_precision_score(y, s))
     return {
-        "n": len(y), "tp": tp, "fp": fp, "tn": tn, "fn": fn,
+        "n": len(y),
+        "tp": tp,
+        "fp": fp,
+        "tn": tn,
+        "fn": fn,
         "accuracy": (tp + tn) / len(y),
         "precision": _ratio(tp, tp + fp),
         "recall": _ratio(tp, tp + fn),
@@ -254,9 +293,11 @@ def alarm_onsets(alarms: ArrayLike, segment: ArrayLike | None = None) -> np.ndar
     return onset
 
 
-def false_alarms_per_hour(alarms_list: Sequence[ArrayLike] | np.ndarray,
-                          t_list: Sequence[ArrayLike] | np.ndarray,
-                          dt: float | None = None) -> float:
+def false_alarms_per_hour(
+    alarms_list: Sequence[ArrayLike] | np.ndarray,
+    t_list: Sequence[ArrayLike] | np.ndarray,
+    dt: float | None = None,
+) -> float:
     """Alarm onsets per hour of clean driving, pooled over stretches.
 
     Each list item is one continuous stretch (its alarms and its times); ``dt`` is the
@@ -289,8 +330,9 @@ class AttackEvent:
     onset_s: float = math.nan
 
 
-def attack_events(labels: ArrayLike, t: ArrayLike | None = None,
-                  segment: ArrayLike | None = None) -> list[AttackEvent]:
+def attack_events(
+    labels: ArrayLike, t: ArrayLike | None = None, segment: ArrayLike | None = None
+) -> list[AttackEvent]:
     """The attack events of one episode, in row order."""
     y = _binary(labels, "labels")
     seg = _segment_ids(segment, len(y))
@@ -308,9 +350,13 @@ def attack_events(labels: ArrayLike, t: ArrayLike | None = None,
     return events
 
 
-def event_metrics(labels: ArrayLike, alarms: ArrayLike, t: ArrayLike,
-                  segment: ArrayLike | None = None,
-                  offset_norm: ArrayLike | None = None) -> pd.DataFrame:
+def event_metrics(
+    labels: ArrayLike,
+    alarms: ArrayLike,
+    t: ArrayLike,
+    segment: ArrayLike | None = None,
+    offset_norm: ArrayLike | None = None,
+) -> pd.DataFrame:
     """One row per attack event, columns :data:`EVENT_COLUMNS`.
 
     ``offset_norm`` is the true offset magnitude per frame in metres (NaN where unknown);
@@ -321,34 +367,53 @@ def event_metrics(labels: ArrayLike, alarms: ArrayLike, t: ArrayLike,
     a = _binary(alarms, "alarms", len(y))
     seg = _segment_ids(segment, len(y))
     times = _times(t, len(y), seg)
-    offset = np.full(len(y), math.nan) if offset_norm is None else _vector(
-        offset_norm, "offset_norm", len(y))
+    offset = (
+        np.full(len(y), math.nan)
+        if offset_norm is None
+        else _vector(offset_norm, "offset_norm", len(y))
+    )
     if (offset < 0).any():
         row = _first_bad(offset < 0)
-        raise DataError(f"offset_norm, row {row}: negative magnitude {offset[row]:g}; pass "
-                        "the norm of the offset in metres")
+        raise DataError(
+            f"offset_norm, row {row}: negative magnitude {offset[row]:g}; pass "
+            "the norm of the offset in metres"
+        )
     onsets = alarm_onsets(a, seg)
     rows = []
     for ev in attack_events(y, times, seg):
-        hits = np.flatnonzero(a[ev.start:ev.stop])
+        hits = np.flatnonzero(a[ev.start : ev.stop])
         det = ev.start + int(hits[0]) if len(hits) else None
-        rows.append({
-            "segment": ev.segment, "onset_row": ev.start, "stop_row": ev.stop,
-            "onset_s": ev.onset_s, "detected": det is not None,
-            "detection_row": det,
-            "detection_s": math.nan if det is None else float(times[det]),
-            "delay_steps": None if det is None else det - ev.start,
-            "delay_s": math.nan if det is None else float(times[det] - times[ev.start]),
-            "offset_at_detection_m": math.nan if det is None else float(offset[det]),
-            "alarms_before_onset": int(onsets[ev.normal_start:ev.start].sum()),
-        })
+        rows.append(
+            {
+                "segment": ev.segment,
+                "onset_row": ev.start,
+                "stop_row": ev.stop,
+                "onset_s": ev.onset_s,
+                "detected": det is not None,
+                "detection_row": det,
+                "detection_s": math.nan if det is None else float(times[det]),
+                "delay_steps": None if det is None else det - ev.start,
+                "delay_s": math.nan if det is None else float(times[det] - times[ev.start]),
+                "offset_at_detection_m": math.nan if det is None else float(offset[det]),
+                "alarms_before_onset": int(onsets[ev.normal_start : ev.start].sum()),
+            }
+        )
     table = pd.DataFrame(rows, columns=list(EVENT_COLUMNS))
-    return table.astype({
-        "segment": "int64", "onset_row": "int64", "stop_row": "int64", "onset_s": "float64",
-        "detected": "bool", "detection_row": "Int64", "detection_s": "float64",
-        "delay_steps": "Int64", "delay_s": "float64", "offset_at_detection_m": "float64",
-        "alarms_before_onset": "int64",
-    })
+    return table.astype(
+        {
+            "segment": "int64",
+            "onset_row": "int64",
+            "stop_row": "int64",
+            "onset_s": "float64",
+            "detected": "bool",
+            "detection_row": "Int64",
+            "detection_s": "float64",
+            "delay_steps": "Int64",
+            "delay_s": "float64",
+            "offset_at_detection_m": "float64",
+            "alarms_before_onset": "int64",
+        }
+    )
 
 
 def _median(values: pd.Series) -> float:
@@ -364,8 +429,9 @@ def summarize_events(events: pd.DataFrame) -> dict[str, float]:
     """
     missing = [c for c in EVENT_COLUMNS if c not in events]
     if missing:
-        raise DataError(f"events table lacks column(s) {', '.join(missing)}; pass the "
-                        "output of event_metrics")
+        raise DataError(
+            f"events table lacks column(s) {', '.join(missing)}; pass the output of event_metrics"
+        )
     detected = events[events["detected"].astype(bool)]
     n = len(events)
     return {
@@ -418,19 +484,26 @@ def _onset_counts(scores: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, np
     return ranked[group_end], counts[group_end]
 
 
-def calibrate_threshold(clean_scores: Sequence[ArrayLike] | np.ndarray,
-                        clean_t: Sequence[ArrayLike] | np.ndarray,
-                        target_per_hour: float = 1.0,
-                        dt: float | None = None) -> Calibration:
+def calibrate_threshold(
+    clean_scores: Sequence[ArrayLike] | np.ndarray,
+    clean_t: Sequence[ArrayLike] | np.ndarray,
+    target_per_hour: float = 1.0,
+    dt: float | None = None,
+) -> Calibration:
     """Smallest threshold whose false alarms per hour on clean data stay ≤ the target.
 
     ``clean_scores`` and ``clean_t`` hold one array per clean stretch; ``dt`` is as in
     :func:`false_alarms_per_hour`. No labels: calibration sees clean data only.
     """
-    if not (isinstance(target_per_hour, int | float) and math.isfinite(target_per_hour)
-            and target_per_hour > 0):
-        raise ConfigError(f"target_per_hour={target_per_hour!r}: pass a positive number of "
-                          "false alarms per hour (default 1)")
+    if not (
+        isinstance(target_per_hour, int | float)
+        and math.isfinite(target_per_hour)
+        and target_per_hour > 0
+    ):
+        raise ConfigError(
+            f"target_per_hour={target_per_hour!r}: pass a positive number of "
+            "false alarms per hour (default 1)"
+        )
     _check_dt(dt)
     scores, firsts, seconds = [], [], 0.0
     pairs = _paired(clean_scores, clean_t, "clean_scores", "clean_t")
@@ -454,10 +527,19 @@ def calibrate_threshold(clean_scores: Sequence[ArrayLike] | np.ndarray,
         threshold, n_false = float(levels[-1]), int(counts[-1])
     resolved = budget >= 1.0
     if not resolved:
-        warnings.warn(f"{hours:.3g} h of clean data cannot resolve {target_per_hour:g} false "
-                      f"alarms per hour (need ≥ {1 / target_per_hour:.3g} h); the threshold "
-                      "only guarantees no alarm on the calibration data",
-                      CalibrationWarning, stacklevel=2)
-    return Calibration(threshold=threshold, target_per_hour=float(target_per_hour),
-                       achieved_per_hour=n_false / hours, hours=hours,
-                       n_episodes=len(pairs), n_false_alarms=n_false, resolved=resolved)
+        warnings.warn(
+            f"{hours:.3g} h of clean data cannot resolve {target_per_hour:g} false "
+            f"alarms per hour (need ≥ {1 / target_per_hour:.3g} h); the threshold "
+            "only guarantees no alarm on the calibration data",
+            CalibrationWarning,
+            stacklevel=2,
+        )
+    return Calibration(
+        threshold=threshold,
+        target_per_hour=float(target_per_hour),
+        achieved_per_hour=n_false / hours,
+        hours=hours,
+        n_episodes=len(pairs),
+        n_false_alarms=n_false,
+        resolved=resolved,
+    )

@@ -63,8 +63,15 @@ NO_FIX_HDOP = 99.99
 
 #: Trajectory columns the sensors read (``crashed`` is not a measurement).
 TRUTH_INPUTS: tuple[str, ...] = (
-    "t", "true_e", "true_n", "true_heading", "true_speed", "yaw_rate", "accel_long",
-    "accel_lat", "steering",
+    "t",
+    "true_e",
+    "true_n",
+    "true_heading",
+    "true_speed",
+    "yaw_rate",
+    "accel_long",
+    "accel_lat",
+    "steering",
 )
 #: Frame columns in the order :meth:`SensorSuite.step` returns them: every observation and
 #: truth column of the Episode schema.
@@ -72,9 +79,21 @@ FRAME_COLUMNS: tuple[str, ...] = (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS, *TRUTH_CO
 
 #: One independent random stream per noise source; append new ones at the end.
 STREAMS: tuple[str, ...] = (
-    "gnss_bias", "gnss_white", "hdop", "outage", "gnss_vel", "gyro_white", "gyro_bias",
-    "gyro_turn_on", "accel_white", "accel_bias", "wheel_white", "wheel_scale",
-    "steering_white", "compass_white", "compass_bias",
+    "gnss_bias",
+    "gnss_white",
+    "hdop",
+    "outage",
+    "gnss_vel",
+    "gyro_white",
+    "gyro_bias",
+    "gyro_turn_on",
+    "accel_white",
+    "accel_bias",
+    "wheel_white",
+    "wheel_scale",
+    "steering_white",
+    "compass_white",
+    "compass_bias",
 )
 
 
@@ -131,19 +150,29 @@ class SensorProfile:
             if f.name == "name":
                 continue
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or \
-                    not math.isfinite(value) or value < 0:
-                raise ConfigError(f"sensor profile {self.name!r}: {f.name} = {value!r} must "
-                                  "be a finite number >= 0")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int | float)
+                or not math.isfinite(value)
+                or value < 0
+            ):
+                raise ConfigError(
+                    f"sensor profile {self.name!r}: {f.name} = {value!r} must "
+                    "be a finite number >= 0"
+                )
         for name in ("gnss_bias_tau_s", "hdop_tau_s", "gyro_bias_tau_s", "hdop_mean"):
             if getattr(self, name) <= 0:
                 raise ConfigError(f"sensor profile {self.name!r}: {name} must be > 0")
         if self.sats_min > self.sats_max:
-            raise ConfigError(f"sensor profile {self.name!r}: sats_min {self.sats_min} > "
-                              f"sats_max {self.sats_max}; swap them")
+            raise ConfigError(
+                f"sensor profile {self.name!r}: sats_min {self.sats_min} > "
+                f"sats_max {self.sats_max}; swap them"
+            )
         if self.wheel_scale_max >= 1:
-            raise ConfigError(f"sensor profile {self.name!r}: wheel_scale_max is a fraction "
-                              f"(0.01 = 1 %), got {self.wheel_scale_max}")
+            raise ConfigError(
+                f"sensor profile {self.name!r}: wheel_scale_max is a fraction "
+                f"(0.01 = 1 %), got {self.wheel_scale_max}"
+            )
 
     def replace(self, **changes: Any) -> SensorProfile:
         """A copy with some figures changed (validated like the original)."""
@@ -152,51 +181,115 @@ class SensorProfile:
 
 _CONSUMER = SensorProfile(
     name="consumer",
-    gnss_bias_sigma_m=2.5, gnss_bias_tau_s=120.0, gnss_white_m=0.5, gnss_vel_white_mps=0.1,
-    hdop_mean=1.5, hdop_log_sigma=0.12, hdop_tau_s=180.0,
-    sats_mean=7.0, sats_min=5, sats_max=10,
-    outage_rate_per_h=1.0, outage_mean_s=5.0, outage_sats=2,
-    gyro_white_rad_s_rthz=0.015 * DEG, gyro_bias_sigma_rad_s=30.0 * DEG / 3600,
-    gyro_bias_tau_s=300.0, gyro_turn_on_rad_s=0.2 * DEG,
-    accel_white_mps2_rthz=400e-6 * G0, accel_bias_mps2=0.05,
-    wheel_scale_max=0.03, wheel_white_mps=0.1, wheel_quant_mps=0.1,
-    steering_white_rad=0.005, compass_white_rad=3.0 * DEG, compass_bias_rad=0.5 * DEG,
+    gnss_bias_sigma_m=2.5,
+    gnss_bias_tau_s=120.0,
+    gnss_white_m=0.5,
+    gnss_vel_white_mps=0.1,
+    hdop_mean=1.5,
+    hdop_log_sigma=0.12,
+    hdop_tau_s=180.0,
+    sats_mean=7.0,
+    sats_min=5,
+    sats_max=10,
+    outage_rate_per_h=1.0,
+    outage_mean_s=5.0,
+    outage_sats=2,
+    gyro_white_rad_s_rthz=0.015 * DEG,
+    gyro_bias_sigma_rad_s=30.0 * DEG / 3600,
+    gyro_bias_tau_s=300.0,
+    gyro_turn_on_rad_s=0.2 * DEG,
+    accel_white_mps2_rthz=400e-6 * G0,
+    accel_bias_mps2=0.05,
+    wheel_scale_max=0.03,
+    wheel_white_mps=0.1,
+    wheel_quant_mps=0.1,
+    steering_white_rad=0.005,
+    compass_white_rad=3.0 * DEG,
+    compass_bias_rad=0.5 * DEG,
 )
 _AUTOMOTIVE = SensorProfile(
     name="automotive",
-    gnss_bias_sigma_m=1.5, gnss_bias_tau_s=200.0, gnss_white_m=0.3, gnss_vel_white_mps=0.05,
-    hdop_mean=1.3, hdop_log_sigma=0.1, hdop_tau_s=240.0,
-    sats_mean=8.0, sats_min=5, sats_max=10,
-    outage_rate_per_h=0.5, outage_mean_s=3.0, outage_sats=3,
-    gyro_white_rad_s_rthz=0.005 * DEG, gyro_bias_sigma_rad_s=10.0 * DEG / 3600,
-    gyro_bias_tau_s=300.0, gyro_turn_on_rad_s=0.05 * DEG,
-    accel_white_mps2_rthz=200e-6 * G0, accel_bias_mps2=0.02,
-    wheel_scale_max=0.01, wheel_white_mps=0.05, wheel_quant_mps=0.01,
-    steering_white_rad=0.002, compass_white_rad=1.5 * DEG, compass_bias_rad=0.3 * DEG,
+    gnss_bias_sigma_m=1.5,
+    gnss_bias_tau_s=200.0,
+    gnss_white_m=0.3,
+    gnss_vel_white_mps=0.05,
+    hdop_mean=1.3,
+    hdop_log_sigma=0.1,
+    hdop_tau_s=240.0,
+    sats_mean=8.0,
+    sats_min=5,
+    sats_max=10,
+    outage_rate_per_h=0.5,
+    outage_mean_s=3.0,
+    outage_sats=3,
+    gyro_white_rad_s_rthz=0.005 * DEG,
+    gyro_bias_sigma_rad_s=10.0 * DEG / 3600,
+    gyro_bias_tau_s=300.0,
+    gyro_turn_on_rad_s=0.05 * DEG,
+    accel_white_mps2_rthz=200e-6 * G0,
+    accel_bias_mps2=0.02,
+    wheel_scale_max=0.01,
+    wheel_white_mps=0.05,
+    wheel_quant_mps=0.01,
+    steering_white_rad=0.002,
+    compass_white_rad=1.5 * DEG,
+    compass_bias_rad=0.3 * DEG,
 )
 _RTK = SensorProfile(
     name="rtk",
-    gnss_bias_sigma_m=0.01, gnss_bias_tau_s=60.0, gnss_white_m=0.01, gnss_vel_white_mps=0.02,
-    hdop_mean=0.9, hdop_log_sigma=0.08, hdop_tau_s=240.0,
-    sats_mean=14.0, sats_min=10, sats_max=20,
-    outage_rate_per_h=0.0, outage_mean_s=3.0, outage_sats=3,
-    gyro_white_rad_s_rthz=0.005 * DEG, gyro_bias_sigma_rad_s=5.0 * DEG / 3600,
-    gyro_bias_tau_s=300.0, gyro_turn_on_rad_s=0.02 * DEG,
-    accel_white_mps2_rthz=100e-6 * G0, accel_bias_mps2=0.01,
-    wheel_scale_max=0.005, wheel_white_mps=0.02, wheel_quant_mps=0.01,
-    steering_white_rad=0.001, compass_white_rad=1.0 * DEG, compass_bias_rad=0.2 * DEG,
+    gnss_bias_sigma_m=0.01,
+    gnss_bias_tau_s=60.0,
+    gnss_white_m=0.01,
+    gnss_vel_white_mps=0.02,
+    hdop_mean=0.9,
+    hdop_log_sigma=0.08,
+    hdop_tau_s=240.0,
+    sats_mean=14.0,
+    sats_min=10,
+    sats_max=20,
+    outage_rate_per_h=0.0,
+    outage_mean_s=3.0,
+    outage_sats=3,
+    gyro_white_rad_s_rthz=0.005 * DEG,
+    gyro_bias_sigma_rad_s=5.0 * DEG / 3600,
+    gyro_bias_tau_s=300.0,
+    gyro_turn_on_rad_s=0.02 * DEG,
+    accel_white_mps2_rthz=100e-6 * G0,
+    accel_bias_mps2=0.01,
+    wheel_scale_max=0.005,
+    wheel_white_mps=0.02,
+    wheel_quant_mps=0.01,
+    steering_white_rad=0.001,
+    compass_white_rad=1.0 * DEG,
+    compass_bias_rad=0.2 * DEG,
 )
 _AV_GPS_ROVER = SensorProfile(
     name="av-gps-rover",
-    gnss_bias_sigma_m=2.0, gnss_bias_tau_s=100.0, gnss_white_m=0.5, gnss_vel_white_mps=0.1,
-    hdop_mean=1.8, hdop_log_sigma=0.2, hdop_tau_s=120.0,
-    sats_mean=8.0, sats_min=5, sats_max=10,
-    outage_rate_per_h=0.0, outage_mean_s=5.0, outage_sats=2,
-    gyro_white_rad_s_rthz=0.015 * DEG, gyro_bias_sigma_rad_s=30.0 * DEG / 3600,
-    gyro_bias_tau_s=300.0, gyro_turn_on_rad_s=0.2 * DEG,
-    accel_white_mps2_rthz=400e-6 * G0, accel_bias_mps2=0.05,
-    wheel_scale_max=0.03, wheel_white_mps=0.05, wheel_quant_mps=0.01,
-    steering_white_rad=0.005, compass_white_rad=3.0 * DEG, compass_bias_rad=0.5 * DEG,
+    gnss_bias_sigma_m=2.0,
+    gnss_bias_tau_s=100.0,
+    gnss_white_m=0.5,
+    gnss_vel_white_mps=0.1,
+    hdop_mean=1.8,
+    hdop_log_sigma=0.2,
+    hdop_tau_s=120.0,
+    sats_mean=8.0,
+    sats_min=5,
+    sats_max=10,
+    outage_rate_per_h=0.0,
+    outage_mean_s=5.0,
+    outage_sats=2,
+    gyro_white_rad_s_rthz=0.015 * DEG,
+    gyro_bias_sigma_rad_s=30.0 * DEG / 3600,
+    gyro_bias_tau_s=300.0,
+    gyro_turn_on_rad_s=0.2 * DEG,
+    accel_white_mps2_rthz=400e-6 * G0,
+    accel_bias_mps2=0.05,
+    wheel_scale_max=0.03,
+    wheel_white_mps=0.05,
+    wheel_quant_mps=0.01,
+    steering_white_rad=0.005,
+    compass_white_rad=3.0 * DEG,
+    compass_bias_rad=0.5 * DEG,
 )
 
 #: The built-in sensor grades, by name.
@@ -212,12 +305,12 @@ def get_profile(name: str | SensorProfile) -> SensorProfile:
     try:
         return PROFILES[name]
     except (KeyError, TypeError):
-        raise ConfigError(f"unknown sensor profile {name!r}; known: "
-                          f"{', '.join(PROFILES)}") from None
+        raise ConfigError(
+            f"unknown sensor profile {name!r}; known: {', '.join(PROFILES)}"
+        ) from None
 
 
-def _gauss_markov(w: np.ndarray, sigma: float, phi: float,
-                  prev: np.ndarray | None) -> np.ndarray:
+def _gauss_markov(w: np.ndarray, sigma: float, phi: float, prev: np.ndarray | None) -> np.ndarray:
     """First-order Gauss–Markov samples driven by standard normals ``w`` (axis 0 = time).
 
     Stationary from the first sample (``prev is None``), else continuing from ``prev``.
@@ -232,8 +325,9 @@ def _gauss_markov(w: np.ndarray, sigma: float, phi: float,
     return y
 
 
-def _outage_mask(u: np.ndarray, length: np.ndarray, p_start: float,
-                 carry: int) -> tuple[np.ndarray, int]:
+def _outage_mask(
+    u: np.ndarray, length: np.ndarray, p_start: float, carry: int
+) -> tuple[np.ndarray, int]:
     """Frames without a fix in one block, and the outage frames left for the next block."""
     n = len(u)
     mask = np.zeros(n, dtype=bool)
@@ -255,16 +349,23 @@ class _NoiseBank:
     def __init__(self, profile: SensorProfile, gnss_hz: float, seed: int) -> None:
         self.p = profile
         self.dt = 1.0 / gnss_hz
-        self.rng = {name: np.random.default_rng(child) for name, child in
-                    zip(STREAMS, np.random.SeedSequence(seed).spawn(len(STREAMS)),
-                        strict=True)}
+        self.rng = {
+            name: np.random.default_rng(child)
+            for name, child in zip(
+                STREAMS, np.random.SeedSequence(seed).spawn(len(STREAMS)), strict=True
+            )
+        }
         p, rng = profile, self.rng
         self.gyro_turn_on = p.gyro_turn_on_rad_s * rng["gyro_turn_on"].standard_normal()
         self.accel_bias = p.accel_bias_mps2 * rng["accel_bias"].standard_normal(2)
         self.wheel_scale = 1.0 + p.wheel_scale_max * rng["wheel_scale"].uniform(-1.0, 1.0)
         self.compass_bias = p.compass_bias_rad * rng["compass_bias"].standard_normal()
-        self._state: dict[str, Any] = {"gnss_bias": None, "hdop": None, "gyro_bias": None,
-                                       "outage": 0}
+        self._state: dict[str, Any] = {
+            "gnss_bias": None,
+            "hdop": None,
+            "gyro_bias": None,
+            "outage": 0,
+        }
         self._block: dict[str, np.ndarray] = {}
         self._pos = 0
 
@@ -274,39 +375,54 @@ class _NoiseBank:
     def _draw_block(self) -> dict[str, np.ndarray]:
         p, rng, st, n = self.p, self.rng, self._state, BLOCK
         root_hz = math.sqrt(1.0 / self.dt)
-        bias = _gauss_markov(rng["gnss_bias"].standard_normal((n, 2)), p.gnss_bias_sigma_m,
-                             self._phi(p.gnss_bias_tau_s), st["gnss_bias"])
+        bias = _gauss_markov(
+            rng["gnss_bias"].standard_normal((n, 2)),
+            p.gnss_bias_sigma_m,
+            self._phi(p.gnss_bias_tau_s),
+            st["gnss_bias"],
+        )
         white = p.gnss_white_m * rng["gnss_white"].standard_normal((n, 2))
-        log_h = _gauss_markov(rng["hdop"].standard_normal(n), p.hdop_log_sigma,
-                              self._phi(p.hdop_tau_s), st["hdop"])
-        gyro_gm = _gauss_markov(rng["gyro_bias"].standard_normal(n), p.gyro_bias_sigma_rad_s,
-                                self._phi(p.gyro_bias_tau_s), st["gyro_bias"])
+        log_h = _gauss_markov(
+            rng["hdop"].standard_normal(n), p.hdop_log_sigma, self._phi(p.hdop_tau_s), st["hdop"]
+        )
+        gyro_gm = _gauss_markov(
+            rng["gyro_bias"].standard_normal(n),
+            p.gyro_bias_sigma_rad_s,
+            self._phi(p.gyro_bias_tau_s),
+            st["gyro_bias"],
+        )
         st["gnss_bias"], st["hdop"], st["gyro_bias"] = bias[-1], log_h[-1], gyro_gm[-1]
         u = rng["outage"].random(n)
-        frames = np.maximum(1.0, np.ceil(rng["outage"].standard_exponential(n)
-                                         * (p.outage_mean_s / self.dt)))
+        frames = np.maximum(
+            1.0, np.ceil(rng["outage"].standard_exponential(n) * (p.outage_mean_s / self.dt))
+        )
         p_start = -math.expm1(-p.outage_rate_per_h * self.dt / 3600.0)
         outage, st["outage"] = _outage_mask(u, frames, p_start, st["outage"])
 
-        hdop = p.hdop_mean * np.exp(log_h - 0.5 * p.hdop_log_sigma ** 2)
+        hdop = p.hdop_mean * np.exp(log_h - 0.5 * p.hdop_log_sigma**2)
         err = (hdop / p.hdop_mean)[:, None] * (bias + white)
         sats = np.clip(np.rint(p.sats_mean * (p.hdop_mean / hdop) ** 2), p.sats_min, p.sats_max)
         vel = p.gnss_vel_white_mps * rng["gnss_vel"].standard_normal((n, 2))
-        accel = self.accel_bias + (p.accel_white_mps2_rthz * root_hz) * \
-            rng["accel_white"].standard_normal((n, 2))
+        accel = self.accel_bias + (p.accel_white_mps2_rthz * root_hz) * rng[
+            "accel_white"
+        ].standard_normal((n, 2))
         return {
             "valid": (~outage).astype(np.int64),
-            "err_e": err[:, 0], "err_n": err[:, 1],
+            "err_e": err[:, 0],
+            "err_n": err[:, 1],
             "hdop": np.where(outage, NO_FIX_HDOP, np.maximum(np.round(hdop, 2), 0.01)),
             "sats": np.where(outage, p.outage_sats, sats).astype(np.int64),
-            "vel_e": vel[:, 0], "vel_n": vel[:, 1],
-            "gyro": self.gyro_turn_on + gyro_gm + (p.gyro_white_rad_s_rthz * root_hz)
-            * rng["gyro_white"].standard_normal(n),
-            "accel_long": accel[:, 0], "accel_lat": accel[:, 1],
+            "vel_e": vel[:, 0],
+            "vel_n": vel[:, 1],
+            "gyro": self.gyro_turn_on
+            + gyro_gm
+            + (p.gyro_white_rad_s_rthz * root_hz) * rng["gyro_white"].standard_normal(n),
+            "accel_long": accel[:, 0],
+            "accel_lat": accel[:, 1],
             "wheel": p.wheel_white_mps * rng["wheel_white"].standard_normal(n),
             "steering": p.steering_white_rad * rng["steering_white"].standard_normal(n),
-            "compass": self.compass_bias + p.compass_white_rad
-            * rng["compass_white"].standard_normal(n),
+            "compass": self.compass_bias
+            + p.compass_white_rad * rng["compass_white"].standard_normal(n),
         }
 
     def take(self, n: int) -> dict[str, np.ndarray]:
@@ -316,7 +432,7 @@ class _NoiseBank:
             if not self._block or self._pos == BLOCK:
                 self._block, self._pos = self._draw_block(), 0
             k = min(n, BLOCK - self._pos)
-            parts.append({key: v[self._pos:self._pos + k] for key, v in self._block.items()})
+            parts.append({key: v[self._pos : self._pos + k] for key, v in self._block.items()})
             self._pos += k
             n -= k
         if len(parts) == 1:
@@ -341,13 +457,13 @@ class _HeadingFilter:
         kf.F = np.array([[1.0, -dt], [0.0, 1.0]])
         kf.B = np.array([[dt], [0.0]])
         kf.H = np.array([[1.0, 0.0]])
-        q_bias = 2.0 * p.gyro_bias_sigma_rad_s ** 2 / p.gyro_bias_tau_s * dt
-        kf.Q = np.diag([p.gyro_white_rad_s_rthz ** 2 * dt, q_bias])
+        q_bias = 2.0 * p.gyro_bias_sigma_rad_s**2 / p.gyro_bias_tau_s * dt
+        kf.Q = np.diag([p.gyro_white_rad_s_rthz**2 * dt, q_bias])
         r = max(p.compass_white_rad, 1e-6) ** 2
         kf.R = np.array([[r]])
         kf.inv = np.reciprocal  # the innovation covariance is 1×1: no LAPACK call needed
         kf.x = np.array([[wrap_angle(compass)], [0.0]])
-        kf.P = np.diag([r, p.gyro_turn_on_rad_s ** 2 + p.gyro_bias_sigma_rad_s ** 2 + 1e-12])
+        kf.P = np.diag([r, p.gyro_turn_on_rad_s**2 + p.gyro_bias_sigma_rad_s**2 + 1e-12])
         self.kf = kf
         return float(kf.x[0, 0])
 
@@ -369,8 +485,12 @@ def _interval_mean(x: np.ndarray) -> np.ndarray:
     return acc / x.shape[1]
 
 
-def _measure(rows: Mapping[str, np.ndarray], noise: Mapping[str, np.ndarray],
-             profile: SensorProfile, wheel_scale: float) -> dict[str, np.ndarray]:
+def _measure(
+    rows: Mapping[str, np.ndarray],
+    noise: Mapping[str, np.ndarray],
+    profile: SensorProfile,
+    wheel_scale: float,
+) -> dict[str, np.ndarray]:
     """Every frame column except ``heading`` from ``(frames, rows)`` truth and the noise.
 
     Also returns the raw ``compass`` reading the heading filter needs. Only elementwise
@@ -387,10 +507,13 @@ def _measure(rows: Mapping[str, np.ndarray], noise: Mapping[str, np.ndarray],
         wheel = np.rint(wheel / profile.wheel_quant_mps) * profile.wheel_quant_mps
     zeros = np.zeros(len(v))
     return {
-        "t": last["t"], "segment": zeros.astype(np.int64),
+        "t": last["t"],
+        "segment": zeros.astype(np.int64),
         "gnss_e": np.where(valid, last["true_e"] + noise["err_e"], np.nan),
         "gnss_n": np.where(valid, last["true_n"] + noise["err_n"], np.nan),
-        "gnss_valid": noise["valid"], "gnss_hdop": noise["hdop"], "gnss_sats": noise["sats"],
+        "gnss_valid": noise["valid"],
+        "gnss_hdop": noise["hdop"],
+        "gnss_sats": noise["sats"],
         "speed": wheel,
         "yaw_rate": _interval_mean(rows["yaw_rate"]) + noise["gyro"],
         "accel_long": _interval_mean(rows["accel_long"]) + noise["accel_long"],
@@ -398,28 +521,42 @@ def _measure(rows: Mapping[str, np.ndarray], noise: Mapping[str, np.ndarray],
         "steering": last["steering"] + noise["steering"],
         "gnss_speed": np.where(valid, np.hypot(ve, vn), np.nan),
         "gnss_course": np.where(valid, wrap_angle(np.arctan2(vn, ve)), np.nan),
-        "true_e": last["true_e"], "true_n": last["true_n"], "true_heading": psi,
-        "true_speed": v, "label": zeros.astype(np.int64), "offset_e": zeros,
-        "offset_n": zeros, "compass": psi + noise["compass"],
+        "true_e": last["true_e"],
+        "true_n": last["true_n"],
+        "true_heading": psi,
+        "true_speed": v,
+        "label": zeros.astype(np.int64),
+        "offset_e": zeros,
+        "offset_n": zeros,
+        "compass": psi + noise["compass"],
     }
 
 
-def _columns_of(truth_rows: pd.DataFrame | Sequence[Mapping[str, Any]],
-                where: str) -> dict[str, np.ndarray]:
+def _columns_of(
+    truth_rows: pd.DataFrame | Sequence[Mapping[str, Any]], where: str
+) -> dict[str, np.ndarray]:
     """Truth inputs as float arrays from a DataFrame or a sequence of row dicts."""
     table = isinstance(truth_rows, pd.DataFrame)
     present = truth_rows.columns if table else (truth_rows[0] if truth_rows else TRUTH_INPUTS)
     missing = [c for c in TRUTH_INPUTS if c not in present]
     if missing:
-        raise DataError(f"{where}: truth column(s) {', '.join(missing)} missing; a "
-                        f"trajectory needs {', '.join(TRUTH_INPUTS)}")
-    cols = {c: truth_rows[c].to_numpy(dtype=float) if table
-            else np.array([row[c] for row in truth_rows], dtype=float) for c in TRUTH_INPUTS}
+        raise DataError(
+            f"{where}: truth column(s) {', '.join(missing)} missing; a "
+            f"trajectory needs {', '.join(TRUTH_INPUTS)}"
+        )
+    cols = {
+        c: truth_rows[c].to_numpy(dtype=float)
+        if table
+        else np.array([row[c] for row in truth_rows], dtype=float)
+        for c in TRUTH_INPUTS
+    }
     for c, v in cols.items():
         bad = np.flatnonzero(~np.isfinite(v))
         if len(bad):
-            raise DataError(f"{where}: column {c!r}, row {int(bad[0])}: non-finite truth "
-                            "value; regenerate the trajectory")
+            raise DataError(
+                f"{where}: column {c!r}, row {int(bad[0])}: non-finite truth "
+                "value; regenerate the trajectory"
+            )
     return cols
 
 
@@ -436,17 +573,24 @@ class SensorSuite:
         The sensor seed; every noise stream is spawned from ``SeedSequence(seed)``.
     """
 
-    def __init__(self, profile: str | SensorProfile, gnss_hz: float, policy_hz: float,
-                 seed: int) -> None:
+    def __init__(
+        self, profile: str | SensorProfile, gnss_hz: float, policy_hz: float, seed: int
+    ) -> None:
         self.profile = get_profile(profile)
         for name, hz in (("gnss_hz", gnss_hz), ("policy_hz", policy_hz)):
-            if isinstance(hz, bool) or not isinstance(hz, int | float) or \
-                    not math.isfinite(hz) or hz <= 0:
+            if (
+                isinstance(hz, bool)
+                or not isinstance(hz, int | float)
+                or not math.isfinite(hz)
+                or hz <= 0
+            ):
                 raise ConfigError(f"{name} must be a positive number of Hz, got {hz!r}")
         ratio = policy_hz / gnss_hz
         if policy_hz % gnss_hz != 0 or round(ratio) < 1:
-            raise ConfigError(f"policy_hz ({policy_hz:g}) must be a multiple of gnss_hz "
-                              f"({gnss_hz:g}); change one of them in the scenario spec")
+            raise ConfigError(
+                f"policy_hz ({policy_hz:g}) must be a multiple of gnss_hz "
+                f"({gnss_hz:g}); change one of them in the scenario spec"
+            )
         self.gnss_hz, self.policy_hz = gnss_hz, policy_hz
         self.ratio = round(ratio)
         self.seed = int(seed)
@@ -483,10 +627,14 @@ class SensorSuite:
         cols = _columns_of(truth_rows, "SensorSuite.step")
         need = self.rows_needed
         if len(cols["t"]) != need:
-            what = "the first frame takes the first trajectory row" if need == 1 else \
-                f"policy_hz/gnss_hz = {need}"
-            raise DataError(f"SensorSuite.step: got {len(cols['t'])} truth rows, expected "
-                            f"{need} ({what})")
+            what = (
+                "the first frame takes the first trajectory row"
+                if need == 1
+                else f"policy_hz/gnss_hz = {need}"
+            )
+            raise DataError(
+                f"SensorSuite.step: got {len(cols['t'])} truth rows, expected {need} ({what})"
+            )
         out = self._frames({c: v[None, :] for c, v in cols.items()})
         return frame_scalars(out)
 
@@ -500,26 +648,34 @@ class SensorSuite:
         if len(t) == 0:
             raise DataError("trajectory: no rows; simulate at least one step")
         if abs(t[0]) > 1e-9:
-            raise DataError(f"trajectory: column 't', row 0: starts at {t[0]:g} s, not 0; "
-                            "synthetic trajectories start at t = 0")
+            raise DataError(
+                f"trajectory: column 't', row 0: starts at {t[0]:g} s, not 0; "
+                "synthetic trajectories start at t = 0"
+            )
         steps = np.diff(t)
         bad = np.flatnonzero(np.abs(steps - 1.0 / self.policy_hz) > 1e-6)
         if len(bad):
-            raise DataError(f"trajectory: column 't', row {int(bad[0]) + 1}: step "
-                            f"{steps[bad[0]]:g} s does not match policy_hz = "
-                            f"{self.policy_hz:g}; use the scenario the trajectory came from")
+            raise DataError(
+                f"trajectory: column 't', row {int(bad[0]) + 1}: step "
+                f"{steps[bad[0]]:g} s does not match policy_hz = "
+                f"{self.policy_hz:g}; use the scenario the trajectory came from"
+            )
         self.reset()
         k, r = (len(t) - 1) // self.ratio, self.ratio
         parts = [self._frames({c: v[:1, None] for c, v in cols.items()})]
         if k:
-            parts.append(self._frames({c: v[1:1 + k * r].reshape(k, r)
-                                       for c, v in cols.items()}))
-        return pd.DataFrame({c: np.concatenate([part[c] for part in parts])
-                             for c in FRAME_COLUMNS})
+            parts.append(self._frames({c: v[1 : 1 + k * r].reshape(k, r) for c, v in cols.items()}))
+        return pd.DataFrame({c: np.concatenate([part[c] for part in parts]) for c in FRAME_COLUMNS})
 
 
-def emulate(trajectory: pd.DataFrame, scenario: Any, profile: str | SensorProfile | None = None,
-            seed: int = 0, *, traffic_seed: int | None = None) -> Episode:
+def emulate(
+    trajectory: pd.DataFrame,
+    scenario: Any,
+    profile: str | SensorProfile | None = None,
+    seed: int = 0,
+    *,
+    traffic_seed: int | None = None,
+) -> Episode:
     """The clean episode of a trajectory: exactly :meth:`SensorSuite.step` over it.
 
     ``scenario`` needs ``name, duration_s, policy_hz, gnss_hz, profile``; ``profile=None``
@@ -530,8 +686,12 @@ def emulate(trajectory: pd.DataFrame, scenario: Any, profile: str | SensorProfil
     suite = SensorSuite(prof, scenario.gnss_hz, scenario.policy_hz, seed)
     frame = suite.run(trajectory)
     meta = {
-        "scenario": scenario.name, "seed": int(seed if traffic_seed is None else traffic_seed),
-        "sensor_seed": int(seed), "profile": prof.name, "rate_hz": float(scenario.gnss_hz),
-        "duration_s": float(scenario.duration_s), "attack": None,
+        "scenario": scenario.name,
+        "seed": int(seed if traffic_seed is None else traffic_seed),
+        "sensor_seed": int(seed),
+        "profile": prof.name,
+        "rate_hz": float(scenario.gnss_hz),
+        "duration_s": float(scenario.duration_s),
+        "attack": None,
     }
     return Episode(frame, meta, source=f"{scenario.name} (sensor seed {seed})")

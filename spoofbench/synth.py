@@ -43,37 +43,68 @@ def as_attack(attack: str | Attack | None, **options: object) -> Attack | None:
     return make_attack(attack, **options)
 
 
-def recipe(scenario: str | Path | Scenario, seed: int, *, sensor_seed: int | None = None,
-           profile: str | None = None, attack: Attack | None = None) -> EpisodeRecipe:
+def recipe(
+    scenario: str | Path | Scenario,
+    seed: int,
+    *,
+    sensor_seed: int | None = None,
+    profile: str | None = None,
+    attack: Attack | None = None,
+) -> EpisodeRecipe:
     """Check every part of an episode recipe before any simulation is spent on it."""
     sc = as_scenario(scenario)
     get_profile(profile or sc.profile)
     if attack is not None:
         attack.reset(sc.duration_s)  # an onset past the episode end fails here
-    return EpisodeRecipe(sc, int(seed), int(seed if sensor_seed is None else sensor_seed),
-                         profile or sc.profile, attack)
+    return EpisodeRecipe(
+        sc,
+        int(seed),
+        int(seed if sensor_seed is None else sensor_seed),
+        profile or sc.profile,
+        attack,
+    )
 
 
 def build(rec: EpisodeRecipe, trajectory=None, cache_dir: str | Path | None = None) -> Episode:
     """Build one episode from its recipe (``trajectory`` skips the cache lookup)."""
-    traj = trajectory if trajectory is not None else load_trajectory(rec.scenario, rec.seed,
-                                                                     cache_dir=cache_dir)
-    clean = emulate(traj, rec.scenario, profile=rec.profile, seed=rec.sensor_seed,
-                    traffic_seed=rec.seed)
+    traj = (
+        trajectory
+        if trajectory is not None
+        else load_trajectory(rec.scenario, rec.seed, cache_dir=cache_dir)
+    )
+    clean = emulate(
+        traj, rec.scenario, profile=rec.profile, seed=rec.sensor_seed, traffic_seed=rec.seed
+    )
     return rec.attack.apply(clean) if rec.attack is not None else clean
 
 
-def make_episode(scenario: str | Path | Scenario, seed: int, *, sensor_seed: int | None = None,
-                 profile: str | None = None, attack: str | Attack | None = None,
-                 cache_dir: str | Path | None = None, **attack_options: object) -> Episode:
+def make_episode(
+    scenario: str | Path | Scenario,
+    seed: int,
+    *,
+    sensor_seed: int | None = None,
+    profile: str | None = None,
+    attack: str | Attack | None = None,
+    cache_dir: str | Path | None = None,
+    **attack_options: object,
+) -> Episode:
     """One synthetic episode; ``attack`` is a preset/family name or an :class:`Attack`."""
-    rec = recipe(scenario, seed, sensor_seed=sensor_seed, profile=profile,
-                 attack=as_attack(attack, **attack_options))
+    rec = recipe(
+        scenario,
+        seed,
+        sensor_seed=sensor_seed,
+        profile=profile,
+        attack=as_attack(attack, **attack_options),
+    )
     return build(rec, cache_dir=cache_dir)
 
 
-def build_many(recipes: Sequence[EpisodeRecipe], cache_dir: str | Path | None = None,
-               workers: int | None = None, progress: bool = False) -> list[Episode]:
+def build_many(
+    recipes: Sequence[EpisodeRecipe],
+    cache_dir: str | Path | None = None,
+    workers: int | None = None,
+    progress: bool = False,
+) -> list[Episode]:
     """Build many episodes: missing trajectories are simulated first, then the sensors
     are emulated; both over ``workers`` processes (default: every core), same results."""
     by_scenario: dict[str, tuple[Scenario, set[int]]] = {}
@@ -82,12 +113,20 @@ def build_many(recipes: Sequence[EpisodeRecipe], cache_dir: str | Path | None = 
     trajectories = {}
     for key, (sc, seeds) in by_scenario.items():
         ordered = sorted(seeds)
-        trajs = load_trajectories(sc, ordered, cache_dir=cache_dir, workers=workers,
-                                  progress=progress)
+        trajs = load_trajectories(
+            sc, ordered, cache_dir=cache_dir, workers=workers, progress=progress
+        )
         trajectories.update({(key, s): tr for s, tr in zip(ordered, trajs, strict=True)})
     pairs = [(rec, trajectories[(rec.scenario.spec_hash, rec.seed)]) for rec in recipes]
-    return fork_map(_build_task, pairs, len(pairs), workers=workers or os.cpu_count() or 1,
-                    desc="emulating sensors", unit="episode", progress=progress)
+    return fork_map(
+        _build_task,
+        pairs,
+        len(pairs),
+        workers=workers or os.cpu_count() or 1,
+        desc="emulating sensors",
+        unit="episode",
+        progress=progress,
+    )
 
 
 def _build_task(pairs: Sequence[tuple[EpisodeRecipe, pd.DataFrame]], index: int) -> Episode:

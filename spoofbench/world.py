@@ -72,8 +72,16 @@ from spoofbench.sensors import PROFILES
 
 #: Truth columns of a trajectory, one row per policy step.
 TRAJ_COLUMNS: tuple[str, ...] = (
-    "t", "true_e", "true_n", "true_heading", "true_speed", "yaw_rate", "accel_long",
-    "accel_lat", "steering", "crashed",
+    "t",
+    "true_e",
+    "true_n",
+    "true_heading",
+    "true_speed",
+    "yaw_rate",
+    "accel_long",
+    "accel_lat",
+    "steering",
+    "crashed",
 )
 #: Version of the ``.npz`` trajectory layout; bump it when the layout changes.
 CACHE_FORMAT = 1
@@ -90,6 +98,7 @@ _EGO_STREAM_SALT = 0x5B0E60
 
 
 # --------------------------------------------------------------------------- scenarios
+
 
 @dataclass(frozen=True)
 class Scenario:
@@ -127,19 +136,25 @@ def _positive_int(value: Any) -> bool:
 
 
 def _interval(value: Any) -> bool:
-    return (isinstance(value, list) and len(value) == 2 and all(_positive(v) for v in value)
-            and value[0] <= value[1])
+    return (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(_positive(v) for v in value)
+        and value[0] <= value[1]
+    )
 
 
 def _node_list(value: Any) -> bool:
-    return (isinstance(value, list) and len(value) >= 2
-            and all(isinstance(v, str) and v for v in value))
+    return (
+        isinstance(value, list) and len(value) >= 2 and all(isinstance(v, str) and v for v in value)
+    )
 
 
 def _road_list(value: Any) -> bool:
     return isinstance(value, list) and all(
         isinstance(v, list) and len(v) == 2 and all(isinstance(n, str) and n for n in v)
-        for v in value)
+        for v in value
+    )
 
 
 #: Top-level spec keys: (check, what a valid value is, required).
@@ -148,8 +163,11 @@ _TOP_KEYS: dict[str, tuple[Callable[[Any], bool], str, bool]] = {
     "duration_s": (_positive, "a positive number of seconds", True),
     "policy_hz": (_positive_int, "a positive integer (Hz)", True),
     "gnss_hz": (_positive_int, "a positive integer (Hz)", True),
-    "profile": (lambda v: isinstance(v, str) and v in PROFILES,
-                f"a sensor profile: one of {', '.join(PROFILES)}", True),
+    "profile": (
+        lambda v: isinstance(v, str) and v in PROFILES,
+        f"a sensor profile: one of {', '.join(PROFILES)}",
+        True,
+    ),
     "env_config": (lambda v: isinstance(v, dict), "a table of highway-env options", False),
     "ego": (lambda v: isinstance(v, dict), "a table of ego-behaviour parameters", True),
 }
@@ -157,12 +175,14 @@ _TOP_KEYS: dict[str, tuple[Callable[[Any], bool], str, bool]] = {
 #: ``[ego]`` keys: (check, what a valid value is, default; None = required).
 _EGO_KEYS: dict[str, tuple[Callable[[Any], bool], str, Any]] = {
     "speed_range": (_interval, "[low, high] desired speeds in m/s, 0 < low <= high", None),
-    "speed_change_every_s": (_interval, "[low, high] seconds, 0 < low <= high",
-                             [20.0, 40.0]),
+    "speed_change_every_s": (_interval, "[low, high] seconds, 0 < low <= high", [20.0, 40.0]),
     "politeness": (lambda v: _is_number(v) and 0 <= v <= 1, "a number in [0, 1]", 0.0),
     "lane_change": (lambda v: isinstance(v, bool), "true or false", True),
-    "lane_change_min_gain": (lambda v: _is_number(v) and v >= 0,
-                             "a non-negative acceleration gain in m/s²", 0.2),
+    "lane_change_min_gain": (
+        lambda v: _is_number(v) and v >= 0,
+        "a non-negative acceleration gain in m/s²",
+        0.2,
+    ),
     "lane_change_max_braking": (_positive, "a positive deceleration in m/s²", 2.0),
     "lane_change_delay_s": (_positive, "a positive number of seconds", 1.0),
     "time_wanted_s": (_positive, "a positive time gap in seconds", 1.5),
@@ -193,8 +213,7 @@ def scenario_names() -> list[str]:
 def _scenario_from_table(name: str, table: dict[str, Any], path: Path) -> Scenario:
     for key in table:
         if key not in _TOP_KEYS:
-            raise ConfigError(f"{path}: unknown key {key!r}; known keys: "
-                              f"{', '.join(_TOP_KEYS)}")
+            raise ConfigError(f"{path}: unknown key {key!r}; known keys: {', '.join(_TOP_KEYS)}")
     for key, (check, what, required) in _TOP_KEYS.items():
         if key not in table:
             if required:
@@ -204,55 +223,73 @@ def _scenario_from_table(name: str, table: dict[str, Any], path: Path) -> Scenar
             raise ConfigError(f"{path}: {key} must be {what}, got {table[key]!r}")
     policy_hz, gnss_hz = table["policy_hz"], table["gnss_hz"]
     if policy_hz % gnss_hz:
-        raise ConfigError(f"{path}: policy_hz ({policy_hz}) must be a multiple of gnss_hz "
-                          f"({gnss_hz})")
+        raise ConfigError(
+            f"{path}: policy_hz ({policy_hz}) must be a multiple of gnss_hz ({gnss_hz})"
+        )
     duration_s = float(table["duration_s"])
     if abs(duration_s * gnss_hz - round(duration_s * gnss_hz)) > 1e-9:
-        raise ConfigError(f"{path}: duration_s ({duration_s:g}) must be a whole number of "
-                          f"GNSS intervals (1/gnss_hz = {1 / gnss_hz:g} s)")
-    env_config = _resolve_env_config(table["env_id"], table.get("env_config", {}),
-                                     policy_hz, path)
+        raise ConfigError(
+            f"{path}: duration_s ({duration_s:g}) must be a whole number of "
+            f"GNSS intervals (1/gnss_hz = {1 / gnss_hz:g} s)"
+        )
+    env_config = _resolve_env_config(table["env_id"], table.get("env_config", {}), policy_hz, path)
     ego = _resolve_ego(table["ego"], path)
-    resolved = {"env_id": table["env_id"], "env_config": env_config, "duration_s": duration_s,
-                "policy_hz": policy_hz, "gnss_hz": gnss_hz, "profile": table["profile"],
-                "ego": ego}
+    resolved = {
+        "env_id": table["env_id"],
+        "env_config": env_config,
+        "duration_s": duration_s,
+        "policy_hz": policy_hz,
+        "gnss_hz": gnss_hz,
+        "profile": table["profile"],
+        "ego": ego,
+    }
     canonical = json.dumps(resolved, sort_keys=True, separators=(",", ":"))
-    return Scenario(name=name, spec_hash=hashlib.sha256(canonical.encode()).hexdigest(),
-                    **resolved)
+    return Scenario(name=name, spec_hash=hashlib.sha256(canonical.encode()).hexdigest(), **resolved)
 
 
 def _highway_env_ids() -> list[str]:
-    return sorted(env_id for env_id, spec in gym.registry.items()
-                  if isinstance(spec.entry_point, str)
-                  and spec.entry_point.startswith("highway_env.")
-                  and "multi-agent" not in env_id)
+    return sorted(
+        env_id
+        for env_id, spec in gym.registry.items()
+        if isinstance(spec.entry_point, str)
+        and spec.entry_point.startswith("highway_env.")
+        and "multi-agent" not in env_id
+    )
 
 
-def _resolve_env_config(env_id: str, config: dict[str, Any], policy_hz: int,
-                        path: Path) -> dict[str, Any]:
+def _resolve_env_config(
+    env_id: str, config: dict[str, Any], policy_hz: int, path: Path
+) -> dict[str, Any]:
     """Check ``env_config`` against the env's own defaults; add ``simulation_frequency``."""
     known_ids = _highway_env_ids()
     if env_id not in known_ids:
-        raise ConfigError(f"{path}: env_id {env_id!r} is not a highway-env environment; "
-                          f"known: {', '.join(known_ids)}")
+        raise ConfigError(
+            f"{path}: env_id {env_id!r} is not a highway-env environment; "
+            f"known: {', '.join(known_ids)}"
+        )
     defaults = load_env_creator(gym.spec(env_id).entry_point).default_config()
     for key, value in config.items():
         if key in _RESERVED_ENV_KEYS:
-            raise ConfigError(f"{path}: env_config.{key} is not allowed: "
-                              f"{_RESERVED_ENV_KEYS[key]}")
+            raise ConfigError(f"{path}: env_config.{key} is not allowed: {_RESERVED_ENV_KEYS[key]}")
         if key not in defaults:
-            raise ConfigError(f"{path}: env_config.{key} is not an option of {env_id}; "
-                              f"known: {', '.join(sorted(defaults))}")
+            raise ConfigError(
+                f"{path}: env_config.{key} is not an option of {env_id}; "
+                f"known: {', '.join(sorted(defaults))}"
+            )
         expected = _same_kind(defaults[key], value)
         if expected:
-            raise ConfigError(f"{path}: env_config.{key} must be {expected} like {env_id}'s "
-                              f"default {defaults[key]!r}, got {value!r}")
+            raise ConfigError(
+                f"{path}: env_config.{key} must be {expected} like {env_id}'s "
+                f"default {defaults[key]!r}, got {value!r}"
+            )
     resolved = copy.deepcopy(config)
     sim_hz = resolved.setdefault("simulation_frequency", defaults["simulation_frequency"])
     if not _positive_int(sim_hz) or sim_hz % policy_hz:
         source = "" if "simulation_frequency" in config else f" ({env_id}'s default)"
-        raise ConfigError(f"{path}: env_config.simulation_frequency ({sim_hz!r}{source}) "
-                          f"must be a positive integer multiple of policy_hz ({policy_hz})")
+        raise ConfigError(
+            f"{path}: env_config.simulation_frequency ({sim_hz!r}{source}) "
+            f"must be a positive integer multiple of policy_hz ({policy_hz})"
+        )
     return resolved
 
 
@@ -295,6 +332,7 @@ def _as_floats(value: Any) -> Any:
 
 
 # --------------------------------------------------------------------------- driving
+
 
 class EgoVehicle(IDMVehicle):
     """highway-env's IDM + MOBIL driver with the ``[ego]`` parameters, plus a few habits.
@@ -370,8 +408,10 @@ class EgoVehicle(IDMVehicle):
         # IDM brakes hard when well above its target speed (-6 m/s² at 1.4×); a driver who
         # wants to go slower eases off, so the target it sees is at most a step below.
         wanted = min(self.desired_speed, self._curve_speed())
-        self.target_speed = max(wanted, self.speed / (1 + self.EASE_OFF_ACCEL
-                                                      / self.COMFORT_ACC_MAX) ** (1 / self.DELTA))
+        self.target_speed = max(
+            wanted,
+            self.speed / (1 + self.EASE_OFF_ACCEL / self.COMFORT_ACC_MAX) ** (1 / self.DELTA),
+        )
         super().act(action)
         if self.lane_index[:2] not in self.yield_at:
             return
@@ -381,9 +421,13 @@ class EgoVehicle(IDMVehicle):
         if to_line > -self.STOP_LINE_SETBACK_M / 2 and self._must_yield(to_node):
             self.yield_hold = self.YIELD_HOLD_S
         if self.yield_hold > 0:
-            self.action["acceleration"] = float(np.clip(
-                min(self.action["acceleration"], self._stop_line_accel(to_line)),
-                -self.ACC_MAX, self.ACC_MAX))
+            self.action["acceleration"] = float(
+                np.clip(
+                    min(self.action["acceleration"], self._stop_line_accel(to_line)),
+                    -self.ACC_MAX,
+                    self.ACC_MAX,
+                )
+            )
 
     def step(self, dt: float) -> None:
         self.yield_hold = max(self.yield_hold - dt, 0.0)
@@ -391,8 +435,9 @@ class EgoVehicle(IDMVehicle):
             self.action["acceleration"] = max(self.action["acceleration"], -self.speed / dt)
         super().step(dt)
 
-    def acceleration(self, ego_vehicle: Any, front_vehicle: Any = None,
-                     rear_vehicle: Any = None) -> float:
+    def acceleration(
+        self, ego_vehicle: Any, front_vehicle: Any = None, rear_vehicle: Any = None
+    ) -> float:
         """IDM, ignoring a "leader" whose lane gap contradicts where it actually is.
 
         highway-env finds leaders by projecting vehicles onto the follower's lane and the
@@ -436,8 +481,9 @@ class EgoVehicle(IDMVehicle):
                 headings = np.unwrap([lane.heading_at(x) for x in samples])
                 kappa = max(kappa, float(np.max(np.abs(np.diff(headings)))) / self.CURVE_STEP_M)
             remaining -= max(end - s, 0.0)
-            following = network.next_lane(index, route=route, position=lane.position(
-                lane.length, 0.0))
+            following = network.next_lane(
+                index, route=route, position=lane.position(lane.length, 0.0)
+            )
             if remaining <= 0 or following == index:
                 break
             after = network.get_lane(following)
@@ -492,7 +538,8 @@ class EgoVehicle(IDMVehicle):
         speed = max(self.speed, 0.0)
         # No time headway: a line does not move, stopping distance is all that matters.
         wanted = self.STOP_LINE_JAM_M + speed * speed / (
-            2 * math.sqrt(-self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN))
+            2 * math.sqrt(-self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN)
+        )
         free = 1 - (speed / max(self.target_speed, 0.1)) ** self.DELTA
         return self.COMFORT_ACC_MAX * (free - (wanted / gap) ** 2)
 
@@ -592,9 +639,15 @@ class Drive:
     def _install_ego(self, desired_speed: float) -> EgoVehicle:
         """Put an EgoVehicle in the controlled vehicle's place (road slot and env.vehicle)."""
         env, old = self._env, self._env.vehicle
-        ego = EgoVehicle(env.road, old.position, heading=old.heading, speed=old.speed,
-                         target_lane_index=getattr(old, "target_lane_index", None),
-                         target_speed=desired_speed, route=self._route(old))
+        ego = EgoVehicle(
+            env.road,
+            old.position,
+            heading=old.heading,
+            speed=old.speed,
+            target_lane_index=getattr(old, "target_lane_index", None),
+            target_speed=desired_speed,
+            route=self._route(old),
+        )
         ego.configure(self.scenario.ego, desired_speed)
         if hasattr(old, "color"):
             ego.color = old.color
@@ -613,18 +666,22 @@ class Drive:
             route = getattr(old, "route", None)
             return list(route) if route else None
         if edges[0] != tuple(old.lane_index[:2]):
-            raise ConfigError(f"scenario {self.scenario.name!r}: ego.route must start on the "
-                              f"ego's road, {old.lane_index[0]!r} -> {old.lane_index[1]!r}")
+            raise ConfigError(
+                f"scenario {self.scenario.name!r}: ego.route must start on the "
+                f"ego's road, {old.lane_index[0]!r} -> {old.lane_index[1]!r}"
+            )
         return [(a, b, None) for a, b in edges]
 
     def _check_roads(self, roads: list[tuple[str, str]]) -> None:
         graph = self._env.road.network.graph
         for a, b in roads:
             if b not in graph.get(a, {}):
-                raise ConfigError(f"scenario {self.scenario.name!r}: the ego's route or "
-                                  f"yield_at names a road {a!r} -> {b!r} that "
-                                  f"{self.scenario.env_id} does not have; its nodes: "
-                                  f"{', '.join(sorted(graph))}")
+                raise ConfigError(
+                    f"scenario {self.scenario.name!r}: the ego's route or "
+                    f"yield_at names a road {a!r} -> {b!r} that "
+                    f"{self.scenario.env_id} does not have; its nodes: "
+                    f"{', '.join(sorted(graph))}"
+                )
 
     def _row(self) -> dict[str, float]:
         ego = self._ego
@@ -659,10 +716,12 @@ def simulate(scenario: Scenario, seed: int) -> pd.DataFrame:
 
 # --------------------------------------------------------------------------- cache
 
+
 def trajectory_cache_dir(cache_dir: str | Path | None = None) -> Path:
     """``cache_dir``, else ``$SPOOFBENCH_CACHE``, else the user cache; plus ``trajectories``."""
-    root = cache_dir or os.environ.get("SPOOFBENCH_CACHE") or platformdirs.user_cache_dir(
-        "spoofbench")
+    root = (
+        cache_dir or os.environ.get("SPOOFBENCH_CACHE") or platformdirs.user_cache_dir("spoofbench")
+    )
     return Path(root) / "trajectories"
 
 
@@ -670,8 +729,13 @@ def trajectory_key(scenario: Scenario, seed: int) -> str:
     """sha256 over everything that determines a trajectory."""
     from spoofbench import __version__
 
-    parts = {"spec": scenario.spec_hash, "seed": _check_seed(seed), "spoofbench": __version__,
-             "highway_env": highway_env.__version__, "format": CACHE_FORMAT}
+    parts = {
+        "spec": scenario.spec_hash,
+        "seed": _check_seed(seed),
+        "spoofbench": __version__,
+        "highway_env": highway_env.__version__,
+        "format": CACHE_FORMAT,
+    }
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
 
 
@@ -680,16 +744,21 @@ def trajectory_path(scenario: Scenario, seed: int, cache_dir: str | Path | None 
     return trajectory_cache_dir(cache_dir) / f"{scenario.name}_s{int(seed)}_{key[:20]}.npz"
 
 
-def load_trajectory(scenario: Scenario, seed: int,
-                    cache_dir: str | Path | None = None) -> pd.DataFrame:
+def load_trajectory(
+    scenario: Scenario, seed: int, cache_dir: str | Path | None = None
+) -> pd.DataFrame:
     """The trajectory of ``(scenario, seed)``, from the cache or simulated and cached."""
     frame = _read_cached(scenario, seed, cache_dir)
     return frame if frame is not None else _build(scenario, seed, cache_dir)
 
 
-def load_trajectories(scenario: Scenario, seeds: Iterable[int],
-                      cache_dir: str | Path | None = None, workers: int | None = None,
-                      progress: bool = False) -> list[pd.DataFrame]:
+def load_trajectories(
+    scenario: Scenario,
+    seeds: Iterable[int],
+    cache_dir: str | Path | None = None,
+    workers: int | None = None,
+    progress: bool = False,
+) -> list[pd.DataFrame]:
     """Trajectories for ``seeds`` in seed order; missing ones are built in parallel processes.
 
     ``workers`` defaults to ``min(len(missing), os.cpu_count())``; results are identical
@@ -710,8 +779,12 @@ def load_trajectories(scenario: Scenario, seeds: Iterable[int],
         else:
             frames[seed] = frame
     n_workers = min(len(missing), workers or os.cpu_count() or 1)
-    with tqdm(total=len(missing), desc=f"simulating {scenario.name}", unit="episode",
-              disable=not progress or not missing) as bar:
+    with tqdm(
+        total=len(missing),
+        desc=f"simulating {scenario.name}",
+        unit="episode",
+        disable=not progress or not missing,
+    ) as bar:
         if n_workers <= 1:
             for seed in missing:
                 frames[seed] = _build(scenario, seed, root)
@@ -730,15 +803,21 @@ def _build(scenario: Scenario, seed: int, cache_dir: str | Path | None) -> pd.Da
     frame = simulate(scenario, seed)
     data = frame[list(TRAJ_COLUMNS)].to_numpy(dtype=np.float64)
     buffer = io.BytesIO()
-    np.savez(buffer, format=np.int64(CACHE_FORMAT), key=np.str_(trajectory_key(scenario, seed)),
-             columns=np.array(TRAJ_COLUMNS), data=data,
-             checksum=np.str_(hashlib.sha256(data.tobytes()).hexdigest()))
+    np.savez(
+        buffer,
+        format=np.int64(CACHE_FORMAT),
+        key=np.str_(trajectory_key(scenario, seed)),
+        columns=np.array(TRAJ_COLUMNS),
+        data=data,
+        checksum=np.str_(hashlib.sha256(data.tobytes()).hexdigest()),
+    )
     atomic.write_bytes(trajectory_path(scenario, seed, cache_dir), buffer.getvalue())
     return frame
 
 
-def _read_cached(scenario: Scenario, seed: int,
-                 cache_dir: str | Path | None) -> pd.DataFrame | None:
+def _read_cached(
+    scenario: Scenario, seed: int, cache_dir: str | Path | None
+) -> pd.DataFrame | None:
     """The cached frame, or None when absent; a damaged file is warned about and ignored."""
     path = trajectory_path(scenario, seed, cache_dir)
     if not path.is_file():
@@ -752,8 +831,11 @@ def _read_cached(scenario: Scenario, seed: int,
         return _corrupt(path, f"unreadable: {exc}")
     if fmt != CACHE_FORMAT or key != trajectory_key(scenario, seed):
         return _corrupt(path, "written for another format or key")
-    if columns != TRAJ_COLUMNS or data.dtype != np.float64 or data.shape != (
-            scenario.n_rows, len(TRAJ_COLUMNS)):
+    if (
+        columns != TRAJ_COLUMNS
+        or data.dtype != np.float64
+        or data.shape != (scenario.n_rows, len(TRAJ_COLUMNS))
+    ):
         return _corrupt(path, f"unexpected columns or shape {data.shape}")
     if hashlib.sha256(data.tobytes()).hexdigest() != checksum:
         return _corrupt(path, "checksum mismatch")
@@ -761,6 +843,9 @@ def _read_cached(scenario: Scenario, seed: int,
 
 
 def _corrupt(path: Path, reason: str) -> None:
-    warnings.warn(f"{path}: corrupt trajectory cache file ({reason}); regenerating it",
-                  RuntimeWarning, stacklevel=3)
+    warnings.warn(
+        f"{path}: corrupt trajectory cache file ({reason}); regenerating it",
+        RuntimeWarning,
+        stacklevel=3,
+    )
     return None

@@ -21,8 +21,9 @@ def _hms(seconds: int) -> str:
     return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
 
 
-def write_standin_d1(path: Path, *, segments: int = 29, normal: int = 60, attack: int = 30,
-                     gap_s: int = 120) -> Path:
+def write_standin_d1(
+    path: Path, *, segments: int = 29, normal: int = 60, attack: int = 30, gap_s: int = 120
+) -> Path:
     """Write the stand-in CSV to ``path``; segment k holds rows k·(normal+attack)…"""
     lines = csv_lines(D2)
     header, rows = lines[0], lines[1:]
@@ -32,7 +33,9 @@ def write_standin_d1(path: Path, *, segments: int = 29, normal: int = 60, attack
     out = [header]
     clock, run = 12 * 3600, 0
     for k in range(segments):
-        chunk = normal_rows[k * normal:(k + 1) * normal] + attack_rows[k * attack:(k + 1) * attack]
+        chunk = (
+            normal_rows[k * normal : (k + 1) * normal] + attack_rows[k * attack : (k + 1) * attack]
+        )
         for line in chunk:
             line = set_field(line, header, "Clock Date", "6/1/2022")
             line = set_field(line, header, "Clock Time", _hms(clock))

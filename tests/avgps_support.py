@@ -19,20 +19,22 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-AVGPS_DIR = Path(os.environ.get("SPOOFBENCH_AVGPS_DIR",
-                                REPO.parent / "shared" / "data" / "av-gps"))
+AVGPS_DIR = Path(os.environ.get("SPOOFBENCH_AVGPS_DIR", REPO.parent / "shared" / "data" / "av-gps"))
 D2 = AVGPS_DIR / "AV-GPS-Dataset-2.csv"
 D3 = AVGPS_DIR / "AV-GPS-Dataset-3.csv"
 #: Git blob ids from DESIGN §7 / the data folder's README.
-BLOB = {"1": "a6662ac62caa82e122e11467e3bbee932115734b",
-        "d1-normal": "d540df5fe790af80b4a2b50ab9a55e568eca89ce",
-        "2": "93d9d0a084b75bcd967135301993bd6f0307af1d",
-        "3": "612aebf07e3d170cb26e7a58c806282683087b4c"}
+BLOB = {
+    "1": "a6662ac62caa82e122e11467e3bbee932115734b",
+    "d1-normal": "d540df5fe790af80b4a2b50ab9a55e568eca89ce",
+    "2": "93d9d0a084b75bcd967135301993bd6f0307af1d",
+    "3": "612aebf07e3d170cb26e7a58c806282683087b4c",
+}
 
 needs_data = pytest.mark.skipif(
     not (D2.is_file() and D3.is_file()),
     reason=f"AV-GPS Datasets 2 and 3 are not in {AVGPS_DIR}; set $SPOOFBENCH_AVGPS_DIR to "
-           "a folder holding AV-GPS-Dataset-2.csv and AV-GPS-Dataset-3.csv")
+    "a folder holding AV-GPS-Dataset-2.csv and AV-GPS-Dataset-3.csv",
+)
 
 
 def git_blob(data: bytes) -> str:
@@ -43,7 +45,7 @@ def git_blob(data: bytes) -> str:
 def flip_byte(data: bytes, at: int) -> bytes:
     """The same bytes with one digit changed (still valid UTF-8 and CSV)."""
     i = next(k for k in range(at, len(data)) if chr(data[k]).isdigit())
-    return data[:i] + (b"1" if data[i:i + 1] != b"1" else b"2") + data[i + 1:]
+    return data[:i] + (b"1" if data[i : i + 1] != b"1" else b"2") + data[i + 1 :]
 
 
 class _QuietHandler(http.server.SimpleHTTPRequestHandler):
@@ -70,8 +72,7 @@ class _HalfHandler(_QuietHandler):
 @contextmanager
 def serve(directory: Path, *, half: bool = False) -> Iterator[str]:
     """Serve ``directory`` over HTTP on 127.0.0.1 in a thread; yields the base URL."""
-    handler = functools.partial(_HalfHandler if half else _QuietHandler,
-                                directory=str(directory))
+    handler = functools.partial(_HalfHandler if half else _QuietHandler, directory=str(directory))
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()

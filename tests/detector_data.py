@@ -23,23 +23,41 @@ PAIR_SEEDS = range(200, 400)
 
 def fit_tables(n: int = 3, duration_s: float = 120.0) -> list[pd.DataFrame]:
     """Clean observation tables to fit detectors on (Σ, Kalman noise)."""
-    return [handmade_episode(s, duration_s=duration_s).observations()
-            for s in list(FIT_SEEDS)[:n]]
+    return [handmade_episode(s, duration_s=duration_s).observations() for s in list(FIT_SEEDS)[:n]]
 
 
 def clean_tables(n: int, duration_s: float = 300.0) -> list[pd.DataFrame]:
     """Held-out clean driving, to set thresholds at a false-alarm rate."""
-    return [handmade_episode(s, duration_s=duration_s).observations()
-            for s in list(CLEAN_SEEDS)[:n]]
+    return [
+        handmade_episode(s, duration_s=duration_s).observations() for s in list(CLEAN_SEEDS)[:n]
+    ]
 
 
-def ramp_pairs(n: int, *, rate: float = 0.5, duration_s: float = 120.0, onset_s: float = 30.0,
-               quality: str = "nominal", **kw) -> list[tuple[Episode, Episode]]:
+def ramp_pairs(
+    n: int,
+    *,
+    rate: float = 0.5,
+    duration_s: float = 120.0,
+    onset_s: float = 30.0,
+    quality: str = "nominal",
+    **kw,
+) -> list[tuple[Episode, Episode]]:
     """``n`` paired (attacked, clean) episodes: same noise, a lateral ramp from ``onset_s``."""
-    return [(handmade_episode(s, duration_s=duration_s, attack="ramp", rate=rate,
-                              onset_s=onset_s, quality=quality, **kw),
-             handmade_episode(s, duration_s=duration_s, **kw))
-            for s in list(PAIR_SEEDS)[:n]]
+    return [
+        (
+            handmade_episode(
+                s,
+                duration_s=duration_s,
+                attack="ramp",
+                rate=rate,
+                onset_s=onset_s,
+                quality=quality,
+                **kw,
+            ),
+            handmade_episode(s, duration_s=duration_s, **kw),
+        )
+        for s in list(PAIR_SEEDS)[:n]
+    ]
 
 
 def pooled_auc(det: Detector, pairs: list[tuple[Episode, Episode]]) -> tuple[float, float]:
@@ -50,8 +68,8 @@ def pooled_auc(det: Detector, pairs: list[tuple[Episode, Episode]]) -> tuple[flo
     y = np.r_[np.ones(len(pos)), np.zeros(len(neg))]
     auc = float(roc_auc_score(y, np.r_[pos, neg]))
     n1, n0 = len(pos), len(neg)
-    q1, q2 = auc / (2 - auc), 2 * auc ** 2 / (1 + auc)
-    var = (auc * (1 - auc) + (n1 - 1) * (q1 - auc ** 2) + (n0 - 1) * (q2 - auc ** 2)) / (n1 * n0)
+    q1, q2 = auc / (2 - auc), 2 * auc**2 / (1 + auc)
+    var = (auc * (1 - auc) + (n1 - 1) * (q1 - auc**2) + (n0 - 1) * (q2 - auc**2)) / (n1 * n0)
     return auc, float(np.sqrt(max(var, 0.0)))
 
 

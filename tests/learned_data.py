@@ -19,8 +19,15 @@ from spoofbench.learned.windows import Windows, concat, make_windows
 RATE_HZ = 10.0
 
 
-def drive(seed: int, *, duration_s: float = 40.0, onset_s: float | None = 25.0,
-          ramp_mps: float = 1.0, noise_m: float = 0.2, segment: int = 0) -> pd.DataFrame:
+def drive(
+    seed: int,
+    *,
+    duration_s: float = 40.0,
+    onset_s: float | None = 25.0,
+    ramp_mps: float = 1.0,
+    noise_m: float = 0.2,
+    segment: int = 0,
+) -> pd.DataFrame:
     """One observation table (plus ``label``) of straight constant-speed driving."""
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     n = int(duration_s * RATE_HZ)
@@ -34,28 +41,52 @@ def drive(seed: int, *, duration_s: float = 40.0, onset_s: float | None = 25.0,
         east = east + np.where(on, ramp_mps * (t - onset_s), 0.0)
         label[on] = 1
     zeros = np.zeros(n)
-    return pd.DataFrame({
-        "t": t, "segment": np.full(n, segment), "gnss_e": east, "gnss_n": north,
-        "gnss_valid": np.ones(n, dtype=np.int64), "gnss_hdop": 1.2 + rng.uniform(0, 0.3, n),
-        "gnss_sats": rng.integers(6, 10, n), "speed": speed + rng.normal(0.0, 0.05, n),
-        "yaw_rate": rng.normal(0.0, 0.002, n), "heading": np.full(n, heading),
-        "accel_long": rng.normal(0.0, 0.05, n), "accel_lat": rng.normal(0.0, 0.05, n),
-        "steering": zeros, "label": label,
-    })
+    return pd.DataFrame(
+        {
+            "t": t,
+            "segment": np.full(n, segment),
+            "gnss_e": east,
+            "gnss_n": north,
+            "gnss_valid": np.ones(n, dtype=np.int64),
+            "gnss_hdop": 1.2 + rng.uniform(0, 0.3, n),
+            "gnss_sats": rng.integers(6, 10, n),
+            "speed": speed + rng.normal(0.0, 0.05, n),
+            "yaw_rate": rng.normal(0.0, 0.002, n),
+            "heading": np.full(n, heading),
+            "accel_long": rng.normal(0.0, 0.05, n),
+            "accel_lat": rng.normal(0.0, 0.05, n),
+            "steering": zeros,
+            "label": label,
+        }
+    )
 
 
 def fitted_normalizer(seeds: range = range(900, 903)) -> ResidualNormalizer:
     return ResidualNormalizer().fit([drive(s, onset_s=None) for s in seeds])
 
 
-def window_set(seeds: range, spec: InputSpec, window: int, normalizer: ResidualNormalizer,
-               scaler: FeatureScaler | None = None, *, full_only: bool = True,
-               **drive_options: float) -> tuple[Windows, FeatureScaler]:
+def window_set(
+    seeds: range,
+    spec: InputSpec,
+    window: int,
+    normalizer: ResidualNormalizer,
+    scaler: FeatureScaler | None = None,
+    *,
+    full_only: bool = True,
+    **drive_options: float,
+) -> tuple[Windows, FeatureScaler]:
     """Labelled windows of attacked drives ``seeds``, scaled (scaler fitted if not given)."""
     tables = [drive(s, segment=i, **drive_options) for i, s in enumerate(seeds)]
     feats = [build_features(tab, normalizer, spec) for tab in tables]
     scaler = scaler or FeatureScaler().fit(feats)
-    parts = [make_windows(scaler.transform(f), tab["segment"].to_numpy(), window,
-                          labels=tab["label"].to_numpy(), full_only=full_only)
-             for f, tab in zip(feats, tables, strict=True)]
+    parts = [
+        make_windows(
+            scaler.transform(f),
+            tab["segment"].to_numpy(),
+            window,
+            labels=tab["label"].to_numpy(),
+            full_only=full_only,
+        )
+        for f, tab in zip(feats, tables, strict=True)
+    ]
     return concat(parts), scaler

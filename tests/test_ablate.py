@@ -51,7 +51,11 @@ def test_grid_is_one_factor_at_a_time_and_shares_the_adopted_cell() -> None:
     assert [v for g, v in sens if g == "τ_min"] == ["0.05", "0.10", "0.50", "1.00"]
     assert [r.job.window for r in rows if r.group == "Window length L"] == [5, 10, 20, 30]
     assert [r.job.inputs for r in rows if r.table == "inputs"] == [
-        "full", "aux-only", "level-only", "level+first"]
+        "full",
+        "aux-only",
+        "level-only",
+        "level+first",
+    ]
     blind = [r.job.inputs for r in grid(base, ["inputs"], blind=True)]
     assert blind == ["blind", "aux-only-blind", "level-only-blind", "level+first-blind"]
 
@@ -89,8 +93,7 @@ def finished(base, cache_dir, tmp_path_factory) -> tuple[Path, Ablation]:
     out = tmp_path_factory.mktemp("ablation")
     with pytest.MonkeyPatch.context() as mp:
         calls = _counting(mp)
-        result = run_ablation(base, ["encoder"], out=out, test_episodes=1,
-                              cache_dir=cache_dir)
+        result = run_ablation(base, ["encoder"], out=out, test_episodes=1, cache_dir=cache_dir)
     assert [j.encoder for j in calls] == ["lstm", "gru", "liquid"]
     assert result.trained == 3 and result.reused == 0
     return out, result
@@ -117,8 +120,7 @@ def test_cells_are_scored_on_the_test_split(finished) -> None:
     assert 0.0 <= m["f1"] <= 1.0 and m["fnr"] == pytest.approx(m["fn"] / (m["fn"] + m["tp"]))
 
 
-def test_resume_skips_finished_cells_and_recomputes_a_corrupt_one(
-        resumed, base, cache_dir) -> None:
+def test_resume_skips_finished_cells_and_recomputes_a_corrupt_one(resumed, base, cache_dir) -> None:
     first, out, calls = resumed
     again = run_ablation(base, ["encoder"], out=out, test_episodes=1, cache_dir=cache_dir)
     assert calls == [] and again.reused == 3 and again.trained == 0
@@ -131,8 +133,9 @@ def test_resume_skips_finished_cells_and_recomputes_a_corrupt_one(
     wrong["job"]["window"] = 99  # a file that does not belong to its key
     CellStore(out).path(first.keys[lstm]).write_text(json.dumps(wrong))
     messages: list[str] = []
-    fixed = run_ablation(base, ["encoder"], out=out, test_episodes=1, cache_dir=cache_dir,
-                         say=messages.append)
+    fixed = run_ablation(
+        base, ["encoder"], out=out, test_episodes=1, cache_dir=cache_dir, say=messages.append
+    )
     assert [j.encoder for j in calls] == ["lstm", "gru"]
     assert sorted(fixed.recomputed) == sorted([key, first.keys[lstm]]) and fixed.reused == 1
     assert len(messages) == 2 and all("recomputing" in m for m in messages)
@@ -142,7 +145,8 @@ def test_resume_skips_finished_cells_and_recomputes_a_corrupt_one(
 
 
 def test_a_code_change_retrains_instead_of_reusing_stale_cells(
-        resumed, base, cache_dir, monkeypatch) -> None:
+    resumed, base, cache_dir, monkeypatch
+) -> None:
     first, out, calls = resumed
     monkeypatch.setattr(ablation, "code_fingerprint", lambda: "edited-code")
     again = run_ablation(base, ["encoder"], out=out, test_episodes=1, cache_dir=cache_dir)
@@ -154,8 +158,7 @@ def test_a_code_change_retrains_instead_of_reusing_stale_cells(
 
 def test_the_adopted_cell_is_shared_across_tables(resumed, base, cache_dir) -> None:
     first, out, calls = resumed
-    both = run_ablation(base, ["inputs", "encoder"], out=out, test_episodes=1,
-                        cache_dir=cache_dir)
+    both = run_ablation(base, ["inputs", "encoder"], out=out, test_episodes=1, cache_dir=cache_dir)
     assert [j.inputs for j in calls] == ["aux-only", "level-only", "level+first"]
     assert both.reused == 3 and both.trained == 3
     proposed = next(r for r in both.rows if r.label == "Proposed")
@@ -170,8 +173,11 @@ def _fake(rows_of: str, values: list[float]) -> Ablation:
     keys = {job: f"k{i}" for i, job in enumerate(jobs)}
     records = {}
     for job, f1 in zip(jobs, values, strict=True):
-        metrics = dict.fromkeys(STEP_METRICS, 0.5) | {"f1": f1, "far": 1 - f1,
-                                                     "roc_auc": float("nan")}
+        metrics = dict.fromkeys(STEP_METRICS, 0.5) | {
+            "f1": f1,
+            "far": 1 - f1,
+            "roc_auc": float("nan"),
+        }
         records[keys[job]] = {"job": asdict(job), "test": {"metrics": metrics}}
     return Ablation(rows, keys, records, {})
 
@@ -181,7 +187,11 @@ def test_rendered_tables_have_the_papers_rows_and_columns() -> None:
     lines = text.splitlines()
     assert lines[0] == "| Dataset | Variant | F1↑ | FAR↓ | FNR↓ | Acc.↑ | Prec.↑ | ROC-AUC↑ |"
     assert [ln.split(" | ")[1] for ln in lines[2:]] == [
-        "Proposed", "Auxiliary Evidence Only", "Residual Level Only", "Level + First Order"]
+        "Proposed",
+        "Auxiliary Evidence Only",
+        "Residual Level Only",
+        "Level + First Order",
+    ]
     assert lines[2].startswith("| D | Proposed | **0.9000** | **0.1000** | ")
     assert lines[3].startswith("|  | Auxiliary Evidence Only | 0.7000 | 0.3000 | ")
     assert lines[2].endswith("| n/a |")
@@ -189,33 +199,69 @@ def test_rendered_tables_have_the_papers_rows_and_columns() -> None:
     enc = render_table(_fake("encoder", [0.5, 0.6, 0.4]), "encoder", "D").splitlines()
     assert enc[0].startswith("| Encoder | F1↑ |")
     assert [ln.split(" | ")[0] for ln in enc[2:]] == [
-        "| LSTM Replacement", "| GRU Replacement", "| **Adaptive Liquid Encoder**"]
+        "| LSTM Replacement",
+        "| GRU Replacement",
+        "| **Adaptive Liquid Encoder**",
+    ]
     assert "**0.6000**" in enc[3]
 
     sens = _fake("sensitivity", [0.1 * i for i in range(1, 10)])
     lines = render_table(sens, "sensitivity", "D").splitlines()[2:]
     assert [ln.split(" | ")[:2] for ln in lines] == [
-        ["| Window length L", "5"], ["| ", "10†"], ["| ", "20"], ["| ", "30"],
-        ["| Hidden dimension d_h", "32"], ["| ", "64†"], ["| ", "128"],
-        ["| τ_min", "0.05"], ["| ", "0.10†"], ["| ", "0.50"], ["| ", "1.00"]]
+        ["| Window length L", "5"],
+        ["| ", "10†"],
+        ["| ", "20"],
+        ["| ", "30"],
+        ["| Hidden dimension d_h", "32"],
+        ["| ", "64†"],
+        ["| ", "128"],
+        ["| τ_min", "0.05"],
+        ["| ", "0.10†"],
+        ["| ", "0.50"],
+        ["| ", "1.00"],
+    ]
     # the adopted cell (second job, F1 0.2) is the same number in every block
     assert [ln.split(" | ")[2] for ln in lines if "†" in ln] == ["0.2000"] * 3
 
 
-def test_cli_reuses_cells_and_writes_readme_and_json(finished, highway_short, cache_dir,
-                                                     tmp_path, capsys) -> None:
+def test_cli_reuses_cells_and_writes_readme_and_json(
+    finished, highway_short, cache_dir, tmp_path, capsys
+) -> None:
     src, first = finished
     out = tmp_path / "out"
     shutil.copytree(src, out)
-    args = ["ablate", "--table", "encoder", "--env", str(highway_short), "--episodes", "2",
-            "--val-episodes", "1", "--attacked-per-seed", "1", "--epochs", "1", "--patience",
-            "1", "--test-episodes", "1", "--cache-dir", str(cache_dir), "--out", str(out),
-            "--json"]
+    args = [
+        "ablate",
+        "--table",
+        "encoder",
+        "--env",
+        str(highway_short),
+        "--episodes",
+        "2",
+        "--val-episodes",
+        "1",
+        "--attacked-per-seed",
+        "1",
+        "--epochs",
+        "1",
+        "--patience",
+        "1",
+        "--test-episodes",
+        "1",
+        "--cache-dir",
+        str(cache_dir),
+        "--out",
+        str(out),
+        "--json",
+    ]
     assert main(args) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["run"] == {"trained": 0, "reused": 3, "recomputed": []}
     assert [r["label"] for r in summary["tables"]["encoder"]] == [
-        "LSTM Replacement", "GRU Replacement", "Adaptive Liquid Encoder"]
+        "LSTM Replacement",
+        "GRU Replacement",
+        "Adaptive Liquid Encoder",
+    ]
     assert summary["tables"]["encoder"][2]["metrics"] == first.adopted()["test"]["metrics"]
     assert "held-out synthetic test split" in summary["protocol"]
     readme = (out / "README.md").read_text()
@@ -226,10 +272,13 @@ def test_cli_reuses_cells_and_writes_readme_and_json(finished, highway_short, ca
     assert json.loads((out / "results.json").read_text())["command"] == command
 
 
-@pytest.mark.parametrize("bad, message", [
-    (["--table", "bogus"], "spoofbench: error: --table 'bogus': give one of inputs, "),
-    (["--epochs", "0"], "ablate: error: argument --epochs"),
-])
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (["--table", "bogus"], "spoofbench: error: --table 'bogus': give one of inputs, "),
+        (["--epochs", "0"], "ablate: error: argument --epochs"),
+    ],
+)
 def test_bad_options_are_one_line_errors(bad, message, tmp_path, capsys) -> None:
     try:
         code = main(["ablate", *bad, "--out", str(tmp_path)])

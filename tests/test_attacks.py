@@ -27,15 +27,23 @@ from spoofbench.errors import ConfigError, DataError
 from spoofbench.sensors import SensorSuite, emulate, get_profile
 
 DURATION = 120.0
-GNSS_COLUMNS = ("gnss_e", "gnss_n", "gnss_valid", "gnss_hdop", "gnss_sats", "gnss_speed",
-                "gnss_course")
-SCENARIO = types.SimpleNamespace(name="synthetic", duration_s=DURATION, policy_hz=10,
-                                 gnss_hz=10, profile="consumer")
+GNSS_COLUMNS = (
+    "gnss_e",
+    "gnss_n",
+    "gnss_valid",
+    "gnss_hdop",
+    "gnss_sats",
+    "gnss_speed",
+    "gnss_course",
+)
+SCENARIO = types.SimpleNamespace(
+    name="synthetic", duration_s=DURATION, policy_hz=10, gnss_hz=10, profile="consumer"
+)
 #: A profile with frequent outages, so attacks meet frames without a fix.
 GAPPY = get_profile("consumer").replace(outage_rate_per_h=120.0, outage_mean_s=3.0)
 CLOSED_FORMS = {
     "ramp": lambda r, tau: r * tau,
-    "drift": lambda r, tau: 0.5 * r * tau ** 2,
+    "drift": lambda r, tau: 0.5 * r * tau**2,
     "meander": lambda r, tau: r * tau * np.sin(2 * np.pi * tau / 30.0),
     "step": lambda r, tau: np.full_like(tau, r),
 }
@@ -49,10 +57,20 @@ def s_curve(duration_s: float = DURATION, hz: int = 10) -> pd.DataFrame:
     v, dv = 20.0 + 6.0 * np.sin(w_v * t), 6.0 * w_v * np.cos(w_v * t)
     e = np.concatenate(([0.0], np.cumsum(v[1:] * np.cos(psi[1:]) / hz)))
     n = np.concatenate(([0.0], np.cumsum(v[1:] * np.sin(psi[1:]) / hz)))
-    return pd.DataFrame({"t": t, "true_e": e, "true_n": n, "true_heading": psi,
-                         "true_speed": v, "yaw_rate": dpsi, "accel_long": dv,
-                         "accel_lat": v * dpsi, "steering": 0.1 * dpsi,
-                         "crashed": np.zeros_like(t)})
+    return pd.DataFrame(
+        {
+            "t": t,
+            "true_e": e,
+            "true_n": n,
+            "true_heading": psi,
+            "true_speed": v,
+            "yaw_rate": dpsi,
+            "accel_long": dv,
+            "accel_lat": v * dpsi,
+            "steering": 0.1 * dpsi,
+            "crashed": np.zeros_like(t),
+        }
+    )
 
 
 @pytest.fixture(scope="module")
@@ -86,8 +104,11 @@ def expected_unit(direction: str, heading: float, bearing_deg: float = 0.0):
 def test_offsets_equal_the_closed_forms(clean, family, direction):
     rate, onset = 0.7, 41.23
     extra = {"bearing_deg": 30.0} if direction == "bearing" else {}
-    attacked = make_attack(family, rate=rate, onset_s=onset, direction=direction,
-                           **extra).apply(clean).frame
+    attacked = (
+        make_attack(family, rate=rate, onset_s=onset, direction=direction, **extra)
+        .apply(clean)
+        .frame
+    )
     t = clean.frame["t"].to_numpy()
     active = t >= onset
     k0 = int(np.argmax(active))
@@ -104,13 +125,23 @@ def test_offsets_equal_the_closed_forms(clean, family, direction):
 
 
 def test_lateral_is_left_of_the_heading_at_onset():
-    frame = {"t": 0.0, "gnss_e": 0.0, "gnss_n": 0.0, "gnss_valid": 1, "gnss_hdop": 1.0,
-             "gnss_sats": 8, "true_heading": 0.0}
+    frame = {
+        "t": 0.0,
+        "gnss_e": 0.0,
+        "gnss_n": 0.0,
+        "gnss_valid": 1,
+        "gnss_hdop": 1.0,
+        "gnss_sats": 8,
+        "true_heading": 0.0,
+    }
     out = make_attack("step", rate=2.0, onset_s=0.0).reset(10.0).step(frame)
-    assert (out["offset_e"], out["offset_n"]) == pytest.approx((0.0, 2.0))   # east → north
-    out = make_attack("step", rate=2.0, onset_s=0.0, direction="bearing",
-                      bearing_deg=90.0).reset(10.0).step(frame)
-    assert (out["offset_e"], out["offset_n"]) == pytest.approx((2.0, 0.0))   # due east
+    assert (out["offset_e"], out["offset_n"]) == pytest.approx((0.0, 2.0))  # east → north
+    out = (
+        make_attack("step", rate=2.0, onset_s=0.0, direction="bearing", bearing_deg=90.0)
+        .reset(10.0)
+        .step(frame)
+    )
+    assert (out["offset_e"], out["offset_n"]) == pytest.approx((2.0, 0.0))  # due east
 
 
 def test_random_direction_comes_from_the_seed(clean):
@@ -122,8 +153,7 @@ def test_random_direction_comes_from_the_seed(clean):
     assert math.hypot(*ua) == pytest.approx(1.0) and ua != uc
     assert same(a.frame["offset_e"], b.frame["offset_e"])
     tau = np.clip(a.frame["t"] - 10.0, 0, None)
-    assert np.allclose(np.hypot(a.frame["offset_e"], a.frame["offset_n"]), 0.5 * tau,
-                       atol=1e-9)
+    assert np.allclose(np.hypot(a.frame["offset_e"], a.frame["offset_n"]), 0.5 * tau, atol=1e-9)
 
 
 @pytest.mark.parametrize("fraction", [0.25, 0.333])
@@ -140,7 +170,7 @@ def test_cap_bounds_the_offset(clean):
     attacked = make_attack("drift", rate=0.5, onset_s=20.0, cap=12.5).apply(clean).frame
     mag = np.hypot(attacked["offset_e"], attacked["offset_n"])
     tau = np.clip(attacked["t"] - 20.0, 0, None)
-    assert np.allclose(mag, np.minimum(0.25 * tau ** 2, 12.5), atol=1e-9)
+    assert np.allclose(mag, np.minimum(0.25 * tau**2, 12.5), atol=1e-9)
     assert mag.max() == pytest.approx(12.5) and np.isclose(mag, 12.5).sum() > 100
     meander = make_attack("meander", rate=1.0, onset_s=5.0, cap=3.0).apply(clean).frame
     assert np.abs(np.hypot(meander["offset_e"], meander["offset_n"])).max() <= 3.0 + 1e-12
@@ -161,8 +191,7 @@ def test_step_onset_on_a_frame_boundary(clean):
     attacked = make_attack("step", rate=4.0, onset_s=30.0).apply(clean).frame
     first = int(np.flatnonzero(attacked["label"])[0])
     assert attacked["t"][first] == 30.0
-    assert np.hypot(attacked["offset_e"][first], attacked["offset_n"][first]) == \
-        pytest.approx(4.0)
+    assert np.hypot(attacked["offset_e"][first], attacked["offset_n"][first]) == pytest.approx(4.0)
 
 
 # -- paired episodes, quality, velocity ----------------------------------------------------
@@ -180,8 +209,9 @@ def test_attacked_equals_clean_outside_the_attack(clean, preset):
     assert a.loc[invalid, ["gnss_e", "gnss_n"]].isna().all().all()
     assert clean.meta["attack"] is None and (c["label"] == 0).all()
     assert attacked.meta["attack"]["name"] == preset
-    assert {k: v for k, v in attacked.meta.items() if k != "attack"} == \
-        {k: v for k, v in clean.meta.items() if k != "attack"}
+    assert {k: v for k, v in attacked.meta.items() if k != "attack"} == {
+        k: v for k, v in clean.meta.items() if k != "attack"
+    }
 
 
 def test_loss_of_lock_reports_no_fix_and_no_satellites_while_active(clean):
@@ -189,11 +219,12 @@ def test_loss_of_lock_reports_no_fix_and_no_satellites_while_active(clean):
     active = attacked["label"].to_numpy() == 1
     assert (attacked.loc[active, "gnss_hdop"] == LOSS_OF_LOCK_HDOP).all()
     assert (attacked.loc[active, "gnss_sats"] == 0).all()
-    assert (attacked.loc[active, "gnss_valid"] == 0).all()          # as AV-GPS: no fix ...
+    assert (attacked.loc[active, "gnss_valid"] == 0).all()  # as AV-GPS: no fix ...
     had_fix = active & (clean.frame["gnss_valid"].to_numpy() == 1)
-    moved = np.hypot(*(attacked.loc[had_fix, c] - clean.frame.loc[had_fix, c]
-                       for c in ("gnss_e", "gnss_n")))
-    assert had_fix.any() and (moved > 1.0).all()                     # ... yet a position
+    moved = np.hypot(
+        *(attacked.loc[had_fix, c] - clean.frame.loc[had_fix, c] for c in ("gnss_e", "gnss_n"))
+    )
+    assert had_fix.any() and (moved > 1.0).all()  # ... yet a position
     for column in ("gnss_hdop", "gnss_valid", "gnss_sats"):
         assert same(attacked.loc[~active, column], clean.frame.loc[~active, column])
     nominal = make_attack("step", rate=50.0, onset_s=60.0).apply(clean).frame
@@ -201,22 +232,35 @@ def test_loss_of_lock_reports_no_fix_and_no_satellites_while_active(clean):
     assert same(nominal["gnss_sats"], clean.frame["gnss_sats"])
 
 
-@pytest.mark.parametrize(("family", "rate_of"), [
-    ("ramp", lambda r, tau: np.full_like(tau, r)),
-    ("drift", lambda r, tau: r * tau),
-    ("meander", lambda r, tau: r * (np.sin(2 * np.pi * tau / 30) + 2 * np.pi * tau / 30
-                                    * np.cos(2 * np.pi * tau / 30))),
-])
+@pytest.mark.parametrize(
+    ("family", "rate_of"),
+    [
+        ("ramp", lambda r, tau: np.full_like(tau, r)),
+        ("drift", lambda r, tau: r * tau),
+        (
+            "meander",
+            lambda r, tau: (
+                r
+                * (
+                    np.sin(2 * np.pi * tau / 30)
+                    + 2 * np.pi * tau / 30 * np.cos(2 * np.pi * tau / 30)
+                )
+            ),
+        ),
+    ],
+)
 def test_consistent_velocity_follows_the_fake_track(clean, family, rate_of):
     rate, onset = 0.4, 50.0
-    attacked = make_attack(family, rate=rate, onset_s=onset,
-                           consistent_velocity=True).apply(clean).frame
+    attacked = (
+        make_attack(family, rate=rate, onset_s=onset, consistent_velocity=True).apply(clean).frame
+    )
     c = clean.frame
     hit = (attacked["label"] == 1).to_numpy() & (c["gnss_valid"] == 1).to_numpy()
 
     def velocity(f):
-        return np.stack([f["gnss_speed"] * np.cos(f["gnss_course"]),
-                         f["gnss_speed"] * np.sin(f["gnss_course"])])
+        return np.stack(
+            [f["gnss_speed"] * np.cos(f["gnss_course"]), f["gnss_speed"] * np.sin(f["gnss_course"])]
+        )
 
     dv = velocity(attacked)[:, hit] - velocity(c)[:, hit]
     k0 = int(np.flatnonzero(attacked["label"])[0])
@@ -225,34 +269,61 @@ def test_consistent_velocity_follows_the_fake_track(clean, family, rate_of):
     assert np.allclose(dv, np.outer(u, expected), atol=1e-9)
     assert same(attacked.loc[~hit, "gnss_speed"], c.loc[~hit, "gnss_speed"])
     plain = make_attack(family, rate=rate, onset_s=onset).apply(clean).frame
-    assert same(plain["gnss_speed"], c["gnss_speed"]) and same(plain["gnss_course"],
-                                                               c["gnss_course"])
+    assert same(plain["gnss_speed"], c["gnss_speed"]) and same(
+        plain["gnss_course"], c["gnss_course"]
+    )
 
 
 def test_consistent_velocity_stops_when_the_cap_holds(clean):
-    attacked = make_attack("ramp", rate=1.0, onset_s=50.0, cap=5.0,
-                           consistent_velocity=True).apply(clean).frame
+    attacked = (
+        make_attack("ramp", rate=1.0, onset_s=50.0, cap=5.0, consistent_velocity=True)
+        .apply(clean)
+        .frame
+    )
     held = (attacked["t"] > 56.0).to_numpy() & (clean.frame["gnss_valid"] == 1).to_numpy()
-    assert np.allclose(attacked.loc[held, "gnss_speed"], clean.frame.loc[held, "gnss_speed"],
-                       atol=1e-9)
-    moving = (attacked["t"].between(50.0, 54.9)).to_numpy() & \
-        (clean.frame["gnss_valid"] == 1).to_numpy()
-    assert not np.allclose(attacked.loc[moving, "gnss_speed"],
-                           clean.frame.loc[moving, "gnss_speed"], atol=1e-3)
+    assert np.allclose(
+        attacked.loc[held, "gnss_speed"], clean.frame.loc[held, "gnss_speed"], atol=1e-9
+    )
+    moving = (attacked["t"].between(50.0, 54.9)).to_numpy() & (
+        clean.frame["gnss_valid"] == 1
+    ).to_numpy()
+    assert not np.allclose(
+        attacked.loc[moving, "gnss_speed"], clean.frame.loc[moving, "gnss_speed"], atol=1e-3
+    )
 
 
 # -- streaming == batch --------------------------------------------------------------------
-@pytest.mark.parametrize("options", [
-    {"family": "ramp", "rate": 0.2, "onset_s": 33.33},
-    {"family": "drift", "rate": 0.05, "onset_fraction": 0.4, "cap": 20.0,
-     "consistent_velocity": True},
-    {"family": "meander", "rate": 0.3, "onset_s": 10.0, "period_s": 12.0,
-     "direction": "longitudinal", "duration_s": 70.0, "consistent_velocity": True},
-    {"family": "step", "rate": 8.0, "onset_s": 90.05, "quality": "loss-of-lock"},
-    {"family": "ramp", "rate": 0.1, "onset_s": 5.0, "direction": "random", "seed": 7},
-    {"family": "drift", "rate": 0.1, "onset_s": 0.0, "direction": "bearing",
-     "bearing_deg": 200.0},
-])
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"family": "ramp", "rate": 0.2, "onset_s": 33.33},
+        {
+            "family": "drift",
+            "rate": 0.05,
+            "onset_fraction": 0.4,
+            "cap": 20.0,
+            "consistent_velocity": True,
+        },
+        {
+            "family": "meander",
+            "rate": 0.3,
+            "onset_s": 10.0,
+            "period_s": 12.0,
+            "direction": "longitudinal",
+            "duration_s": 70.0,
+            "consistent_velocity": True,
+        },
+        {"family": "step", "rate": 8.0, "onset_s": 90.05, "quality": "loss-of-lock"},
+        {"family": "ramp", "rate": 0.1, "onset_s": 5.0, "direction": "random", "seed": 7},
+        {
+            "family": "drift",
+            "rate": 0.1,
+            "onset_s": 0.0,
+            "direction": "bearing",
+            "bearing_deg": 200.0,
+        },
+    ],
+)
 def test_streaming_equals_batch_to_the_bit(clean, options):
     options = dict(options)
     attack = make_attack(options.pop("family"), **options)
@@ -272,7 +343,7 @@ def test_live_pipeline_equals_replay(preset):
     suite = SensorSuite(GAPPY, 10, 10, 5)
     attack.reset(60.0)
     rows = tr.to_dict("records")
-    live = pd.DataFrame([attack.step(suite.step(rows[i:i + 1])) for i in range(len(rows))])
+    live = pd.DataFrame([attack.step(suite.step(rows[i : i + 1])) for i in range(len(rows))])
     for col in replay.columns:
         assert same(live[col], replay[col]), col
 
@@ -283,7 +354,7 @@ def test_streaming_direction_uses_the_heading_of_the_first_attacked_frame():
     attack.step({**base, "t": 0.5, "true_heading": 1.0})
     out = attack.step({**base, "t": 1.5, "true_heading": math.pi / 2})
     assert (out["offset_e"], out["offset_n"]) == pytest.approx((-0.5, 0.0))
-    out = attack.step({**base, "t": 2.0, "true_heading": 0.0})   # direction stays fixed
+    out = attack.step({**base, "t": 2.0, "true_heading": 0.0})  # direction stays fixed
     assert (out["offset_e"], out["offset_n"]) == pytest.approx((-1.0, 0.0))
     assert out["label"] == 1 and type(out["label"]) is int
 
@@ -298,44 +369,51 @@ def test_step_needs_reset_and_apply_refuses_an_attacked_episode(clean):
     with pytest.raises(DataError, match="true_heading"):
         make_attack("ramp").apply(no_heading)
     assert make_attack("ramp", direction="bearing", bearing_deg=10.0).apply(no_heading)
-    no_velocity = Episode(clean.frame.drop(columns=["gnss_speed", "gnss_course"]),
-                          dict(clean.meta))
+    no_velocity = Episode(clean.frame.drop(columns=["gnss_speed", "gnss_course"]), dict(clean.meta))
     with pytest.raises(DataError, match="gnss_speed"):
         make_attack("stealthy-ramp").apply(no_velocity)
 
 
 def test_meta_records_the_attack(clean):
-    attacked = make_attack("meander", rate=0.25, onset_s=12.0, cap=9.0,
-                           duration_s=50.0).apply(clean)
+    attacked = make_attack("meander", rate=0.25, onset_s=12.0, cap=9.0, duration_s=50.0).apply(
+        clean
+    )
     meta = attacked.meta["attack"]
     k0 = int(np.flatnonzero(attacked.frame["label"])[0])
     u = expected_unit("lateral", clean.frame["true_heading"][k0])
     assert meta["family"] == "meander" and meta["rate"] == 0.25 and meta["onset_s"] == 12.0
     assert (meta["direction_e"], meta["direction_n"]) == pytest.approx(tuple(u))
     assert meta["bearing_deg"] == pytest.approx(math.degrees(math.atan2(u[0], u[1])) % 360)
-    assert (meta["cap"], meta["duration_s"], meta["quality"], meta["period_s"]) == \
-        (9.0, 50.0, "nominal", 30.0)
+    assert (meta["cap"], meta["duration_s"], meta["quality"], meta["period_s"]) == (
+        9.0,
+        50.0,
+        "nominal",
+        30.0,
+    )
     assert meta["consistent_velocity"] is False
 
 
 # -- validation ----------------------------------------------------------------------------
-@pytest.mark.parametrize(("options", "message"), [
-    ({"rate": 0.0}, "rate must be > 0"),
-    ({"rate": -0.2}, "rate must be > 0"),
-    ({"rate": float("nan")}, "finite number"),
-    ({"rate": float("inf")}, "finite number"),
-    ({"rate": "fast"}, "finite number"),
-    ({"rate": True}, "finite number"),
-    ({"cap": -1.0}, "cap must be >= 0"),
-    ({"direction": "sideways"}, "unknown attack direction 'sideways'; known: lateral"),
-    ({"quality": "spotty"}, "unknown attack quality 'spotty'; known: nominal, loss-of-lock"),
-    ({"direction": "bearing"}, "needs bearing_deg"),
-    ({"duration_s": 0.0}, "duration_s must be > 0"),
-    ({"onset_fraction": 1.0, "onset_s": None}, "onset_fraction must be in"),
-    ({"onset_s": -3.0}, "onset_s must be >= 0"),
-    ({"consistent_velocity": "yes"}, "true or false"),
-    ({"seed": -1}, "seed must be"),
-])
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"rate": 0.0}, "rate must be > 0"),
+        ({"rate": -0.2}, "rate must be > 0"),
+        ({"rate": float("nan")}, "finite number"),
+        ({"rate": float("inf")}, "finite number"),
+        ({"rate": "fast"}, "finite number"),
+        ({"rate": True}, "finite number"),
+        ({"cap": -1.0}, "cap must be >= 0"),
+        ({"direction": "sideways"}, "unknown attack direction 'sideways'; known: lateral"),
+        ({"quality": "spotty"}, "unknown attack quality 'spotty'; known: nominal, loss-of-lock"),
+        ({"direction": "bearing"}, "needs bearing_deg"),
+        ({"duration_s": 0.0}, "duration_s must be > 0"),
+        ({"onset_fraction": 1.0, "onset_s": None}, "onset_fraction must be in"),
+        ({"onset_s": -3.0}, "onset_s must be >= 0"),
+        ({"consistent_velocity": "yes"}, "true or false"),
+        ({"seed": -1}, "seed must be"),
+    ],
+)
 def test_bad_options_are_one_line_config_errors(options, message):
     kwargs = {"rate": 0.2, "onset_s": 10.0, **options}
     with pytest.raises(ConfigError, match=message) as info:
@@ -364,8 +442,11 @@ def test_onset_past_the_end_is_caught_when_the_duration_is_known(clean):
 
 
 def test_unknown_attack_lists_presets_and_families():
-    with pytest.raises(ConfigError, match=r"unknown attack 'zap'; presets: .*fusionripper"
-                                          r".*; families: .*meander.*step"):
+    with pytest.raises(
+        ConfigError,
+        match=r"unknown attack 'zap'; presets: .*fusionripper"
+        r".*; families: .*meander.*step",
+    ):
         make_attack("zap")
 
 
@@ -379,8 +460,15 @@ def test_unknown_override_is_named():
 # -- presets -------------------------------------------------------------------------------
 def test_required_presets_exist_with_headers():
     names = set(catalog_names("attacks"))
-    assert {"ramp", "drift", "meander", "step", "fusionripper", "stealthy-ramp",
-            "loss-of-lock"} <= names
+    assert {
+        "ramp",
+        "drift",
+        "meander",
+        "step",
+        "fusionripper",
+        "stealthy-ramp",
+        "loss-of-lock",
+    } <= names
     for name in names:
         text = (catalog_dir("attacks") / f"{name}.toml").read_text()
         assert text.startswith("#") and "family = " in text, name
@@ -430,12 +518,15 @@ def test_malformed_preset_names_file_and_line(tmp_path):
     assert "\n" not in str(info.value)
 
 
-@pytest.mark.parametrize(("text", "message"), [
-    ('rate = 0.3\nonset_s = 1.0\n', "needs family"),
-    ('family = "wobble"\nrate = 0.3\nonset_s = 1.0\n', "unknown attack 'wobble'; known: drift"),
-    ('family = "ramp"\nrate = -0.3\nonset_s = 1.0\n', "rate must be > 0"),
-    ('family = "ramp"\nonset_s = 1.0\n', "give rate"),
-])
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("rate = 0.3\nonset_s = 1.0\n", "needs family"),
+        ('family = "wobble"\nrate = 0.3\nonset_s = 1.0\n', "unknown attack 'wobble'; known: drift"),
+        ('family = "ramp"\nrate = -0.3\nonset_s = 1.0\n', "rate must be > 0"),
+        ('family = "ramp"\nonset_s = 1.0\n', "give rate"),
+    ],
+)
 def test_bad_preset_contents(tmp_path, text, message):
     path = tmp_path / "bad.toml"
     path.write_text(text)
@@ -469,9 +560,12 @@ def test_a_registered_user_attack_works_by_name(clean, monkeypatch):
     attacked = attack.apply(clean)
     tau = np.clip(attacked.frame["t"].to_numpy() - 20.0, 0, None)
     expected = np.where(tau > 0, 0.3 * (1 - 4 * np.abs((tau / 10) % 1 - 0.5)), 0.0)
-    expected[np.flatnonzero(tau == 0)[-1]] = 0.3 * (1 - 4 * 0.5)   # m(0) at onset itself
-    assert np.allclose(np.hypot(attacked.frame["offset_e"], attacked.frame["offset_n"]),
-                       np.abs(expected), atol=1e-9)
+    expected[np.flatnonzero(tau == 0)[-1]] = 0.3 * (1 - 4 * 0.5)  # m(0) at onset itself
+    assert np.allclose(
+        np.hypot(attacked.frame["offset_e"], attacked.frame["offset_n"]),
+        np.abs(expected),
+        atol=1e-9,
+    )
     assert attacked.meta["attack"]["family"] == "zigzag"
     assert same(stream(attack, clean)["gnss_speed"], attacked.frame["gnss_speed"])
     with pytest.raises(ConfigError, match="already registered"):
@@ -481,14 +575,16 @@ def test_a_registered_user_attack_works_by_name(clean, monkeypatch):
 
 
 def test_an_entry_point_attack_works_by_name(tmp_path, monkeypatch):
-    (tmp_path / "spoof_plugin.py").write_text(textwrap.dedent("""
+    (tmp_path / "spoof_plugin.py").write_text(
+        textwrap.dedent("""
         import numpy as np
         from spoofbench.attacks import Attack
 
         class Square(Attack):
             def magnitude(self, tau):
                 return self.rate * tau ** 3
-    """))
+    """)
+    )
     dist = tmp_path / "spoof_plugin-0.1.dist-info"
     dist.mkdir()
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: spoof-plugin\nVersion: 0.1\n")
@@ -499,4 +595,4 @@ def test_an_entry_point_attack_works_by_name(tmp_path, monkeypatch):
     attack = make_attack("cubic", rate=0.01, onset_s=0.0)
     assert attack.family == "cubic" and attack.name == "cubic"
     tau = np.array([0.0, 1.0, 2.0])
-    assert np.allclose(attack.magnitude_rate(tau), 0.03 * tau ** 2, atol=1e-6)
+    assert np.allclose(attack.magnitude_rate(tau), 0.03 * tau**2, atol=1e-6)

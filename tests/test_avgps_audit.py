@@ -37,7 +37,7 @@ def _rule_scores(path, starts: list[int], window: int = 10) -> tuple[float, floa
     raw = pd.read_csv(path)
     keep = np.zeros(len(raw), dtype=bool)
     for a, b in zip(starts[:-1], starts[1:], strict=True):
-        keep[a + window - 1:b] = True
+        keep[a + window - 1 : b] = True
     y = raw["Data Type"].to_numpy()[keep] == 1
     a = raw["GPS HDOP"].to_numpy()[keep] >= 99
     tp, fp, fn, tn = (y & a).sum(), (~y & a).sum(), (y & ~a).sum(), (~y & ~a).sum()
@@ -50,8 +50,7 @@ def test_hdop_is_flagged(audit2: AuditReport, audit3: AuditReport) -> None:
         hdop = next(c for c in report.columns if c.column == "GPS HDOP")
         assert hdop.auc >= SHORTCUT_AUC and hdop.direction == "higher in attack"
         assert hdop.listed and hdop.shortcut
-        assert set(report.shortcuts) == {c.column for c in report.columns
-                                         if c.auc >= SHORTCUT_AUC}
+        assert set(report.shortcuts) == {c.column for c in report.columns if c.auc >= SHORTCUT_AUC}
 
 
 def test_columns_sorted_and_orientation_free(audit3: AuditReport) -> None:
@@ -105,15 +104,25 @@ def test_design_figure_for_d2_needs_no_gap_split() -> None:
 def test_recorded_ekf_in_the_audit(audit3: AuditReport, audit2: AuditReport) -> None:
     ekf = audit3.rules["recorded EKF Detector"]
     assert round(ekf["f1"], 4) == 0.9342 and ekf["far"] == 0
-    assert [(e["onset_row"], e["detection_row"], e["delay_steps"]) for e in ekf["events"]] \
-        == [(142, 164, 22), (412, 440, 28)]
+    assert [(e["onset_row"], e["detection_row"], e["delay_steps"]) for e in ekf["events"]] == [
+        (142, 164, 22),
+        (412, 440, 28),
+    ]
     assert "recorded EKF Detector" not in audit2.rules  # D2 has no EKF column
 
 
 def test_shortcut_list_constant() -> None:
-    assert {"GPS HDOP", "GPS VDOP", "Satellite Locks", "Satellite Count", "Clock Date",
-            "Clock Time", "GPS MGRS", "Distance To Home (m)", "EKF Detector"} \
-        <= set(SHORTCUT_COLUMNS)
+    assert {
+        "GPS HDOP",
+        "GPS VDOP",
+        "Satellite Locks",
+        "Satellite Count",
+        "Clock Date",
+        "Clock Time",
+        "GPS MGRS",
+        "Distance To Home (m)",
+        "EKF Detector",
+    } <= set(SHORTCUT_COLUMNS)
 
 
 def test_score_column_edge_cases() -> None:
@@ -142,8 +151,23 @@ def test_cli_json_and_segment_options(capsys) -> None:
     assert report["info"]["rules"]["max_gap_s"] == "inf"
     assert [s["start_row"] for s in report["info"]["segments"]] == [0, 1706, 3964]
     assert round(report["rules"]["rule GPS HDOP >= 99"]["f1"], 4) == 0.9976
-    assert main(["data", "audit", str(D2), "--json", "--no-date-split",
-                 "--no-run-reset-split", "--window", "5", "--max-gap", "inf"]) == 0
+    assert (
+        main(
+            [
+                "data",
+                "audit",
+                str(D2),
+                "--json",
+                "--no-date-split",
+                "--no-run-reset-split",
+                "--window",
+                "5",
+                "--max-gap",
+                "inf",
+            ]
+        )
+        == 0
+    )
     report = json.loads(capsys.readouterr().out)
     assert report["info"]["window"] == 5
     # Only the clock going backwards (5/24 -> 5/21) still splits.

@@ -19,8 +19,16 @@ pytestmark = needs_data
 @pytest.fixture(autouse=True)
 def _no_proxy_no_env(monkeypatch) -> None:
     """Loopback requests must not go through a proxy; no ambient mirror or data folder."""
-    for name in ("http_proxy", "HTTP_PROXY", "https_proxy", "HTTPS_PROXY", "all_proxy",
-                 "ALL_PROXY", fetch.BASE_URL_ENV, fetch.DATA_ENV):
+    for name in (
+        "http_proxy",
+        "HTTP_PROXY",
+        "https_proxy",
+        "HTTPS_PROXY",
+        "all_proxy",
+        "ALL_PROXY",
+        fetch.BASE_URL_ENV,
+        fetch.DATA_ENV,
+    ):
         monkeypatch.delenv(name, raising=False)
 
 
@@ -38,11 +46,16 @@ def test_blob_ids_of_the_pinned_files() -> None:
     assert {k: f.blob for k, f in AVGPS_FILES.items()} == BLOB
     assert blob_id(D3) == git_blob(D3.read_bytes()) == BLOB["3"]
     assert blob_id(D2) == BLOB["2"]
-    assert fetch.DEFAULT_BASE_URL == ("https://raw.githubusercontent.com/mehrab-abrar/"
-                                      "AV-GPS-Dataset/81fcce2b88509b2ac22a3ac5e5143af83cb0ca87/")
+    assert fetch.DEFAULT_BASE_URL == (
+        "https://raw.githubusercontent.com/mehrab-abrar/"
+        "AV-GPS-Dataset/81fcce2b88509b2ac22a3ac5e5143af83cb0ca87/"
+    )
     assert [f.name for f in AVGPS_FILES.values()] == [
-        "AV-GPS-Dataset-1.csv", "AV-GPS-Dataset-1-Normal-Data.csv",
-        "AV-GPS-Dataset-2.csv", "AV-GPS-Dataset-3.csv"]
+        "AV-GPS-Dataset-1.csv",
+        "AV-GPS-Dataset-1-Normal-Data.csv",
+        "AV-GPS-Dataset-2.csv",
+        "AV-GPS-Dataset-3.csv",
+    ]
 
 
 def test_fetch_only_2_and_3_over_http(mirror: str, tmp_path: Path) -> None:
@@ -64,14 +77,17 @@ def test_verified_file_is_skipped(mirror: str, tmp_path: Path) -> None:
     assert (before.st_ino, before.st_mtime_ns) == (after.st_ino, after.st_mtime_ns)
 
 
-def test_missing_upstream_is_reported_and_others_still_fetched(mirror: str, tmp_path: Path,
-                                                                capsys) -> None:
+def test_missing_upstream_is_reported_and_others_still_fetched(
+    mirror: str, tmp_path: Path, capsys
+) -> None:
     code = main(["data", "fetch", "av-gps", "--dest", str(tmp_path), "--base-url", mirror])
     out, err = capsys.readouterr()
     assert code == 2 and "Traceback" not in err and err.count("\n") == 1
     assert "2 of 4 AV-GPS file(s) failed" in err
-    assert f"AV-GPS-Dataset-1.csv: FAILED: not found upstream at {mirror}AV-GPS-Dataset-1.csv" \
-           " (HTTP 404" in out
+    assert (
+        f"AV-GPS-Dataset-1.csv: FAILED: not found upstream at {mirror}AV-GPS-Dataset-1.csv"
+        " (HTTP 404" in out
+    )
     assert "AV-GPS-Dataset-1-Normal-Data.csv: FAILED: not found upstream" in out
     assert _leftovers(tmp_path) == [D2.name, D3.name]
 
@@ -116,13 +132,19 @@ def test_offline_says_what_to_download_and_where(tmp_path: Path, capsys) -> None
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # closed again when the block ends: nothing listens
     url = f"http://127.0.0.1:{port}/"
-    assert main(["data", "fetch", "av-gps", "--only", "2,3", "--dest", str(tmp_path),
-                 "--base-url", url]) == 2
+    assert (
+        main(
+            ["data", "fetch", "av-gps", "--only", "2,3", "--dest", str(tmp_path), "--base-url", url]
+        )
+        == 2
+    )
     out, err = capsys.readouterr()
     assert "Traceback" not in err and err.count("\n") == 1
     assert f"cannot reach {url}" in err
-    assert f"download {url}AV-GPS-Dataset-2.csv, {url}AV-GPS-Dataset-3.csv by hand into " \
-           f"{tmp_path}" in err
+    assert (
+        f"download {url}AV-GPS-Dataset-2.csv, {url}AV-GPS-Dataset-3.csv by hand into "
+        f"{tmp_path}" in err
+    )
     assert _leftovers(tmp_path) == []
 
 
@@ -139,8 +161,10 @@ def test_environment_mirror_and_data_folder(tmp_path: Path, monkeypatch, capsys)
     monkeypatch.setenv(fetch.DATA_ENV, str(tmp_path / "env-data"))
     assert main(["data", "fetch", "av-gps", "--only", "3"]) == 0
     assert (tmp_path / "env-data" / "av-gps" / D3.name).is_file()
-    assert main(["data", "fetch", "av-gps", "--only", "3", "--data-dir",
-                 str(tmp_path / "arg-data")]) == 0
+    assert (
+        main(["data", "fetch", "av-gps", "--only", "3", "--data-dir", str(tmp_path / "arg-data")])
+        == 0
+    )
     assert (tmp_path / "arg-data" / "av-gps" / D3.name).is_file()
     out = capsys.readouterr().out
     assert out.count("downloaded and verified") == 2

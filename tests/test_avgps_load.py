@@ -65,8 +65,7 @@ def test_segments(d2: Episode, d3: Episode) -> None:
     assert [s["attack_rows"] for s in d2.meta["segments"]] == [171, 7, 211, 1317, 0, 0]
     assert d3.frame["segment"].nunique() == 1
     seg = d3.meta["segments"][0]
-    assert (seg["clock_start"], seg["clock_stop"]) == ("2022-05-24 10:55:58",
-                                                        "2022-05-24 11:06:37")
+    assert (seg["clock_start"], seg["clock_stop"]) == ("2022-05-24 10:55:58", "2022-05-24 11:06:37")
 
 
 def test_time(d2: Episode, d3: Episode) -> None:
@@ -114,8 +113,11 @@ def test_mapping_matches_raw_columns(d3: Episode, raw3: pd.DataFrame) -> None:
 def test_east_north_plausible(d2: Episode, d3: Episode) -> None:
     for ep in (d2, d3):
         f = ep.frame
-        keep = (np.diff(f["segment"]) == 0) & (f["label"].to_numpy()[1:] == 0) \
+        keep = (
+            (np.diff(f["segment"]) == 0)
+            & (f["label"].to_numpy()[1:] == 0)
             & (f["label"].to_numpy()[:-1] == 0)
+        )
         step = np.hypot(np.diff(f["gnss_e"]), np.diff(f["gnss_n"]))[keep]
         # A rover at ~1 m/s moves metres per 1 Hz step, not kilometres or millimetres.
         assert 0.5 < np.median(step) < 2.0
@@ -130,12 +132,16 @@ def test_heading_follows_the_gnss_track(d3: Episode) -> None:
     """Our heading (CCW from east) points along the fixes; the compass reading does not."""
     f = d3.frame
     de, dn = np.diff(f["gnss_e"]), np.diff(f["gnss_n"])
-    moving = (np.hypot(de, dn) > 1) & (f["speed"].to_numpy()[1:] > 0.5) \
+    moving = (
+        (np.hypot(de, dn) > 1)
+        & (f["speed"].to_numpy()[1:] > 0.5)
         & (f["label"].to_numpy()[1:] == 0)
+    )
     track = np.arctan2(dn, de)[moving]
     ours = np.abs(_wrap(track - f["heading"].to_numpy()[1:][moving]))
-    compass_as_is = np.abs(_wrap(track - np.radians(
-        pd.read_csv(D3)["Heading (deg)"].to_numpy()[1:][moving])))
+    compass_as_is = np.abs(
+        _wrap(track - np.radians(pd.read_csv(D3)["Heading (deg)"].to_numpy()[1:][moving]))
+    )
     assert np.degrees(np.median(ours)) < 20 < np.degrees(np.median(compass_as_is))
 
 
@@ -193,7 +199,11 @@ def test_blind_track_hides_quality_cues(d2: Episode) -> None:
     for col in ("gnss_hdop", "gnss_sats", "gnss_valid"):
         assert g[col].nunique() == 1
     assert blind.meta["blind"] and set(blind.meta["hidden_columns"]) >= {
-        "gnss_hdop", "gnss_sats", "gnss_valid", "clock_s"}
+        "gnss_hdop",
+        "gnss_sats",
+        "gnss_valid",
+        "clock_s",
+    }
     assert d2.meta["blind"] is False
     # On the full track the same columns separate the classes almost perfectly.
     assert f.loc[f["label"] == 1, "gnss_hdop"].median() == 100

@@ -75,9 +75,23 @@ def _raw_endpoint_f1_far(column: str, alarm) -> tuple[float, float, int]:
 
 def test_every_table_has_the_expected_rows(evaluation: AvgpsEvaluation) -> None:
     assert [(r.dataset, r.track) for r in evaluation.results] == [
-        ("2", "normal"), ("2", "blind"), ("3", "normal"), ("3", "blind")]
-    names = ["ekf-recorded", "null", "random", "quality", "residual", "cusum", "nis",
-             "nis-window", "ekf-gate", "liquid-ho"]
+        ("2", "normal"),
+        ("2", "blind"),
+        ("3", "normal"),
+        ("3", "blind"),
+    ]
+    names = [
+        "ekf-recorded",
+        "null",
+        "random",
+        "quality",
+        "residual",
+        "cusum",
+        "nis",
+        "nis-window",
+        "ekf-gate",
+        "liquid-ho",
+    ]
     assert default_detectors() == names  # the oracle bound is left out
     for result in evaluation.results:
         assert [d.detector for d in result.detectors] == names
@@ -94,8 +108,10 @@ def test_recorded_ekf_row_on_d3(evaluation: AvgpsEvaluation) -> None:
         assert (m["tp"], m["fp"], m["fn"], m["tn"]) == (355, 0, 50, 222)
         assert round(m["f1"], 4) == 0.9342 and m["f1"] == pytest.approx(f1)
         assert m["far"] == far == 0
-        assert [(e["onset_row"], e["detection_row"], e["delay_steps"]) for e in row.events] \
-            == [(142, 164, 22), (412, 440, 28)]
+        assert [(e["onset_row"], e["detection_row"], e["delay_steps"]) for e in row.events] == [
+            (142, 164, 22),
+            (412, 440, 28),
+        ]
 
 
 def test_recorded_ekf_is_na_on_d2(evaluation: AvgpsEvaluation) -> None:
@@ -108,8 +124,7 @@ def test_onset_table_in_paper_windows_and_rows(evaluation: AvgpsEvaluation) -> N
     onsets = _result(evaluation, "3", "normal").onsets()
     ekf = [o for o in onsets if o["detector"] == RECORDED_EKF]
     assert [(o["onset_window"], o["onset_row"]) for o in ekf] == [(133, 142), (403, 412)]
-    assert [(o["detection_window"], o["detection_row"]) for o in ekf] == [(155, 164),
-                                                                          (431, 440)]
+    assert [(o["detection_window"], o["detection_row"]) for o in ekf] == [(155, 164), (431, 440)]
     assert [o["delay_steps"] for o in ekf] == [22, 28]
     assert [o["score_at_detection"] for o in ekf] == [1.0, 1.0]
     assert len(onsets) == 2 * len(default_detectors())  # every row, detected or missed
@@ -118,7 +133,8 @@ def test_onset_table_in_paper_windows_and_rows(evaluation: AvgpsEvaluation) -> N
 
 
 def test_d2_attacks_start_at_segment_starts_so_no_onset_is_observed(
-        evaluation: AvgpsEvaluation) -> None:
+    evaluation: AvgpsEvaluation,
+) -> None:
     result = _result(evaluation, "2", "normal")
     quality = next(d for d in result.detectors if d.detector == "quality")
     # Segments 0, 2 and 3 are attack from their first row; segment 1 has no full window.
@@ -139,8 +155,9 @@ def test_quality_gives_the_hdop_rule_and_collapses_when_blind(sources, evaluatio
     assert m["far"] == hdop_far == 0
     # The built-in adds "fewer than 4 satellites": one more hit and one false alarm, at
     # row 411 (3 satellites) — the row D2 labels attack (its row 171).
-    f1, far, fp = _raw_endpoint_f1_far("GPS HDOP", lambda r: (r["GPS HDOP"] >= 99)
-                                       | (r["Satellite Count"] < 4))
+    f1, far, fp = _raw_endpoint_f1_far(
+        "GPS HDOP", lambda r: (r["GPS HDOP"] >= 99) | (r["Satellite Count"] < 4)
+    )
     q = _row(evaluation, "3", "normal", "quality")
     assert q.metrics["f1"] == pytest.approx(f1) and q.metrics["far"] == pytest.approx(far)
     assert (q.metrics["fp"], q.metrics["tp"]) == (fp, 384) == (1, 384)
@@ -157,12 +174,13 @@ def test_thresholds_never_depend_on_test_labels(sources) -> None:
         frame = test.frame.copy()
         frame["label"] = np.random.default_rng(7).permutation(frame["label"].to_numpy())
         permuted = Episode(frame, test.meta, source=test.source)
-        before = evaluate_dataset(test, names, calibration_data(key, test, sources, config),
-                                  config)
-        after = evaluate_dataset(permuted, names,
-                                 calibration_data(key, permuted, sources, config), config)
+        before = evaluate_dataset(test, names, calibration_data(key, test, sources, config), config)
+        after = evaluate_dataset(
+            permuted, names, calibration_data(key, permuted, sources, config), config
+        )
         assert [r.threshold for r in before] == pytest.approx(
-            [r.threshold for r in after], nan_ok=True)
+            [r.threshold for r in after], nan_ok=True
+        )
         assert [r.calibration for r in before] == [r.calibration for r in after]
         q0, q1 = (next(r for r in rows if r.detector == "quality") for rows in (before, after))
         assert q0.metrics["f1"] != q1.metrics["f1"]  # the labels do reach the metrics
@@ -196,8 +214,7 @@ def test_clean_stretches_rules(sources) -> None:
     assert none is None and dropped == 231
 
 
-def test_calibrated_thresholds_hold_the_target_on_the_calibration_data(
-        sources, evaluation) -> None:
+def test_calibrated_thresholds_hold_the_target_on_the_calibration_data(sources, evaluation) -> None:
     clean = calibration_data("3", sources["3"], sources, ProtocolConfig()).fit
     for name in ("random", "residual", "cusum", "nis", "nis-window", "ekf-gate"):
         row = _row(evaluation, "3", "normal", name)
@@ -206,8 +223,9 @@ def test_calibrated_thresholds_hold_the_target_on_the_calibration_data(
         scores, times = endpoint_stretches(clean, det.score_batch(clean.observations()), 10)
         alarms = [alarms_from_scores(s, row.threshold).astype(int) for s in scores]
         assert false_alarms_per_hour(alarms, times, dt=1.0) <= 1.0
-        below = [alarms_from_scores(s, np.nextafter(row.threshold, -np.inf)).astype(int)
-                 for s in scores]
+        below = [
+            alarms_from_scores(s, np.nextafter(row.threshold, -np.inf)).astype(int) for s in scores
+        ]
         assert false_alarms_per_hour(below, times, dt=1.0) > 1.0  # the smallest such one
     # Only 3.5 minutes of D3 are clean: too little to resolve 1 FA/h for the D2 test.
     assert not _row(evaluation, "2", "normal", "cusum").calibration["resolved"]
@@ -216,8 +234,10 @@ def test_calibrated_thresholds_hold_the_target_on_the_calibration_data(
 def test_default_thresholds_and_gamma(sources) -> None:
     config = ProtocolConfig(thresholds="default", gamma=0.9)
     cal = calibration_data("3", sources["3"], sources, config)
-    rows = {r.detector: r for r in evaluate_dataset(sources["3"], ["nis", "nis-window",
-                                                                   "quality"], cal, config)}
+    rows = {
+        r.detector: r
+        for r in evaluate_dataset(sources["3"], ["nis", "nis-window", "quality"], cal, config)
+    }
     assert rows["nis"].threshold == Nis.default_threshold
     assert rows["nis-window"].threshold == NisWindow(window=10).default_threshold
     assert rows["nis"].calibration is None and rows["nis"].threshold_rule == "detector default"
@@ -225,12 +245,13 @@ def test_default_thresholds_and_gamma(sources) -> None:
 
 
 def test_window_length_moves_endpoints_and_indices(sources) -> None:
-    ev = evaluate_sources(sources, ["3"], [], config=ProtocolConfig(window=5),
-                          tracks=("normal",))
+    ev = evaluate_sources(sources, ["3"], [], config=ProtocolConfig(window=5), tracks=("normal",))
     result = ev.results[0]
     assert result.info["endpoints"] == 632
-    assert [(o["onset_window"], o["onset_row"]) for o in result.onsets()] == [(138, 142),
-                                                                              (408, 412)]
+    assert [(o["onset_window"], o["onset_row"]) for o in result.onsets()] == [
+        (138, 142),
+        (408, 412),
+    ]
 
 
 def test_split_is_seeded_and_proportional(standin: Episode) -> None:
@@ -248,8 +269,9 @@ def test_split_is_seeded_and_proportional(standin: Episode) -> None:
 def test_protocol_a_on_a_standin_d1(sources, standin: Episode) -> None:
     config = ProtocolConfig(protocol="a", seed=3)
     all_sources = {"1": standin, **sources}
-    ev = evaluate_sources(all_sources, None, ["quality", "cusum"], config=config,
-                          tracks=("normal",))
+    ev = evaluate_sources(
+        all_sources, None, ["quality", "cusum"], config=config, tracks=("normal",)
+    )
     split = split_segments(standin, seed=3)
     report = ev.to_dict()
     assert report["split"] == split.to_dict() and report["protocol"]["protocol"] == "a"
@@ -257,17 +279,27 @@ def test_protocol_a_on_a_standin_d1(sources, standin: Episode) -> None:
     d1 = ev.results[0]
     assert d1.info["segments"] == list(split.test)
     quality = next(d for d in d1.detectors if d.detector == "quality")
-    assert [e["onset_row"] for e in quality.events] == [STANDIN_ROWS * k + STANDIN_NORMAL
-                                                        for k in split.test]
+    assert [e["onset_row"] for e in quality.events] == [
+        STANDIN_ROWS * k + STANDIN_NORMAL for k in split.test
+    ]
     assert all(e["onset_observed"] for e in quality.events)
     for part, segments in (("fit", split.train), ("threshold", split.validation)):
         spans = d1.calibration[part]["stretches"]
         assert [a // STANDIN_ROWS for a, _ in spans] == list(segments)
         assert all(b - a == STANDIN_NORMAL for a, b in spans)
-    assert evaluate_sources(all_sources, None, ["quality", "cusum"], config=config,
-                            tracks=("normal",)).to_dict() == report
-    other = evaluate_sources(all_sources, ["1"], ["cusum"],
-                             config=ProtocolConfig(protocol="a", seed=4), tracks=("normal",))
+    assert (
+        evaluate_sources(
+            all_sources, None, ["quality", "cusum"], config=config, tracks=("normal",)
+        ).to_dict()
+        == report
+    )
+    other = evaluate_sources(
+        all_sources,
+        ["1"],
+        ["cusum"],
+        config=ProtocolConfig(protocol="a", seed=4),
+        tracks=("normal",),
+    )
     assert other.to_dict()["split"]["test"] != report["split"]["test"]
 
 
@@ -275,15 +307,18 @@ def test_same_inputs_give_identical_results(sources, evaluation) -> None:
     assert evaluate_sources(sources).to_dict() == evaluation.to_dict()
 
 
-@pytest.mark.parametrize(("kwargs", "match"), [
-    ({"protocol": "c"}, "protocol 'c'"),
-    ({"window": 0}, "window=0"),
-    ({"gamma": 1.5}, "gamma=1.5"),
-    ({"target_far_per_hour": 0}, "target_far_per_hour=0"),
-    ({"thresholds": "tuned"}, "thresholds='tuned'"),
-    ({"seed": -1}, "seed=-1"),
-    ({"split": (21, 5)}, "split="),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"protocol": "c"}, "protocol 'c'"),
+        ({"window": 0}, "window=0"),
+        ({"gamma": 1.5}, "gamma=1.5"),
+        ({"target_far_per_hour": 0}, "target_far_per_hour=0"),
+        ({"thresholds": "tuned"}, "thresholds='tuned'"),
+        ({"seed": -1}, "seed=-1"),
+        ({"split": (21, 5)}, "split="),
+    ],
+)
 def test_bad_configuration(kwargs: dict, match: str) -> None:
     with pytest.raises(ConfigError, match=match):
         ProtocolConfig(**kwargs)

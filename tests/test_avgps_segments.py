@@ -31,15 +31,13 @@ def test_gap_rule() -> None:
     run = np.arange(8.0)
     assert segment_rows(clock, run).tolist() == [0, 0, 0, 0, 0, 1, 1, 2]
     assert segment_rows(clock, run, SegmentRules(max_gap_s=6)).tolist() == [0] * 8
-    assert segment_rows(clock, run, SegmentRules(max_gap_s=1)).tolist() == \
-        [0, 0, 0, 1, 1, 2, 2, 3]
+    assert segment_rows(clock, run, SegmentRules(max_gap_s=1)).tolist() == [0, 0, 0, 1, 1, 2, 2, 3]
     assert segment_rows(clock, run, SegmentRules(max_gap_s=math.inf)).max() == 0
 
 
 def test_clock_backwards_always_splits() -> None:
     clock = _clock(10, 11, 12, 5, 6)
-    rules = SegmentRules(max_gap_s=math.inf, split_on_date_change=False,
-                         split_on_run_reset=False)
+    rules = SegmentRules(max_gap_s=math.inf, split_on_date_change=False, split_on_run_reset=False)
     assert segment_rows(clock, np.zeros(5), rules).tolist() == [0, 0, 0, 1, 1]
 
 
@@ -86,33 +84,56 @@ def test_equal_stamps_across_segments_are_not_ties() -> None:
 
 
 def _stamps(times: list[str | None], dates: list[str | None]) -> pd.DataFrame:
-    return pd.DataFrame({"Clock Time": pd.Series(times, dtype=object),
-                         "Clock Date": pd.Series(dates, dtype=object)})
+    return pd.DataFrame(
+        {"Clock Time": pd.Series(times, dtype=object), "Clock Date": pd.Series(dates, dtype=object)}
+    )
 
 
 def test_clock_seconds_and_filled_first_row() -> None:
-    raw = _stamps([None, "10:55:59", "10:56:00", "0:00:01"],
-                  [None, "5/24/2022", "5/24/2022", "5/25/2022"])
+    raw = _stamps(
+        [None, "10:55:59", "10:56:00", "0:00:01"], [None, "5/24/2022", "5/24/2022", "5/25/2022"]
+    )
     clock, filled = clock_seconds(raw, "x.csv")
     base = (pd.Timestamp("2022-05-24 10:55:59") - pd.Timestamp("1970-01-01")).total_seconds()
     np.testing.assert_array_equal(clock - base, [-1, 0, 1, 13 * 3600 + 4 * 60 + 2])
     assert filled.tolist() == [0]
 
 
-@pytest.mark.parametrize(("times", "dates", "where"), [
-    ([None, None, "10:00:00"], [None, None, "5/24/2022"],
-     "'Clock Time': 2 missing stamp.* data rows 0, 1 "),  # two in a row
-    (["10:00:00", None], ["5/24/2022", None],
-     "'Clock Time': 1 missing stamp.* data row 1 "),  # on the last row
-    (["10:00:00", "10:00:01"], ["5/24/2022", None],
-     "'Clock Date': 1 empty value.* data row 1 "),  # only one of the two fields
-    (["10:00:00", "10:61:00"], ["5/24/2022", "5/24/2022"],
-     "'Clock Time': 1 unparsable time.*'10:61:00'.* data row 1 "),
-    (["10:00:00", "25:00:00"], ["5/24/2022", "5/24/2022"],
-     "'Clock Time': 1 unparsable time.*'25:00:00'.* data row 1 "),
-    (["10:00:00", "10:00:01"], ["5/24/2022", "2/30/2022"],
-     "'Clock Date': 1 unparsable date.*'2/30/2022'.* data row 1 "),
-])
+@pytest.mark.parametrize(
+    ("times", "dates", "where"),
+    [
+        (
+            [None, None, "10:00:00"],
+            [None, None, "5/24/2022"],
+            "'Clock Time': 2 missing stamp.* data rows 0, 1 ",
+        ),  # two in a row
+        (
+            ["10:00:00", None],
+            ["5/24/2022", None],
+            "'Clock Time': 1 missing stamp.* data row 1 ",
+        ),  # on the last row
+        (
+            ["10:00:00", "10:00:01"],
+            ["5/24/2022", None],
+            "'Clock Date': 1 empty value.* data row 1 ",
+        ),  # only one of the two fields
+        (
+            ["10:00:00", "10:61:00"],
+            ["5/24/2022", "5/24/2022"],
+            "'Clock Time': 1 unparsable time.*'10:61:00'.* data row 1 ",
+        ),
+        (
+            ["10:00:00", "25:00:00"],
+            ["5/24/2022", "5/24/2022"],
+            "'Clock Time': 1 unparsable time.*'25:00:00'.* data row 1 ",
+        ),
+        (
+            ["10:00:00", "10:00:01"],
+            ["5/24/2022", "2/30/2022"],
+            "'Clock Date': 1 unparsable date.*'2/30/2022'.* data row 1 ",
+        ),
+    ],
+)
 def test_bad_stamps(times, dates, where) -> None:
     with pytest.raises(DataError, match=rf"^x\.csv: column {where}"):
         clock_seconds(_stamps(times, dates), "x.csv")
@@ -140,12 +161,17 @@ def test_rules_on_a_constructed_file(tmp_path) -> None:
     assert starts == [0, 10, 20, 30]
     loose = SegmentRules(max_gap_s=20, split_on_date_change=False, split_on_run_reset=False)
     # Without the date rule the day jump is still a (huge) gap; at 20 s the 10 s gap is not.
-    assert [s["start_row"] for s in load_avgps(path, segment_rules=loose).meta["segments"]] \
-        == [0, 20]
+    assert [s["start_row"] for s in load_avgps(path, segment_rules=loose).meta["segments"]] == [
+        0,
+        20,
+    ]
     ep = load_avgps(path, segment_rules=SegmentRules(split_on_run_reset=False))
     assert [s["start_row"] for s in ep.meta["segments"]] == [0, 10, 20]
-    assert ep.meta["segment_rules"] == {"max_gap_s": 5.0, "split_on_date_change": True,
-                                        "split_on_run_reset": False}
+    assert ep.meta["segment_rules"] == {
+        "max_gap_s": 5.0,
+        "split_on_date_change": True,
+        "split_on_run_reset": False,
+    }
 
 
 @needs_data

@@ -18,8 +18,17 @@ from spoofbench.detectors.handmade import handmade_episode
 from spoofbench.errors import ConfigError
 
 CLI = str(Path(sys.executable).parent / "spoofbench")
-CHECKS = ["api", "finite", "determinism", "causality", "episode-reset", "segment-reset",
-          "truth-blind", "batch-stream", "uses"]
+CHECKS = [
+    "api",
+    "finite",
+    "determinism",
+    "causality",
+    "episode-reset",
+    "segment-reset",
+    "truth-blind",
+    "batch-stream",
+    "uses",
+]
 
 
 def statuses(report: CheckReport) -> dict[str, str]:
@@ -139,30 +148,39 @@ class NoDescription(Base):
     description = ""
 
 
-@pytest.mark.parametrize("cls, failing", [
-    (FuturePeeker, {"causality"}),
-    (GlobalRandom, {"determinism"}),
-    (EpisodeLeak, {"episode-reset", "segment-reset"}),
-    (SegmentLeak, {"segment-reset"}),
-    (TruthPeeker, {"truth-blind", "batch-stream"}),
-    (BatchDiffers, {"batch-stream"}),
-    (UndeclaredColumn, {"uses"}),
-    (NanAtStep, {"finite"}),
-    (NoDescription, {"api"}),
-], ids=lambda x: x.__name__ if isinstance(x, type) else "")
+@pytest.mark.parametrize(
+    "cls, failing",
+    [
+        (FuturePeeker, {"causality"}),
+        (GlobalRandom, {"determinism"}),
+        (EpisodeLeak, {"episode-reset", "segment-reset"}),
+        (SegmentLeak, {"segment-reset"}),
+        (TruthPeeker, {"truth-blind", "batch-stream"}),
+        (BatchDiffers, {"batch-stream"}),
+        (UndeclaredColumn, {"uses"}),
+        (NanAtStep, {"finite"}),
+        (NoDescription, {"api"}),
+    ],
+    ids=lambda x: x.__name__ if isinstance(x, type) else "",
+)
 def test_the_right_check_catches_each_broken_detector(cls, failing):
     report = check_detector(cls)
     status = statuses(report)
     assert not report.passed
     assert {name for name, s in status.items() if s == "fail"} == failing, str(report)
-    needs_determinism = {"causality", "episode-reset", "segment-reset", "truth-blind",
-                         "batch-stream", "uses"}
+    needs_determinism = {
+        "causality",
+        "episode-reset",
+        "segment-reset",
+        "truth-blind",
+        "batch-stream",
+        "uses",
+    }
     if "determinism" in failing:
         assert all(status[name] == "skip" for name in needs_determinism)
     if "api" in failing:
         assert all(s == "skip" for name, s in status.items() if name != "api")
-    assert all(s == "pass" for name, s in status.items()
-               if name not in failing and s != "skip")
+    assert all(s == "pass" for name, s in status.items() if name not in failing and s != "skip")
 
 
 def test_failure_reasons_are_specific():
@@ -188,8 +206,9 @@ def test_report_prints_a_table_with_a_verdict():
 def test_user_episodes_parameters_and_seed():
     clean = handmade_episode(11, duration_s=30)
     attacked = handmade_episode(12, duration_s=30, attack="drift", rate=0.05, onset_s=10)
-    report = check_detector("oracle", episodes=[clean.observations(), attacked],
-                            family="drift", rate=0.05)
+    report = check_detector(
+        "oracle", episodes=[clean.observations(), attacked], family="drift", rate=0.05
+    )
     assert report.passed, str(report)
     assert check_detector("random", seed=3).passed
     eps_a, fit_a = default_episodes(5)
@@ -213,15 +232,20 @@ def test_bad_requests_are_one_line_errors():
 
 # -- the CLI ---------------------------------------------------------------------------------
 def test_cli_check_and_detectors():
-    ok = subprocess.run([CLI, "check", "cusum", "--seed", "2", "-p", "k=0.2"],
-                        capture_output=True, text=True, timeout=120)
+    ok = subprocess.run(
+        [CLI, "check", "cusum", "--seed", "2", "-p", "k=0.2"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert ok.returncode == 0, ok.stdout + ok.stderr
     assert "spoofbench check: cusum" in ok.stdout and "PASSED" in ok.stdout
     unknown = subprocess.run([CLI, "check", "nope"], capture_output=True, text=True, timeout=60)
     assert unknown.returncode == 2 and unknown.stderr.count("\n") == 1
     assert unknown.stderr.startswith("spoofbench: error: unknown detector 'nope'")
-    bad = subprocess.run([CLI, "check", "cusum", "-p", "k"], capture_output=True, text=True,
-                         timeout=60)
+    bad = subprocess.run(
+        [CLI, "check", "cusum", "-p", "k"], capture_output=True, text=True, timeout=60
+    )
     assert bad.returncode == 2 and "KEY=VALUE" in bad.stderr
     listed = subprocess.run([CLI, "detectors"], capture_output=True, text=True, timeout=60)
     assert listed.returncode == 0

@@ -19,8 +19,9 @@ SPOOFBENCH = [sys.executable, "-m", "spoofbench.cli"]
 
 def cli(*args: str, cache: Path, check: bool = True) -> subprocess.CompletedProcess:
     env = {**os.environ, "SPOOFBENCH_CACHE": str(cache)}
-    proc = subprocess.run([*SPOOFBENCH, *args], capture_output=True, text=True, env=env,
-                          timeout=600)
+    proc = subprocess.run(
+        [*SPOOFBENCH, *args], capture_output=True, text=True, env=env, timeout=600
+    )
     if check:
         assert proc.returncode == 0, proc.stderr
     return proc
@@ -40,18 +41,43 @@ def test_every_command_has_help(command, capsys) -> None:
 
 
 def test_main_job_table_and_json(tmp_path, highway_short, cache_dir) -> None:
-    args = ["run", "--env", str(highway_short), "--attack", "ramp", "--rate", "0.5",
-            "--onset", "5", "--episodes", "3", "--calibration-hours", "0.2",
-            "--detector", "cusum", "--detector", "null", "--no-progress"]
+    args = [
+        "run",
+        "--env",
+        str(highway_short),
+        "--attack",
+        "ramp",
+        "--rate",
+        "0.5",
+        "--onset",
+        "5",
+        "--episodes",
+        "3",
+        "--calibration-hours",
+        "0.2",
+        "--detector",
+        "cusum",
+        "--detector",
+        "null",
+        "--no-progress",
+    ]
     proc = cli(*args, "--out", str(tmp_path / "run"), cache=cache_dir)
     lines = proc.stdout.splitlines()
     header = next(line for line in lines if line.split()[:1] == ["detector"])
-    assert header.split() == ["detector", "detection_rate", "median_delay_s", "median_offset_m",
-                              "false_alarms_per_h", "f1", "roc_auc"]
+    assert header.split() == [
+        "detector",
+        "detection_rate",
+        "median_delay_s",
+        "median_offset_m",
+        "false_alarms_per_h",
+        "f1",
+        "roc_auc",
+    ]
     assert any(line.split()[0] == "cusum" for line in lines)
     folder = tmp_path / "run"
     assert {"config.json", "metrics.json", "scores.csv.gz", "table.txt"} <= {
-        p.name for p in folder.iterdir()}
+        p.name for p in folder.iterdir()
+    }
     config = json.loads((folder / "config.json").read_text())
     assert config["options"]["episodes"] == 3
     assert config["seeds"]["traffic"] == [0, 1, 2]
@@ -71,8 +97,22 @@ def test_main_job_table_and_json(tmp_path, highway_short, cache_dir) -> None:
 
 def test_episode_export(tmp_path, highway_short, cache_dir) -> None:
     out = tmp_path / "ep.csv"
-    cli("episode", "--env", str(highway_short), "--seed", "7", "--attack", "ramp", "--rate",
-        "0.2", "--onset", "5", "--out", str(out), cache=cache_dir)
+    cli(
+        "episode",
+        "--env",
+        str(highway_short),
+        "--seed",
+        "7",
+        "--attack",
+        "ramp",
+        "--rate",
+        "0.2",
+        "--onset",
+        "5",
+        "--out",
+        str(out),
+        cache=cache_dir,
+    )
     frame = pd.read_csv(out)
     assert frame["t"].iloc[0] == 0
     first = frame.index[frame["label"] == 1][0]

@@ -67,8 +67,18 @@ def fitted(name: str, fit_on, **params) -> Detector:
 # -- registry and class attributes ------------------------------------------------------------
 def test_every_builtin_is_registered_with_its_attributes():
     names = set(builtin_detectors())
-    assert names == {"null", "random", "quality", "residual", "cusum", "nis", "nis-window",
-                     "ekf-gate", "liquid-ho", "oracle"}
+    assert names == {
+        "null",
+        "random",
+        "quality",
+        "residual",
+        "cusum",
+        "nis",
+        "nis-window",
+        "ekf-gate",
+        "liquid-ho",
+        "oracle",
+    }
     known = set(OBS_COLUMNS) | set(OPTIONAL_OBS_COLUMNS)
     for cls in BUILTIN_DETECTORS:
         assert DETECTORS.get(cls.name) is cls
@@ -81,24 +91,35 @@ def test_every_builtin_is_registered_with_its_attributes():
     # liquid-HO's full input set takes HDOP as a context cue (the paper's χ); its
     # quality-blind variant, liquid-ho-blind, is not a default
     assert [c.name for c in BUILTIN_DETECTORS if quality_cols & set(c.uses)] == [
-        "quality", "liquid-ho"]
+        "quality",
+        "liquid-ho",
+    ]
 
 
 def test_parameters_round_trip_and_bad_values_are_one_line_errors():
-    det = make_detector("oracle", family="drift", rate=0.05, direction=[0, 2], window_s=30.0,
-                        cap=20.0)
+    det = make_detector(
+        "oracle", family="drift", rate=0.05, direction=[0, 2], window_s=30.0, cap=20.0
+    )
     params = det.get_params()
     assert params["direction"] == (0.0, 2.0) and params["family"] == "drift"
     assert det.clone().get_params() == params
     x = make_detector("nis-window", window=4).alarm_threshold / 2
-    sf_chi2_8 = math.exp(-x) * (1 + x + x ** 2 / 2 + x ** 3 / 6)  # χ²₈ tail, closed form
+    sf_chi2_8 = math.exp(-x) * (1 + x + x**2 / 2 + x**3 / 6)  # χ²₈ tail, closed form
     assert sf_chi2_8 == pytest.approx(1 / 36_000, rel=1e-6)
-    bad = [("cusum", {"k": -1}), ("random", {"seed": -3}), ("random", {"seed": 1.5}),
-           ("quality", {"min_sats": "4"}), ("nis", {"gnss_sigma": 0}),
-           ("nis-window", {"window": 0}), ("ekf-gate", {"gate": math.inf}),
-           ("oracle", {"family": "wobble"}), ("oracle", {"rate": 0}),
-           ("oracle", {"window_s": -1}),
-           ("oracle", {"direction": "sideways"}), ("oracle", {"direction": [0, 0]})]
+    bad = [
+        ("cusum", {"k": -1}),
+        ("random", {"seed": -3}),
+        ("random", {"seed": 1.5}),
+        ("quality", {"min_sats": "4"}),
+        ("nis", {"gnss_sigma": 0}),
+        ("nis-window", {"window": 0}),
+        ("ekf-gate", {"gate": math.inf}),
+        ("oracle", {"family": "wobble"}),
+        ("oracle", {"rate": 0}),
+        ("oracle", {"window_s": -1}),
+        ("oracle", {"direction": "sideways"}),
+        ("oracle", {"direction": [0, 0]}),
+    ]
     for name, kw in bad:
         with pytest.raises(ConfigError) as err:
             make_detector(name, **kw)
@@ -131,7 +152,7 @@ def test_handmade_episodes_are_realistic_paired_and_ramped():
     assert speed.min() > 22 and speed.max() < 28
     assert 0.01 < np.abs(f["yaw_rate"]).max() < 0.12
     err = np.hypot(c["gnss_e"] - c["true_e"], c["gnss_n"] - c["true_n"])
-    assert 0.3 < np.sqrt(np.mean(err ** 2)) < 3.0
+    assert 0.3 < np.sqrt(np.mean(err**2)) < 3.0
     assert f["gnss_hdop"].between(1.1, 1.9).all() and f["gnss_sats"].between(5, 10).all()
     differs = [col for col in f.columns if not np.allclose(f[col], c[col], equal_nan=True)]
     assert sorted(differs) == ["gnss_e", "gnss_n", "label", "offset_e", "offset_n"]
@@ -145,8 +166,15 @@ def test_handmade_episodes_are_realistic_paired_and_ramped():
 
 
 def test_handmade_quality_outage_and_segments():
-    ep = handmade_episode(3, duration_s=30, attack="ramp", onset_s=10, quality="loss-of-lock",
-                          outage=(5.0, 1.0), segments=3)
+    ep = handmade_episode(
+        3,
+        duration_s=30,
+        attack="ramp",
+        onset_s=10,
+        quality="loss-of-lock",
+        outage=(5.0, 1.0),
+        segments=3,
+    )
     f = ep.frame
     attacked = f["label"] == 1
     assert (f.loc[attacked, "gnss_hdop"] == 100).all() and (f.loc[attacked, "gnss_sats"] == 0).all()
@@ -249,14 +277,13 @@ def test_nis_is_predict_only_on_invalid_fixes_and_restarts_per_segment(fit_on):
 
 @pytest.mark.parametrize("rate_hz, failing_frames", [(10.0, 10), (1.0, 1)])
 def test_ekf_gate_alarms_after_one_second_outside_the_gate(fit_on, rate_hz, failing_frames):
-    ep = handmade_episode(6, duration_s=40, rate_hz=rate_hz, attack="step", rate=30.0,
-                          onset_s=20.0)
+    ep = handmade_episode(6, duration_s=40, rate_hz=rate_hz, attack="step", rate=30.0, onset_s=20.0)
     gate = fitted("ekf-gate", fit_on)
     scores = gate.score_batch(ep.observations())
     on = int(np.flatnonzero(ep.labels)[0])
     assert np.all(scores[:on] <= 0) and np.all(scores[:on] >= -1)
     t = ep.frame["t"].to_numpy()
-    np.testing.assert_allclose(scores[on:on + 5], t[on:on + 5] - t[on - 1])
+    np.testing.assert_allclose(scores[on : on + 5], t[on : on + 5] - t[on - 1])
     alarms = scores >= gate.alarm_threshold
     assert np.flatnonzero(alarms)[0] == on + failing_frames - 1
 
@@ -265,8 +292,7 @@ def test_ekf_gate_alarms_after_one_second_outside_the_gate(fit_on, rate_hz, fail
 def test_oracle_expects_the_attack_families_own_offsets():
     tau = np.array([-1.0, 0.0, 2.0, 5.0])
     assert Oracle(rate=0.5).offset(tau).tolist() == [0, 0, 1.0, 2.5]
-    assert Oracle(family="drift", rate=0.2).offset(tau).tolist() == pytest.approx(
-        [0, 0, 0.4, 2.5])
+    assert Oracle(family="drift", rate=0.2).offset(tau).tolist() == pytest.approx([0, 0, 0.4, 2.5])
     meander = Oracle(family="meander", rate=1.0, period_s=20.0).offset(tau)
     assert meander.tolist() == pytest.approx([0, 0, 2 * math.sin(math.pi / 5), 5.0])
     assert Oracle(family="step", rate=3.0).offset(tau).tolist() == [0, 0, 3.0, 3.0]
@@ -278,10 +304,14 @@ def test_oracle_expects_the_attack_families_own_offsets():
 def test_oracle_is_told_an_attacks_shape_but_not_its_onset():
     lateral = make_attack("meander", rate=0.3, onset_s=12.0, period_s=25.0, cap=4.0)
     params = Oracle.params_for_attack(lateral)
-    assert params == {"family": "meander", "rate": 0.3, "direction": "lateral", "cap": 4.0,
-                      "period_s": 25.0}
-    bearing = Oracle.params_for_attack(make_attack("ramp", rate=0.2, onset_s=5.0,
-                                                   bearing_deg=90.0))
+    assert params == {
+        "family": "meander",
+        "rate": 0.3,
+        "direction": "lateral",
+        "cap": 4.0,
+        "period_s": 25.0,
+    }
+    bearing = Oracle.params_for_attack(make_attack("ramp", rate=0.2, onset_s=5.0, bearing_deg=90.0))
     assert bearing["direction"] == pytest.approx((1.0, 0.0))
     assert Oracle(**bearing).direction == pytest.approx((1.0, 0.0))
     assert Oracle(**params).offset(np.array([30.0])) == pytest.approx([4.0])
@@ -323,8 +353,7 @@ def test_accumulating_detectors_separate_attacked_from_clean_frames(fit_on):
 
 # -- the wrapper ----------------------------------------------------------------------------------
 def test_all_detectors_stack_on_one_env_and_match_their_batch_path(fit_on):
-    ep = handmade_episode(8, duration_s=20, attack="ramp", onset_s=5, outage=(9, 0.5),
-                          segments=2)
+    ep = handmade_episode(8, duration_s=20, attack="ramp", onset_s=5, outage=(9, 0.5), segments=2)
     env = SpoofEnv(ep)
     dets = [fitted(cls.name, fit_on) for cls in BUILTIN_DETECTORS]
     for det in dets:
@@ -360,8 +389,11 @@ def test_a_failing_frame_is_trapped_the_same_way_in_batch_and_stream(fit_on):
         stream = np.array([det.observe(f) for f in obs.to_dict("records")])
         assert np.isnan(batch[20:]).all() and np.isfinite(batch[:20]).all(), name
         assert np.array_equal(np.isnan(batch), np.isnan(stream)), name
-        assert batch_error == str(det.error_) == (
-            f"detector {name!r} failed at step 20: returned a non-finite score (nan)")
+        assert (
+            batch_error
+            == str(det.error_)
+            == (f"detector {name!r} failed at step 20: returned a non-finite score (nan)")
+        )
 
 
 # -- plugins --------------------------------------------------------------------------------------
@@ -403,7 +435,8 @@ def installed_plugin(tmp_path):
     pkg = tmp_path / dist
     (pkg / module).mkdir(parents=True)
     (pkg / module / "__init__.py").write_text(PLUGIN_MODULE.format(name=det_name))
-    (pkg / "pyproject.toml").write_text(textwrap.dedent(f"""
+    (pkg / "pyproject.toml").write_text(
+        textwrap.dedent(f"""
         [build-system]
         requires = ["setuptools>=61"]
         build-backend = "setuptools.build_meta"
@@ -418,10 +451,15 @@ def installed_plugin(tmp_path):
         [project.entry-points."spoofbench.detectors"]
         "{det_name}" = "{module}:SpeedJump"
         "{det_name}-leaky" = "{module}:Leaky"
-        """))
+        """)
+    )
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
-    subprocess.run([*pip, "install", "--no-deps", "--no-build-isolation", "--no-index",
-                    str(pkg)], check=True, capture_output=True, cwd=tmp_path)
+    subprocess.run(
+        [*pip, "install", "--no-deps", "--no-build-isolation", "--no-index", str(pkg)],
+        check=True,
+        capture_output=True,
+        cwd=tmp_path,
+    )
     try:
         yield det_name
     finally:
@@ -437,11 +475,13 @@ def test_entry_point_plugin_is_listed_and_passes_the_check(installed_plugin):
     assert "statistic" in line and "test plugin" in line
     for cls in BUILTIN_DETECTORS:
         assert any(ln.startswith(cls.name + " ") for ln in listed.stdout.splitlines())
-    checked = subprocess.run([cli, "check", installed_plugin], capture_output=True, text=True,
-                             timeout=120)
+    checked = subprocess.run(
+        [cli, "check", installed_plugin], capture_output=True, text=True, timeout=120
+    )
     assert checked.returncode == 0, checked.stdout + checked.stderr
     assert "PASSED" in checked.stdout and "causality" in checked.stdout
-    broken = subprocess.run([cli, "check", f"{installed_plugin}-leaky"], capture_output=True,
-                            text=True, timeout=120)
+    broken = subprocess.run(
+        [cli, "check", f"{installed_plugin}-leaky"], capture_output=True, text=True, timeout=120
+    )
     assert broken.returncode == 1, broken.stdout + broken.stderr
     assert "FAILED (episode-reset, segment-reset)" in broken.stdout

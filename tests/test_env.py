@@ -75,7 +75,9 @@ def test_paired_seeds_differ_only_where_the_attack_acts(highway_short, cache_dir
         np.testing.assert_allclose(moved[~active], 0.0, atol=0)
     np.testing.assert_allclose(
         np.hypot(attacked["gnss_e"] - clean["gnss_e"], attacked["gnss_n"] - clean["gnss_n"]),
-        off, atol=1e-9)
+        off,
+        atol=1e-9,
+    )
     same = [c for c in clean if c not in ("gnss_e", "gnss_n", "label", "offset_e", "offset_n")]
     assert attacked[same].equals(clean[same])
 
@@ -90,8 +92,9 @@ def test_reset_seeds(highway_short, cache_dir) -> None:
     assert float(c["gnss_e"]) == float(d["gnss_e"]) != float(a["gnss_e"])
 
 
-def test_replays_a_given_episode_and_refuses_stepping_past_the_end(highway_short,
-                                                                   cache_dir) -> None:
+def test_replays_a_given_episode_and_refuses_stepping_past_the_end(
+    highway_short, cache_dir
+) -> None:
     ep = make_episode(highway_short, 0, cache_dir=cache_dir)
     env = SpoofEnv(ep)
     frames, _ = rollout(env)

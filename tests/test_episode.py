@@ -15,9 +15,17 @@ def frame(n: int = 20, segments: tuple[int, ...] = (0,)) -> pd.DataFrame:
     seg = np.repeat(segments, n // len(segments))
     t = np.concatenate([np.arange(np.sum(seg == s)) * 0.1 for s in segments])
     data = {c: np.zeros(len(seg)) for c in OBS_COLUMNS}
-    data.update(t=t, segment=seg, gnss_e=rng.normal(size=len(seg)),
-                gnss_n=rng.normal(size=len(seg)), gnss_valid=1, gnss_hdop=1.2, gnss_sats=8,
-                speed=20.0, heading=0.3)
+    data.update(
+        t=t,
+        segment=seg,
+        gnss_e=rng.normal(size=len(seg)),
+        gnss_n=rng.normal(size=len(seg)),
+        gnss_valid=1,
+        gnss_hdop=1.2,
+        gnss_sats=8,
+        speed=20.0,
+        heading=0.3,
+    )
     data["label"] = 0
     return pd.DataFrame(data)
 

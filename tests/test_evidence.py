@@ -17,16 +17,30 @@ from spoofbench.evidence import (
 )
 
 
-def drive(n: int = 200, dt: float = 0.1, speed: float = 20.0, heading: float = 0.4,
-          noise: float = 0.0, seed: int = 0, segments: int = 1) -> pd.DataFrame:
+def drive(
+    n: int = 200,
+    dt: float = 0.1,
+    speed: float = 20.0,
+    heading: float = 0.4,
+    noise: float = 0.0,
+    seed: int = 0,
+    segments: int = 1,
+) -> pd.DataFrame:
     """A straight drive with exact odometry and optional white GNSS noise."""
     rng = np.random.default_rng(seed)
     t = np.arange(n) * dt
     data = {c: np.zeros(n) for c in OBS_COLUMNS}
-    data.update(t=t, speed=speed, heading=heading, gnss_valid=1, gnss_hdop=1.2, gnss_sats=8,
-                gnss_e=speed * t * np.cos(heading) + noise * rng.normal(size=n),
-                gnss_n=speed * t * np.sin(heading) + noise * rng.normal(size=n),
-                segment=np.repeat(np.arange(segments), -(-n // segments))[:n])
+    data.update(
+        t=t,
+        speed=speed,
+        heading=heading,
+        gnss_valid=1,
+        gnss_hdop=1.2,
+        gnss_sats=8,
+        gnss_e=speed * t * np.cos(heading) + noise * rng.normal(size=n),
+        gnss_n=speed * t * np.sin(heading) + noise * rng.normal(size=n),
+        segment=np.repeat(np.arange(segments), -(-n // segments))[:n],
+    )
     return pd.DataFrame(data)
 
 
@@ -65,12 +79,14 @@ def test_orders_are_within_segment_differences() -> None:
         assert ev[s, col["avail0"]] == 0 and ev[s, col["eta0_norm"]] == 0
         assert ev[s + 1, col["avail1"]] == 0 and ev[s + 2, col["avail2"]] == 0
     i = 30
-    np.testing.assert_allclose(ev[i, [col["eta1_e"], col["eta1_n"]]],
-                               ev[i, [col["eta0_e"], col["eta0_n"]]]
-                               - ev[i - 1, [col["eta0_e"], col["eta0_n"]]])
-    np.testing.assert_allclose(ev[i, [col["eta2_e"], col["eta2_n"]]],
-                               ev[i, [col["eta1_e"], col["eta1_n"]]]
-                               - ev[i - 1, [col["eta1_e"], col["eta1_n"]]])
+    np.testing.assert_allclose(
+        ev[i, [col["eta1_e"], col["eta1_n"]]],
+        ev[i, [col["eta0_e"], col["eta0_n"]]] - ev[i - 1, [col["eta0_e"], col["eta0_n"]]],
+    )
+    np.testing.assert_allclose(
+        ev[i, [col["eta2_e"], col["eta2_n"]]],
+        ev[i, [col["eta1_e"], col["eta1_n"]]] - ev[i - 1, [col["eta1_e"], col["eta1_n"]]],
+    )
 
 
 def test_invalid_fix_makes_residual_unavailable() -> None:

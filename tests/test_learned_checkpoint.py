@@ -26,9 +26,15 @@ def saved(tmp_path):
     scaler = FeatureScaler().fit(rows)
     norm = fitted_normalizer()
     result = TrainResult(3, 0.91, 2.5, 5, True, 1000, 200, 12.0, [{"epoch": 1, "val_f1": 0.5}])
-    path = save_checkpoint(tmp_path / "ckpt" / "liquid.safetensors", model, scaler=scaler,
-                           normalizer=norm, rate_hz=10.0, train_result=result,
-                           provenance={"trained_on": "unit-test drives", "seeds": [1, 2]})
+    path = save_checkpoint(
+        tmp_path / "ckpt" / "liquid.safetensors",
+        model,
+        scaler=scaler,
+        normalizer=norm,
+        rate_hz=10.0,
+        train_result=result,
+        provenance={"trained_on": "unit-test drives", "seeds": [1, 2]},
+    )
     return path, model, scaler, norm
 
 
@@ -46,15 +52,16 @@ def test_round_trip_restores_model_statistics_and_provenance(saved):
     assert config["provenance"]["trained_on"] == "unit-test drives"
     assert torch.__version__.startswith(config["provenance"]["packages"]["torch"])
     assert config["train"]["best_val_f1"] == 0.91 and "command" in config["provenance"]
-    assert not list(path.parent.glob(".*tmp"))                   # atomic: no leftovers
+    assert not list(path.parent.glob(".*tmp"))  # atomic: no leftovers
 
 
 @pytest.mark.parametrize("arch", ["lstm", "gru", "tcn", "transformer", "cfc"])
 def test_every_torch_baseline_round_trips(tmp_path, arch, saved):
     _, _, scaler, norm = saved
     model = build_model(arch, SPEC, 8, seed=2)
-    path = save_checkpoint(tmp_path / f"{arch}.safetensors", model, scaler=scaler,
-                           normalizer=norm, rate_hz=1.0)
+    path = save_checkpoint(
+        tmp_path / f"{arch}.safetensors", model, scaler=scaler, normalizer=norm, rate_hz=1.0
+    )
     x = torch.randn(3, 8, SPEC.n_features)
     with torch.no_grad():
         assert torch.equal(load_checkpoint(path).model(x), model.eval()(x))
@@ -143,8 +150,9 @@ def test_snapshot_classifiers_have_no_checkpoint(tmp_path, saved):
     _, _, scaler, norm = saved
     snap = build_model("snapshot-rf", SPEC, 8)
     with pytest.raises(ConfigError, match="snapshot classifiers are retrained"):
-        save_checkpoint(tmp_path / "x.safetensors", snap, scaler=scaler, normalizer=norm,
-                        rate_hz=10.0)
+        save_checkpoint(
+            tmp_path / "x.safetensors", snap, scaler=scaler, normalizer=norm, rate_hz=10.0
+        )
 
 
 def test_a_loaded_checkpoint_scores_an_observation_table_batch_equal_to_streaming(saved):
@@ -155,7 +163,9 @@ def test_a_loaded_checkpoint_scores_an_observation_table_batch_equal_to_streamin
     table.loc[25:, "segment"] = 1
     batch = ck.score_table(table)
     features, scorer = ck.streamers()
-    stream = [scorer.update(features.update(frame), frame["segment"])
-              for frame in table.to_dict("records")]
+    stream = [
+        scorer.update(features.update(frame), frame["segment"])
+        for frame in table.to_dict("records")
+    ]
     np.testing.assert_allclose(stream, batch, atol=1e-5, rtol=0)
     assert batch.shape == (len(table),) and np.all((batch > 0) & (batch < 1))

@@ -31,9 +31,9 @@ from spoofbench.runner import score_stack
 NAMES = [cls.name for cls in LEARNED_DETECTORS]
 #: Every shipped (detector name, params, rate): all names at both rates, plus the
 #: quality-blind sequence baselines at 1 Hz (the AV-GPS blind track).
-SHIPPED = ([(name, {}, rate) for rate in (10.0, 1.0) for name in NAMES]
-           + [(cls.name, {"inputs": "blind"}, 1.0) for cls in LEARNED_DETECTORS
-              if cls.arch != "liquid-ho"])
+SHIPPED = [(name, {}, rate) for rate in (10.0, 1.0) for name in NAMES] + [
+    (cls.name, {"inputs": "blind"}, 1.0) for cls in LEARNED_DETECTORS if cls.arch != "liquid-ho"
+]
 
 
 def _id(case: tuple[str, dict, float]) -> str:
@@ -45,10 +45,13 @@ def episodes_at(rate_hz: float, seed: int = 0) -> tuple[list[Episode], list[pd.D
     """Short clean and attacked episodes (two segments, an outage) and a clean fit table;
     long enough at 1 Hz for full windows (L = 10) in every segment."""
     duration = 12.0 if rate_hz == 10.0 else 30.0
-    kw = dict(duration_s=duration, rate_hz=rate_hz, segments=2,
-              outage=(duration * 0.4, 3.0 / rate_hz))
-    eps = [handmade_episode(seed, **kw),
-           handmade_episode(seed + 1, attack="ramp", rate=0.5, onset_s=duration / 4, **kw)]
+    kw = dict(
+        duration_s=duration, rate_hz=rate_hz, segments=2, outage=(duration * 0.4, 3.0 / rate_hz)
+    )
+    eps = [
+        handmade_episode(seed, **kw),
+        handmade_episode(seed + 1, attack="ramp", rate=0.5, onset_s=duration / 4, **kw),
+    ]
     fit = [handmade_episode(seed + 2, duration_s=2 * duration, rate_hz=rate_hz).observations()]
     return eps, fit
 
@@ -67,8 +70,7 @@ def test_streaming_the_wrapper_equals_the_float32_batch_path(case):
     episodes, fit = episodes_at(rate, seed=7)
     det = make_detector(name, **params).fit(fit)
     inputs = det.inputs
-    ck = load_checkpoint(shipped_checkpoint(det.arch, inputs, rate), rate_hz=rate,
-                         inputs=inputs)
+    ck = load_checkpoint(shipped_checkpoint(det.arch, inputs, rate), rate_hz=rate, inputs=inputs)
     for ep in episodes:
         stream = score_stack(ep, [det])[0][det.info_key]
         batch = ck.score_table(ep.observations())
@@ -99,10 +101,8 @@ def test_each_checkpoint_records_the_command_that_trained_it(case):
     path = shipped_checkpoint(det.arch, inputs, rate)
     config = read_config(path)
     job = config["provenance"]["job"]
-    assert (config["arch"], config["inputs"]["name"], config["rate_hz"]) == (
-        det.arch, inputs, rate)
-    assert (job["on"], job["env"], job["inputs"]) == ("synthetic", SCENARIO_AT_RATE[rate],
-                                                      inputs)
+    assert (config["arch"], config["inputs"]["name"], config["rate_hz"]) == (det.arch, inputs, rate)
+    assert (job["on"], job["env"], job["inputs"]) == ("synthetic", SCENARIO_AT_RATE[rate], inputs)
     command = config["provenance"]["train_command"]
     assert command.startswith(f"spoofbench train {det.arch} --on synthetic")
     assert command.endswith(f"--out spoofbench/checkpoints/{path.name}")

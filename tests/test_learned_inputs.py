@@ -23,7 +23,7 @@ from spoofbench.learned.windows import Windows, concat, make_windows
 def test_presets_follow_the_paper_nesting_and_the_blind_track():
     full, blind = INPUT_SPECS["full"], INPUT_SPECS["blind"]
     assert full.streams[0][:3] == ("eta0_e", "eta0_n", "eta0_norm")
-    assert full.streams[2] == ("eta2_e", "eta2_n", "eta2_norm")       # χ^(2) is empty
+    assert full.streams[2] == ("eta2_e", "eta2_n", "eta2_norm")  # χ^(2) is empty
     assert {"hdop", "sats"} <= set(full.columns) and not full.quality_blind
     for name, spec in INPUT_SPECS.items():
         if name.endswith("blind"):
@@ -64,15 +64,14 @@ def test_feature_matrix_takes_evidence_and_observation_columns():
     ev = compute_evidence(table, norm)
     assert x.shape == (len(table), spec.n_features) and x.dtype == np.float32
     col = spec.columns.index
-    np.testing.assert_allclose(x[:, col("acc_norm")], ev[:, FEATURES.index("acc_norm")],
-                               rtol=1e-6)
+    np.testing.assert_allclose(x[:, col("acc_norm")], ev[:, FEATURES.index("acc_norm")], rtol=1e-6)
     np.testing.assert_allclose(x[:, col("abs_yaw_rate")], np.abs(table["yaw_rate"]), rtol=1e-6)
     np.testing.assert_allclose(x[:, col("hdop")], table["gnss_hdop"], rtol=1e-6)
 
 
 def test_streaming_feature_rows_equal_the_batch_matrix_across_segments():
     table = drive(2, duration_s=12.0)
-    table.loc[60:, "segment"] = 1                       # a second segment mid-table
+    table.loc[60:, "segment"] = 1  # a second segment mid-table
     norm = fitted_normalizer()
     for spec in (INPUT_SPECS["full"], INPUT_SPECS["behaviour"]):
         batch = build_features(table, norm, spec)
@@ -83,7 +82,7 @@ def test_streaming_feature_rows_equal_the_batch_matrix_across_segments():
 
 def test_scaler_standardises_with_training_statistics_and_round_trips():
     rows = np.random.default_rng(0).normal(3.0, 2.0, size=(500, 4))
-    rows[:, 3] = 7.0                                     # constant column: scale 1
+    rows[:, 3] = 7.0  # constant column: scale 1
     scaler = FeatureScaler().fit(rows)
     z = scaler.transform(rows)
     np.testing.assert_allclose(z[:, :3].mean(0), 0.0, atol=1e-5)
@@ -111,25 +110,25 @@ def test_windows_end_at_their_row_and_never_cross_a_segment():
     assert x.shape == (len(seg), 5, 3) and len(w) == len(seg)
     for i in range(len(seg)):
         real = x[i][x[i, :, 0] > 0]
-        assert np.all(real[:, 0] == seg[i] + 1)                     # one segment only
-        assert real[-1, 2] == i + 1                                  # ends at its row
-        np.testing.assert_array_equal(np.diff(real[:, 2]), 1)        # consecutive rows
+        assert np.all(real[:, 0] == seg[i] + 1)  # one segment only
+        assert real[-1, 2] == i + 1  # ends at its row
+        np.testing.assert_array_equal(np.diff(real[:, 2]), 1)  # consecutive rows
         n_pad = 5 - len(real)
         assert np.all(x[i, :n_pad] == 0) and n_pad == max(0, 4 - int(feats[i, 1] - 1))
     np.testing.assert_array_equal(w.full, feats[:, 1] >= 5)
     np.testing.assert_array_equal(w.labels, np.arange(len(seg)) % 2)
     np.testing.assert_array_equal(w.endpoint_rows(), feats)
-    assert w.rows.shape == (len(seg) + 4 * 4, 3)                     # F floats per frame
+    assert w.rows.shape == (len(seg) + 4 * 4, 3)  # F floats per frame
 
 
 def test_full_only_keeps_the_papers_endpoints():
     feats, seg = _tagged([3, 12, 7])
     w = make_windows(feats, seg, 5, full_only=True)
     assert len(w) == (12 - 4) + (7 - 4) and w.full.all()
-    assert np.all(w.take()[:, :, 0] > 0)                             # no padding left
+    assert np.all(w.take()[:, :, 0] > 0)  # no padding left
     with pytest.raises(ConfigError, match="longer than every segment.*longest 12"):
         make_windows(feats, seg, 13, full_only=True)
-    assert len(make_windows(feats, seg, 13)) == len(seg)             # padded: allowed
+    assert len(make_windows(feats, seg, 13)) == len(seg)  # padded: allowed
 
 
 def test_window_sets_join_and_subset():

@@ -40,21 +40,28 @@ def reference(model: LiquidHO, x: torch.Tensor) -> tuple[torch.Tensor, torch.Ten
     return model.readout(f[:, -1])[:, 0], f
 
 
-@pytest.mark.parametrize(("inputs", "options"), [
-    ("full", {}),
-    ("aux-only", {"tau_min": 0.05, "delta_l": 0.5}),    # an empty ξ^(2) stream
-    ("eta-only", {"d_h": 32, "d_f": 16, "tau_min": 1.0}),
-])
+@pytest.mark.parametrize(
+    ("inputs", "options"),
+    [
+        ("full", {}),
+        ("aux-only", {"tau_min": 0.05, "delta_l": 0.5}),  # an empty ξ^(2) stream
+        ("eta-only", {"d_h": 32, "d_f": 16, "tau_min": 1.0}),
+    ],
+)
 def test_fused_liquid_ho_equals_the_per_equation_reference(inputs, options):
     spec = INPUT_SPECS[inputs]
     model = build_model("liquid-ho", spec, 10, seed=3, **options).double()
-    x = torch.randn(33, 10, spec.n_features, dtype=torch.float64,
-                    generator=torch.Generator().manual_seed(1)) * 2.0
+    x = (
+        torch.randn(
+            33, 10, spec.n_features, dtype=torch.float64, generator=torch.Generator().manual_seed(1)
+        )
+        * 2.0
+    )
     with torch.no_grad():
         logit, seq = reference(model, x)
         assert (model(x) - logit).abs().max() < 1e-6
         assert (model.fused_sequence(x) - seq).abs().max() < 1e-6
-    logit_grad = model(x)                                # the autograd path agrees too
+    logit_grad = model(x)  # the autograd path agrees too
     assert (logit_grad - logit).abs().max() < 1e-6
     model32 = model.float()
     with torch.no_grad():
@@ -66,17 +73,18 @@ def test_fast_path_routes_windows_that_could_overflow_to_the_reference(monkeypat
     only those, take the reference path and still match the equations."""
     spec = INPUT_SPECS["full"]
     model = build_model("liquid-ho", spec, 10, seed=5).double()
-    x = torch.randn(40, 10, spec.n_features, dtype=torch.float64,
-                    generator=torch.Generator().manual_seed(2))
-    x[::3, -1] *= 300.0                                  # every third window: an outlier row
+    x = torch.randn(
+        40, 10, spec.n_features, dtype=torch.float64, generator=torch.Generator().manual_seed(2)
+    )
+    x[::3, -1] *= 300.0  # every third window: an outlier row
     with torch.no_grad():
         logit, _ = reference(model, x)
         model32, x32 = model.float(), x.float()
         unsafe = model32._may_overflow(x32)
         assert unsafe.tolist() == [i % 3 == 0 for i in range(40)]
-        assert model32._may_overflow(x32[1::3]) is None         # a batch of safe windows
+        assert model32._may_overflow(x32[1::3]) is None  # a batch of safe windows
         assert (model32(x32).double() - logit).abs().max() < 1e-5
-        monkeypatch.setattr(liquid_ho, "_SAFE_EXP", math.inf)    # no routing: e^a' = ∞
+        monkeypatch.setattr(liquid_ho, "_SAFE_EXP", math.inf)  # no routing: e^a' = ∞
         error = (model32(x32).double() - logit).abs()
     assert error[unsafe].min() > 1e-5 and error[~unsafe].max() < 1e-5
 
@@ -90,10 +98,10 @@ def test_fast_path_sees_every_change_of_the_weights():
     x = torch.randn(16, 10, spec.n_features, generator=torch.Generator().manual_seed(3))
     with torch.no_grad():
         before = model(x)
-        model.encoders[1].A_h.add_(0.3)                  # what an optimiser step does
+        model.encoders[1].A_h.add_(0.3)  # what an optimiser step does
         stepped = model(x)
         assert (stepped - before).abs().max() > 1e-3
-        model.double()                                   # new tensors of another dtype
+        model.double()  # new tensors of another dtype
         assert (model(x.double()) - reference(model, x.double())[0]).abs().max() < 1e-6
         model.load_state_dict(other.double().state_dict())
         assert (model(x.double()) - reference(other, x.double())[0]).abs().max() < 1e-6
@@ -141,21 +149,28 @@ def test_seeded_construction_is_reproducible_and_leaves_global_rng_alone():
     assert not torch.equal(a["encoders.0.A_h"], c["encoders.0.A_h"])
 
 
-SMALL = {"liquid-ho": {"d_h": 8}, "lstm": {"d_h": 8}, "gru": {"d_h": 8},
-         "tcn": {"channels": 8}, "transformer": {"d_model": 8, "nhead": 2,
-                                                 "dim_feedforward": 16},
-         "cfc": {"units": 8, "backbone_units": 16}}
+SMALL = {
+    "liquid-ho": {"d_h": 8},
+    "lstm": {"d_h": 8},
+    "gru": {"d_h": 8},
+    "tcn": {"channels": 8},
+    "transformer": {"d_model": 8, "nhead": 2, "dim_feedforward": 16},
+    "cfc": {"units": 8, "backbone_units": 16},
+}
 CASES = [(a, {}) for a in architectures()] + [
-    ("liquid-ho", {"encoder": "lstm"}), ("liquid-ho", {"encoder": "gru"})]
+    ("liquid-ho", {"encoder": "lstm"}),
+    ("liquid-ho", {"encoder": "gru"}),
+]
 
 
-@pytest.mark.parametrize(("arch", "extra"), CASES,
-                         ids=[a + "".join(f"-{v}" for v in e.values()) for a, e in CASES])
+@pytest.mark.parametrize(
+    ("arch", "extra"), CASES, ids=[a + "".join(f"-{v}" for v in e.values()) for a, e in CASES]
+)
 def test_streaming_equals_batch_over_padded_windows(arch, extra):
     spec, window = INPUT_SPECS["full"], 6
     rng = np.random.default_rng(7)
     raw = rng.normal(1.0, 2.0, size=(4 + 17 + 9, spec.n_features)).astype(np.float32)
-    segment = np.repeat([3, 8, 9], [4, 17, 9])          # the first is shorter than L
+    segment = np.repeat([3, 8, 9], [4, 17, 9])  # the first is shorter than L
     scaler = FeatureScaler().fit(raw)
     rows = scaler.transform(raw)
     model = build_model(arch, spec, window, seed=1, **SMALL.get(arch, {}), **extra)
@@ -166,8 +181,8 @@ def test_streaming_equals_batch_over_padded_windows(arch, extra):
     scorer = StreamingScorer(model, scaler)
     stream = np.array([scorer.update(r, s) for r, s in zip(raw, segment, strict=True)])
     np.testing.assert_allclose(stream, batch, rtol=0, atol=1e-5)
-    assert np.ptp(batch) > 1e-4                         # not a constant output
-    scorer.reset()                                      # a reset replays identically
+    assert np.ptp(batch) > 1e-4  # not a constant output
+    scorer.reset()  # a reset replays identically
     again = np.array([scorer.update(r, s) for r, s in zip(raw, segment, strict=True)])
     np.testing.assert_array_equal(again, stream)
 

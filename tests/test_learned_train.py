@@ -37,14 +37,23 @@ def test_a_tiny_model_learns_an_easy_ramp_attack(easy, arch):
     train, val = easy
     options = {"d_h": 16} if arch != "snapshot-rf" else {"n_estimators": 50}
     model = build_model(arch, SPEC, 10, seed=0, **options)
-    result = fit(model, train, val, epochs=6, batch_size=128, lr=3e-3, patience=3, seed=0,
-                 progress=False, threads=1)
+    result = fit(
+        model,
+        train,
+        val,
+        epochs=6,
+        batch_size=128,
+        lr=3e-3,
+        patience=3,
+        seed=0,
+        progress=False,
+        threads=1,
+    )
     null = _null_f1(val)
     assert null < 0.6
     assert result.best_val_f1 > null + 0.25, (arch, result.best_val_f1, null)
     assert result.best_val_f1 == pytest.approx(validation_f1(model, val))  # best kept
-    assert result.pos_weight == pytest.approx(np.sum(train.labels == 0) /
-                                              np.sum(train.labels == 1))
+    assert result.pos_weight == pytest.approx(np.sum(train.labels == 0) / np.sum(train.labels == 1))
 
 
 def test_same_seed_gives_bit_identical_weights(easy):
@@ -64,8 +73,18 @@ def test_same_seed_gives_bit_identical_weights(easy):
 def test_early_stopping_and_history(easy):
     train, val = easy
     model = build_model("lstm", SPEC, 10, seed=0, d_h=8)
-    result = fit(model, train, val, epochs=40, batch_size=256, lr=1e-2, patience=1, seed=0,
-                 progress=False, threads=1)
+    result = fit(
+        model,
+        train,
+        val,
+        epochs=40,
+        batch_size=256,
+        lr=1e-2,
+        patience=1,
+        seed=0,
+        progress=False,
+        threads=1,
+    )
     assert result.epochs_run == len(result.history) <= 40
     assert result.stopped_early == (result.epochs_run < 40)
     assert result.best_epoch == 1 + int(np.argmax([h["val_f1"] for h in result.history]))

@@ -34,14 +34,23 @@ def trend_table(rng: np.random.Generator, n: int, model: TrendNoise = TRUTH) -> 
     """A parked car (no onboard motion) whose GNSS fixes follow the oracle's noise model,
     so the accumulated residual is the simulated position itself."""
     phi = math.exp(-model.dt / model.drift_tau_s)
-    zeta = rng.normal(0.0, math.sqrt(model.drift * (1 - phi ** 2)), (n, 2))
+    zeta = rng.normal(0.0, math.sqrt(model.drift * (1 - phi**2)), (n, 2))
     zeta[0] = rng.normal(0.0, math.sqrt(model.drift), 2)
     b = lfilter([1.0], [1.0, -phi], zeta, axis=0)
     steps = model.dt * b[:-1] + rng.normal(0.0, math.sqrt(model.level * model.dt), (n - 1, 2))
     y = np.vstack([np.zeros(2), np.cumsum(steps, axis=0)])
     y += rng.normal(0.0, math.sqrt(model.white), (n, 2))
-    return pd.DataFrame({"t": np.arange(n) * model.dt, "segment": 0, "gnss_e": y[:, 0],
-                         "gnss_n": y[:, 1], "gnss_valid": 1, "speed": 0.0, "heading": 0.0})
+    return pd.DataFrame(
+        {
+            "t": np.arange(n) * model.dt,
+            "segment": 0,
+            "gnss_e": y[:, 0],
+            "gnss_n": y[:, 1],
+            "gnss_valid": 1,
+            "speed": 0.0,
+            "heading": 0.0,
+        }
+    )
 
 
 def contrast_covariance(model: TrendNoise, n: int) -> np.ndarray:
@@ -54,7 +63,7 @@ def contrast_covariance(model: TrendNoise, n: int) -> np.ndarray:
     b[0, 0] = math.sqrt(model.drift)
     for k in range(1, n):
         b[k] = phi * b[k - 1]
-        b[k, k] = math.sqrt(model.drift * (1 - phi ** 2))
+        b[k, k] = math.sqrt(model.drift * (1 - phi**2))
     level = np.zeros((n, cols))
     for k in range(1, n):
         level[k] = level[k - 1] + model.dt * b[k - 1]
@@ -88,10 +97,11 @@ def test_the_fit_on_handmade_driving_sees_its_gnss_white_noise_and_bias():
     """White GNSS noise 0.3 m scaled by HDOP/1.5 (HDOP 1.5 ± 0.3 sinusoidal, so its mean
     square is 1.02 × 0.3²) and a 1.5 m, 200 s Gauss–Markov bias, whose increments look
     like a random walk of q = 2σ²/τ over a minute."""
-    det = Oracle().fit([handmade_episode(s, duration_s=120, **AUTOMOTIVE).observations()
-                        for s in range(10)])
-    assert det.noise_.white == pytest.approx(1.02 * 0.3 ** 2, rel=0.1)
-    assert det.noise_.level == pytest.approx(2 * 1.5 ** 2 / 200.0, rel=0.25)
+    det = Oracle().fit(
+        [handmade_episode(s, duration_s=120, **AUTOMOTIVE).observations() for s in range(10)]
+    )
+    assert det.noise_.white == pytest.approx(1.02 * 0.3**2, rel=0.1)
+    assert det.noise_.level == pytest.approx(2 * 1.5**2 / 200.0, rel=0.25)
 
 
 def test_too_little_clean_data_is_a_one_line_error():
@@ -111,8 +121,12 @@ def test_the_score_is_the_exact_gaussian_likelihood_ratio_maximised_over_the_ons
     ramp = rate * np.clip(t - 2.0, 0.0, None) / np.hypot(*toward)  # a ramp from t = 2 s
     obs["gnss_e"] += toward[0] * ramp
     obs["gnss_n"] += toward[1] * ramp
-    det = with_model(Oracle(rate=rate, direction=direction, window_s=window_s)
-                     .fit([trend_table(np.random.default_rng(4), 200)]), TRUTH)
+    det = with_model(
+        Oracle(rate=rate, direction=direction, window_s=window_s).fit(
+            [trend_table(np.random.default_rng(4), 200)]
+        ),
+        TRUTH,
+    )
     y = obs[["gnss_e", "gnss_n"]].to_numpy()
     z = y[1:] - y[0]
     cov = contrast_covariance(TRUTH, n)
@@ -122,7 +136,7 @@ def test_the_score_is_the_exact_gaussian_likelihood_ratio_maximised_over_the_ons
         for j in range(k):  # onset candidate at frame j, live while t_{k−1} − t_j < window
             if t[k - 1] - t[j] >= window_s:
                 continue
-            s = rate * np.clip(t[1:k + 1] - t[j], 0.0, None)
+            s = rate * np.clip(t[1 : k + 1] - t[j], 0.0, None)
             v, q = s @ prec @ z[:k], s @ prec @ s
             if direction is None:
                 llr = np.hypot(*v) - q / 2
@@ -144,13 +158,17 @@ def test_the_oracle_is_faster_than_every_real_detector_with_realistic_noise():
     """Automotive GNSS noise and the hand-made wheel scale (and heading) error: the
     residual's per-episode mean and MA(1) structure defeat a white-noise GLR, which here
     is slower than cusum. Thresholds: the largest score on half an hour of clean driving."""
-    fit_on = [handmade_episode(s, duration_s=120, **AUTOMOTIVE).observations()
-              for s in range(100, 103)]
-    clean = [handmade_episode(s, duration_s=300, **AUTOMOTIVE).observations()
-             for s in range(1000, 1006)]
+    fit_on = [
+        handmade_episode(s, duration_s=120, **AUTOMOTIVE).observations() for s in range(100, 103)
+    ]
+    clean = [
+        handmade_episode(s, duration_s=300, **AUTOMOTIVE).observations() for s in range(1000, 1006)
+    ]
     for rate in (0.5, 1.0):
-        attacked = [handmade_episode(s, duration_s=60, attack="ramp", rate=rate, onset_s=30,
-                                     **AUTOMOTIVE) for s in range(200, 210)]
+        attacked = [
+            handmade_episode(s, duration_s=60, attack="ramp", rate=rate, onset_s=30, **AUTOMOTIVE)
+            for s in range(200, 210)
+        ]
         delays = {}
         for name in ("oracle", "cusum", "residual", "nis-window"):
             det = make_detector(name, **({"rate": rate} if name == "oracle" else {}))

@@ -20,16 +20,24 @@ pytestmark = pytest.mark.filterwarnings("ignore::spoofbench.scoring.CalibrationW
 
 def _run(tmp_path, spec, cache, name: str, **options) -> tuple[list[dict], pd.DataFrame]:
     options = {"detectors": DETECTORS, **options}
-    config = RunConfig(env=str(spec), attack="ramp", attack_options={"rate": 0.5, "onset_s": 5},
-                       episodes=2, calibration_hours=0.05, out=str(tmp_path / name),
-                       cache_dir=str(cache), **options)
+    config = RunConfig(
+        env=str(spec),
+        attack="ramp",
+        attack_options={"rate": 0.5, "onset_s": 5},
+        episodes=2,
+        calibration_hours=0.05,
+        out=str(tmp_path / name),
+        cache_dir=str(cache),
+        **options,
+    )
     result = run(config, progress=False)
     metrics = [asdict(d) for d in result.detectors]
     return metrics, pd.read_csv(tmp_path / name / "scores.csv.gz")
 
 
 def test_batch_on_any_number_of_workers_equals_the_streamed_wrapper_stack(
-        tmp_path, highway_short, cache_dir):
+    tmp_path, highway_short, cache_dir
+):
     serial, serial_scores = _run(tmp_path, highway_short, cache_dir, "serial", workers=1)
     forked, forked_scores = _run(tmp_path, highway_short, cache_dir, "forked", workers=2)
     stream, stream_scores = _run(tmp_path, highway_short, cache_dir, "stream", stream=True)
@@ -72,36 +80,62 @@ class FailsToFit(Detector):
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_a_broken_detector_is_named_with_its_step_and_the_others_are_kept(
-        tmp_path, highway_short, cache_dir, workers):
+    tmp_path, highway_short, cache_dir, workers
+):
     for cls in (NaNAtStep30, FailsToFit):
         register_detector(cls.name, cls, overwrite=True)
-    config = RunConfig(env=str(highway_short), attack="ramp",
-                       attack_options={"rate": 0.5, "onset_s": 5}, episodes=2,
-                       detectors=("cusum", "nan-at-30", "fails-to-fit"),
-                       calibration_hours=0.05, out=str(tmp_path / "broken"),
-                       cache_dir=str(cache_dir), workers=workers)
+    config = RunConfig(
+        env=str(highway_short),
+        attack="ramp",
+        attack_options={"rate": 0.5, "onset_s": 5},
+        episodes=2,
+        detectors=("cusum", "nan-at-30", "fails-to-fit"),
+        calibration_hours=0.05,
+        out=str(tmp_path / "broken"),
+        cache_dir=str(cache_dir),
+        workers=workers,
+    )
     result = {d.name: d for d in run(config, progress=False).detectors}
     assert "detector 'nan-at-30' failed at step 30" in result["nan-at-30"].error
     assert "non-finite" in result["nan-at-30"].error
     assert result["fails-to-fit"].error == "detector 'fails-to-fit' failed to fit: boom"
-    alone, _ = _run(tmp_path, highway_short, cache_dir, f"alone{workers}", workers=workers,
-                    detectors=("cusum",))
+    alone, _ = _run(
+        tmp_path, highway_short, cache_dir, f"alone{workers}", workers=workers, detectors=("cusum",)
+    )
     assert asdict(result["cusum"]) == alone[0]
 
 
-def _result(name: str, rate: float, delay: float, far: float, auc: float,
-            bound: bool = False) -> DetectorResult:
-    return DetectorResult(name=name, description="", score_kind="statistic", is_bound=bound,
-                          threshold=1.0, calibration=None, step={"f1": 0.0, "roc_auc": auc},
-                          events={"detection_rate": rate, "median_delay_s": delay},
-                          false_alarms_per_hour=far)
+def _result(
+    name: str, rate: float, delay: float, far: float, auc: float, bound: bool = False
+) -> DetectorResult:
+    return DetectorResult(
+        name=name,
+        description="",
+        score_kind="statistic",
+        is_bound=bound,
+        threshold=1.0,
+        calibration=None,
+        step={"f1": 0.0, "roc_auc": auc},
+        events={"detection_rate": rate, "median_delay_s": delay},
+        false_alarms_per_hour=far,
+    )
 
 
 def test_table_ranks_within_the_false_alarm_budget_first_and_bounds_last(tmp_path):
-    rows = [_result("noisy", 1.0, 1.0, 800.0, 0.6), _result("slow", 0.8, 20.0, 1.0, 0.9),
-            _result("fast", 0.8, 10.0, 1.5, 0.8), _result("blind", 0.0, math.nan, 0.0, 0.5),
-            _result("sharp", 0.0, math.nan, 0.0, 0.7), _result("bound", 1.0, 5.0, 0.0, 1.0,
-                                                                bound=True)]
+    rows = [
+        _result("noisy", 1.0, 1.0, 800.0, 0.6),
+        _result("slow", 0.8, 20.0, 1.0, 0.9),
+        _result("fast", 0.8, 10.0, 1.5, 0.8),
+        _result("blind", 0.0, math.nan, 0.0, 0.5),
+        _result("sharp", 0.0, math.nan, 0.0, 0.7),
+        _result("bound", 1.0, 5.0, 0.0, 1.0, bound=True),
+    ]
     result = RunResult(RunConfig(target_far_per_hour=1.0), tmp_path, rows, 2.0, {})
     assert result.table()["detector"].tolist() == [
-        "fast", "slow", "sharp", "blind", "noisy", "bound (bound)"]
+        "fast",
+        "slow",
+        "sharp",
+        "blind",
+        "noisy",
+        "bound (bound)",
+    ]

@@ -46,10 +46,24 @@ def test_step_metrics_hand_computed():
     labels = [0, 0, 0, 0, 1, 1, 1, 0, 1, 1]
     alarms = [0, 1, 0, 0, 0, 1, 1, 0, 1, 0]
     # TP rows 5, 6, 8; FP row 1; FN rows 4, 9; TN rows 0, 2, 3, 7.
-    assert_metrics(step_metrics(labels, alarms), {
-        "n": 10, "tp": 3, "fp": 1, "tn": 4, "fn": 2, "accuracy": 0.7, "precision": 0.75,
-        "recall": 0.6, "f1": 2 / 3, "far": 0.2, "fnr": 0.4, "roc_auc": NAN, "pr_auc": NAN,
-    })
+    assert_metrics(
+        step_metrics(labels, alarms),
+        {
+            "n": 10,
+            "tp": 3,
+            "fp": 1,
+            "tn": 4,
+            "fn": 2,
+            "accuracy": 0.7,
+            "precision": 0.75,
+            "recall": 0.6,
+            "f1": 2 / 3,
+            "far": 0.2,
+            "fnr": 0.4,
+            "roc_auc": NAN,
+            "pr_auc": NAN,
+        },
+    )
 
 
 def test_auc_hand_computed():
@@ -62,28 +76,99 @@ def test_auc_hand_computed():
     assert step_metrics([0, 1], [0, 0], [0.5, 0.5])["roc_auc"] == pytest.approx(0.5)
 
 
-@pytest.mark.parametrize(("labels", "alarms", "scores", "want"), [
-    pytest.param([0, 0, 0], [0, 1, 0], [0.1, 0.9, 0.2], {
-        "tp": 0, "fp": 1, "tn": 2, "fn": 0, "accuracy": 2 / 3, "precision": 0.0,
-        "recall": NAN, "f1": 0.0, "far": 1 / 3, "fnr": NAN, "roc_auc": NAN, "pr_auc": NAN,
-    }, id="no-positives"),
-    pytest.param([0, 0], [0, 0], [0.1, 0.2], {
-        "accuracy": 1.0, "precision": NAN, "recall": NAN, "f1": NAN, "far": 0.0,
-        "fnr": NAN, "roc_auc": NAN, "pr_auc": NAN,
-    }, id="no-positives-no-alarms"),
-    pytest.param([0, 1, 1], [0, 0, 0], [0.3, 0.2, 0.9], {
-        "tp": 0, "fp": 0, "tn": 1, "fn": 2, "accuracy": 1 / 3, "precision": NAN,
-        "recall": 0.0, "f1": 0.0, "far": 0.0, "fnr": 1.0, "roc_auc": 0.5, "pr_auc": 5 / 6,
-    }, id="no-alarms"),
-    pytest.param([0, 1, 1, 0, 1], [1, 1, 1, 1, 1], None, {
-        "tp": 3, "fp": 2, "tn": 0, "fn": 0, "accuracy": 0.6, "precision": 0.6,
-        "recall": 1.0, "f1": 0.75, "far": 1.0, "fnr": 0.0,
-    }, id="all-alarms"),
-    pytest.param([1, 1], [1, 0], [0.9, 0.1], {
-        "precision": 1.0, "recall": 0.5, "far": NAN, "fnr": 0.5, "roc_auc": NAN,
-        "pr_auc": NAN,
-    }, id="all-positives"),
-])
+@pytest.mark.parametrize(
+    ("labels", "alarms", "scores", "want"),
+    [
+        pytest.param(
+            [0, 0, 0],
+            [0, 1, 0],
+            [0.1, 0.9, 0.2],
+            {
+                "tp": 0,
+                "fp": 1,
+                "tn": 2,
+                "fn": 0,
+                "accuracy": 2 / 3,
+                "precision": 0.0,
+                "recall": NAN,
+                "f1": 0.0,
+                "far": 1 / 3,
+                "fnr": NAN,
+                "roc_auc": NAN,
+                "pr_auc": NAN,
+            },
+            id="no-positives",
+        ),
+        pytest.param(
+            [0, 0],
+            [0, 0],
+            [0.1, 0.2],
+            {
+                "accuracy": 1.0,
+                "precision": NAN,
+                "recall": NAN,
+                "f1": NAN,
+                "far": 0.0,
+                "fnr": NAN,
+                "roc_auc": NAN,
+                "pr_auc": NAN,
+            },
+            id="no-positives-no-alarms",
+        ),
+        pytest.param(
+            [0, 1, 1],
+            [0, 0, 0],
+            [0.3, 0.2, 0.9],
+            {
+                "tp": 0,
+                "fp": 0,
+                "tn": 1,
+                "fn": 2,
+                "accuracy": 1 / 3,
+                "precision": NAN,
+                "recall": 0.0,
+                "f1": 0.0,
+                "far": 0.0,
+                "fnr": 1.0,
+                "roc_auc": 0.5,
+                "pr_auc": 5 / 6,
+            },
+            id="no-alarms",
+        ),
+        pytest.param(
+            [0, 1, 1, 0, 1],
+            [1, 1, 1, 1, 1],
+            None,
+            {
+                "tp": 3,
+                "fp": 2,
+                "tn": 0,
+                "fn": 0,
+                "accuracy": 0.6,
+                "precision": 0.6,
+                "recall": 1.0,
+                "f1": 0.75,
+                "far": 1.0,
+                "fnr": 0.0,
+            },
+            id="all-alarms",
+        ),
+        pytest.param(
+            [1, 1],
+            [1, 0],
+            [0.9, 0.1],
+            {
+                "precision": 1.0,
+                "recall": 0.5,
+                "far": NAN,
+                "fnr": 0.5,
+                "roc_auc": NAN,
+                "pr_auc": NAN,
+            },
+            id="all-positives",
+        ),
+    ],
+)
 def test_step_metrics_edge_cases(labels, alarms, scores, want):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no sklearn UndefinedMetricWarning either
@@ -95,18 +180,21 @@ def test_step_metrics_accepts_bool_arrays():
     assert (got["tp"], got["fp"]) == (1, 1)
 
 
-@pytest.mark.parametrize(("kwargs", "match"), [
-    ({"labels": [0, 1, 1], "alarms": [0, 1]}, r"alarms: length 2 differs .* length 3"),
-    ({"labels": [0, 2, 1], "alarms": [0, 1, 1]}, r"labels, row 1: value 2 is not 0 or 1"),
-    ({"labels": [0, NAN], "alarms": [0, 1]}, r"labels, row 1: value nan is not 0 or 1"),
-    ({"labels": [0, 1], "alarms": [0, 0.5]}, r"alarms, row 1: value 0\.5"),
-    ({"labels": [0, 1], "alarms": [0, 1], "scores": [0.1, NAN]}, r"scores, row 1: non-finite"),
-    ({"labels": [0, 1], "alarms": [0, 1], "scores": [np.inf, 0]}, r"scores, row 0: non-finite"),
-    ({"labels": [0, 1], "alarms": [0, 1], "scores": [0.1]}, r"scores: length 1 differs"),
-    ({"labels": [], "alarms": []}, r"labels: empty array"),
-    ({"labels": [[0, 1]], "alarms": [[0, 1]]}, r"labels: expected a 1-D array"),
-    ({"labels": ["a", "b"], "alarms": [0, 1]}, r"labels: not a numeric array"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"labels": [0, 1, 1], "alarms": [0, 1]}, r"alarms: length 2 differs .* length 3"),
+        ({"labels": [0, 2, 1], "alarms": [0, 1, 1]}, r"labels, row 1: value 2 is not 0 or 1"),
+        ({"labels": [0, NAN], "alarms": [0, 1]}, r"labels, row 1: value nan is not 0 or 1"),
+        ({"labels": [0, 1], "alarms": [0, 0.5]}, r"alarms, row 1: value 0\.5"),
+        ({"labels": [0, 1], "alarms": [0, 1], "scores": [0.1, NAN]}, r"scores, row 1: non-finite"),
+        ({"labels": [0, 1], "alarms": [0, 1], "scores": [np.inf, 0]}, r"scores, row 0: non-finite"),
+        ({"labels": [0, 1], "alarms": [0, 1], "scores": [0.1]}, r"scores: length 1 differs"),
+        ({"labels": [], "alarms": []}, r"labels: empty array"),
+        ({"labels": [[0, 1]], "alarms": [[0, 1]]}, r"labels: expected a 1-D array"),
+        ({"labels": ["a", "b"], "alarms": [0, 1]}, r"labels: not a numeric array"),
+    ],
+)
 def test_step_metrics_validation(kwargs, match):
     with pytest.raises(DataError, match=match) as err:
         step_metrics(**kwargs)
@@ -114,8 +202,7 @@ def test_step_metrics_validation(kwargs, match):
 
 
 def test_alarms_from_scores_is_greater_or_equal():
-    np.testing.assert_array_equal(alarms_from_scores([0.5, 1.0, 1.5], 1.0),
-                                  [False, True, True])
+    np.testing.assert_array_equal(alarms_from_scores([0.5, 1.0, 1.5], 1.0), [False, True, True])
     with pytest.raises(ConfigError, match="threshold=nan"):
         alarms_from_scores([0.5], NAN)
     with pytest.raises(DataError, match="scores, row 0: non-finite"):
@@ -134,21 +221,26 @@ OFFSET = 0.25 * np.arange(20)
 
 
 def test_alarm_onsets_restart_at_segments():
-    np.testing.assert_array_equal(np.flatnonzero(alarm_onsets(ALARMS, SEGMENT)),
-                                  [1, 4, 7, 11, 12, 15, 18])
+    np.testing.assert_array_equal(
+        np.flatnonzero(alarm_onsets(ALARMS, SEGMENT)), [1, 4, 7, 11, 12, 15, 18]
+    )
     # Without segments row 12 continues row 11's alarm.
     np.testing.assert_array_equal(np.flatnonzero(alarm_onsets(ALARMS)), [1, 4, 7, 11, 15, 18])
 
 
 def test_attack_events():
     assert attack_events(LABELS, T, SEGMENT) == [
-        AttackEvent(0, 3, 6, 0, 1.5), AttackEvent(0, 8, 11, 6, 4.0),
-        AttackEvent(1, 12, 15, 12, 50.0), AttackEvent(1, 17, 20, 15, 51.0),
+        AttackEvent(0, 3, 6, 0, 1.5),
+        AttackEvent(0, 8, 11, 6, 4.0),
+        AttackEvent(1, 12, 15, 12, 50.0),
+        AttackEvent(1, 17, 20, 15, 51.0),
     ]
     # A run that crosses a segment boundary is two events; without t, onset_s is NaN.
     events = attack_events([0, 1, 1, 1, 0], segment=[0, 0, 1, 1, 1])
     assert [(e.segment, e.start, e.stop, e.normal_start) for e in events] == [
-        (0, 1, 2, 0), (1, 2, 4, 2)]
+        (0, 1, 2, 0),
+        (1, 2, 4, 2),
+    ]
     assert all(math.isnan(e.onset_s) for e in events)
     assert attack_events([0, 0, 0]) == []
 
@@ -156,32 +248,41 @@ def test_attack_events():
 def test_event_metrics_hand_computed():
     table = event_metrics(LABELS, ALARMS, T, SEGMENT, offset_norm=OFFSET)
     assert tuple(table.columns) == EVENT_COLUMNS
-    want = pd.DataFrame({
-        "segment": [0, 0, 1, 1],
-        "onset_row": [3, 8, 12, 17],
-        "stop_row": [6, 11, 15, 20],
-        "onset_s": [1.5, 4.0, 50.0, 51.0],
-        # Event 2 is missed: its only nearby alarms are before onset (row 7) and after it
-        # ends (row 11). Event 3 is caught at its onset, the segment's first frame.
-        "detected": [True, False, True, True],
-        "detection_row": pd.array([4, None, 12, 18], dtype="Int64"),
-        "detection_s": [2.0, NAN, 50.0, 51.2],
-        "delay_steps": pd.array([1, None, 0, 1], dtype="Int64"),
-        "delay_s": [0.5, NAN, 0.0, 0.2],
-        "offset_at_detection_m": [1.0, NAN, 3.0, 4.5],
-        # Onsets at rows 1 (before event 1), 7 (between events 1 and 2), 15 (before 4).
-        "alarms_before_onset": [1, 1, 0, 1],
-    })
+    want = pd.DataFrame(
+        {
+            "segment": [0, 0, 1, 1],
+            "onset_row": [3, 8, 12, 17],
+            "stop_row": [6, 11, 15, 20],
+            "onset_s": [1.5, 4.0, 50.0, 51.0],
+            # Event 2 is missed: its only nearby alarms are before onset (row 7) and after it
+            # ends (row 11). Event 3 is caught at its onset, the segment's first frame.
+            "detected": [True, False, True, True],
+            "detection_row": pd.array([4, None, 12, 18], dtype="Int64"),
+            "detection_s": [2.0, NAN, 50.0, 51.2],
+            "delay_steps": pd.array([1, None, 0, 1], dtype="Int64"),
+            "delay_s": [0.5, NAN, 0.0, 0.2],
+            "offset_at_detection_m": [1.0, NAN, 3.0, 4.5],
+            # Onsets at rows 1 (before event 1), 7 (between events 1 and 2), 15 (before 4).
+            "alarms_before_onset": [1, 1, 0, 1],
+        }
+    )
     pd.testing.assert_frame_equal(table, want, check_exact=False, atol=1e-12)
 
 
 def test_event_summary():
     summary = summarize_events(event_metrics(LABELS, ALARMS, T, SEGMENT, offset_norm=OFFSET))
-    assert summary == pytest.approx({
-        "n_events": 4, "n_detected": 3, "n_missed": 1, "detection_rate": 0.75,
-        "median_delay_s": 0.2, "median_delay_steps": 1.0,
-        "median_offset_at_detection_m": 3.0, "alarms_before_onset": 3,
-    })
+    assert summary == pytest.approx(
+        {
+            "n_events": 4,
+            "n_detected": 3,
+            "n_missed": 1,
+            "detection_rate": 0.75,
+            "median_delay_s": 0.2,
+            "median_delay_steps": 1.0,
+            "median_offset_at_detection_m": 3.0,
+            "alarms_before_onset": 3,
+        }
+    )
 
 
 def test_alarm_raised_before_onset_detects_at_onset():
@@ -189,7 +290,11 @@ def test_alarm_raised_before_onset_detects_at_onset():
     table = event_metrics([0, 0, 0, 1, 1, 0], [0, 1, 1, 1, 0, 0], t)
     row = table.iloc[0]
     assert (row["detected"], row["detection_row"], row["delay_steps"], row["delay_s"]) == (
-        True, 3, 0, 0.0)
+        True,
+        3,
+        0,
+        0.0,
+    )
     assert row["alarms_before_onset"] == 1  # the latched alarm is still a false alarm
     assert math.isnan(row["offset_at_detection_m"])  # no offset_norm given
 
@@ -204,8 +309,7 @@ def test_event_metrics_without_events():
     table = event_metrics([0, 0, 0], [0, 1, 0], [0.0, 1.0, 2.0])
     assert len(table) == 0 and tuple(table.columns) == EVENT_COLUMNS
     summary = summarize_events(table)
-    assert (summary["n_events"], summary["n_missed"], summary["alarms_before_onset"]) == (
-        0, 0, 0)
+    assert (summary["n_events"], summary["n_missed"], summary["alarms_before_onset"]) == (0, 0, 0)
     assert math.isnan(summary["detection_rate"]) and math.isnan(summary["median_delay_s"])
 
 
@@ -217,14 +321,20 @@ def test_summary_pools_episodes_and_ignores_unknown_offsets():
     assert summary["median_offset_at_detection_m"] == pytest.approx(2.0)
 
 
-@pytest.mark.parametrize(("args", "kwargs", "match"), [
-    (([0, 1], [0, 1], [0.0, 0.0]), {}, r"t, row 1: time does not increase"),
-    (([0, 1], [0, 1], [0.0, NAN]), {}, r"t, row 1: non-finite"),
-    (([0, 1], [0, 1], [0.0]), {}, r"t: length 1 differs"),
-    (([0, 1], [0, 1], [0.0, 1.0]), {"segment": [0]}, r"segment: length 1"),
-    (([0, 1], [0, 1], [0.0, 1.0]), {"offset_norm": [0.0, -1.0]},
-     r"offset_norm, row 1: negative magnitude"),
-])
+@pytest.mark.parametrize(
+    ("args", "kwargs", "match"),
+    [
+        (([0, 1], [0, 1], [0.0, 0.0]), {}, r"t, row 1: time does not increase"),
+        (([0, 1], [0, 1], [0.0, NAN]), {}, r"t, row 1: non-finite"),
+        (([0, 1], [0, 1], [0.0]), {}, r"t: length 1 differs"),
+        (([0, 1], [0, 1], [0.0, 1.0]), {"segment": [0]}, r"segment: length 1"),
+        (
+            ([0, 1], [0, 1], [0.0, 1.0]),
+            {"offset_norm": [0.0, -1.0]},
+            r"offset_norm, row 1: negative magnitude",
+        ),
+    ],
+)
 def test_event_metrics_validation(args, kwargs, match):
     with pytest.raises(DataError, match=match):
         event_metrics(*args, **kwargs)
@@ -284,8 +394,9 @@ def test_calibration_rule_against_brute_force(seed):
     "above the maximum" to "the minimum" across these seeds.
     """
     rng = np.random.default_rng(seed)
-    scores = [rng.integers(0, 8, size=int(rng.integers(1, 40))).astype(float)
-              for _ in range(5)]  # integer scores: many ties
+    scores = [
+        rng.integers(0, 8, size=int(rng.integers(1, 40))).astype(float) for _ in range(5)
+    ]  # integer scores: many ties
     times = [np.arange(len(s), dtype=float) for s in scores]
     hours = sum(len(s) for s in scores) / 3600
     target = float(rng.uniform(0.5, 30)) / hours
@@ -303,8 +414,8 @@ def test_calibration_rule_against_brute_force(seed):
     assert cal.n_false_alarms == brute_onsets(scores, cal.threshold)
     assert cal.hours == pytest.approx(hours)
     assert cal.achieved_per_hour == pytest.approx(
-        false_alarms_per_hour([alarms_from_scores(s, cal.threshold) for s in scores], times,
-                              dt=1.0))
+        false_alarms_per_hour([alarms_from_scores(s, cal.threshold) for s in scores], times, dt=1.0)
+    )
 
 
 def test_calibration_handles_non_monotone_onset_counts():
@@ -321,16 +432,21 @@ def test_calibration_handles_non_monotone_onset_counts():
 
 def test_calibration_segments_are_independent():
     # Two stretches that each end/start high: one stretch would merge them into one alarm.
-    cal = calibrate_threshold([np.array([0.0, 2.0]), np.array([2.0, 0.0])],
-                              [np.arange(2.0), np.arange(2.0)], target_per_hour=3600 / 4)
+    cal = calibrate_threshold(
+        [np.array([0.0, 2.0]), np.array([2.0, 0.0])],
+        [np.arange(2.0), np.arange(2.0)],
+        target_per_hour=3600 / 4,
+    )
     assert cal.threshold == np.nextafter(2.0, np.inf)  # 2 onsets > budget 1
-    cal = calibrate_threshold([np.array([0.0, 2.0, 2.0, 0.0])], [np.arange(4.0)],
-                              target_per_hour=3600 / 4)
+    cal = calibrate_threshold(
+        [np.array([0.0, 2.0, 2.0, 0.0])], [np.arange(4.0)], target_per_hour=3600 / 4
+    )
     assert cal.threshold == 0.0
 
 
-def ar1_episodes(seed_seq: np.random.SeedSequence, n_episodes: int, n: int,
-                 phi: float = 0.9) -> list[np.ndarray]:
+def ar1_episodes(
+    seed_seq: np.random.SeedSequence, n_episodes: int, n: int, phi: float = 0.9
+) -> list[np.ndarray]:
     """A stationary unit-variance AR(1) score per episode, seeded."""
     rng = np.random.default_rng(seed_seq)
     out = []
@@ -357,8 +473,7 @@ def test_calibration_hits_target_on_held_out_clean_data(target, hours):
     assert cal.hours == pytest.approx(hours) and cal.n_episodes == n_episodes
     assert cal.resolved and cal.achieved_per_hour <= target
     held_out = ar1_episodes(test_seed, n_episodes, n)
-    rate = false_alarms_per_hour([alarms_from_scores(s, cal.threshold) for s in held_out],
-                                 times)
+    rate = false_alarms_per_hour([alarms_from_scores(s, cal.threshold) for s in held_out], times)
     tolerance = 3.5 * math.sqrt(2 / (target * hours))
     assert abs(rate / target - 1) <= tolerance, (rate, cal)
 
@@ -383,16 +498,24 @@ def test_calibration_warns_when_data_are_too_short():
     assert cal.hours == pytest.approx(0.2)
 
 
-@pytest.mark.parametrize(("scores", "times", "target", "error", "match"), [
-    ([[0.0, NAN]], [[0.0, 1.0]], 1.0, DataError, r"clean_scores\[0\], row 1: non-finite"),
-    ([[0.0], [1.0, 2.0]], [[0.0], [0.0, 1.0]], 1.0, DataError,
-     r"clean_t\[0\]: a single frame has no duration"),
-    ([[0.0, 1.0]], [[0.0, 1.0], [0.0]], 1.0, DataError, "clean_scores has 1 episodes"),
-    ([[0.0, 1.0]], [[0.0]], 1.0, DataError, r"clean_t\[0\]: length 1 differs"),
-    ([[0.0, 1.0]], [[0.0, 1.0]], 0.0, ConfigError, "target_per_hour=0.0"),
-    ([[0.0, 1.0]], [[0.0, 1.0]], NAN, ConfigError, "target_per_hour=nan"),
-    ([], [], 1.0, DataError, "clean_scores: no episodes given"),
-])
+@pytest.mark.parametrize(
+    ("scores", "times", "target", "error", "match"),
+    [
+        ([[0.0, NAN]], [[0.0, 1.0]], 1.0, DataError, r"clean_scores\[0\], row 1: non-finite"),
+        (
+            [[0.0], [1.0, 2.0]],
+            [[0.0], [0.0, 1.0]],
+            1.0,
+            DataError,
+            r"clean_t\[0\]: a single frame has no duration",
+        ),
+        ([[0.0, 1.0]], [[0.0, 1.0], [0.0]], 1.0, DataError, "clean_scores has 1 episodes"),
+        ([[0.0, 1.0]], [[0.0]], 1.0, DataError, r"clean_t\[0\]: length 1 differs"),
+        ([[0.0, 1.0]], [[0.0, 1.0]], 0.0, ConfigError, "target_per_hour=0.0"),
+        ([[0.0, 1.0]], [[0.0, 1.0]], NAN, ConfigError, "target_per_hour=nan"),
+        ([], [], 1.0, DataError, "clean_scores: no episodes given"),
+    ],
+)
 def test_calibration_validation(scores, times, target, error, match):
     with pytest.raises(error, match=match):
         calibrate_threshold(scores, times, target)

@@ -23,12 +23,23 @@ from spoofbench.sensors import (
     wrap_angle,
 )
 
-TRAJ_COLUMNS = ("t", "true_e", "true_n", "true_heading", "true_speed", "yaw_rate",
-                "accel_long", "accel_lat", "steering", "crashed")
+TRAJ_COLUMNS = (
+    "t",
+    "true_e",
+    "true_n",
+    "true_heading",
+    "true_speed",
+    "yaw_rate",
+    "accel_long",
+    "accel_lat",
+    "steering",
+    "crashed",
+)
 
 
-def trajectory(kind: str, duration_s: float = 120.0, hz: int = 10, speed: float = 20.0,
-               radius: float = 60.0) -> pd.DataFrame:
+def trajectory(
+    kind: str, duration_s: float = 120.0, hz: int = 10, speed: float = 20.0, radius: float = 60.0
+) -> pd.DataFrame:
     """A synthetic truth trajectory: ``straight``, ``circle`` or ``s-curve`` (speed varies)."""
     t = np.arange(round(duration_s * hz) + 1) / hz
     if kind == "straight":
@@ -50,32 +61,61 @@ def trajectory(kind: str, duration_s: float = 120.0, hz: int = 10, speed: float 
     dt = np.diff(t, prepend=0.0)
     e = np.cumsum(0.5 * (ve + np.roll(ve, 1)) * dt)
     n = np.cumsum(0.5 * (vn + np.roll(vn, 1)) * dt)
-    return pd.DataFrame({
-        "t": t, "true_e": e - e[0], "true_n": n - n[0], "true_heading": psi, "true_speed": v,
-        "yaw_rate": dpsi, "accel_long": dv, "accel_lat": v * dpsi,
-        "steering": np.arctan(2.5 * dpsi / np.maximum(v, 0.1)), "crashed": np.zeros_like(t),
-    })
+    return pd.DataFrame(
+        {
+            "t": t,
+            "true_e": e - e[0],
+            "true_n": n - n[0],
+            "true_heading": psi,
+            "true_speed": v,
+            "yaw_rate": dpsi,
+            "accel_long": dv,
+            "accel_lat": v * dpsi,
+            "steering": np.arctan(2.5 * dpsi / np.maximum(v, 0.1)),
+            "crashed": np.zeros_like(t),
+        }
+    )
 
 
-def scenario(duration_s: float = 120.0, policy_hz: int = 10, gnss_hz: int = 10,
-             profile: str = "consumer") -> types.SimpleNamespace:
-    return types.SimpleNamespace(name="synthetic", duration_s=duration_s, policy_hz=policy_hz,
-                                 gnss_hz=gnss_hz, profile=profile)
+def scenario(
+    duration_s: float = 120.0, policy_hz: int = 10, gnss_hz: int = 10, profile: str = "consumer"
+) -> types.SimpleNamespace:
+    return types.SimpleNamespace(
+        name="synthetic",
+        duration_s=duration_s,
+        policy_hz=policy_hz,
+        gnss_hz=gnss_hz,
+        profile=profile,
+    )
 
 
 def noiseless() -> SensorProfile:
     """Every noise figure zero: measurements must then equal (averaged) truth."""
-    zero = {f: 0.0 for f in SensorProfile.__dataclass_fields__
-            if f not in ("name", "gnss_bias_tau_s", "hdop_tau_s", "gyro_bias_tau_s",
-                         "hdop_mean", "sats_mean", "sats_min", "sats_max", "outage_mean_s",
-                         "outage_sats")}
+    zero = {
+        f: 0.0
+        for f in SensorProfile.__dataclass_fields__
+        if f
+        not in (
+            "name",
+            "gnss_bias_tau_s",
+            "hdop_tau_s",
+            "gyro_bias_tau_s",
+            "hdop_mean",
+            "sats_mean",
+            "sats_min",
+            "sats_max",
+            "outage_mean_s",
+            "outage_sats",
+        )
+    }
     return get_profile("consumer").replace(name="noiseless", **zero)
 
 
 def frames_equal(a: pd.DataFrame, b: pd.DataFrame) -> bool:
     return list(a.columns) == list(b.columns) and all(
         np.array_equal(a[c].to_numpy(float), b[c].to_numpy(float), equal_nan=True)
-        for c in a.columns)
+        for c in a.columns
+    )
 
 
 def stream(tr: pd.DataFrame, suite: SensorSuite, as_dicts: bool) -> pd.DataFrame:
@@ -85,7 +125,7 @@ def stream(tr: pd.DataFrame, suite: SensorSuite, as_dicts: bool) -> pd.DataFrame
     out, i = [], 0
     while i + suite.rows_needed <= len(tr):
         k = suite.rows_needed
-        out.append(suite.step(records[i:i + k] if as_dicts else tr.iloc[i:i + k]))
+        out.append(suite.step(records[i : i + k] if as_dicts else tr.iloc[i : i + k]))
         i += k
     return pd.DataFrame(out)
 
@@ -107,9 +147,17 @@ def test_unknown_profile_lists_known_ones():
         get_profile("phone")
 
 
-@pytest.mark.parametrize("change", [{"gnss_white_m": -0.1}, {"gnss_bias_tau_s": 0.0},
-                                    {"hdop_mean": float("nan")}, {"sats_min": 12},
-                                    {"wheel_scale_max": 3.0}, {"gyro_turn_on_rad_s": "big"}])
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"gnss_white_m": -0.1},
+        {"gnss_bias_tau_s": 0.0},
+        {"hdop_mean": float("nan")},
+        {"sats_min": 12},
+        {"wheel_scale_max": 3.0},
+        {"gyro_turn_on_rad_s": "big"},
+    ],
+)
 def test_bad_profile_figures_are_config_errors(change):
     with pytest.raises(ConfigError, match="sensor profile 'consumer'") as info:
         get_profile("consumer").replace(**change)
@@ -133,16 +181,23 @@ def test_emulate_returns_a_valid_clean_episode_with_metadata():
     assert list(ep.frame.columns) == list(FRAME_COLUMNS)
     assert set(OBS_COLUMNS) | set(OPTIONAL_OBS_COLUMNS) <= set(ep.frame.columns)
     assert set(TRUTH_COLUMNS) <= set(ep.frame.columns)
-    assert ep.meta == {"scenario": "synthetic", "seed": 9, "sensor_seed": 4,
-                       "profile": "consumer", "rate_hz": 10.0, "duration_s": 60.0,
-                       "attack": None}
+    assert ep.meta == {
+        "scenario": "synthetic",
+        "seed": 9,
+        "sensor_seed": 4,
+        "profile": "consumer",
+        "rate_hz": 10.0,
+        "duration_s": 60.0,
+        "attack": None,
+    }
     assert emulate(tr, scenario(60.0), seed=4).meta["seed"] == 4
     f = ep.frame
     assert len(f) == len(tr) and np.array_equal(f["t"], tr["t"])
     assert (f["segment"] == 0).all() and (f["label"] == 0).all()
     assert (f["offset_e"] == 0).all() and (f["offset_n"] == 0).all()
-    assert np.array_equal(f["true_e"], tr["true_e"]) and np.array_equal(f["true_speed"],
-                                                                        tr["true_speed"])
+    assert np.array_equal(f["true_e"], tr["true_e"]) and np.array_equal(
+        f["true_speed"], tr["true_speed"]
+    )
     assert f["heading"].between(-math.pi, math.pi).all()
 
 
@@ -158,8 +213,19 @@ def test_same_seed_is_bit_identical_and_different_seeds_differ():
     a, b = emulate(tr, scenario(200.0), seed=11), emulate(tr, scenario(200.0), seed=11)
     pd.testing.assert_frame_equal(a.frame, b.frame, check_exact=True)
     c = emulate(tr, scenario(200.0), seed=12)
-    for col in ("gnss_e", "gnss_n", "gnss_hdop", "speed", "yaw_rate", "heading",
-                "accel_long", "accel_lat", "steering", "gnss_speed", "gnss_course"):
+    for col in (
+        "gnss_e",
+        "gnss_n",
+        "gnss_hdop",
+        "speed",
+        "yaw_rate",
+        "heading",
+        "accel_long",
+        "accel_lat",
+        "steering",
+        "gnss_speed",
+        "gnss_course",
+    ):
         assert not np.array_equal(a.frame[col], c.frame[col]), col
 
 
@@ -168,18 +234,26 @@ def test_changing_one_figure_leaves_the_other_streams_alone():
     base = get_profile("automotive")
     a = emulate(tr, scenario(150.0), profile=base, seed=3).frame
     b = emulate(tr, scenario(150.0), profile=base.replace(gnss_white_m=0.45), seed=3).frame
-    for col in ("speed", "yaw_rate", "heading", "accel_long", "steering", "gnss_hdop",
-                "gnss_speed"):
+    for col in (
+        "speed",
+        "yaw_rate",
+        "heading",
+        "accel_long",
+        "steering",
+        "gnss_hdop",
+        "gnss_speed",
+    ):
         assert np.array_equal(a[col], b[col]), col
     assert not np.array_equal(a["gnss_e"], b["gnss_e"])
     c = emulate(tr, scenario(150.0), profile=base.replace(compass_white_rad=0.05), seed=3).frame
-    assert np.array_equal(a["gnss_e"], c["gnss_e"]) and np.array_equal(a["yaw_rate"],
-                                                                        c["yaw_rate"])
+    assert np.array_equal(a["gnss_e"], c["gnss_e"]) and np.array_equal(a["yaw_rate"], c["yaw_rate"])
     assert not np.array_equal(a["heading"], c["heading"])
 
 
-@pytest.mark.parametrize(("kind", "policy_hz", "gnss_hz"), [
-    ("s-curve", 10, 10), ("circle", 10, 1), ("s-curve", 20, 5), ("straight", 15, 5)])
+@pytest.mark.parametrize(
+    ("kind", "policy_hz", "gnss_hz"),
+    [("s-curve", 10, 10), ("circle", 10, 1), ("s-curve", 20, 5), ("straight", 15, 5)],
+)
 def test_emulate_is_exactly_the_loop_of_step(kind, policy_hz, gnss_hz):
     # long enough to cross a noise block, with outages so the carried state is exercised
     duration = math.ceil((BLOCK + 80) / gnss_hz)
@@ -203,14 +277,18 @@ def test_step_returns_python_scalars_with_every_frame_column():
 
 
 def test_frames_average_the_interval_and_sample_its_last_row():
-    tr = trajectory("s-curve", 30.0, hz=10).iloc[:-3]   # 3 rows short of a full interval
+    tr = trajectory("s-curve", 30.0, hz=10).iloc[:-3]  # 3 rows short of a full interval
     ep = emulate(tr, scenario(30.0, 10, 2), profile=noiseless(), seed=0)
     f = ep.frame
     assert len(f) == 1 + (len(tr) - 1) // 5
-    last = tr.iloc[::5].reset_index(drop=True).iloc[:len(f)]
+    last = tr.iloc[::5].reset_index(drop=True).iloc[: len(f)]
     assert np.array_equal(f["t"], last["t"]) and np.array_equal(f["gnss_e"], last["true_e"])
-    means = tr.iloc[1:1 + 5 * (len(f) - 1)][["yaw_rate", "true_speed", "accel_long"]] \
-        .to_numpy().reshape(len(f) - 1, 5, 3).mean(axis=1)
+    means = (
+        tr.iloc[1 : 1 + 5 * (len(f) - 1)][["yaw_rate", "true_speed", "accel_long"]]
+        .to_numpy()
+        .reshape(len(f) - 1, 5, 3)
+        .mean(axis=1)
+    )
     assert np.allclose(f["yaw_rate"][1:], means[:, 0], atol=1e-12)
     assert np.allclose(f["speed"][1:], means[:, 1], atol=1e-12)
     assert np.allclose(f["accel_long"][1:], means[:, 2], atol=1e-12)
@@ -230,15 +308,17 @@ def test_gnss_error_std_matches_the_profile():
         f = emulate(tr, scenario(3600.0), profile=p, seed=seed).frame
         errs.append(np.stack([f["gnss_e"] - f["true_e"], f["gnss_n"] - f["true_n"]]))
     err = np.concatenate(errs, axis=1)
-    expected = math.sqrt((p.gnss_bias_sigma_m ** 2 + p.gnss_white_m ** 2)
-                         * math.exp(p.hdop_log_sigma ** 2))
+    expected = math.sqrt(
+        (p.gnss_bias_sigma_m**2 + p.gnss_white_m**2) * math.exp(p.hdop_log_sigma**2)
+    )
     assert err.std(axis=1) == pytest.approx([expected, expected], rel=0.08)
     assert np.abs(err.mean(axis=1)).max() < 0.15
 
 
 def test_gnss_error_scales_with_hdop():
-    p = get_profile("consumer").replace(gnss_bias_tau_s=1.0, hdop_log_sigma=0.4,
-                                        hdop_tau_s=30.0, outage_rate_per_h=0.0)
+    p = get_profile("consumer").replace(
+        gnss_bias_tau_s=1.0, hdop_log_sigma=0.4, hdop_tau_s=30.0, outage_rate_per_h=0.0
+    )
     f = emulate(trajectory("straight", 3600.0), scenario(3600.0), profile=p, seed=4).frame
     err = np.hypot(f["gnss_e"] - f["true_e"], f["gnss_n"] - f["true_n"]).to_numpy()
     hdop = f["gnss_hdop"].to_numpy()
@@ -254,7 +334,7 @@ def test_gnss_white_and_gauss_markov_parts_separate():
     f = emulate(tr, scenario(3600.0), profile=p, seed=5).frame
     d = np.diff(f["gnss_e"] - f["true_e"])
     phi = math.exp(-0.1 / p.gnss_bias_tau_s)
-    expected = math.sqrt(2 * p.gnss_white_m ** 2 + 2 * p.gnss_bias_sigma_m ** 2 * (1 - phi))
+    expected = math.sqrt(2 * p.gnss_white_m**2 + 2 * p.gnss_bias_sigma_m**2 * (1 - phi))
     assert d.std() == pytest.approx(expected, rel=0.05)
     # the slow part: 60 s means wander by about sigma_b, far more than white noise would
     slow = (f["gnss_e"] - f["true_e"]).to_numpy()[:36000].reshape(60, 600).mean(axis=1)
@@ -262,10 +342,12 @@ def test_gnss_white_and_gauss_markov_parts_separate():
 
 
 def test_slow_processes_run_on_across_noise_blocks():
-    p = noiseless().replace(gnss_bias_sigma_m=2.0, gnss_bias_tau_s=100.0,
-                            hdop_log_sigma=0.2, gyro_bias_sigma_rad_s=1e-3)
-    f = emulate(trajectory("straight", 3 * BLOCK / 10), scenario(3 * BLOCK / 10), profile=p,
-                seed=1).frame
+    p = noiseless().replace(
+        gnss_bias_sigma_m=2.0, gnss_bias_tau_s=100.0, hdop_log_sigma=0.2, gyro_bias_sigma_rad_s=1e-3
+    )
+    f = emulate(
+        trajectory("straight", 3 * BLOCK / 10), scenario(3 * BLOCK / 10), profile=p, seed=1
+    ).frame
     for col, truth in (("gnss_e", "true_e"), ("gnss_hdop", None), ("yaw_rate", None)):
         x = (f[col] - f[truth]) if truth else f[col]
         jumps = np.abs(np.diff(x.to_numpy()))
@@ -281,7 +363,7 @@ def test_hdop_and_satellites_move_together_in_their_ranges():
     assert np.percentile(hdop, 1) > 1.0 and np.percentile(hdop, 99) < 2.2
     assert sats.min() >= 5 and sats.max() <= 10 and len(np.unique(sats)) >= 3
     assert np.corrcoef(hdop, sats)[0, 1] < -0.6
-    assert np.abs(np.diff(hdop)).max() < 0.05   # slowly varying
+    assert np.abs(np.diff(hdop)).max() < 0.05  # slowly varying
     assert np.array_equal(hdop, np.round(hdop, 2))
 
 
@@ -297,8 +379,12 @@ def test_outages_report_no_fix():
     assert (f.loc[out, "gnss_hdop"] == NO_FIX_HDOP).all()
     assert (f.loc[out, "gnss_sats"] == p.outage_sats).all()
     assert f.loc[~out, ["gnss_e", "gnss_n"]].notna().all().all()
-    clean = emulate(trajectory("straight", 600.0), scenario(600.0),
-                    profile=p.replace(outage_rate_per_h=0.0), seed=8).frame
+    clean = emulate(
+        trajectory("straight", 600.0),
+        scenario(600.0),
+        profile=p.replace(outage_rate_per_h=0.0),
+        seed=8,
+    ).frame
     assert (clean["gnss_valid"] == 1).all()
 
 
@@ -320,31 +406,28 @@ def test_imu_white_noise_and_gnss_velocity_match_the_profile():
     tr = trajectory("straight", 1800.0)
     p = get_profile("automotive").replace(gyro_bias_sigma_rad_s=0.0)
     f = emulate(tr, scenario(1800.0), profile=p, seed=6).frame
-    assert f["accel_long"].std() == pytest.approx(p.accel_white_mps2_rthz * math.sqrt(10),
-                                                  rel=0.05)
-    assert f["yaw_rate"].std() == pytest.approx(p.gyro_white_rad_s_rthz * math.sqrt(10),
-                                                rel=0.05)
+    assert f["accel_long"].std() == pytest.approx(p.accel_white_mps2_rthz * math.sqrt(10), rel=0.05)
+    assert f["yaw_rate"].std() == pytest.approx(p.gyro_white_rad_s_rthz * math.sqrt(10), rel=0.05)
     assert abs(f["yaw_rate"].mean()) < 3 * p.gyro_turn_on_rad_s
     assert f["gnss_speed"].std() == pytest.approx(p.gnss_vel_white_mps, rel=0.1)
     assert abs(f["gnss_speed"].mean() - 20.0) < 0.01
-    assert (f["gnss_course"] - 0.4).std() == pytest.approx(p.gnss_vel_white_mps / 20.0,
-                                                           rel=0.1)
+    assert (f["gnss_course"] - 0.4).std() == pytest.approx(p.gnss_vel_white_mps / 20.0, rel=0.1)
     assert (f["steering"]).std() == pytest.approx(p.steering_white_rad, rel=0.05)
 
 
 @pytest.mark.parametrize("profile", ["consumer", "automotive", "av-gps-rover"])
 def test_heading_filter_tracks_a_circle_without_diverging(profile):
-    tr = trajectory("circle", 900.0, speed=12.0, radius=40.0)   # ~43 laps, heading wraps
+    tr = trajectory("circle", 900.0, speed=12.0, radius=40.0)  # ~43 laps, heading wraps
     sc = scenario(900.0, 10, 1 if profile == "av-gps-rover" else 10, profile)
     f = emulate(tr, sc, seed=13).frame
     err = np.degrees(wrap_angle(f["heading"] - f["true_heading"]))
     hz = sc.gnss_hz
     assert np.all((f["heading"] > -math.pi) & (f["heading"] <= math.pi))
-    assert np.abs(err[20 * hz:]).max() < 4.0
-    assert np.sqrt(np.mean(err[-60 * hz:] ** 2)) < 2.0
+    assert np.abs(err[20 * hz :]).max() < 4.0
+    assert np.sqrt(np.mean(err[-60 * hz :] ** 2)) < 2.0
     # without the compass the gyro bias alone would have drifted by this much
     gyro_bias = np.degrees((f["yaw_rate"] - 12.0 / 40.0).mean())
-    assert abs(gyro_bias) * 900 > 10 * np.abs(err[-60 * hz:]).max()
+    assert abs(gyro_bias) * 900 > 10 * np.abs(err[-60 * hz :]).max()
 
 
 # -- bad input -----------------------------------------------------------------------------

@@ -76,6 +76,7 @@ def tiny(tmp_path) -> world.Scenario:
 
 # --------------------------------------------------------------------------- specs
 
+
 def test_catalog_scenarios_load_with_their_documented_rates_and_profiles():
     assert set(DEFAULTS) <= set(world.scenario_names())
     scenarios = {name: load_scenario(name) for name in DEFAULTS}
@@ -130,18 +131,29 @@ BAD_SPECS = [
     ({"gnss_hz": 3}, r"policy_hz \(10\) must be a multiple of gnss_hz \(3\)"),
     ({"profile": "gold"}, r"profile must be a sensor profile: one of consumer, automotive"),
     ({"env_config": 3}, r"env_config must be a table"),
-    ({"env_config__simulation_frequency": 15},
-     r"simulation_frequency \(15\) must be a positive integer multiple of policy_hz \(10\)"),
+    (
+        {"env_config__simulation_frequency": 15},
+        r"simulation_frequency \(15\) must be a positive integer multiple of policy_hz \(10\)",
+    ),
     ({"env_config__simulation_frequency": 20.0}, r"simulation_frequency \(20.0\) must be"),
-    ({"env_id": "highway-v9"}, r"env_id 'highway-v9' is not a highway-env environment; "
-                               r"known: .*highway-v0"),
+    (
+        {"env_id": "highway-v9"},
+        r"env_id 'highway-v9' is not a highway-env environment; "
+        r"known: .*highway-v0",
+    ),
     ({"env_id": "CartPole-v1"}, r"env_id 'CartPole-v1' is not a highway-env environment"),
-    ({"env_config__lane_count": 3}, r"env_config.lane_count is not an option of highway-v0; "
-                                    r"known: .*lanes_count"),
+    (
+        {"env_config__lane_count": 3},
+        r"env_config.lane_count is not an option of highway-v0; "
+        r"known: .*lanes_count",
+    ),
     ({"env_config__lanes_count": "three"}, r"env_config.lanes_count must be a number"),
     ({"env_config__offroad_terminal": 1}, r"env_config.offroad_terminal must be true or false"),
-    ({"env_config__policy_frequency": 10}, r"env_config.policy_frequency is not allowed: "
-                                           r"set the top-level policy_hz"),
+    (
+        {"env_config__policy_frequency": 10},
+        r"env_config.policy_frequency is not allowed: "
+        r"set the top-level policy_hz",
+    ),
     ({"ego__speed": 3}, r"unknown key ego.speed; known: speed_range"),
     ({"ego__speed_range": None}, r"missing key ego.speed_range"),
     ({"ego__speed_range": [30.0, 20.0]}, r"ego.speed_range must be \[low, high\]"),
@@ -155,8 +167,11 @@ BAD_SPECS = [
 ]
 
 
-@pytest.mark.parametrize(("changes", "message"), BAD_SPECS,
-                         ids=[next(iter(c)) + "-" + str(i) for i, (c, _) in enumerate(BAD_SPECS)])
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    BAD_SPECS,
+    ids=[next(iter(c)) + "-" + str(i) for i, (c, _) in enumerate(BAD_SPECS)],
+)
 def test_bad_spec_is_one_line_error_naming_file_and_key(tmp_path, changes, message):
     path = write_spec(tmp_path, **changes)
     with pytest.raises(ConfigError, match=message) as info:
@@ -182,18 +197,27 @@ def test_unknown_scenario_lists_the_known_ones(tmp_path):
 
 def test_route_and_yield_roads_are_checked_against_the_road_network(tmp_path):
     bad_road = load_scenario(write_spec(tmp_path, "road", ego__yield_at=[["a", "zz"]]))
-    with pytest.raises(ConfigError, match=r"scenario 'road': .*road 'a' -> 'zz' that highway-v0 "
-                                          r"does not have; its nodes: "):
+    with pytest.raises(
+        ConfigError,
+        match=r"scenario 'road': .*road 'a' -> 'zz' that highway-v0 "
+        r"does not have; its nodes: ",
+    ):
         Drive(bad_road, 0).reset()
-    wrong_start = load_scenario(write_spec(
-        tmp_path, "start", env_id="roundabout-generic-v1",
-        env_config={"vehicles_count": 1, "simulation_frequency": 10},
-        ego__route=["ses", "se", "ex"]))
+    wrong_start = load_scenario(
+        write_spec(
+            tmp_path,
+            "start",
+            env_id="roundabout-generic-v1",
+            env_config={"vehicles_count": 1, "simulation_frequency": 10},
+            ego__route=["ses", "se", "ex"],
+        )
+    )
     with pytest.raises(ConfigError, match=r"ego.route must start on the ego's road, 'ser' -> "):
         Drive(wrong_start, 0).reset()
 
 
 # --------------------------------------------------------------------------- drives
+
 
 def test_drive_rows_start_at_zero_and_count_duration_times_rate(tiny):
     drive = Drive(tiny, 3)
@@ -229,7 +253,8 @@ def test_same_seed_is_bit_identical_and_other_seeds_differ(tiny):
 
 
 def test_ego_replaces_the_controlled_vehicle_and_is_stepped_once_per_sim_step(
-        tmp_path, monkeypatch):
+    tmp_path, monkeypatch
+):
     sc = load_scenario(write_spec(tmp_path, env_config__simulation_frequency=30))
     calls: list[float] = []
     original = world.EgoVehicle.step
@@ -266,6 +291,7 @@ def test_wrap_angle_is_half_open_at_minus_pi():
 
 
 # --------------------------------------------------------------------------- cache
+
 
 def _npz(cache: Path) -> Path:
     (path,) = (cache / "trajectories").glob("*.npz")
@@ -361,21 +387,30 @@ def test_parallel_build_equals_serial_and_keeps_seed_order(tiny, tmp_path, monke
 
 # --------------------------------------------------------------------------- catalog
 
+
 @pytest.fixture(scope="module")
 def catalog_runs(tmp_path_factory) -> dict[str, list[pd.DataFrame]]:
     """Seeds 0–19 of every default scenario, built on two workers (about 2 minutes)."""
     cache = tmp_path_factory.mktemp("world-cache")
     start = time.perf_counter()
-    runs = {name: world.load_trajectories(load_scenario(name), SEEDS, cache_dir=cache,
-                                          workers=2) for name in DEFAULTS}
-    print(f"\nbuilt {len(DEFAULTS)} x {len(SEEDS)} trajectories in "
-          f"{time.perf_counter() - start:.0f} s")
+    runs = {
+        name: world.load_trajectories(load_scenario(name), SEEDS, cache_dir=cache, workers=2)
+        for name in DEFAULTS
+    }
+    print(
+        f"\nbuilt {len(DEFAULTS)} x {len(SEEDS)} trajectories in "
+        f"{time.perf_counter() - start:.0f} s"
+    )
     return runs
 
 
 def test_no_ego_crash_on_seeds_0_to_19_of_every_default_scenario(catalog_runs):
-    crashed = [(name, seed) for name, frames in catalog_runs.items()
-               for seed, frame in zip(SEEDS, frames, strict=True) if frame["crashed"].any()]
+    crashed = [
+        (name, seed)
+        for name, frames in catalog_runs.items()
+        for seed, frame in zip(SEEDS, frames, strict=True)
+        if frame["crashed"].any()
+    ]
     assert crashed == []
 
 
@@ -397,9 +432,13 @@ def test_ego_stays_on_the_road_for_the_whole_episode(catalog_runs):
         drive.reset()
         network = drive.env.road.network  # the road does not depend on the seed
         worst[name] = max(
-            float(_distance_outside_road(network, f["true_e"].to_numpy()[::5],
-                                         f["true_n"].to_numpy()[::5]).max())
-            for f in frames)
+            float(
+                _distance_outside_road(
+                    network, f["true_e"].to_numpy()[::5], f["true_n"].to_numpy()[::5]
+                ).max()
+            )
+            for f in frames
+        )
     assert all(w < 0.5 for w in worst.values()), worst
 
 
@@ -410,18 +449,24 @@ def test_kinematics_match_the_bicycle_model_exactly(catalog_runs):
         assert sc.env_config["simulation_frequency"] == sc.policy_hz
         dt = 1 / sc.policy_hz
         for f in frames[:5]:
-            v, psi, delta = f["true_speed"].to_numpy(), f["true_heading"].to_numpy(), \
-                f["steering"].to_numpy()
+            v, psi, delta = (
+                f["true_speed"].to_numpy(),
+                f["true_heading"].to_numpy(),
+                f["steering"].to_numpy(),
+            )
             beta = np.arctan(0.5 * np.tan(delta[1:]))  # the steering applied in each step
-            np.testing.assert_allclose(np.diff(f["true_e"]), v[:-1] * np.cos(psi[:-1] + beta) * dt,
-                                       atol=1e-9)
-            np.testing.assert_allclose(np.diff(f["true_n"]), v[:-1] * np.sin(psi[:-1] + beta) * dt,
-                                       atol=1e-9)
+            np.testing.assert_allclose(
+                np.diff(f["true_e"]), v[:-1] * np.cos(psi[:-1] + beta) * dt, atol=1e-9
+            )
+            np.testing.assert_allclose(
+                np.diff(f["true_n"]), v[:-1] * np.sin(psi[:-1] + beta) * dt, atol=1e-9
+            )
             np.testing.assert_allclose(np.diff(v), f["accel_long"].to_numpy()[1:] * dt, atol=1e-9)
             dpsi = np.diff(np.unwrap(psi))
             np.testing.assert_allclose(dpsi, v[:-1] * np.sin(beta) / 2.5 * dt, atol=1e-9)
-            np.testing.assert_allclose(f["yaw_rate"], v * np.sin(np.arctan(0.5 * np.tan(delta)))
-                                       / 2.5, atol=1e-12)
+            np.testing.assert_allclose(
+                f["yaw_rate"], v * np.sin(np.arctan(0.5 * np.tan(delta))) / 2.5, atol=1e-12
+            )
             np.testing.assert_allclose(f["accel_lat"], v * f["yaw_rate"], atol=1e-12)
             # And the coarse check: position increments follow speed and heading.
             step = np.hypot(np.diff(f["true_e"]), np.diff(f["true_n"]))
@@ -440,8 +485,9 @@ def test_motion_is_plausible_for_a_road_vehicle(catalog_runs):
 
 def test_highway_ego_changes_lanes_and_speed(catalog_runs):
     frames = catalog_runs["highway"]
-    lane_changes = [int(np.count_nonzero(np.diff(np.round(f["true_n"] / LANE_WIDTH))))
-                    for f in frames]
+    lane_changes = [
+        int(np.count_nonzero(np.diff(np.round(f["true_n"] / LANE_WIDTH)))) for f in frames
+    ]
     assert sum(n > 0 for n in lane_changes) >= len(frames) // 2, lane_changes
     speed_spread = [f["true_speed"].max() - f["true_speed"].min() for f in frames]
     assert min(speed_spread) > 2.0, speed_spread

@@ -24,17 +24,29 @@ def detector_param(text: str) -> tuple[str, Any]:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "check", help="check that a detector is causal, deterministic and blind to truth",
+        "check",
+        help="check that a detector is causal, deterministic and blind to truth",
         description="Run the conformance check on a registered detector: causality, "
-                    "determinism under a seed, reset between episodes and segments, "
-                    "blindness to info['truth'], batch equal to streaming, declared "
-                    "columns, and per-step latency. Exits 1 when a check fails.")
+        "determinism under a seed, reset between episodes and segments, "
+        "blindness to info['truth'], batch equal to streaming, declared "
+        "columns, and per-step latency. Exits 1 when a check fails.",
+    )
     parser.add_argument("name", help="registered detector name (see 'spoofbench detectors')")
-    parser.add_argument("--seed", type=nonnegative_int, default=0,
-                        help="seed of the check episodes and perturbations (default 0)")
-    parser.add_argument("--param", "-p", type=detector_param, action="append", default=[],
-                        metavar="KEY=VALUE",
-                        help="detector parameter, repeatable (e.g. -p rate=0.5)")
+    parser.add_argument(
+        "--seed",
+        type=nonnegative_int,
+        default=0,
+        help="seed of the check episodes and perturbations (default 0)",
+    )
+    parser.add_argument(
+        "--param",
+        "-p",
+        type=detector_param,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="detector parameter, repeatable (e.g. -p rate=0.5)",
+    )
     parser.set_defaults(func=run)
 
 

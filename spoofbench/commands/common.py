@@ -61,65 +61,122 @@ def nonnegative_int(text: str) -> int:
 
 
 def add_scenario_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--env", default="highway", metavar="SCENARIO",
-                        help="scenario name from envs/ or a path to a .toml spec "
-                             "(default: highway)")
-    parser.add_argument("--profile", default=None,
-                        help="sensor profile: consumer, automotive, rtk, av-gps-rover "
-                             "(default: the scenario's)")
-    parser.add_argument("--seed", type=nonnegative_int, default=0,
-                        help="traffic and sensor seed (default: 0)")
+    parser.add_argument(
+        "--env",
+        default="highway",
+        metavar="SCENARIO",
+        help="scenario name from envs/ or a path to a .toml spec (default: highway)",
+    )
+    parser.add_argument(
+        "--profile",
+        default=None,
+        help="sensor profile: consumer, automotive, rtk, av-gps-rover (default: the scenario's)",
+    )
+    parser.add_argument(
+        "--seed", type=nonnegative_int, default=0, help="traffic and sensor seed (default: 0)"
+    )
     add_cache_dir_option(parser)
 
 
 def add_cache_dir_option(parser: argparse._ActionsContainer) -> None:
     """``--cache-dir``, spelled the same by every command that builds episodes."""
-    parser.add_argument("--cache-dir", default=None,
-                        help="trajectory cache folder (default: $SPOOFBENCH_CACHE or the "
-                             "per-user cache)")
+    parser.add_argument(
+        "--cache-dir",
+        default=None,
+        help="trajectory cache folder (default: $SPOOFBENCH_CACHE or the per-user cache)",
+    )
 
 
 def add_data_dir_option(parser: argparse._ActionsContainer, note: str = "") -> None:
     """``--data-dir``, spelled the same by every command that reads AV-GPS."""
-    parser.add_argument("--data-dir", default=None, metavar="DIR",
-                        help="spoofbench data folder holding av-gps/ (default: "
-                             f"$SPOOFBENCH_DATA or the per-user data folder){note}")
+    parser.add_argument(
+        "--data-dir",
+        default=None,
+        metavar="DIR",
+        help="spoofbench data folder holding av-gps/ (default: "
+        f"$SPOOFBENCH_DATA or the per-user data folder){note}",
+    )
 
 
 def add_attack_options(parser: argparse.ArgumentParser, *, default: str | None) -> None:
     group = parser.add_argument_group("attack")
-    group.add_argument("--attack", default=default,
-                       help="attack preset from attacks/, a family (ramp, drift, meander, "
-                            "step), a registered plugin, or a .toml path"
-                            + (f" (default: {default})" if default else " (default: none)"))
-    group.add_argument("--rate", type=positive_float, default=None,
-                       help="attack rate: m/s (ramp, meander), m/s^2 (drift), m (step)")
+    group.add_argument(
+        "--attack",
+        default=default,
+        help="attack preset from attacks/, a family (ramp, drift, meander, "
+        "step), a registered plugin, or a .toml path"
+        + (f" (default: {default})" if default else " (default: none)"),
+    )
+    group.add_argument(
+        "--rate",
+        type=positive_float,
+        default=None,
+        help="attack rate: m/s (ramp, meander), m/s^2 (drift), m (step)",
+    )
     onset = group.add_mutually_exclusive_group()
-    onset.add_argument("--onset", type=nonnegative_float, default=None, metavar="SECONDS",
-                       help="attack onset in seconds from the episode start")
-    onset.add_argument("--onset-fraction", type=fraction, default=None, metavar="F",
-                       help="attack onset as a fraction of the episode duration")
-    group.add_argument("--direction", default=None,
-                       help="lateral (default), longitudinal, bearing, random")
-    group.add_argument("--bearing", type=finite_float, default=None, metavar="DEG",
-                       help="bearing in degrees clockwise from north (with --direction "
-                            "bearing)")
-    group.add_argument("--cap", type=nonnegative_float, default=None, metavar="M",
-                       help="maximum offset magnitude in metres")
-    group.add_argument("--duration", type=positive_float, default=None, metavar="SECONDS",
-                       help="attack duration in seconds (default: until the end)")
-    group.add_argument("--quality", default=None, choices=("nominal", "loss-of-lock"),
-                       help="what the spoofed receiver reports as HDOP/satellites")
-    group.add_argument("--consistent-velocity", action="store_true", default=None,
-                       help="the spoofer also fakes GNSS velocity/course to match its track")
+    onset.add_argument(
+        "--onset",
+        type=nonnegative_float,
+        default=None,
+        metavar="SECONDS",
+        help="attack onset in seconds from the episode start",
+    )
+    onset.add_argument(
+        "--onset-fraction",
+        type=fraction,
+        default=None,
+        metavar="F",
+        help="attack onset as a fraction of the episode duration",
+    )
+    group.add_argument(
+        "--direction", default=None, help="lateral (default), longitudinal, bearing, random"
+    )
+    group.add_argument(
+        "--bearing",
+        type=finite_float,
+        default=None,
+        metavar="DEG",
+        help="bearing in degrees clockwise from north (with --direction bearing)",
+    )
+    group.add_argument(
+        "--cap",
+        type=nonnegative_float,
+        default=None,
+        metavar="M",
+        help="maximum offset magnitude in metres",
+    )
+    group.add_argument(
+        "--duration",
+        type=positive_float,
+        default=None,
+        metavar="SECONDS",
+        help="attack duration in seconds (default: until the end)",
+    )
+    group.add_argument(
+        "--quality",
+        default=None,
+        choices=("nominal", "loss-of-lock"),
+        help="what the spoofed receiver reports as HDOP/satellites",
+    )
+    group.add_argument(
+        "--consistent-velocity",
+        action="store_true",
+        default=None,
+        help="the spoofer also fakes GNSS velocity/course to match its track",
+    )
 
 
 def attack_options(args: argparse.Namespace) -> dict[str, Any]:
     """The attack overrides the user gave (unset ones are left to the preset)."""
     return {
-        "rate": args.rate, "onset_s": args.onset, "onset_fraction": args.onset_fraction,
-        "direction": args.direction, "bearing_deg": args.bearing, "cap": args.cap,
-        "duration_s": args.duration, "quality": args.quality,
+        "rate": args.rate,
+        "onset_s": args.onset,
+        "onset_fraction": args.onset_fraction,
+        "direction": args.direction,
+        "bearing_deg": args.bearing,
+        "cap": args.cap,
+        "duration_s": args.duration,
+        "quality": args.quality,
         "consistent_velocity": args.consistent_velocity,
     }
 

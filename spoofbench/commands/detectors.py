@@ -7,10 +7,12 @@ import argparse
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "detectors", help="list the registered detectors",
+        "detectors",
+        help="list the registered detectors",
         description="List every registered detector (built-in and from packages declaring "
-                    "the 'spoofbench.detectors' entry-point group) with its score kind, "
-                    "whether it is a bound (reported, never ranked) and what it does.")
+        "the 'spoofbench.detectors' entry-point group) with its score kind, "
+        "whether it is a bound (reported, never ranked) and what it does.",
+    )
     parser.set_defaults(func=run)
 
 
@@ -21,8 +23,14 @@ def detector_table() -> list[tuple[str, str, str, str]]:
     rows = []
     for name in DETECTORS.names():
         cls = DETECTORS.get(name)
-        rows.append((name, str(cls.score_kind), "bound" if cls.is_bound else "",
-                     str(cls.description).strip()))
+        rows.append(
+            (
+                name,
+                str(cls.score_kind),
+                "bound" if cls.is_bound else "",
+                str(cls.description).strip(),
+            )
+        )
     return rows
 
 
@@ -30,6 +38,9 @@ def run(args: argparse.Namespace) -> int:
     rows = [("detector", "kind", "bound", "description"), *detector_table()]
     widths = [max(len(r[i]) for r in rows) for i in range(3)]
     for row in rows:
-        print("  ".join(cell.ljust(w) for cell, w in zip(row[:3], widths, strict=True))
-              + "  " + row[3])
+        print(
+            "  ".join(cell.ljust(w) for cell, w in zip(row[:3], widths, strict=True))
+            + "  "
+            + row[3]
+        )
     return 0

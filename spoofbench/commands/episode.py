@@ -15,13 +15,19 @@ from spoofbench.commands.common import (
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "episode", help="write one (attacked) synthetic episode to CSV",
+        "episode",
+        help="write one (attacked) synthetic episode to CSV",
         description="Simulate (or load from cache) one drive, emulate its sensors, apply an "
-                    "attack, and write observation and truth columns to CSV, with the "
-                    "episode metadata in a .json file beside it.")
+        "attack, and write observation and truth columns to CSV, with the "
+        "episode metadata in a .json file beside it.",
+    )
     add_scenario_options(parser)
-    parser.add_argument("--sensor-seed", type=nonnegative_int, default=None,
-                        help="sensor-noise seed (default: --seed)")
+    parser.add_argument(
+        "--sensor-seed",
+        type=nonnegative_int,
+        default=None,
+        help="sensor-noise seed (default: --seed)",
+    )
     add_attack_options(parser, default=None)
     parser.add_argument("--out", required=True, type=Path, help="CSV file to write")
     parser.set_defaults(func=run)
@@ -30,11 +36,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from spoofbench.synth import make_episode
 
-    episode = make_episode(args.env, args.seed, sensor_seed=args.sensor_seed,
-                           profile=args.profile, attack=attack_from_args(args),
-                           cache_dir=args.cache_dir)
+    episode = make_episode(
+        args.env,
+        args.seed,
+        sensor_seed=args.sensor_seed,
+        profile=args.profile,
+        attack=attack_from_args(args),
+        cache_dir=args.cache_dir,
+    )
     episode.to_csv(args.out)
     labels = episode.labels
-    print(f"wrote {args.out}: {len(episode)} frames at {episode.rate_hz:g} Hz, "
-          f"{int(labels.sum())} attacked")
+    print(
+        f"wrote {args.out}: {len(episode)} frames at {episode.rate_hz:g} Hz, "
+        f"{int(labels.sum())} attacked"
+    )
     return 0

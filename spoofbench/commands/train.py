@@ -18,70 +18,129 @@ from spoofbench.commands.common import (
 def add_job_options(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``train`` and ``ablate``: the data a model trains on."""
     data = parser.add_argument_group("training data")
-    data.add_argument("--on", default="synthetic", choices=("synthetic", "av-gps-2", "av-gps-1"),
-                      help="synthetic episodes (default), AV-GPS Dataset 2 (split inside "
-                           "each segment, rows duplicated in Dataset 3 dropped) or Dataset 1 "
-                           "(the paper's 21/5/3 segment split)")
-    data.add_argument("--env", default=None, metavar="SCENARIO",
-                      help="scenario of the synthetic episodes (default: highway)")
-    data.add_argument("--profile", default=None,
-                      help="sensor profile (default: the scenario's)")
-    data.add_argument("--episodes", type=positive_int, default=None,
-                      help="training traffic seeds (100000..; default: 40)")
-    data.add_argument("--val-episodes", type=positive_int, default=None,
-                      help="validation traffic seeds (200000..; default: 10)")
-    data.add_argument("--attacked-per-seed", type=nonnegative_int, default=None,
-                      help="attacked episodes per traffic seed, next to one clean one "
-                           "(default: 3)")
+    data.add_argument(
+        "--on",
+        default="synthetic",
+        choices=("synthetic", "av-gps-2", "av-gps-1"),
+        help="synthetic episodes (default), AV-GPS Dataset 2 (split inside "
+        "each segment, rows duplicated in Dataset 3 dropped) or Dataset 1 "
+        "(the paper's 21/5/3 segment split)",
+    )
+    data.add_argument(
+        "--env",
+        default=None,
+        metavar="SCENARIO",
+        help="scenario of the synthetic episodes (default: highway)",
+    )
+    data.add_argument("--profile", default=None, help="sensor profile (default: the scenario's)")
+    data.add_argument(
+        "--episodes",
+        type=positive_int,
+        default=None,
+        help="training traffic seeds (100000..; default: 40)",
+    )
+    data.add_argument(
+        "--val-episodes",
+        type=positive_int,
+        default=None,
+        help="validation traffic seeds (200000..; default: 10)",
+    )
+    data.add_argument(
+        "--attacked-per-seed",
+        type=nonnegative_int,
+        default=None,
+        help="attacked episodes per traffic seed, next to one clean one (default: 3)",
+    )
     add_data_dir_option(data)
     add_cache_dir_option(data)
-    parser.add_argument("--seed", type=nonnegative_int, default=0,
-                        help="seed of the attack mixture, the weights and the shuffling "
-                             "(default: 0)")
-    parser.add_argument("--epochs", type=positive_int, default=None,
-                        help="most epochs (default: 30; early stopping on validation F1)")
-    parser.add_argument("--patience", type=positive_int, default=None,
-                        help="epochs without a better validation F1 before stopping "
-                             "(default: 5)")
-    parser.add_argument("--batch-size", type=positive_int, default=None,
-                        help="training batch size (default: 256)")
-    parser.add_argument("--lr", type=positive_float, default=None,
-                        help="Adam learning rate (default: 0.001)")
-    parser.add_argument("--threads", type=positive_int, default=1,
-                        help="torch threads while training (default: 1; the numbers do not "
-                             "depend on it)")
+    parser.add_argument(
+        "--seed",
+        type=nonnegative_int,
+        default=0,
+        help="seed of the attack mixture, the weights and the shuffling (default: 0)",
+    )
+    parser.add_argument(
+        "--epochs",
+        type=positive_int,
+        default=None,
+        help="most epochs (default: 30; early stopping on validation F1)",
+    )
+    parser.add_argument(
+        "--patience",
+        type=positive_int,
+        default=None,
+        help="epochs without a better validation F1 before stopping (default: 5)",
+    )
+    parser.add_argument(
+        "--batch-size", type=positive_int, default=None, help="training batch size (default: 256)"
+    )
+    parser.add_argument(
+        "--lr", type=positive_float, default=None, help="Adam learning rate (default: 0.001)"
+    )
+    parser.add_argument(
+        "--threads",
+        type=positive_int,
+        default=1,
+        help="torch threads while training (default: 1; the numbers do not depend on it)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
-        "train", help="train a learned detector and write its checkpoint",
+        "train",
+        help="train a learned detector and write its checkpoint",
         description="Build labelled training and validation data, fit Σ and the feature "
-                    "scaler on the training part, train with positive-weighted BCE "
-                    "(w+ = N0/N1), keep the epoch with the best validation F1 at 0.5 (early "
-                    "stopping), and write a safetensors checkpoint with the config, the "
-                    "statistics and the provenance.")
-    parser.add_argument("name", metavar="NAME",
-                        help="architecture: liquid-ho, lstm, gru, tcn, transformer, cfc")
+        "scaler on the training part, train with positive-weighted BCE "
+        "(w+ = N0/N1), keep the epoch with the best validation F1 at 0.5 (early "
+        "stopping), and write a safetensors checkpoint with the config, the "
+        "statistics and the provenance.",
+    )
+    parser.add_argument(
+        "name", metavar="NAME", help="architecture: liquid-ho, lstm, gru, tcn, transformer, cfc"
+    )
     add_job_options(parser)
     model = parser.add_argument_group("model")
-    model.add_argument("--inputs", default="full",
-                       help="input set: full, blind, aux-only, level-only, level+first, "
-                            "eta-only, their -blind variants (default: full)")
-    model.add_argument("--window", type=positive_int, default=10, metavar="L",
-                       help="window length in frames (default: 10)")
-    model.add_argument("--hidden", type=positive_int, default=None, metavar="D",
-                       help="width: d_h (liquid-ho, lstm, gru), channels (tcn), d_model "
-                            "(transformer), units (cfc); default: 64")
-    model.add_argument("--tau-min", type=positive_float, default=None,
-                       help="liquid-ho: smallest time constant (default: 0.1)")
-    model.add_argument("--encoder", default=None, choices=("liquid", "lstm", "gru"),
-                       help="liquid-ho: the order encoders (default: liquid)")
-    parser.add_argument("--out", default=None, metavar="PATH",
-                        help="checkpoint to write (default: checkpoints/"
-                             "NAME-INPUTS-RATEhz.safetensors)")
-    parser.add_argument("--json", action="store_true",
-                        help="print the training summary as JSON")
+    model.add_argument(
+        "--inputs",
+        default="full",
+        help="input set: full, blind, aux-only, level-only, level+first, "
+        "eta-only, their -blind variants (default: full)",
+    )
+    model.add_argument(
+        "--window",
+        type=positive_int,
+        default=10,
+        metavar="L",
+        help="window length in frames (default: 10)",
+    )
+    model.add_argument(
+        "--hidden",
+        type=positive_int,
+        default=None,
+        metavar="D",
+        help="width: d_h (liquid-ho, lstm, gru), channels (tcn), d_model "
+        "(transformer), units (cfc); default: 64",
+    )
+    model.add_argument(
+        "--tau-min",
+        type=positive_float,
+        default=None,
+        help="liquid-ho: smallest time constant (default: 0.1)",
+    )
+    model.add_argument(
+        "--encoder",
+        default=None,
+        choices=("liquid", "lstm", "gru"),
+        help="liquid-ho: the order encoders (default: liquid)",
+    )
+    parser.add_argument(
+        "--out",
+        default=None,
+        metavar="PATH",
+        help="checkpoint to write (default: checkpoints/NAME-INPUTS-RATEhz.safetensors)",
+    )
+    parser.add_argument("--json", action="store_true", help="print the training summary as JSON")
     parser.set_defaults(func=run)
 
 
@@ -89,11 +148,20 @@ def job_from_args(args: argparse.Namespace, arch: str, **fixed: object):
     """A :class:`~spoofbench.learned.jobs.TrainJob` from the options the user gave."""
     from spoofbench.learned.jobs import TrainJob
 
-    given = {"on": args.on, "env": args.env, "profile": args.profile,
-             "episodes": args.episodes, "val_episodes": args.val_episodes,
-             "attacked_per_seed": args.attacked_per_seed, "epochs": args.epochs,
-             "patience": args.patience, "batch_size": args.batch_size, "lr": args.lr,
-             "seed": args.seed, **fixed}
+    given = {
+        "on": args.on,
+        "env": args.env,
+        "profile": args.profile,
+        "episodes": args.episodes,
+        "val_episodes": args.val_episodes,
+        "attacked_per_seed": args.attacked_per_seed,
+        "epochs": args.epochs,
+        "patience": args.patience,
+        "batch_size": args.batch_size,
+        "lr": args.lr,
+        "seed": args.seed,
+        **fixed,
+    }
     return TrainJob(arch, **{k: v for k, v in given.items() if v is not None})
 
 
@@ -105,34 +173,54 @@ def run(args: argparse.Namespace) -> int:
     from spoofbench.runner import check_writable
 
     if args.name.startswith("snapshot-"):
-        raise ConfigError(f"{args.name} has no checkpoint: a scikit-learn model persists only "
-                          "as a pickle, which spoofbench refuses to load; the results "
-                          "scripts train snapshot classifiers on the fly")
-    job = job_from_args(args, args.name, inputs=args.inputs, window=args.window,
-                        hidden=args.hidden, tau_min=args.tau_min, encoder=args.encoder)
+        raise ConfigError(
+            f"{args.name} has no checkpoint: a scikit-learn model persists only "
+            "as a pickle, which spoofbench refuses to load; the results "
+            "scripts train snapshot classifiers on the fly"
+        )
+    job = job_from_args(
+        args,
+        args.name,
+        inputs=args.inputs,
+        window=args.window,
+        hidden=args.hidden,
+        tau_min=args.tau_min,
+        encoder=args.encoder,
+    )
     if args.out is not None:
         check_writable(Path(args.out).parent)
     progress = not args.no_progress and not args.json
     say = (lambda _m: None) if args.json else (lambda m: print(m, file=sys.stderr))
     say(f"spoofbench train: {command_line(job, args.out)}")
     data = load_data(job, data_dir=args.data_dir, cache_dir=args.cache_dir, progress=progress)
-    out = Path(args.out) if args.out else Path("checkpoints") / checkpoint_name(
-        job.arch, job.inputs, data.rate_hz)
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("checkpoints") / checkpoint_name(job.arch, job.inputs, data.rate_hz)
+    )
     check_writable(out.parent)
     trained = train_model(job, data, progress=progress, threads=args.threads)
     trained.save(out)
-    summary = {"checkpoint": str(out), "command": command_line(job, out),
-               "rate_hz": data.rate_hz, **trained.result.to_dict(),
-               "windows": trained.data_info["windows"]}
+    summary = {
+        "checkpoint": str(out),
+        "command": command_line(job, out),
+        "rate_hz": data.rate_hz,
+        **trained.result.to_dict(),
+        "windows": trained.data_info["windows"],
+    }
     if args.json:
         print(dumps_json(summary))
         return 0
     r = trained.result
-    print(f"trained {job.arch} ({job.inputs} inputs, L={job.window}) on {job.on} "
-          f"at {data.rate_hz:g} Hz: {summary['windows']['train']} training / "
-          f"{summary['windows']['val']} validation windows, w+ = {r.pos_weight:.3f}")
-    print(f"best validation F1 {r.best_val_f1:.4f} at epoch {r.best_epoch} of {r.epochs_run}"
-          f"{' (stopped early)' if r.stopped_early else ''}; {r.seconds:.1f} s "
-          f"({r.seconds_per_epoch:.2f} s/epoch)")
+    print(
+        f"trained {job.arch} ({job.inputs} inputs, L={job.window}) on {job.on} "
+        f"at {data.rate_hz:g} Hz: {summary['windows']['train']} training / "
+        f"{summary['windows']['val']} validation windows, w+ = {r.pos_weight:.3f}"
+    )
+    print(
+        f"best validation F1 {r.best_val_f1:.4f} at epoch {r.best_epoch} of {r.epochs_run}"
+        f"{' (stopped early)' if r.stopped_early else ''}; {r.seconds:.1f} s "
+        f"({r.seconds_per_epoch:.2f} s/epoch)"
+    )
     print(f"checkpoint: {out}")
     return 0

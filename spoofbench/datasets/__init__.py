@@ -19,7 +19,18 @@ from spoofbench.datasets.fetch import AVGPS_FILES, avgps_dir, fetch_avgps, resol
 from spoofbench.datasets.shortcuts import SHORTCUT_COLUMNS, blind_episode
 
 __all__ = [
-    "AVGPS_FILES", "PAPER_GAMMA", "PAPER_WINDOW", "SHORTCUT_COLUMNS", "AuditReport",
-    "SegmentRules", "audit_avgps", "avgps_dir", "blind_episode", "endpoint_mask",
-    "fetch_avgps", "load_avgps", "load_avgps_raw", "resolve_data_dir",
+    "AVGPS_FILES",
+    "PAPER_GAMMA",
+    "PAPER_WINDOW",
+    "SHORTCUT_COLUMNS",
+    "AuditReport",
+    "SegmentRules",
+    "audit_avgps",
+    "avgps_dir",
+    "blind_episode",
+    "endpoint_mask",
+    "fetch_avgps",
+    "load_avgps",
+    "load_avgps_raw",
+    "resolve_data_dir",
 ]

@@ -68,9 +68,15 @@ class AuditReport:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready data (NaN becomes None, infinity the string "inf")."""
-        return _plain({"info": self.info, "columns": [c.__dict__ for c in self.columns],
-                       "shortcuts": self.shortcuts, "unscored": self.unscored,
-                       "rules": self.rules})
+        return _plain(
+            {
+                "info": self.info,
+                "columns": [c.__dict__ for c in self.columns],
+                "shortcuts": self.shortcuts,
+                "unscored": self.unscored,
+                "rules": self.rules,
+            }
+        )
 
     def format(self) -> str:
         """The human-readable report ``spoofbench data audit`` prints."""
@@ -85,29 +91,41 @@ class AuditReport:
             "segments:",
         ]
         for s in info["segments"]:
-            lines.append(f"  {s['segment']:>3}  rows {s['start_row']}-{s['stop_row'] - 1}"
-                         f"  ({s['rows']} rows, {s['attack_rows']} attack)  "
-                         f"{s['clock_start']} .. {s['clock_stop']}")
+            lines.append(
+                f"  {s['segment']:>3}  rows {s['start_row']}-{s['stop_row'] - 1}"
+                f"  ({s['rows']} rows, {s['attack_rows']} attack)  "
+                f"{s['clock_start']} .. {s['clock_stop']}"
+            )
         width = max(len(c.column) for c in self.columns) if self.columns else 6
         lines += ["", f"{'column':<{width}}  {'AUC':>6}  {'direction':<16}  {'n':>6}  verdict"]
         for c in self.columns:
             verdict = ("SHORTCUT" if c.shortcut else "") + (" (listed)" if c.listed else "")
-            lines.append(f"{c.column:<{width}}  {c.auc:6.4f}  {c.direction:<16}  {c.n:>6}  "
-                         f"{verdict.strip()}")
+            lines.append(
+                f"{c.column:<{width}}  {c.auc:6.4f}  {c.direction:<16}  {c.n:>6}  {verdict.strip()}"
+            )
         if self.unscored:
-            lines.append("not scored: " + "; ".join(f"{k} ({v})" for k, v in
-                                                    self.unscored.items()))
-        lines += ["", f"shortcuts (AUC >= {info['shortcut_auc']:g}): "
-                  + (", ".join(self.shortcuts) or "none"), ""]
+            lines.append("not scored: " + "; ".join(f"{k} ({v})" for k, v in self.unscored.items()))
+        lines += [
+            "",
+            f"shortcuts (AUC >= {info['shortcut_auc']:g}): "
+            + (", ".join(self.shortcuts) or "none"),
+            "",
+        ]
         for name, rule in self.rules.items():
             events = ", ".join(
-                f"onset row {e['onset_row']} -> " + (f"row {e['detection_row']} "
-                                                     f"(delay {e['delay_steps']})"
-                                                     if e["detected"] else "missed")
-                for e in rule["events"])
-            lines.append(f"{name}: F1 {_num(rule['f1'])}  FAR {_num(rule['far'])}  FNR "
-                         f"{_num(rule['fnr'])}  precision {_num(rule['precision'])}  (TP "
-                         f"{rule['tp']} FP {rule['fp']} FN {rule['fn']} TN {rule['tn']})")
+                f"onset row {e['onset_row']} -> "
+                + (
+                    f"row {e['detection_row']} (delay {e['delay_steps']})"
+                    if e["detected"]
+                    else "missed"
+                )
+                for e in rule["events"]
+            )
+            lines.append(
+                f"{name}: F1 {_num(rule['f1'])}  FAR {_num(rule['far'])}  FNR "
+                f"{_num(rule['fnr'])}  precision {_num(rule['precision'])}  (TP "
+                f"{rule['tp']} FP {rule['fp']} FN {rule['fn']} TN {rule['tn']})"
+            )
             lines.append(f"  events: {events or 'none'}")
         return "\n".join(lines)
 
@@ -118,9 +136,14 @@ def _num(x: float | None) -> str:
 
 def _rules_text(rules: dict[str, Any]) -> str:
     parts = [f"max gap {rules['max_gap_s']:g} s"]
-    parts += [f"split on {what}" for key, what in (("split_on_date_change", "date change"),
-                                                   ("split_on_run_reset", "Run Time reset"))
-              if rules[key]]
+    parts += [
+        f"split on {what}"
+        for key, what in (
+            ("split_on_date_change", "date change"),
+            ("split_on_run_reset", "Run Time reset"),
+        )
+        if rules[key]
+    ]
     return ", ".join(parts)
 
 
@@ -165,13 +188,15 @@ def score_column(values: np.ndarray, labels: np.ndarray) -> tuple[float, str, in
     if len(y) == 0 or y.min() == y.max():
         return None
     auc = float(roc_auc_score(y, values[ok]))
-    direction = ("higher in attack" if auc > 0.5 else "lower in attack" if auc < 0.5
-                 else "no difference")
+    direction = (
+        "higher in attack" if auc > 0.5 else "lower in attack" if auc < 0.5 else "no difference"
+    )
     return max(auc, 1.0 - auc), direction, int(ok.sum())
 
 
-def score_alarms(labels: np.ndarray, alarms: np.ndarray, t: np.ndarray,
-                 segment: np.ndarray, rows: np.ndarray) -> dict[str, Any]:
+def score_alarms(
+    labels: np.ndarray, alarms: np.ndarray, t: np.ndarray, segment: np.ndarray, rows: np.ndarray
+) -> dict[str, Any]:
     """Per-step metrics and per-event delays of 0/1 alarms on the scored rows.
 
     ``rows`` are the file rows the arrays come from; event rows are reported in them.
@@ -179,19 +204,27 @@ def score_alarms(labels: np.ndarray, alarms: np.ndarray, t: np.ndarray,
     metrics = step_metrics(labels, alarms)
     events = event_metrics(labels, alarms, t, segment)
     out = {k: metrics[k] for k in _RULE_METRICS}
-    out["events"] = [{
-        "onset_row": int(rows[e.onset_row]),
-        "detected": bool(e.detected),
-        "detection_row": int(rows[e.detection_row]) if e.detected else None,
-        "delay_steps": int(e.delay_steps) if e.detected else None,
-        "delay_s": float(e.delay_s) if e.detected else None,
-    } for e in events.itertuples()]
+    out["events"] = [
+        {
+            "onset_row": int(rows[e.onset_row]),
+            "detected": bool(e.detected),
+            "detection_row": int(rows[e.detection_row]) if e.detected else None,
+            "delay_steps": int(e.delay_steps) if e.detected else None,
+            "delay_s": float(e.delay_s) if e.detected else None,
+        }
+        for e in events.itertuples()
+    ]
     return out
 
 
-def audit_avgps(dataset: int | str | Path, data_dir: str | Path | None = None, *,
-                window: int = PAPER_WINDOW, shortcut_auc: float = SHORTCUT_AUC,
-                segment_rules: SegmentRules | None = None) -> AuditReport:
+def audit_avgps(
+    dataset: int | str | Path,
+    data_dir: str | Path | None = None,
+    *,
+    window: int = PAPER_WINDOW,
+    shortcut_auc: float = SHORTCUT_AUC,
+    segment_rules: SegmentRules | None = None,
+) -> AuditReport:
     """Audit one AV-GPS file: column AUCs, shortcut flags, the HDOP rule and the EKF."""
     raw, file_info = open_avgps(dataset, data_dir)
     episode = avgps_episode(raw, file_info, segment_rules=segment_rules)
@@ -207,24 +240,35 @@ def audit_avgps(dataset: int | str | Path, data_dir: str | Path | None = None, *
             unscored[name] = "no values on the scored rows, or only one class"
             continue
         auc, direction, n = scored
-        results.append(ColumnScore(name, auc, direction, n, auc >= shortcut_auc,
-                                   name in SHORTCUT_COLUMNS))
+        results.append(
+            ColumnScore(name, auc, direction, n, auc >= shortcut_auc, name in SHORTCUT_COLUMNS)
+        )
     results.sort(key=lambda c: (-c.auc, c.column))
     t = episode.frame["t"].to_numpy()[mask]
     segment = episode.frame["segment"].to_numpy()[mask]
     hdop = raw["GPS HDOP"].to_numpy()[mask]
-    rules = {f"rule GPS HDOP >= {HDOP_RULE_THRESHOLD:g}":
-             score_alarms(labels, hdop >= HDOP_RULE_THRESHOLD, t, segment, rows)}
+    rules = {
+        f"rule GPS HDOP >= {HDOP_RULE_THRESHOLD:g}": score_alarms(
+            labels, hdop >= HDOP_RULE_THRESHOLD, t, segment, rows
+        )
+    }
     if EKF_COLUMN in raw:
         rules["recorded EKF Detector"] = score_alarms(
-            labels, raw[EKF_COLUMN].to_numpy()[mask] > 0, t, segment, rows)
+            labels, raw[EKF_COLUMN].to_numpy()[mask] > 0, t, segment, rows
+        )
     meta = episode.meta
     info = {
-        "dataset": meta["dataset"], "source": meta["source"], "path": meta["path"],
-        "blob": meta["blob"], "rows": len(episode),
+        "dataset": meta["dataset"],
+        "source": meta["source"],
+        "path": meta["path"],
+        "blob": meta["blob"],
+        "rows": len(episode),
         "normal_rows": int((episode.labels == 0).sum()),
         "attack_rows": int(episode.labels.sum()),
-        "segments": meta["segments"], "rules": meta["segment_rules"],
-        "window": window, "endpoints": int(mask.sum()), "shortcut_auc": shortcut_auc,
+        "segments": meta["segments"],
+        "rules": meta["segment_rules"],
+        "window": window,
+        "endpoints": int(mask.sum()),
+        "shortcut_auc": shortcut_auc,
     }
     return AuditReport(info, results, unscored, rules)

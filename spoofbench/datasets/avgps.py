@@ -49,17 +49,49 @@ from spoofbench.errors import ConfigError, DataError
 
 #: The 44 columns of every AV-GPS CSV, in file order.
 AVGPS_COLUMNS: tuple[str, ...] = (
-    "Roll (deg)", "Pitch (deg)", "Heading (deg)", "Yaw (deg)", "Yaw Rate (deg/s)",
-    "Velocity (m/s)", "Steering Angle (deg)", "Relative Altitude (m)", "Altitude AMSL (m)",
-    "Altitude Tuning", "Altitude Tuning Setpoint", "X-Track Error (m)",
-    "Travelled Distance (m)", "Run Time", "Distance To Home (m)", "Mission Index",
-    "Heading To Next WP (deg)", "Heading To Home (deg)", "Distance To GCS (m)",
-    "Throttle (%)", "Hobbs", "Clock Time", "Clock Date", "GPS Latitude", "GPS Longitude",
-    "GPS MGRS", "GPS HDOP", "GPS VDOP", "GPS Course", "Satellite Locks", "Satellite Count",
-    "Longitudinal Position (m)", "Lateral Position (m)", "Vertical Position (m)",
-    "Longitudinal Velocity (m/s)", "Absolute Longitudinal Velocity (m/s)",
-    "Lateral Velocity (m/s)", "Absolute Lateral Velocity (m/s)", "Vertical Velocity (m/s)",
-    "Temperature (F)", "Longitudinal Vibration", "Lateral Vibration", "Vertical Vibration",
+    "Roll (deg)",
+    "Pitch (deg)",
+    "Heading (deg)",
+    "Yaw (deg)",
+    "Yaw Rate (deg/s)",
+    "Velocity (m/s)",
+    "Steering Angle (deg)",
+    "Relative Altitude (m)",
+    "Altitude AMSL (m)",
+    "Altitude Tuning",
+    "Altitude Tuning Setpoint",
+    "X-Track Error (m)",
+    "Travelled Distance (m)",
+    "Run Time",
+    "Distance To Home (m)",
+    "Mission Index",
+    "Heading To Next WP (deg)",
+    "Heading To Home (deg)",
+    "Distance To GCS (m)",
+    "Throttle (%)",
+    "Hobbs",
+    "Clock Time",
+    "Clock Date",
+    "GPS Latitude",
+    "GPS Longitude",
+    "GPS MGRS",
+    "GPS HDOP",
+    "GPS VDOP",
+    "GPS Course",
+    "Satellite Locks",
+    "Satellite Count",
+    "Longitudinal Position (m)",
+    "Lateral Position (m)",
+    "Vertical Position (m)",
+    "Longitudinal Velocity (m/s)",
+    "Absolute Longitudinal Velocity (m/s)",
+    "Lateral Velocity (m/s)",
+    "Absolute Lateral Velocity (m/s)",
+    "Vertical Velocity (m/s)",
+    "Temperature (F)",
+    "Longitudinal Vibration",
+    "Lateral Vibration",
+    "Vertical Vibration",
     "Data Type",
 )
 LABEL_COLUMN = "Data Type"
@@ -69,9 +101,18 @@ EKF_COLUMN = "EKF Detector"
 TEXT_COLUMNS: tuple[str, ...] = ("Run Time", "Hobbs", "Clock Time", "Clock Date", "GPS MGRS")
 #: Columns the loader reads on every row: an empty or NaN value there is an error.
 COMPLETE_COLUMNS: tuple[str, ...] = (
-    "GPS Latitude", "GPS Longitude", "Heading (deg)", "Yaw Rate (deg/s)", "Velocity (m/s)",
-    "Steering Angle (deg)", "GPS HDOP", "Satellite Count", "Satellite Locks", "GPS Course",
-    "Run Time", LABEL_COLUMN,
+    "GPS Latitude",
+    "GPS Longitude",
+    "Heading (deg)",
+    "Yaw Rate (deg/s)",
+    "Velocity (m/s)",
+    "Steering Angle (deg)",
+    "GPS HDOP",
+    "Satellite Count",
+    "Satellite Locks",
+    "GPS Course",
+    "Run Time",
+    LABEL_COLUMN,
 )
 #: The logger's sample rate, and the resolution of its whole-second time stamps.
 RATE_HZ = 1.0
@@ -109,22 +150,30 @@ class SegmentRules:
 
     def __post_init__(self) -> None:
         gap = self.max_gap_s
-        if isinstance(gap, bool) or not isinstance(gap, int | float) or math.isnan(gap) \
-                or gap < 1 / RATE_HZ:
-            raise ConfigError(f"SegmentRules.max_gap_s={gap!r}: give a number of seconds >= "
-                              f"{1 / RATE_HZ:g} (one sample period), or math.inf for no gap "
-                              "rule")
+        if (
+            isinstance(gap, bool)
+            or not isinstance(gap, int | float)
+            or math.isnan(gap)
+            or gap < 1 / RATE_HZ
+        ):
+            raise ConfigError(
+                f"SegmentRules.max_gap_s={gap!r}: give a number of seconds >= "
+                f"{1 / RATE_HZ:g} (one sample period), or math.inf for no gap "
+                "rule"
+            )
         for name in ("split_on_date_change", "split_on_run_reset"):
             if not isinstance(getattr(self, name), bool):
-                raise ConfigError(f"SegmentRules.{name}={getattr(self, name)!r}: give True "
-                                  "or False")
+                raise ConfigError(
+                    f"SegmentRules.{name}={getattr(self, name)!r}: give True or False"
+                )
 
 
 # -- finding the file ----------------------------------------------------------------------
 
 
-def resolve_dataset(dataset: int | str | Path,
-                    data_dir: str | Path | None = None) -> tuple[Path, AvgpsFile | None]:
+def resolve_dataset(
+    dataset: int | str | Path, data_dir: str | Path | None = None
+) -> tuple[Path, AvgpsFile | None]:
     """The CSV for a dataset key (1, 2, 3, ``d1-normal``, ``av-gps-3``, …) or a path."""
     if isinstance(dataset, Path):
         spec, path = None, dataset
@@ -134,14 +183,17 @@ def resolve_dataset(dataset: int | str | Path,
         spec = AVGPS_FILES.get(key)
         if spec is None and not (text.lower().endswith(".csv") or "/" in text or "\\" in text):
             known = ", ".join(["av-gps-" + k for k in AVGPS_FILES])
-            raise ConfigError(f"unknown AV-GPS dataset {dataset!r}; known: {known} "
-                              "(or 1, 2, 3, or a CSV path)")
+            raise ConfigError(
+                f"unknown AV-GPS dataset {dataset!r}; known: {known} (or 1, 2, 3, or a CSV path)"
+            )
         path = avgps_dir(data_dir) / spec.name if spec is not None else Path(text)
     if not path.is_file():
         if spec is not None:
-            raise DataError(f"{path}: AV-GPS dataset {spec.key} is not downloaded; run "
-                            f"'spoofbench data fetch av-gps --only {spec.key}' (or pass "
-                            "--data-dir, or the CSV path)")
+            raise DataError(
+                f"{path}: AV-GPS dataset {spec.key} is not downloaded; run "
+                f"'spoofbench data fetch av-gps --only {spec.key}' (or pass "
+                "--data-dir, or the CSV path)"
+            )
         raise DataError(f"{path}: no such AV-GPS CSV file")
     return path, spec
 
@@ -150,9 +202,11 @@ def _verified_blob(path: Path, spec: AvgpsFile | None) -> str:
     """The file's git blob id; for a named dataset it must be the pinned one."""
     got = blob_id(path)
     if spec is not None and got != spec.blob:
-        raise DataError(f"{path}: git blob id {got} is not the pinned {spec.blob} (the file "
-                        f"was modified or is incomplete); re-run 'spoofbench data fetch "
-                        f"av-gps --only {spec.key}', or pass the path to load it unchecked")
+        raise DataError(
+            f"{path}: git blob id {got} is not the pinned {spec.blob} (the file "
+            f"was modified or is incomplete); re-run 'spoofbench data fetch "
+            f"av-gps --only {spec.key}', or pass the path to load it unchecked"
+        )
     return got
 
 
@@ -165,12 +219,14 @@ def _rows_text(rows: np.ndarray) -> str:
     return f"data row{'s' if len(rows) > 1 else ''} {shown}{more} (0-based; file line = row + 2)"
 
 
-def column_error(source: str | Path, column: str, rows: np.ndarray, problem: str,
-                 fix: str) -> DataError:
+def column_error(
+    source: str | Path, column: str, rows: np.ndarray, problem: str, fix: str
+) -> DataError:
     """One-line error naming the file, the column, how many rows and the first ones."""
     rows = np.asarray(rows)
-    return DataError(f"{source}: column {column!r}: {len(rows)} {problem} at "
-                     f"{_rows_text(rows)}; {fix}")
+    return DataError(
+        f"{source}: column {column!r}: {len(rows)} {problem} at {_rows_text(rows)}; {fix}"
+    )
 
 
 def _decode(path: Path) -> str:
@@ -179,19 +235,24 @@ def _decode(path: Path) -> str:
     except OSError as exc:
         raise DataError(f"{path}: cannot read ({exc.strerror})") from None
     if not data.strip():
-        raise DataError(f"{path}: the file is empty; re-fetch it with 'spoofbench data fetch "
-                        "av-gps'")
+        raise DataError(
+            f"{path}: the file is empty; re-fetch it with 'spoofbench data fetch av-gps'"
+        )
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         line = data.count(b"\n", 0, exc.start) + 1
-        raise DataError(f"{path}: line {line}, byte offset {exc.start}: byte "
-                        f"0x{data[exc.start]:02x} is not UTF-8 (damaged or re-encoded file); "
-                        "re-fetch it or save it as UTF-8") from None
+        raise DataError(
+            f"{path}: line {line}, byte offset {exc.start}: byte "
+            f"0x{data[exc.start]:02x} is not UTF-8 (damaged or re-encoded file); "
+            "re-fetch it or save it as UTF-8"
+        ) from None
     if not text.endswith(("\n", "\r")):
         line = text.count("\n") + 1
-        raise DataError(f"{path}: line {line}: the file ends mid-row (no final line break), "
-                        "so it is truncated; re-fetch it")
+        raise DataError(
+            f"{path}: line {line}: the file ends mid-row (no final line break), "
+            "so it is truncated; re-fetch it"
+        )
     return text.removeprefix("\ufeff")
 
 
@@ -199,44 +260,60 @@ def _check_header(path: Path, header: list[str]) -> None:
     if len(header) == 1:
         for sep in (";", "\t", "|"):
             if sep in header[0]:
-                raise DataError(f"{path}: line 1: the header is split by {sep!r}, not commas; "
-                                "AV-GPS files are comma-separated — re-export with ','")
+                raise DataError(
+                    f"{path}: line 1: the header is split by {sep!r}, not commas; "
+                    "AV-GPS files are comma-separated — re-export with ','"
+                )
     dupes = sorted(c for c, k in Counter(header).items() if k > 1)
     if dupes:
-        raise DataError(f"{path}: line 1: duplicated column name(s) {', '.join(map(repr, dupes))}"
-                        "; each column must appear once")
+        raise DataError(
+            f"{path}: line 1: duplicated column name(s) {', '.join(map(repr, dupes))}"
+            "; each column must appear once"
+        )
     missing = [c for c in AVGPS_COLUMNS if c not in header]
     if missing:
-        raise DataError(f"{path}: line 1: missing column(s) {', '.join(map(repr, missing))}; "
-                        "an AV-GPS file has the 44 columns of the upstream CSVs")
+        raise DataError(
+            f"{path}: line 1: missing column(s) {', '.join(map(repr, missing))}; "
+            "an AV-GPS file has the 44 columns of the upstream CSVs"
+        )
     extra = [c for c in header if c not in AVGPS_COLUMNS and c != EKF_COLUMN]
     if extra:
-        raise DataError(f"{path}: line 1: unexpected column(s) {', '.join(map(repr, extra))}; "
-                        f"an AV-GPS file has the 44 upstream columns (plus {EKF_COLUMN!r} in "
-                        "Dataset 3) — remove the extra ones")
+        raise DataError(
+            f"{path}: line 1: unexpected column(s) {', '.join(map(repr, extra))}; "
+            f"an AV-GPS file has the 44 upstream columns (plus {EKF_COLUMN!r} in "
+            "Dataset 3) — remove the extra ones"
+        )
 
 
 def _check_rows(path: Path, header: list[str], rows: list[list[str]]) -> None:
     repeated = np.array([i for i, r in enumerate(rows) if r == header])
     if len(repeated):
-        raise DataError(f"{path}: the header row is repeated inside the data at "
-                        f"{_rows_text(repeated)}; remove those lines")
+        raise DataError(
+            f"{path}: the header row is repeated inside the data at "
+            f"{_rows_text(repeated)}; remove those lines"
+        )
     widths = np.array([len(r) for r in rows])
     bad = np.flatnonzero(widths != len(header))
     if len(bad):
         blank = "a blank line, " if widths[bad[0]] == 0 else ""
-        raise DataError(f"{path}: {len(bad)} row(s) with the wrong number of fields at "
-                        f"{_rows_text(bad)}: {blank}{widths[bad[0]]} field(s) where the header "
-                        f"has {len(header)} (truncated or hand-edited file); re-fetch it")
+        raise DataError(
+            f"{path}: {len(bad)} row(s) with the wrong number of fields at "
+            f"{_rows_text(bad)}: {blank}{widths[bad[0]]} field(s) where the header "
+            f"has {len(header)} (truncated or hand-edited file); re-fetch it"
+        )
 
 
 def _numeric(path: Path, name: str, values: pd.Series) -> pd.Series:
     parsed = pd.to_numeric(values.where(values != ""), errors="coerce")
-    bad = np.flatnonzero(parsed.isna().to_numpy() & (values != "").to_numpy()
-                         & (values.str.lower() != "nan").to_numpy())
+    bad = np.flatnonzero(
+        parsed.isna().to_numpy()
+        & (values != "").to_numpy()
+        & (values.str.lower() != "nan").to_numpy()
+    )
     if len(bad):
-        raise column_error(path, name, bad, f"non-numeric value(s) (first {values.iloc[bad[0]]!r})",
-                           "give numbers")
+        raise column_error(
+            path, name, bad, f"non-numeric value(s) (first {values.iloc[bad[0]]!r})", "give numbers"
+        )
     return parsed.astype(float)
 
 
@@ -267,32 +344,51 @@ def read_avgps_csv(path: str | Path) -> pd.DataFrame:
     for name in required:
         bad = np.flatnonzero(raw[name].isna().to_numpy())
         if len(bad):
-            raise column_error(path, name, bad, "empty or NaN value(s)",
-                               "every row needs it — fix or drop those rows")
+            raise column_error(
+                path,
+                name,
+                bad,
+                "empty or NaN value(s)",
+                "every row needs it — fix or drop those rows",
+            )
     for name in (LABEL_COLUMN, EKF_COLUMN):
         if name in raw:
             bad = np.flatnonzero(~raw[name].isin((0.0, 1.0)).to_numpy())
             if len(bad):
-                raise column_error(path, name, bad, f"value(s) other than 0/1 (first "
-                                   f"{raw[name].iloc[bad[0]]:g})", "labels are 0 or 1")
+                raise column_error(
+                    path,
+                    name,
+                    bad,
+                    f"value(s) other than 0/1 (first {raw[name].iloc[bad[0]]:g})",
+                    "labels are 0 or 1",
+                )
     for name, limit in (("GPS Latitude", 90.0), ("GPS Longitude", 180.0)):
         bad = np.flatnonzero((raw[name].abs() > limit).to_numpy())
         if len(bad):
-            raise column_error(path, name, bad, f"value(s) outside ±{limit:g}° (first "
-                               f"{raw[name].iloc[bad[0]]:g})", "give decimal degrees")
+            raise column_error(
+                path,
+                name,
+                bad,
+                f"value(s) outside ±{limit:g}° (first {raw[name].iloc[bad[0]]:g})",
+                "give decimal degrees",
+            )
     return raw
 
 
-def open_avgps(dataset: int | str | Path,
-               data_dir: str | Path | None = None) -> tuple[pd.DataFrame, dict[str, Any]]:
+def open_avgps(
+    dataset: int | str | Path, data_dir: str | Path | None = None
+) -> tuple[pd.DataFrame, dict[str, Any]]:
     """Find, verify and read an AV-GPS file: ``(raw table, file metadata)``."""
     path, spec = resolve_dataset(dataset, data_dir)
     blob = _verified_blob(path, spec)
     info = {
         "scenario": f"av-gps-{spec.key}" if spec is not None else f"av-gps:{path.name}",
         "dataset": spec.key if spec is not None else None,
-        "source": path.name, "path": str(path), "blob": blob,
-        "repository": AVGPS_REPOSITORY, "commit": AVGPS_COMMIT if spec is not None else None,
+        "source": path.name,
+        "path": str(path),
+        "blob": blob,
+        "repository": AVGPS_REPOSITORY,
+        "commit": AVGPS_COMMIT if spec is not None else None,
     }
     return read_avgps_csv(path), info
 
@@ -305,8 +401,9 @@ def load_avgps_raw(dataset: int | str | Path, data_dir: str | Path | None = None
 # -- time and segments -------------------------------------------------------------------
 
 
-def hms_seconds(raw: pd.DataFrame, column: str, source: str | Path,
-                max_hours: int | None = None) -> np.ndarray:
+def hms_seconds(
+    raw: pd.DataFrame, column: str, source: str | Path, max_hours: int | None = None
+) -> np.ndarray:
     """``H:MM:SS`` text as seconds (NaN where empty); unparsable values are an error."""
     text = raw[column]
     parts = text.str.extract(_HMS).astype(float)
@@ -316,8 +413,13 @@ def hms_seconds(raw: pd.DataFrame, column: str, source: str | Path,
         bad |= parts[0].to_numpy() >= max_hours
     rows = np.flatnonzero(bad)
     if len(rows):
-        raise column_error(source, column, rows, f"unparsable time(s) (first "
-                           f"{text.iloc[rows[0]]!r})", "write times as H:MM:SS")
+        raise column_error(
+            source,
+            column,
+            rows,
+            f"unparsable time(s) (first {text.iloc[rows[0]]!r})",
+            "write times as H:MM:SS",
+        )
     return seconds
 
 
@@ -334,27 +436,44 @@ def clock_seconds(raw: pd.DataFrame, source: str | Path) -> tuple[np.ndarray, np
     parsed = pd.to_datetime(dates, format=_DATE_FORMAT, errors="coerce")
     bad = np.flatnonzero(parsed.isna().to_numpy() & dates.notna().to_numpy())
     if len(bad):
-        raise column_error(source, "Clock Date", bad, f"unparsable date(s) (first "
-                           f"{dates.iloc[bad[0]]!r})", "write dates as M/D/YYYY")
+        raise column_error(
+            source,
+            "Clock Date",
+            bad,
+            f"unparsable date(s) (first {dates.iloc[bad[0]]!r})",
+            "write dates as M/D/YYYY",
+        )
     days = (parsed - pd.Timestamp("1970-01-01")).dt.days.to_numpy(dtype=float)
     clock = days * _SECONDS_PER_DAY + time_s
     no_time, no_date = np.isnan(time_s), np.isnan(days)
     for name, rows in (("Clock Date", no_date & ~no_time), ("Clock Time", no_time & ~no_date)):
         if rows.any():
-            raise column_error(source, name, np.flatnonzero(rows), "empty value(s) on "
-                               "stamped rows", "give both Clock Date and Clock Time, or neither")
+            raise column_error(
+                source,
+                name,
+                np.flatnonzero(rows),
+                "empty value(s) on stamped rows",
+                "give both Clock Date and Clock Time, or neither",
+            )
     filled = np.flatnonzero(no_time)
-    unfillable = filled[(filled == len(clock) - 1)
-                        | np.isin(filled + 1, filled) | np.isin(filled - 1, filled)]
+    unfillable = filled[
+        (filled == len(clock) - 1) | np.isin(filled + 1, filled) | np.isin(filled - 1, filled)
+    ]
     if len(unfillable):
-        raise column_error(source, "Clock Time", unfillable, "missing stamp(s) next to another "
-                           "missing stamp or at the end", "give Clock Date and Clock Time")
+        raise column_error(
+            source,
+            "Clock Time",
+            unfillable,
+            "missing stamp(s) next to another missing stamp or at the end",
+            "give Clock Date and Clock Time",
+        )
     clock[filled] = clock[filled + 1] - 1 / RATE_HZ
     return clock, filled
 
 
-def segment_rows(clock: np.ndarray, run_time: np.ndarray,
-                 rules: SegmentRules | None = None) -> np.ndarray:
+def segment_rows(
+    clock: np.ndarray, run_time: np.ndarray, rules: SegmentRules | None = None
+) -> np.ndarray:
     """Segment id (0, 1, …) of every row, from clock stamps and Run Time in seconds."""
     rules = rules or SegmentRules()
     step = np.diff(clock)
@@ -383,8 +502,9 @@ def break_ties(clock: np.ndarray, segment: np.ndarray) -> tuple[np.ndarray, np.n
     return t, ties
 
 
-def endpoint_mask(episode: Episode | np.ndarray | pd.Series,
-                  window: int = PAPER_WINDOW) -> np.ndarray:
+def endpoint_mask(
+    episode: Episode | np.ndarray | pd.Series, window: int = PAPER_WINDOW
+) -> np.ndarray:
     """True on rows that end a full window of ``window`` rows inside one segment.
 
     These are the rows the paper's protocol scores (each window is labelled by its last
@@ -392,7 +512,7 @@ def endpoint_mask(episode: Episode | np.ndarray | pd.Series,
     """
     if isinstance(window, bool) or not isinstance(window, int | np.integer) or window < 1:
         raise ConfigError(f"window={window!r}: give a whole number of rows >= 1")
-    seg = (episode.frame["segment"] if isinstance(episode, Episode) else episode)
+    seg = episode.frame["segment"] if isinstance(episode, Episode) else episode
     seg = np.asarray(seg)
     rows = np.arange(len(seg))
     start = np.maximum.accumulate(np.where(segment_starts(seg), rows, 0))
@@ -416,15 +536,23 @@ def _segments_meta(segment: np.ndarray, label: np.ndarray, clock: np.ndarray) ->
     out = []
     for seg_id, rows in segment_slices(segment):
         stamps = pd.to_datetime(clock[[rows.start, rows.stop - 1]], unit="s")
-        out.append({"segment": seg_id, "start_row": rows.start, "stop_row": rows.stop,
-                    "rows": rows.stop - rows.start,
-                    "attack_rows": int(label[rows].sum()),
-                    "clock_start": str(stamps[0]), "clock_stop": str(stamps[1])})
+        out.append(
+            {
+                "segment": seg_id,
+                "start_row": rows.start,
+                "stop_row": rows.stop,
+                "rows": rows.stop - rows.start,
+                "attack_rows": int(label[rows].sum()),
+                "clock_start": str(stamps[0]),
+                "clock_stop": str(stamps[1]),
+            }
+        )
     return out
 
 
-def avgps_frame(raw: pd.DataFrame, source: str | Path,
-                rules: SegmentRules | None = None) -> tuple[pd.DataFrame, dict]:
+def avgps_frame(
+    raw: pd.DataFrame, source: str | Path, rules: SegmentRules | None = None
+) -> tuple[pd.DataFrame, dict]:
     """Map a validated raw table to Episode columns; returns ``(frame, meta)``.
 
     Columns: the observation columns, ``gnss_course``, ``label``, ``clock_s`` (the
@@ -451,19 +579,26 @@ def avgps_frame(raw: pd.DataFrame, source: str | Path,
     inside = ~first[1:]
     accel_long[1:][inside] = np.diff(speed)[inside] / np.diff(t)[inside]
     label = raw[LABEL_COLUMN].to_numpy().astype(np.int64)
-    frame = pd.DataFrame({
-        "t": t, "segment": segment,
-        "gnss_e": east, "gnss_n": north, "gnss_valid": fix.astype(np.int64),
-        "gnss_hdop": raw["GPS HDOP"].to_numpy(),
-        "gnss_sats": raw["Satellite Count"].to_numpy().astype(np.int64),
-        "speed": speed, "yaw_rate": yaw_rate,
-        "heading": _compass_to_heading(raw["Heading (deg)"].to_numpy()),
-        "accel_long": accel_long, "accel_lat": speed * yaw_rate,
-        "steering": np.radians(raw["Steering Angle (deg)"].to_numpy()),
-        "gnss_course": _compass_to_heading(raw["GPS Course"].to_numpy()),
-        "label": label,
-        "clock_s": clock,
-    })
+    frame = pd.DataFrame(
+        {
+            "t": t,
+            "segment": segment,
+            "gnss_e": east,
+            "gnss_n": north,
+            "gnss_valid": fix.astype(np.int64),
+            "gnss_hdop": raw["GPS HDOP"].to_numpy(),
+            "gnss_sats": raw["Satellite Count"].to_numpy().astype(np.int64),
+            "speed": speed,
+            "yaw_rate": yaw_rate,
+            "heading": _compass_to_heading(raw["Heading (deg)"].to_numpy()),
+            "accel_long": accel_long,
+            "accel_lat": speed * yaw_rate,
+            "steering": np.radians(raw["Steering Angle (deg)"].to_numpy()),
+            "gnss_course": _compass_to_heading(raw["GPS Course"].to_numpy()),
+            "label": label,
+            "clock_s": clock,
+        }
+    )
     if EKF_COLUMN in raw:
         frame["ekf_flag"] = raw[EKF_COLUMN].to_numpy().astype(np.int64)
     meta = {
@@ -471,32 +606,50 @@ def avgps_frame(raw: pd.DataFrame, source: str | Path,
         "rows": len(frame),
         "segment_rules": asdict(rules),
         "segments": _segments_meta(segment, label, clock),
-        "reference": {"row": ref, "lat_deg": float(lat[ref]), "lon_deg": float(lon[ref]),
-                      "alt_m": 0.0},
+        "reference": {
+            "row": ref,
+            "lat_deg": float(lat[ref]),
+            "lon_deg": float(lon[ref]),
+            "alt_m": 0.0,
+        },
         "time_filled_rows": filled.tolist(),
         "time_tie_rows": ties.tolist(),
     }
     return frame, meta
 
 
-def avgps_episode(raw: pd.DataFrame, info: dict[str, Any], *,
-                  segment_rules: SegmentRules | None = None, blind: bool = False) -> Episode:
+def avgps_episode(
+    raw: pd.DataFrame,
+    info: dict[str, Any],
+    *,
+    segment_rules: SegmentRules | None = None,
+    blind: bool = False,
+) -> Episode:
     """The Episode of a raw table from :func:`open_avgps` (``info`` is its file metadata)."""
     frame, meta = avgps_frame(raw, info["path"], segment_rules)
     meta = {
         **info,
         "attack": {"family": "recorded"} if frame["label"].any() else None,
-        "protocol": {"window": PAPER_WINDOW, "gamma": PAPER_GAMMA,
-                     "endpoints": "rows window-1.. of each segment, labelled by their own row"},
-        "blind": False, "hidden_columns": [],
+        "protocol": {
+            "window": PAPER_WINDOW,
+            "gamma": PAPER_GAMMA,
+            "endpoints": "rows window-1.. of each segment, labelled by their own row",
+        },
+        "blind": False,
+        "hidden_columns": [],
         **meta,
     }
     episode = Episode(frame, meta, source=info["path"])
     return blind_episode(episode) if blind else episode
 
 
-def load_avgps(dataset: int | str | Path, data_dir: str | Path | None = None, *,
-               segment_rules: SegmentRules | None = None, blind: bool = False) -> Episode:
+def load_avgps(
+    dataset: int | str | Path,
+    data_dir: str | Path | None = None,
+    *,
+    segment_rules: SegmentRules | None = None,
+    blind: bool = False,
+) -> Episode:
     """Load an AV-GPS dataset (1, 2, 3, ``d1-normal``, ``av-gps-N``) or CSV as an Episode.
 
     A named dataset is read from :func:`~spoofbench.datasets.fetch.avgps_dir` and must

@@ -56,16 +56,36 @@ class AvgpsFile:
 
 #: The four AV-GPS CSVs by key, in download order (DESIGN §7).
 AVGPS_FILES: dict[str, AvgpsFile] = {
-    f.key: f for f in (
-        AvgpsFile("1", "AV-GPS-Dataset-1.csv", "a6662ac62caa82e122e11467e3bbee932115734b",
-                  62042, "Dataset 1: training/validation/test drives, normal and attack"),
-        AvgpsFile("d1-normal", "AV-GPS-Dataset-1-Normal-Data.csv",
-                  "d540df5fe790af80b4a2b50ab9a55e568eca89ce", None,
-                  "Dataset 1, normal rows only"),
-        AvgpsFile("2", "AV-GPS-Dataset-2.csv", "93d9d0a084b75bcd967135301993bd6f0307af1d",
-                  6890, "Dataset 2: cross-location stress test (attack rows first)"),
-        AvgpsFile("3", "AV-GPS-Dataset-3.csv", "612aebf07e3d170cb26e7a58c806282683087b4c",
-                  636, "Dataset 3: one continuous drive with two onsets and the EKF flag"),
+    f.key: f
+    for f in (
+        AvgpsFile(
+            "1",
+            "AV-GPS-Dataset-1.csv",
+            "a6662ac62caa82e122e11467e3bbee932115734b",
+            62042,
+            "Dataset 1: training/validation/test drives, normal and attack",
+        ),
+        AvgpsFile(
+            "d1-normal",
+            "AV-GPS-Dataset-1-Normal-Data.csv",
+            "d540df5fe790af80b4a2b50ab9a55e568eca89ce",
+            None,
+            "Dataset 1, normal rows only",
+        ),
+        AvgpsFile(
+            "2",
+            "AV-GPS-Dataset-2.csv",
+            "93d9d0a084b75bcd967135301993bd6f0307af1d",
+            6890,
+            "Dataset 2: cross-location stress test (attack rows first)",
+        ),
+        AvgpsFile(
+            "3",
+            "AV-GPS-Dataset-3.csv",
+            "612aebf07e3d170cb26e7a58c806282683087b4c",
+            636,
+            "Dataset 3: one continuous drive with two onsets and the EKF flag",
+        ),
     )
 }
 
@@ -90,8 +110,9 @@ def avgps_file(key: str) -> AvgpsFile:
     try:
         return AVGPS_FILES[str(key).strip().removeprefix("av-gps-")]
     except KeyError:
-        raise ConfigError(f"unknown AV-GPS dataset {key!r}; known: "
-                          f"{', '.join(AVGPS_FILES)}") from None
+        raise ConfigError(
+            f"unknown AV-GPS dataset {key!r}; known: {', '.join(AVGPS_FILES)}"
+        ) from None
 
 
 def blob_id(path: str | Path) -> str:
@@ -135,7 +156,8 @@ class _Unreachable(Exception):
 
 def _is_missing(reason: object) -> bool:
     return isinstance(reason, FileNotFoundError) or (
-        isinstance(reason, OSError) and reason.errno == errno.ENOENT)
+        isinstance(reason, OSError) and reason.errno == errno.ENOENT
+    )
 
 
 def _download(url: str, target: Path, expected: str, timeout: float, progress: bool) -> None:
@@ -160,29 +182,49 @@ def _download(url: str, target: Path, expected: str, timeout: float, progress: b
         total = int(length) if length and length.isdigit() else None
         received = 0
         try:
-            with tmp.open("wb") as out, tqdm(total=total, unit="B", unit_scale=True,
-                                             desc=target.name, leave=False,
-                                             disable=None if progress else True) as bar:
+            with (
+                tmp.open("wb") as out,
+                tqdm(
+                    total=total,
+                    unit="B",
+                    unit_scale=True,
+                    desc=target.name,
+                    leave=False,
+                    disable=None if progress else True,
+                ) as bar,
+            ):
                 while chunk := response.read(_CHUNK):
                     out.write(chunk)
                     received += len(chunk)
                     bar.update(len(chunk))
         except (OSError, http.client.HTTPException) as exc:
-            raise DataError(f"download from {url} broke off after {received} bytes "
-                            f"({type(exc).__name__}); partial file deleted, try again") from None
+            raise DataError(
+                f"download from {url} broke off after {received} bytes "
+                f"({type(exc).__name__}); partial file deleted, try again"
+            ) from None
         if total is not None and received != total:
-            raise DataError(f"partial download from {url}: {received} of {total} bytes; "
-                            "partial file deleted, try again")
+            raise DataError(
+                f"partial download from {url}: {received} of {total} bytes; "
+                "partial file deleted, try again"
+            )
         got = blob_id(tmp)
         if got != expected:
-            raise DataError(f"corrupted download from {url}: git blob id {got}, expected "
-                            f"{expected}; file deleted, try again or check the mirror")
+            raise DataError(
+                f"corrupted download from {url}: git blob id {got}, expected "
+                f"{expected}; file deleted, try again or check the mirror"
+            )
 
 
-def fetch_avgps(dest: str | Path | None = None, *, data_dir: str | Path | None = None,
-                only: Iterable[str] | None = None, base_url: str | None = None,
-                timeout: float = 60.0, progress: bool = True,
-                echo: Callable[[str], None] | None = None) -> list[FetchResult]:
+def fetch_avgps(
+    dest: str | Path | None = None,
+    *,
+    data_dir: str | Path | None = None,
+    only: Iterable[str] | None = None,
+    base_url: str | None = None,
+    timeout: float = 60.0,
+    progress: bool = True,
+    echo: Callable[[str], None] | None = None,
+) -> list[FetchResult]:
     """Download and verify the AV-GPS CSVs into ``dest`` (default: :func:`avgps_dir`).
 
     A file already present with the pinned blob id is skipped; a present file that does
@@ -190,8 +232,9 @@ def fetch_avgps(dest: str | Path | None = None, *, data_dir: str | Path | None =
     tried; ``echo`` receives one line per file. Raises DataError at the end if any file
     failed, and at once (with the URLs to fetch by hand) if the mirror is unreachable.
     """
-    keys = list(AVGPS_FILES) if only is None else list(dict.fromkeys(
-        avgps_file(k).key for k in only))
+    keys = (
+        list(AVGPS_FILES) if only is None else list(dict.fromkeys(avgps_file(k).key for k in only))
+    )
     if not keys:
         raise ConfigError("--only: no dataset given; pass keys such as 2,3")
     folder = Path(dest).expanduser() if dest is not None else avgps_dir(data_dir)
@@ -204,34 +247,49 @@ def fetch_avgps(dest: str | Path | None = None, *, data_dir: str | Path | None =
         note = ""
         if target.is_file():
             if _verified(target, spec):
-                results.append(FetchResult(spec, target, "present",
-                                           f"already present and verified at {target}"))
+                results.append(
+                    FetchResult(
+                        spec, target, "present", f"already present and verified at {target}"
+                    )
+                )
                 _say(echo, results[-1])
                 continue
             note = " (replaced a file that failed verification)"
         try:
             _download(url, target, spec.blob, timeout, progress)
         except _Unreachable as exc:
-            pending = [base + urllib.parse.quote(AVGPS_FILES[k].name) for k in keys[i:]
-                       if not _verified(folder / AVGPS_FILES[k].name, AVGPS_FILES[k])]
-            raise DataError(f"cannot reach {base} ({exc}); download {', '.join(pending)} "
-                            f"by hand into {folder} (they are checked on load), or pass "
-                            "--base-url with a reachable mirror") from None
+            pending = [
+                base + urllib.parse.quote(AVGPS_FILES[k].name)
+                for k in keys[i:]
+                if not _verified(folder / AVGPS_FILES[k].name, AVGPS_FILES[k])
+            ]
+            raise DataError(
+                f"cannot reach {base} ({exc}); download {', '.join(pending)} "
+                f"by hand into {folder} (they are checked on load), or pass "
+                "--base-url with a reachable mirror"
+            ) from None
         except DataError as exc:
             if note:
                 target.unlink(missing_ok=True)
                 note = " (the file that failed verification was deleted)"
             results.append(FetchResult(spec, target, "failed", f"FAILED: {exc}{note}"))
         else:
-            results.append(FetchResult(spec, target, "downloaded",
-                                       f"downloaded and verified (blob {spec.blob[:12]}) to "
-                                       f"{target}{note}"))
+            results.append(
+                FetchResult(
+                    spec,
+                    target,
+                    "downloaded",
+                    f"downloaded and verified (blob {spec.blob[:12]}) to {target}{note}",
+                )
+            )
         _say(echo, results[-1])
     failed = [r for r in results if r.status == "failed"]
     if failed:
-        raise DataError(f"{len(failed)} of {len(results)} AV-GPS file(s) failed: "
-                        + "; ".join(r.line() for r in failed)
-                        + " (pass --only to fetch just the others)")
+        raise DataError(
+            f"{len(failed)} of {len(results)} AV-GPS file(s) failed: "
+            + "; ".join(r.line() for r in failed)
+            + " (pass --only to fetch just the others)"
+        )
     return results
 
 

@@ -71,7 +71,7 @@ PAPER_SPLIT: tuple[int, int, int] = (21, 5, 3)
 DEFAULT_TARGET_FAR = 1.0
 PROTOCOLS: dict[str, str] = {
     "a": "fit on D1 training segments, thresholds on D1 validation segments; test on D1 "
-         "test segments, D2 and D3",
+    "test segments, D2 and D3",
     "b": "no D1: fit and thresholds on the other file's normal stretches; test on D2 and D3",
 }
 #: How statistic thresholds are set: on clean calibration data, or the detector's default.
@@ -97,30 +97,31 @@ class ProtocolConfig:
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
-            raise ConfigError(f"protocol {self.protocol!r}: give 'a' (with D1) or 'b' "
-                              "(without D1)")
-        if isinstance(self.window, bool) or not isinstance(self.window, int) \
-                or self.window < 1:
+            raise ConfigError(f"protocol {self.protocol!r}: give 'a' (with D1) or 'b' (without D1)")
+        if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
             raise ConfigError(f"window={self.window!r}: give a whole number of rows >= 1")
         if not (isinstance(self.gamma, int | float) and 0 < self.gamma < 1):
             raise ConfigError(f"gamma={self.gamma!r}: give a probability threshold in (0, 1)")
         far = self.target_far_per_hour
         if not (isinstance(far, int | float) and math.isfinite(far) and far > 0):
-            raise ConfigError(f"target_far_per_hour={far!r}: give a positive number of false "
-                              "alarms per hour")
+            raise ConfigError(
+                f"target_far_per_hour={far!r}: give a positive number of false alarms per hour"
+            )
         if self.thresholds not in THRESHOLD_RULES:
-            raise ConfigError(f"thresholds={self.thresholds!r}: give one of "
-                              f"{', '.join(THRESHOLD_RULES)}")
+            raise ConfigError(
+                f"thresholds={self.thresholds!r}: give one of {', '.join(THRESHOLD_RULES)}"
+            )
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"seed={self.seed!r}: give a whole number >= 0")
-        if len(self.split) != 3 or any(isinstance(k, bool) or not isinstance(k, int) or k < 1
-                                       for k in self.split):
-            raise ConfigError(f"split={self.split!r}: give three whole numbers >= 1 "
-                              "(train, validation, test)")
+        if len(self.split) != 3 or any(
+            isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in self.split
+        ):
+            raise ConfigError(
+                f"split={self.split!r}: give three whole numbers >= 1 (train, validation, test)"
+            )
 
     def to_dict(self) -> dict[str, Any]:
-        return {**asdict(self), "split": list(self.split),
-                "description": PROTOCOLS[self.protocol]}
+        return {**asdict(self), "split": list(self.split), "description": PROTOCOLS[self.protocol]}
 
 
 def window_index(row: int, window: int = PAPER_WINDOW) -> int:
@@ -170,9 +171,11 @@ def check_detectors(specs: Sequence[DetectorSpec]) -> list[DetectorSpec]:
             continue
         cls = DETECTORS.get(spec) if isinstance(spec, str) else type(spec)
         if cls.is_bound:
-            raise ConfigError(f"detector {name!r} is a bound told the synthetic attack's "
-                              "shape; AV-GPS attacks have no such description, so it is not "
-                              f"evaluated on AV-GPS (drop --detector {name})")
+            raise ConfigError(
+                f"detector {name!r} is a bound told the synthetic attack's "
+                "shape; AV-GPS attacks have no such description, so it is not "
+                f"evaluated on AV-GPS (drop --detector {name})"
+            )
         out.append(spec)
     return out
 
@@ -195,12 +198,18 @@ class SegmentSplit:
     test: tuple[int, ...]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"seed": self.seed, "ratios": list(self.ratios), "train": list(self.train),
-                "validation": list(self.validation), "test": list(self.test)}
+        return {
+            "seed": self.seed,
+            "ratios": list(self.ratios),
+            "train": list(self.train),
+            "validation": list(self.validation),
+            "test": list(self.test),
+        }
 
 
-def split_segments(episode: Episode, seed: int = 0,
-                   ratios: tuple[int, int, int] = PAPER_SPLIT) -> SegmentSplit:
+def split_segments(
+    episode: Episode, seed: int = 0, ratios: tuple[int, int, int] = PAPER_SPLIT
+) -> SegmentSplit:
     """Split the segments at random (``default_rng(seed)``) in the proportions ``ratios``.
 
     With 29 segments and the paper's 21/5/3 the counts are exact; otherwise validation
@@ -211,12 +220,14 @@ def split_segments(episode: Episode, seed: int = 0,
     n_val = max(1, int(math.floor(n * ratios[1] / total + 0.5)))
     n_test = max(1, int(math.floor(n * ratios[2] / total + 0.5)))
     if n - n_val - n_test < 1:
-        raise DataError(f"{episode.source}: {n} segment(s) cannot be split {ratios[0]}/"
-                        f"{ratios[1]}/{ratios[2]} into train/validation/test; give a file "
-                        "with at least 3 segments")
+        raise DataError(
+            f"{episode.source}: {n} segment(s) cannot be split {ratios[0]}/"
+            f"{ratios[1]}/{ratios[2]} into train/validation/test; give a file "
+            "with at least 3 segments"
+        )
     order = np.random.default_rng(seed).permutation(ids)
     n_train = n - n_val - n_test
-    parts = (order[:n_train], order[n_train:n_train + n_val], order[n_train + n_val:])
+    parts = (order[:n_train], order[n_train : n_train + n_val], order[n_train + n_val :])
     train, val, test = (tuple(sorted(int(s) for s in p)) for p in parts)
     return SegmentSplit(seed, tuple(ratios), train, val, test)
 
@@ -246,9 +257,13 @@ def runs(keep: np.ndarray, segment: np.ndarray) -> list[slice]:
     return [sl for rid, sl in segment_slices(run_id) if rid]
 
 
-def clean_stretches(episode: Episode, *, min_rows: int = PAPER_WINDOW,
-                    segments: Collection[int] | None = None,
-                    exclude_stamps: Collection[float] = ()) -> tuple[Episode | None, int]:
+def clean_stretches(
+    episode: Episode,
+    *,
+    min_rows: int = PAPER_WINDOW,
+    segments: Collection[int] | None = None,
+    exclude_stamps: Collection[float] = (),
+) -> tuple[Episode | None, int]:
     """The normal-only stretches of ``episode`` as one Episode, one segment per stretch.
 
     A stretch is a maximal run of label-0 rows inside one segment (of ``segments`` if
@@ -273,9 +288,14 @@ def clean_stretches(episode: Episode, *, min_rows: int = PAPER_WINDOW,
             continue
         piece = frame.iloc[sl].assign(source_row=rows[sl], segment=len(pieces))
         piece["t"] = piece["t"] - piece["t"].iloc[0]
-        stretches.append({"segment": len(pieces),
-                          "source_segment": int(frame["segment"].iloc[sl.start]),
-                          "start_row": int(rows[sl.start]), "stop_row": int(rows[sl.stop - 1]) + 1})
+        stretches.append(
+            {
+                "segment": len(pieces),
+                "source_segment": int(frame["segment"].iloc[sl.start]),
+                "start_row": int(rows[sl.start]),
+                "stop_row": int(rows[sl.stop - 1]) + 1,
+            }
+        )
         pieces.append(piece)
     if not pieces:
         return None, dropped
@@ -283,8 +303,9 @@ def clean_stretches(episode: Episode, *, min_rows: int = PAPER_WINDOW,
     return Episode(pd.concat(pieces, ignore_index=True), meta, source=episode.source), dropped
 
 
-def endpoint_stretches(episode: Episode, values: np.ndarray, window: int
-                       ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def endpoint_stretches(
+    episode: Episode, values: np.ndarray, window: int
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Per segment, ``values`` and ``t`` on the endpoint rows (the rows the test scores)."""
     spans = runs(endpoint_mask(episode, window), episode.frame["segment"].to_numpy())
     t = episode.frame["t"].to_numpy()
@@ -311,48 +332,69 @@ def _stretch_summary(label: str, episode: Episode, window: int) -> dict[str, Any
     t = episode.frame["t"].to_numpy()
     times = endpoint_stretches(episode, t, window)[1]
     seconds = sum(float(tt[-1] - tt[0]) + 1.0 / episode.rate_hz for tt in times)
-    return {"from": label, "source": episode.meta.get("source", episode.source),
-            "stretches": [[s["start_row"], s["stop_row"]] for s in episode.meta["stretches"]],
-            "rows": len(episode), "endpoints": sum(len(tt) for tt in times),
-            "hours": seconds / 3600}
+    return {
+        "from": label,
+        "source": episode.meta.get("source", episode.source),
+        "stretches": [[s["start_row"], s["stop_row"]] for s in episode.meta["stretches"]],
+        "rows": len(episode),
+        "endpoints": sum(len(tt) for tt in times),
+        "hours": seconds / 3600,
+    }
 
 
-def _stretches_or_fail(episode: Episode, where: str, window: int, stamps: np.ndarray,
-                       segments: Collection[int] | None = None) -> tuple[Episode, int]:
-    found, dropped = clean_stretches(episode, min_rows=window, segments=segments,
-                                     exclude_stamps=stamps)
+def _stretches_or_fail(
+    episode: Episode,
+    where: str,
+    window: int,
+    stamps: np.ndarray,
+    segments: Collection[int] | None = None,
+) -> tuple[Episode, int]:
+    found, dropped = clean_stretches(
+        episode, min_rows=window, segments=segments, exclude_stamps=stamps
+    )
     if found is None:
-        raise DataError(f"{episode.source}: no normal stretch of >= {window} rows in {where} "
-                        "to fit and calibrate detectors on; use another protocol or file")
+        raise DataError(
+            f"{episode.source}: no normal stretch of >= {window} rows in {where} "
+            "to fit and calibrate detectors on; use another protocol or file"
+        )
     return found, dropped
 
 
-def calibration_data(test_key: str, test: Episode, sources: Mapping[str, Episode],
-                     config: ProtocolConfig, split: SegmentSplit | None = None
-                     ) -> CalibrationData:
+def calibration_data(
+    test_key: str,
+    test: Episode,
+    sources: Mapping[str, Episode],
+    config: ProtocolConfig,
+    split: SegmentSplit | None = None,
+) -> CalibrationData:
     """Fit and threshold data for test set ``test_key`` (see the module docstring)."""
     window = config.window
-    stamps = (test.frame["clock_s"].to_numpy() if "clock_s" in test.frame
-              else np.zeros(0))
+    stamps = test.frame["clock_s"].to_numpy() if "clock_s" in test.frame else np.zeros(0)
     if config.protocol == "b":
         other = CROSS_CALIBRATION[test_key]
         label = f"D{other} normal stretches"
         clean, dropped = _stretches_or_fail(sources[other], f"D{other}", window, stamps)
         part = _stretch_summary(label, clean, window)
-        summary = {"description": label, "fit": part, "threshold": part,
-                   "dropped_duplicate_rows": dropped}
+        summary = {
+            "description": label,
+            "fit": part,
+            "threshold": part,
+            "dropped_duplicate_rows": dropped,
+        }
         return CalibrationData(clean, clean, summary)
     if split is None:
         raise ConfigError("protocol (a) needs the split of D1's segments; pass split=")
     d1 = sources["1"]
-    fit, dropped_fit = _stretches_or_fail(d1, "D1's training segments", window, stamps,
-                                          split.train)
-    thr, dropped_thr = _stretches_or_fail(d1, "D1's validation segments", window, stamps,
-                                          split.validation)
-    summary = {"description": "D1 training (fit) / validation (thresholds) normal stretches",
-               "fit": _stretch_summary("D1 training segments", fit, window),
-               "threshold": _stretch_summary("D1 validation segments", thr, window),
-               "dropped_duplicate_rows": dropped_fit + dropped_thr}
+    fit, dropped_fit = _stretches_or_fail(d1, "D1's training segments", window, stamps, split.train)
+    thr, dropped_thr = _stretches_or_fail(
+        d1, "D1's validation segments", window, stamps, split.validation
+    )
+    summary = {
+        "description": "D1 training (fit) / validation (thresholds) normal stretches",
+        "fit": _stretch_summary("D1 training segments", fit, window),
+        "threshold": _stretch_summary("D1 validation segments", thr, window),
+        "dropped_duplicate_rows": dropped_fit + dropped_thr,
+    }
     return CalibrationData(fit, thr, summary)
 
 
@@ -380,8 +422,9 @@ class DetectorResult:
         return asdict(self)
 
 
-def _fit_threshold(det: Detector, fit: Episode, threshold: Episode,
-                   config: ProtocolConfig) -> tuple[str, dict[str, Any] | None]:
+def _fit_threshold(
+    det: Detector, fit: Episode, threshold: Episode, config: ProtocolConfig
+) -> tuple[str, dict[str, Any] | None]:
     """Fit ``det`` on clean data and set its threshold; returns the rule and calibration."""
     det.fit([fit.observations()])
     if det.score_kind == "probability":
@@ -396,14 +439,21 @@ def _fit_threshold(det: Detector, fit: Episode, threshold: Episode,
     values, times = endpoint_stretches(threshold, scores, config.window)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CalibrationWarning)  # recorded as resolved=False
-        cal = calibrate_threshold(values, times, config.target_far_per_hour,
-                                  dt=1.0 / threshold.rate_hz)
+        cal = calibrate_threshold(
+            values, times, config.target_far_per_hour, dt=1.0 / threshold.rate_hz
+        )
     det.threshold = cal.threshold
     return f"{config.target_far_per_hour:g} FA/h on clean calibration data", asdict(cal)
 
 
-def _events(labels: np.ndarray, alarms: np.ndarray, scores: np.ndarray, test: Episode,
-            mask: np.ndarray, window: int) -> list[dict[str, Any]]:
+def _events(
+    labels: np.ndarray,
+    alarms: np.ndarray,
+    scores: np.ndarray,
+    test: Episode,
+    mask: np.ndarray,
+    window: int,
+) -> list[dict[str, Any]]:
     """Attack events on the endpoint rows, with paper window indices and the score.
 
     An onset is *observed* when the endpoint before it is normal and in the same
@@ -415,18 +465,27 @@ def _events(labels: np.ndarray, alarms: np.ndarray, scores: np.ndarray, test: Ep
     found = score_alarms(labels, alarms, t, seg, rows)["events"]
     for ev in found:
         i = int(np.searchsorted(rows, ev["onset_row"]))
-        ev["onset_observed"] = bool(i > 0 and seg[i - 1] == seg[i]
-                                    and rows[i - 1] == rows[i] - 1 and labels[i - 1] == 0)
+        ev["onset_observed"] = bool(
+            i > 0 and seg[i - 1] == seg[i] and rows[i - 1] == rows[i] - 1 and labels[i - 1] == 0
+        )
         ev["onset_window"] = window_index(ev["onset_row"], window)
         det = ev["detection_row"]
         ev["detection_window"] = None if det is None else window_index(det, window)
-        ev["score_at_detection"] = (None if det is None
-                                    else float(scores[int(np.searchsorted(rows, det))]))
+        ev["score_at_detection"] = (
+            None if det is None else float(scores[int(np.searchsorted(rows, det))])
+        )
     return found
 
 
-def _measure(row: DetectorResult, labels: np.ndarray, scores: np.ndarray, threshold: float,
-             test: Episode, mask: np.ndarray, window: int) -> DetectorResult:
+def _measure(
+    row: DetectorResult,
+    labels: np.ndarray,
+    scores: np.ndarray,
+    threshold: float,
+    test: Episode,
+    mask: np.ndarray,
+    window: int,
+) -> DetectorResult:
     """Fill ``row`` from the scores of the whole test file at ``threshold``."""
     s = scores[mask]
     alarms = alarms_from_scores(s, threshold)
@@ -438,14 +497,21 @@ def _measure(row: DetectorResult, labels: np.ndarray, scores: np.ndarray, thresh
     normal = runs(y == 0, test.frame["segment"].to_numpy()[mask])
     if normal:
         row.test_false_alarms_per_hour = false_alarms_per_hour(
-            [alarms[sl].astype(int) for sl in normal], [t[sl] for sl in normal],
-            dt=1.0 / test.rate_hz)
+            [alarms[sl].astype(int) for sl in normal],
+            [t[sl] for sl in normal],
+            dt=1.0 / test.rate_hz,
+        )
     return row
 
 
-def evaluate_dataset(test: Episode, detectors: Sequence[DetectorSpec],
-                     calibration: CalibrationData,
-                     config: ProtocolConfig, *, blind: bool = False) -> list[DetectorResult]:
+def evaluate_dataset(
+    test: Episode,
+    detectors: Sequence[DetectorSpec],
+    calibration: CalibrationData,
+    config: ProtocolConfig,
+    *,
+    blind: bool = False,
+) -> list[DetectorResult]:
     """Score ``detectors`` on one test file (full track Episode) and one track.
 
     The detectors are fitted and thresholded on ``calibration`` (shown the same track),
@@ -473,8 +539,9 @@ def evaluate_dataset(test: Episode, detectors: Sequence[DetectorSpec],
             results.append(row)
             continue
         det = _instantiate(spec)
-        row = DetectorResult(name, det.score_kind,
-                             hidden_inputs=sorted(c for c in det.uses if c in hidden))
+        row = DetectorResult(
+            name, det.score_kind, hidden_inputs=sorted(c for c in det.uses if c in hidden)
+        )
         if row.hidden_inputs:
             row.note = "reads hidden column(s) " + ", ".join(row.hidden_inputs)
         try:
@@ -511,15 +578,35 @@ class DatasetResult:
         for row in self.detectors:
             for ev in row.events:
                 if ev["onset_observed"]:
-                    out.append({"detector": row.detector, **{k: ev[k] for k in (
-                        "onset_window", "onset_row", "detected", "detection_window",
-                        "detection_row", "delay_steps", "delay_s", "score_at_detection")}})
+                    out.append(
+                        {
+                            "detector": row.detector,
+                            **{
+                                k: ev[k]
+                                for k in (
+                                    "onset_window",
+                                    "onset_row",
+                                    "detected",
+                                    "detection_window",
+                                    "detection_row",
+                                    "delay_steps",
+                                    "delay_s",
+                                    "score_at_detection",
+                                )
+                            },
+                        }
+                    )
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return {"dataset": self.dataset, "track": self.track, "info": self.info,
-                "calibration": self.calibration,
-                "detectors": [d.to_dict() for d in self.detectors], "onsets": self.onsets()}
+        return {
+            "dataset": self.dataset,
+            "track": self.track,
+            "info": self.info,
+            "calibration": self.calibration,
+            "detectors": [d.to_dict() for d in self.detectors],
+            "onsets": self.onsets(),
+        }
 
 
 @dataclass
@@ -533,35 +620,52 @@ class AvgpsEvaluation:
     results: list[DatasetResult]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"benchmark": "av-gps", "protocol": self.config.to_dict(),
-                "tracks": list(self.tracks), "sources": self.sources,
-                "split": None if self.split is None else self.split.to_dict(),
-                "results": [r.to_dict() for r in self.results],
-                "packages": package_versions()}
+        return {
+            "benchmark": "av-gps",
+            "protocol": self.config.to_dict(),
+            "tracks": list(self.tracks),
+            "sources": self.sources,
+            "split": None if self.split is None else self.split.to_dict(),
+            "results": [r.to_dict() for r in self.results],
+            "packages": package_versions(),
+        }
 
 
 def _source_info(episode: Episode) -> dict[str, Any]:
     meta = episode.meta
-    return {"source": meta.get("source"), "blob": meta.get("blob"), "rows": len(episode),
-            "segments": len(meta.get("segments", [])),
-            "segment_rules": meta.get("segment_rules")}
+    return {
+        "source": meta.get("source"),
+        "blob": meta.get("blob"),
+        "rows": len(episode),
+        "segments": len(meta.get("segments", [])),
+        "segment_rules": meta.get("segment_rules"),
+    }
 
 
 def _test_info(key: str, test: Episode, window: int) -> dict[str, Any]:
     mask = endpoint_mask(test, window)
     y = test.labels[mask]
-    info = {"label": f"D{key}", "source": test.meta.get("source"), "rows": len(test),
-            "endpoints": int(mask.sum()), "normal_endpoints": int((y == 0).sum()),
-            "attack_endpoints": int(y.sum())}
+    info = {
+        "label": f"D{key}",
+        "source": test.meta.get("source"),
+        "rows": len(test),
+        "endpoints": int(mask.sum()),
+        "normal_endpoints": int((y == 0).sum()),
+        "attack_endpoints": int(y.sum()),
+    }
     if "selected_segments" in test.meta:
         info["label"] = "D1 test segments"
         info["segments"] = test.meta["selected_segments"]
     return info
 
 
-def load_sources(keys: Collection[str], *, data_dir: str | Path | None = None,
-                 d1: str | Path | None = None,
-                 segment_rules: SegmentRules | None = None) -> dict[str, Episode]:
+def load_sources(
+    keys: Collection[str],
+    *,
+    data_dir: str | Path | None = None,
+    d1: str | Path | None = None,
+    segment_rules: SegmentRules | None = None,
+) -> dict[str, Episode]:
     """Load the full-track Episodes of ``keys`` (``d1`` overrides D1's file, unchecked)."""
     out = {}
     for key in sorted(keys):
@@ -582,15 +686,21 @@ def resolve_test_sets(datasets: Sequence[int | str] | None, protocol: str) -> li
     """Normalised test-set keys in table order; D1 is a test set only in protocol (a)."""
     keys = TEST_SETS[protocol] if not datasets else [dataset_key(d) for d in datasets]
     if protocol == "b" and "1" in keys:
-        raise ConfigError("dataset 1 is a test set only in protocol (a), which trains on D1's "
-                          "other segments; give --protocol a or --dataset 2/3")
+        raise ConfigError(
+            "dataset 1 is a test set only in protocol (a), which trains on D1's "
+            "other segments; give --protocol a or --dataset 2/3"
+        )
     return [k for k in TEST_SETS[protocol] if k in keys]
 
 
-def evaluate_sources(sources: Mapping[str, Episode], datasets: Sequence[int | str] | None = None,
-                     detectors: Sequence[DetectorSpec] | None = None, *,
-                     config: ProtocolConfig | None = None,
-                     tracks: Sequence[str] = TRACKS) -> AvgpsEvaluation:
+def evaluate_sources(
+    sources: Mapping[str, Episode],
+    datasets: Sequence[int | str] | None = None,
+    detectors: Sequence[DetectorSpec] | None = None,
+    *,
+    config: ProtocolConfig | None = None,
+    tracks: Sequence[str] = TRACKS,
+) -> AvgpsEvaluation:
     """Evaluate on already-loaded full-track Episodes keyed ``"1"``, ``"2"``, ``"3"``."""
     config = config or ProtocolConfig()
     bad = [t for t in tracks if t not in TRACKS]
@@ -599,28 +709,37 @@ def evaluate_sources(sources: Mapping[str, Episode], datasets: Sequence[int | st
     keys = resolve_test_sets(datasets, config.protocol)
     missing = sorted(needed_sources(keys, config.protocol) - set(sources))
     if missing:
-        raise ConfigError(f"protocol ({config.protocol}) needs AV-GPS dataset(s) "
-                          f"{', '.join(missing)}; load them too")
+        raise ConfigError(
+            f"protocol ({config.protocol}) needs AV-GPS dataset(s) "
+            f"{', '.join(missing)}; load them too"
+        )
     names = check_detectors(default_detectors() if detectors is None else detectors)
-    split = (split_segments(sources["1"], config.seed, config.split)
-             if config.protocol == "a" else None)
+    split = (
+        split_segments(sources["1"], config.seed, config.split) if config.protocol == "a" else None
+    )
     results = []
     for key in keys:
         test = select_segments(sources["1"], split.test) if key == "1" else sources[key]
         cal = calibration_data(key, test, sources, config, split)
         for track in tracks:
             rows = evaluate_dataset(test, names, cal, config, blind=track == "blind")
-            results.append(DatasetResult(key, track, _test_info(key, test, config.window),
-                                         cal.summary, rows))
+            results.append(
+                DatasetResult(key, track, _test_info(key, test, config.window), cal.summary, rows)
+            )
     info = {k: _source_info(ep) for k, ep in sorted(sources.items())}
     return AvgpsEvaluation(config, tuple(tracks), info, split, results)
 
 
-def evaluate_avgps(datasets: Sequence[int | str] | None = None,
-                   detectors: Sequence[DetectorSpec] | None = None, *,
-                   config: ProtocolConfig | None = None, tracks: Sequence[str] = TRACKS,
-                   data_dir: str | Path | None = None, d1: str | Path | None = None,
-                   segment_rules: SegmentRules | None = None) -> AvgpsEvaluation:
+def evaluate_avgps(
+    datasets: Sequence[int | str] | None = None,
+    detectors: Sequence[DetectorSpec] | None = None,
+    *,
+    config: ProtocolConfig | None = None,
+    tracks: Sequence[str] = TRACKS,
+    data_dir: str | Path | None = None,
+    d1: str | Path | None = None,
+    segment_rules: SegmentRules | None = None,
+) -> AvgpsEvaluation:
     """Load what the protocol needs from the data folder and evaluate (see the module doc).
 
     A missing file is the loader's one-line error, which says to run
@@ -628,6 +747,7 @@ def evaluate_avgps(datasets: Sequence[int | str] | None = None,
     """
     config = config or ProtocolConfig()
     keys = resolve_test_sets(datasets, config.protocol)
-    sources = load_sources(needed_sources(keys, config.protocol), data_dir=data_dir, d1=d1,
-                           segment_rules=segment_rules)
+    sources = load_sources(
+        needed_sources(keys, config.protocol), data_dir=data_dir, d1=d1, segment_rules=segment_rules
+    )
     return evaluate_sources(sources, keys, detectors, config=config, tracks=tracks)

@@ -17,9 +17,17 @@ from spoofbench.episode import Episode
 #: quality (DOP, fix type, satellites), date/time, the MGRS text, the distance to home
 #: (it jumps with the spoofed position) and the autopilot's own EKF flag.
 SHORTCUT_COLUMNS: tuple[str, ...] = (
-    "GPS HDOP", "GPS VDOP", "Satellite Locks", "Satellite Count",
-    "Clock Date", "Clock Time", "Run Time", "Hobbs",
-    "GPS MGRS", "Distance To Home (m)", "EKF Detector",
+    "GPS HDOP",
+    "GPS VDOP",
+    "Satellite Locks",
+    "Satellite Count",
+    "Clock Date",
+    "Clock Time",
+    "Run Time",
+    "Hobbs",
+    "GPS MGRS",
+    "Distance To Home (m)",
+    "EKF Detector",
 )
 #: Neutral constants the blind track writes into the Episode's quality columns: a
 #: good-fix HDOP and satellite count, the same on every row of every file.

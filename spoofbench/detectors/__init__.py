@@ -22,7 +22,16 @@ from spoofbench.detectors.residual import Cusum, Residual
 #: The detectors ``spoofbench run`` scores by default, in the order tables list them: the
 #: classical ones and liquid-HO (its shipped checkpoint for the data's rate).
 BUILTIN_DETECTORS: tuple[type[Detector], ...] = (
-    Null, Random, Quality, Residual, Cusum, Nis, NisWindow, EkfGate, LiquidHODetector, Oracle,
+    Null,
+    Random,
+    Quality,
+    Residual,
+    Cusum,
+    Nis,
+    NisWindow,
+    EkfGate,
+    LiquidHODetector,
+    Oracle,
 )
 
 for _cls in (*BUILTIN_DETECTORS, *LEARNED_DETECTORS):
@@ -35,7 +44,23 @@ def builtin_detectors() -> list[str]:
 
 
 __all__ = [
-    "ALARM_KEY", "BUILTIN_DETECTORS", "DETECTORS", "ERROR_KEY", "SCORE_KEY", "Cusum",
-    "Detector", "EkfGate", "LiquidHODetector", "Nis", "NisWindow", "Null", "Oracle", "Quality",
-    "Random", "Residual", "builtin_detectors", "make_detector", "register_detector",
+    "ALARM_KEY",
+    "BUILTIN_DETECTORS",
+    "DETECTORS",
+    "ERROR_KEY",
+    "SCORE_KEY",
+    "Cusum",
+    "Detector",
+    "EkfGate",
+    "LiquidHODetector",
+    "Nis",
+    "NisWindow",
+    "Null",
+    "Oracle",
+    "Quality",
+    "Random",
+    "Residual",
+    "builtin_detectors",
+    "make_detector",
+    "register_detector",
 ]

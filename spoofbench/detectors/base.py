@@ -56,8 +56,14 @@ class Detector(gym.Wrapper):
     #: Observation columns the detector reads; the quality-blind track checks it.
     uses: ClassVar[tuple[str, ...]] = ()
 
-    def __init__(self, env: gym.Env | None = None, *, threshold: float | None = None,
-                 key: str | None = None, strict: bool = False) -> None:
+    def __init__(
+        self,
+        env: gym.Env | None = None,
+        *,
+        threshold: float | None = None,
+        key: str | None = None,
+        strict: bool = False,
+    ) -> None:
         if env is not None:
             super().__init__(env)
         self.threshold = threshold
@@ -97,8 +103,11 @@ class Detector(gym.Wrapper):
             if klass is gym.Wrapper:
                 break
             sig = inspect.signature(klass.__init__)
-            names += [p.name for p in sig.parameters.values()
-                      if p.kind is p.KEYWORD_ONLY and p.name not in names]
+            names += [
+                p.name
+                for p in sig.parameters.values()
+                if p.kind is p.KEYWORD_ONLY and p.name not in names
+            ]
         return names
 
     def get_params(self) -> dict[str, Any]:
@@ -135,8 +144,7 @@ class Detector(gym.Wrapper):
         except DetectorError:
             raise
         except Exception as exc:
-            self.error_ = DetectorError(f"detector {self.info_key!r} failed at step {step}: "
-                                        f"{exc}")
+            self.error_ = DetectorError(f"detector {self.info_key!r} failed at step {step}: {exc}")
             if self.strict:
                 raise self.error_ from exc
             return math.nan
@@ -171,12 +179,13 @@ class Detector(gym.Wrapper):
 DETECTORS: Registry[type[Detector]] = Registry("detector", "spoofbench.detectors")
 
 
-def register_detector(name: str, cls: type[Detector], *, overwrite: bool = False
-                      ) -> type[Detector]:
+def register_detector(name: str, cls: type[Detector], *, overwrite: bool = False) -> type[Detector]:
     """Make ``cls`` available by ``name`` (CLI ``--detector name``, leaderboards)."""
     if not (isinstance(cls, type) and issubclass(cls, Detector)):
-        raise DetectorError(f"cannot register {cls!r} as detector {name!r}: it must be a "
-                            "subclass of spoofbench.detectors.Detector")
+        raise DetectorError(
+            f"cannot register {cls!r} as detector {name!r}: it must be a "
+            "subclass of spoofbench.detectors.Detector"
+        )
     if not cls.name:
         cls.name = name
     return DETECTORS.register(name, cls, overwrite=overwrite)

@@ -85,17 +85,18 @@ class Quality(Detector):
     """
 
     name: ClassVar[str] = "quality"
-    description: ClassVar[str] = ("AV-GPS shortcut: HDOP >= hdop_max or satellites < "
-                                  "min_sats (reads quality columns)")
+    description: ClassVar[str] = (
+        "AV-GPS shortcut: HDOP >= hdop_max or satellites < min_sats (reads quality columns)"
+    )
     score_kind = "probability"
     uses: ClassVar[tuple[str, ...]] = ("gnss_hdop", "gnss_sats")
 
-    def __init__(self, env=None, *, hdop_max: float = 99.0, min_sats: int = 4,
-                 **kwargs: Any) -> None:
+    def __init__(
+        self, env=None, *, hdop_max: float = 99.0, min_sats: int = 4, **kwargs: Any
+    ) -> None:
         super().__init__(env, **kwargs)
         self.hdop_max = number_option("quality", "hdop_max", hdop_max)
-        self.min_sats = number_option("quality", "min_sats", min_sats, inclusive=True,
-                                      integer=True)
+        self.min_sats = number_option("quality", "min_sats", min_sats, inclusive=True, integer=True)
 
     def update(self, frame: Mapping[str, float]) -> float:
         return float(frame["gnss_hdop"] >= self.hdop_max or frame["gnss_sats"] < self.min_sats)

@@ -76,14 +76,14 @@ class CheckReport:
 
     def __str__(self) -> str:
         width = max(len(r.name) for r in self.results) if self.results else 5
-        lines = [f"spoofbench check: {self.detector}",
-                 f"  {'check':<{width}}  result  reason"]
+        lines = [f"spoofbench check: {self.detector}", f"  {'check':<{width}}  result  reason"]
         for r in self.results:
             shown = "FAIL" if r.status == "fail" else r.status
             lines.append(f"  {r.name:<{width}}  {shown:<6}  {r.reason}")
         if self.latency_us is not None:
-            lines.append(f"  {'latency':<{width}}  {self.latency_us:.1f} µs per step "
-                         "(median of observe())")
+            lines.append(
+                f"  {'latency':<{width}}  {self.latency_us:.1f} µs per step (median of observe())"
+            )
         failed = [r.name for r in self.results if r.status == "fail"]
         verdict = "PASSED" if self.passed else f"FAILED ({', '.join(failed) or 'incomplete'})"
         lines.append(f"  {verdict}")
@@ -99,8 +99,10 @@ def default_episodes(seed: int = 0) -> tuple[list[Episode], list[pd.DataFrame]]:
     """Small hand-made episodes to check on (a clean and a ramp-attacked one, both with
     two segments and a GNSS outage) and a clean calibration table to fit on."""
     kw = dict(duration_s=30.0, segments=2, outage=(12.0, 0.5))
-    episodes = [handmade_episode(seed, **kw),
-                handmade_episode(seed + 1, attack="ramp", rate=0.5, onset_s=8.0, **kw)]
+    episodes = [
+        handmade_episode(seed, **kw),
+        handmade_episode(seed + 1, attack="ramp", rate=0.5, onset_s=8.0, **kw),
+    ]
     fit_on = [handmade_episode(seed + 2, duration_s=60.0).observations()]
     return episodes, fit_on
 
@@ -111,13 +113,16 @@ def _as_episode(item: Episode | pd.DataFrame, i: int) -> Episode:
     if isinstance(item, pd.DataFrame):
         frame = item if "label" in item else item.assign(label=0)
         return Episode(frame, source=f"<check episode {i}>")
-    raise ConfigError(f"check_detector: episodes[{i}] is a {type(item).__name__}; give "
-                      "Episode objects or observation DataFrames")
+    raise ConfigError(
+        f"check_detector: episodes[{i}] is a {type(item).__name__}; give "
+        "Episode objects or observation DataFrames"
+    )
 
 
 # -- scoring helpers --------------------------------------------------------------------------
-def _stack(dets: Sequence[Detector], episode: Episode,
-           between: Callable[[gym.Env], gym.Env] | None = None) -> gym.Env:
+def _stack(
+    dets: Sequence[Detector], episode: Episode, between: Callable[[gym.Env], gym.Env] | None = None
+) -> gym.Env:
     """A SpoofEnv replaying ``episode``, then ``between``, then ``dets`` (first innermost)."""
     from spoofbench.env import SpoofEnv  # imported here: the env pulls in highway-env
 
@@ -129,8 +134,9 @@ def _stack(dets: Sequence[Detector], episode: Episode,
     return env
 
 
-def _run(env: gym.Env, keys: Sequence[str], n_frames: int,
-         reset_options: dict | None = None) -> dict[str, np.ndarray]:
+def _run(
+    env: gym.Env, keys: Sequence[str], n_frames: int, reset_options: dict | None = None
+) -> dict[str, np.ndarray]:
     """Reset ``env`` and step it through ``n_frames`` frames; each key's scores."""
     out: dict[str, list[float]] = {key: [] for key in keys}
     _, info = env.reset(options=reset_options)
@@ -142,8 +148,9 @@ def _run(env: gym.Env, keys: Sequence[str], n_frames: int,
     return {k: np.array(v, dtype=float) for k, v in out.items()}
 
 
-def _stream(dets: Sequence[Detector], episode: Episode,
-            between: Callable[[gym.Env], gym.Env] | None = None) -> dict[str, np.ndarray]:
+def _stream(
+    dets: Sequence[Detector], episode: Episode, between: Callable[[gym.Env], gym.Env] | None = None
+) -> dict[str, np.ndarray]:
     """Scores of stacked detectors stepping a SpoofEnv over ``episode``."""
     return _run(_stack(dets, episode, between), [d.info_key for d in dets], len(episode))
 
@@ -184,8 +191,9 @@ class _TruthFilter(gym.Wrapper):
         return obs, reward, terminated, truncated, self._filter(info)
 
 
-def _perturb(obs: pd.DataFrame, rows: np.ndarray, columns: Sequence[str],
-             rng: np.random.Generator) -> pd.DataFrame:
+def _perturb(
+    obs: pd.DataFrame, rows: np.ndarray, columns: Sequence[str], rng: np.random.Generator
+) -> pd.DataFrame:
     """Strongly perturb ``columns`` on ``rows``, keeping every value plausible."""
     out = obs.copy()
     k = len(rows)
@@ -230,8 +238,14 @@ def _with_obs(episode: Episode, obs: pd.DataFrame) -> Episode:
 
 # -- the check --------------------------------------------------------------------------------
 class _Checker:
-    def __init__(self, cls: type[Detector], params: dict[str, Any], episodes: list[Episode],
-                 fit_on: list[pd.DataFrame], seed: int) -> None:
+    def __init__(
+        self,
+        cls: type[Detector],
+        params: dict[str, Any],
+        episodes: list[Episode],
+        fit_on: list[pd.DataFrame],
+        seed: int,
+    ) -> None:
         self.cls = cls
         self.params = params
         self.episodes = episodes
@@ -275,21 +289,24 @@ class _Checker:
             raise _CheckFailed(f"alarm threshold {det.alarm_threshold!r} is not finite")
         params = det.get_params()
         if det.clone().get_params() != params:
-            raise _CheckFailed("clone() does not reproduce get_params(); store every "
-                               "constructor keyword under its own name")
+            raise _CheckFailed(
+                "clone() does not reproduce get_params(); store every "
+                "constructor keyword under its own name"
+            )
         return f"{cls.score_kind}, threshold {det.alarm_threshold:g}, {len(params)} parameter(s)"
 
     def finite(self) -> str:
         det = self.fresh()
         for ep, obs in zip(self.episodes, self.obs, strict=True):
-            for path, scores in (("batch", self.batch(det, obs)),
-                                 ("stream", _stream([det], ep)[det.info_key])):
+            for path, scores in (
+                ("batch", self.batch(det, obs)),
+                ("stream", _stream([det], ep)[det.info_key]),
+            ):
                 if det.error_ is not None:
                     raise _CheckFailed(f"{path}: {det.error_}")
                 bad = np.flatnonzero(~np.isfinite(scores))
                 if len(bad):
-                    raise _CheckFailed(f"{path}: non-finite score at step {bad[0]} of "
-                                       f"{ep.source}")
+                    raise _CheckFailed(f"{path}: non-finite score at step {bad[0]} of {ep.source}")
                 if len(scores) != len(ep):
                     raise _CheckFailed(f"{path}: {len(scores)} scores for {len(ep)} frames")
         return f"{sum(map(len, self.episodes))} frames x 2 paths, all finite"
@@ -299,8 +316,9 @@ class _Checker:
         for obs in self.obs:
             sa, sb = self.batch(a, obs), self.batch(b, obs)
             if not _same(sa, sb):
-                raise _CheckFailed("two fresh instances disagree (unseeded randomness?): "
-                                   + _first_diff(sa, sb))
+                raise _CheckFailed(
+                    "two fresh instances disagree (unseeded randomness?): " + _first_diff(sa, sb)
+                )
         return "two fresh instances give bit-identical scores"
 
     def causality(self) -> str:
@@ -319,10 +337,12 @@ class _Checker:
                 pb = self.batch(self.fresh(), pert)
                 ps = _stream([self.fresh(key)], _with_obs(ep, pert))[key]
                 for path, base, new in (("batch", base_b, pb), ("stream", base_s, ps)):
-                    if not _same(base[:cut + 1], new[:cut + 1]):
-                        raise _CheckFailed(f"{path}: perturbing frames after step {cut} "
-                                           "changed an earlier score, "
-                                           + _first_diff(base[:cut + 1], new[:cut + 1]))
+                    if not _same(base[: cut + 1], new[: cut + 1]):
+                        raise _CheckFailed(
+                            f"{path}: perturbing frames after step {cut} "
+                            "changed an earlier score, "
+                            + _first_diff(base[: cut + 1], new[: cut + 1])
+                        )
                 cuts += 1
         return f"{cuts} cut points, prefixes identical in batch and stream"
 
@@ -333,8 +353,9 @@ class _Checker:
         after = self.batch(det, ep_b.observations())
         alone = self.batch(self.fresh(), ep_b.observations())
         if not _same(after, alone):
-            raise _CheckFailed("batch: state leaked from the previous episode, "
-                               + _first_diff(after, alone))
+            raise _CheckFailed(
+                "batch: state leaked from the previous episode, " + _first_diff(after, alone)
+            )
         lower, upper = self.fresh("lower"), self.fresh("upper")
         env = _stack([lower, upper], ep_a)
         _run(env, ["lower", "upper"], len(ep_a))
@@ -342,9 +363,11 @@ class _Checker:
         solo = _stream([self.fresh("solo")], ep_b)["solo"]
         for key in ("lower", "upper"):
             if not _same(stacked[key], solo):
-                raise _CheckFailed(f"stream: after env.reset to a new episode the {key} of "
-                                   "two stacked instances differs from a fresh one, "
-                                   + _first_diff(stacked[key], solo))
+                raise _CheckFailed(
+                    f"stream: after env.reset to a new episode the {key} of "
+                    "two stacked instances differs from a fresh one, "
+                    + _first_diff(stacked[key], solo)
+                )
         return "no state leaks across episodes (batch, and two stacked wrappers reset)"
 
     def segment_reset(self) -> str:
@@ -354,7 +377,7 @@ class _Checker:
         obs_b["t"] = obs_b["t"] - obs_b["t"].iloc[0] + obs_a["t"].iloc[-1] + 1.0
         joined = pd.concat([obs_a, obs_b], ignore_index=True)
         det = self.fresh()
-        tail = self.batch(det, joined)[len(obs_a):]
+        tail = self.batch(det, joined)[len(obs_a) :]
         alone = self.batch(det, obs_b.reset_index(drop=True))
         if not _same(tail, alone):
             raise _CheckFailed("state crossed a segment boundary, " + _first_diff(tail, alone))
@@ -371,15 +394,20 @@ class _Checker:
                     frame[col] = 1 - frame[col]
                 elif col in frame:
                     frame[col] = frame[col] + rng.normal(0.0, 100.0, len(frame))
-            variants = {"falsified in the episode": _stream(
-                [self.fresh(key)], Episode(frame, ep.meta, source=ep.source))[key]}
+            variants = {
+                "falsified in the episode": _stream(
+                    [self.fresh(key)], Episode(frame, ep.meta, source=ep.source)
+                )[key]
+            }
             for mode, how in (("strip", "stripped from info"), ("noise", "replaced in info")):
-                variants[how] = _stream([self.fresh(key)], ep,
-                                        between=partial(_TruthFilter, mode=mode, seed=i))[key]
+                variants[how] = _stream(
+                    [self.fresh(key)], ep, between=partial(_TruthFilter, mode=mode, seed=i)
+                )[key]
             for how, scores in variants.items():
                 if not _same(base, scores):
-                    raise _CheckFailed(f"scores changed when the truth was {how}: "
-                                       + _first_diff(base, scores))
+                    raise _CheckFailed(
+                        f"scores changed when the truth was {how}: " + _first_diff(base, scores)
+                    )
         return "unchanged with truth falsified, stripped or replaced (SpoofEnv stack)"
 
     def batch_stream(self) -> str:
@@ -397,8 +425,10 @@ class _Checker:
             scale = np.maximum(1.0, np.abs(streamed[both]))
             if len(diff) and np.any(diff > BATCH_TOLERANCE * scale):
                 i = int(np.flatnonzero(both)[np.argmax(diff / scale)])
-                raise _CheckFailed(f"score_batch differs from streaming at step {i}: "
-                                   f"{float(batch[i])!r} vs {float(streamed[i])!r}")
+                raise _CheckFailed(
+                    f"score_batch differs from streaming at step {i}: "
+                    f"{float(batch[i])!r} vs {float(streamed[i])!r}"
+                )
             worst = max(worst, float(diff.max()) if len(diff) else 0.0)
         return f"score_batch equals streaming (max |diff| {worst:.1e})"
 
@@ -411,9 +441,10 @@ class _Checker:
             pert = _perturb(obs, np.arange(len(obs)), other, self.rng(5000 + i))
             base, new = self.batch(self.fresh(), obs), self.batch(self.fresh(), pert)
             if not _same(base, new):
-                raise _CheckFailed(f"scores depend on undeclared column(s) among "
-                                   f"{', '.join(other)}; list what it reads in `uses`, "
-                                   + _first_diff(base, new))
+                raise _CheckFailed(
+                    f"scores depend on undeclared column(s) among "
+                    f"{', '.join(other)}; list what it reads in `uses`, " + _first_diff(base, new)
+                )
         return f"other columns do not matter (uses: {', '.join(self.cls.uses) or 'none'})"
 
     def latency(self) -> float:
@@ -447,14 +478,20 @@ def _resolve(name_or_cls: str | type[Detector]) -> type[Detector]:
         return DETECTORS.get(name_or_cls)
     if isinstance(name_or_cls, type) and issubclass(name_or_cls, Detector):
         return name_or_cls
-    raise ConfigError(f"check_detector needs a registered detector name or a Detector "
-                      f"subclass, got {name_or_cls!r}")
+    raise ConfigError(
+        f"check_detector needs a registered detector name or a Detector "
+        f"subclass, got {name_or_cls!r}"
+    )
 
 
-def check_detector(name_or_cls: str | type[Detector], *,
-                   episodes: Sequence[Episode | pd.DataFrame] | None = None,
-                   fit_on: Sequence[pd.DataFrame] | None = None, seed: int = 0,
-                   **params: Any) -> CheckReport:
+def check_detector(
+    name_or_cls: str | type[Detector],
+    *,
+    episodes: Sequence[Episode | pd.DataFrame] | None = None,
+    fit_on: Sequence[pd.DataFrame] | None = None,
+    seed: int = 0,
+    **params: Any,
+) -> CheckReport:
     """Check a detector (a registered name or a class) built with ``params``.
 
     ``episodes`` default to :func:`default_episodes` (hand-made, clean and attacked);
@@ -475,8 +512,10 @@ def check_detector(name_or_cls: str | type[Detector], *,
     names = cls.param_names()
     unknown = sorted(set(params) - set(names))
     if unknown:
-        raise ConfigError(f"detector {cls.name or cls.__name__!r} has no parameter(s) "
-                          f"{', '.join(unknown)}; its parameters: {', '.join(names)}")
+        raise ConfigError(
+            f"detector {cls.name or cls.__name__!r} has no parameter(s) "
+            f"{', '.join(unknown)}; its parameters: {', '.join(names)}"
+        )
     if "seed" in names and "seed" not in params:
         params = {**params, "seed": seed}
     cls(**params)  # a bad parameter value is the user's error, raised before checking

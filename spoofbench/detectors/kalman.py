@@ -68,8 +68,10 @@ def fit_odometry_noise(clean: Sequence[pd.DataFrame]) -> tuple[float, float]:
         n1 += int(pair.sum())
         dts.append(np.diff(obs["t"].to_numpy(float))[avail[1:]])
     if n1 < 10:
-        raise DataError("cannot fit the GNSS/odometry noise: fewer than 10 pairs of "
-                        "consecutive valid fixes in the clean tables; give longer episodes")
+        raise DataError(
+            "cannot fit the GNSS/odometry noise: fewer than 10 pairs of "
+            "consecutive valid fixes in the clean tables; give longer episodes"
+        )
     gamma0, gamma1 = g0 / n0, g1 / n1
     gnss_var = max(-gamma1, 1e-3 * gamma0)
     q_step = max(gamma0 - 2 * gnss_var, 1e-3 * gamma0)
@@ -84,9 +86,15 @@ class KalmanDetector(Detector):
 
     uses: ClassVar[tuple[str, ...]] = RESIDUAL_INPUTS
 
-    def __init__(self, env=None, *, gnss_sigma: float | None = None,
-                 odo_psd: float | None = None, bias_psd: float = 1e-5,
-                 **kwargs: Any) -> None:
+    def __init__(
+        self,
+        env=None,
+        *,
+        gnss_sigma: float | None = None,
+        odo_psd: float | None = None,
+        bias_psd: float = 1e-5,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(env, **kwargs)
         owner = type(self).name or type(self).__name__
         fit = "fit on clean data"
@@ -116,14 +124,17 @@ class KalmanDetector(Detector):
     # -- the filter --------------------------------------------------------------------
     def _noise_levels(self) -> tuple[float, float]:
         if not hasattr(self, "gnss_sigma_"):
-            raise DetectorError(f"detector {self.info_key!r} is not fitted; call "
-                                "fit(clean_observation_tables) or give gnss_sigma and odo_psd")
-        return self.gnss_sigma_ ** 2, self.odo_psd_
+            raise DetectorError(
+                f"detector {self.info_key!r} is not fitted; call "
+                "fit(clean_observation_tables) or give gnss_sigma and odo_psd"
+            )
+        return self.gnss_sigma_**2, self.odo_psd_
 
     def _q_block(self, dt: float) -> np.ndarray:
         """Process noise of one axis ``[position, bias]`` over ``dt`` seconds."""
-        return Q_discrete_white_noise(dim=2, dt=dt, var=self.bias_psd / dt) \
-            + np.array([[self.odo_psd_ * dt, 0.0], [0.0, 0.0]])
+        return Q_discrete_white_noise(dim=2, dt=dt, var=self.bias_psd / dt) + np.array(
+            [[self.odo_psd_ * dt, 0.0], [0.0, 0.0]]
+        )
 
     def reset_state(self) -> None:
         self._kf: KalmanFilter | None = None
@@ -147,8 +158,9 @@ class KalmanDetector(Detector):
         self._dt = dt
         q = self._q_block(dt)
         kf = self._kf
-        kf.F = np.array([[1.0, dt, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0],
-                         [0.0, 0.0, 1.0, dt], [0.0, 0.0, 0.0, 1.0]])
+        kf.F = np.array(
+            [[1.0, dt, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, dt], [0.0, 0.0, 0.0, 1.0]]
+        )
         kf.Q = np.zeros((4, 4))
         kf.Q[:2, :2] = kf.Q[2:, 2:] = q
 
@@ -163,14 +175,15 @@ class KalmanDetector(Detector):
             prev = self._prev
             dt = frame["t"] - prev["t"]
             self._set_interval(dt)
-            me, mn = _interval_motion(prev["speed"], frame["speed"], prev["heading"],
-                                      frame["heading"], dt)
+            me, mn = _interval_motion(
+                prev["speed"], frame["speed"], prev["heading"], frame["heading"], dt
+            )
             kf = self._kf
             kf.predict(u=np.array([[me], [mn]]))
             if valid:
                 kf.update(np.array([frame["gnss_e"], frame["gnss_n"]]))
                 y = kf.y[:, 0]
-                tested = (kf.mahalanobis ** 2, float(y @ y), float(np.trace(kf.S)))
+                tested = (kf.mahalanobis**2, float(y @ y), float(np.trace(kf.S)))
                 if not self.accept(*tested):
                     kf.x, kf.P = kf.x_prior.copy(), kf.P_prior.copy()
         self._prev = frame
@@ -183,8 +196,10 @@ class KalmanDetector(Detector):
         """The same filter on plain floats (both axes share one 2×2 covariance)."""
         var, _ = self._noise_levels()
         self.begin_episode()
-        cols = {c: obs[c].to_numpy(float).tolist()
-                for c in ("t", "gnss_e", "gnss_n", "speed", "heading")}
+        cols = {
+            c: obs[c].to_numpy(float).tolist()
+            for c in ("t", "gnss_e", "gnss_n", "speed", "heading")
+        }
         t, ge, gn, spd, psi = (cols[c] for c in ("t", "gnss_e", "gnss_n", "speed", "heading"))
         valid = (obs["gnss_valid"].to_numpy() > 0).tolist()
         first = segment_starts(obs["segment"].to_numpy()).tolist()
@@ -234,8 +249,9 @@ class Nis(KalmanDetector):
     """Normalised innovation squared ``yᵀS⁻¹y`` of each fix, χ²₂ under H0 (0 untested)."""
 
     name: ClassVar[str] = "nis"
-    description: ClassVar[str] = ("chi-square NIS of a GNSS/odometry Kalman filter "
-                                  "(filterpy), per step")
+    description: ClassVar[str] = (
+        "chi-square NIS of a GNSS/odometry Kalman filter (filterpy), per step"
+    )
     score_kind = "statistic"
     default_threshold = float(chi2.isf(STEP_FAR, 2))
 
@@ -258,8 +274,9 @@ class NisWindow(KalmanDetector):
 
     def __init__(self, env=None, *, window: int = 10, **kwargs: Any) -> None:
         super().__init__(env, **kwargs)
-        self.window = number_option("nis-window", "window", window, low=1, inclusive=True,
-                                    integer=True)
+        self.window = number_option(
+            "nis-window", "window", window, low=1, inclusive=True, integer=True
+        )
         self.default_threshold = float(chi2.isf(STEP_FAR, 2 * window))
 
     def reset_state(self) -> None:
@@ -285,8 +302,9 @@ class EkfGate(KalmanDetector):
     """
 
     name: ClassVar[str] = "ekf-gate"
-    description: ClassVar[str] = ("ArduPilot-like 5-sigma innovation gate failed for >= 1 s "
-                                  "(score in seconds)")
+    description: ClassVar[str] = (
+        "ArduPilot-like 5-sigma innovation gate failed for >= 1 s (score in seconds)"
+    )
     score_kind = "statistic"
     default_threshold = 1.0
 
@@ -301,7 +319,7 @@ class EkfGate(KalmanDetector):
         self._failing = False
 
     def accept(self, nis: float, yy: float, trs: float) -> bool:
-        self._ratio = yy / (self.gate ** 2 * trs)
+        self._ratio = yy / (self.gate**2 * trs)
         return self._ratio <= 1.0
 
     def score(self, t: float, innovation: Innovation | None) -> float:

@@ -72,8 +72,10 @@ def sampling_rate(tables: Sequence[pd.DataFrame]) -> float:
     dt = np.concatenate(steps) if steps else np.zeros(0)
     dt = dt[dt > 0]
     if not len(dt):
-        raise DataError("cannot tell the sensor rate: the clean tables given to fit() have "
-                        "no segment with two frames; give longer clean episodes")
+        raise DataError(
+            "cannot tell the sensor rate: the clean tables given to fit() have "
+            "no segment with two frames; give longer clean episodes"
+        )
     return float(f"{1.0 / float(np.median(dt)):.6g}")
 
 
@@ -116,8 +118,10 @@ class FeatureModelDetector(Detector):
 
     def _require_fitted(self) -> None:
         if not hasattr(self, "rate_hz_"):
-            raise DetectorError(f"detector {self.info_key!r} is not fitted; call "
-                                f"fit(clean_observation_tables) first{self.fit_hint}")
+            raise DetectorError(
+                f"detector {self.info_key!r} is not fitted; call "
+                f"fit(clean_observation_tables) first{self.fit_hint}"
+            )
 
     def reset_state(self) -> None:
         if hasattr(self, "rate_hz_"):
@@ -133,8 +137,7 @@ class FeatureModelDetector(Detector):
         self.begin_episode()
         normalizer, spec, scaler = self._statistics()
         rows, bad = _finite_rows(build_features(obs, normalizer, spec))
-        scores = per_segment(self._score_segment, scaler.transform(rows),
-                             obs["segment"].to_numpy())
+        scores = per_segment(self._score_segment, scaler.transform(rows), obs["segment"].to_numpy())
         return finish_batch(self, _poison(scores, bad))
 
 
@@ -147,15 +150,25 @@ class LearnedDetector(FeatureModelDetector):
     default_inputs: ClassVar[str] = "full"
     fit_hint = " (it picks the checkpoint)"
 
-    def __init__(self, env=None, *, checkpoint: str | None = None, inputs: str | None = None,
-                 allow_mismatch: bool = False, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        env=None,
+        *,
+        checkpoint: str | None = None,
+        inputs: str | None = None,
+        allow_mismatch: bool = False,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(env, **kwargs)
         if checkpoint is not None and not isinstance(checkpoint, str | Path):
-            raise ConfigError(f"{self.name}: option checkpoint must be a path to a "
-                              f".safetensors file, got {checkpoint!r}")
+            raise ConfigError(
+                f"{self.name}: option checkpoint must be a path to a "
+                f".safetensors file, got {checkpoint!r}"
+            )
         if not isinstance(allow_mismatch, bool):
-            raise ConfigError(f"{self.name}: option allow_mismatch must be True or False, got "
-                              f"{allow_mismatch!r}")
+            raise ConfigError(
+                f"{self.name}: option allow_mismatch must be True or False, got {allow_mismatch!r}"
+            )
         self.checkpoint = None if checkpoint is None else str(checkpoint)
         self.inputs = self.default_inputs if inputs is None else inputs
         self._spec: InputSpec = get_input_spec(self.inputs)
@@ -176,13 +189,23 @@ class LearnedDetector(FeatureModelDetector):
         rate = sampling_rate(clean)
         path = self.checkpoint_path(rate)
         if not path.is_file():
-            shipped = "" if self.checkpoint else (f" (none shipped for {self.inputs} inputs "
-                                                  f"at {rate:g} Hz)")
-            raise DataError(f"detector {self.info_key!r}: no checkpoint at {path}{shipped}; "
-                            f"make one with `{train_command(self.arch, self.inputs, rate, path)}`"
-                            + ("" if self.checkpoint else " and pass checkpoint=PATH"))
-        ck = load_checkpoint(path, arch=self.arch, rate_hz=rate, inputs=self._spec,
-                             allow_mismatch=self.allow_mismatch)
+            shipped = (
+                ""
+                if self.checkpoint
+                else (f" (none shipped for {self.inputs} inputs at {rate:g} Hz)")
+            )
+            raise DataError(
+                f"detector {self.info_key!r}: no checkpoint at {path}{shipped}; "
+                f"make one with `{train_command(self.arch, self.inputs, rate, path)}`"
+                + ("" if self.checkpoint else " and pass checkpoint=PATH")
+            )
+        ck = load_checkpoint(
+            path,
+            arch=self.arch,
+            rate_hz=rate,
+            inputs=self._spec,
+            allow_mismatch=self.allow_mismatch,
+        )
         ck.model.double()
         self.checkpoint_: Checkpoint = ck
         self.rate_hz_ = rate
@@ -203,8 +226,9 @@ class LearnedDetector(FeatureModelDetector):
             return score_rows(self.checkpoint_.model, rows, segment)
 
 
-def per_segment(score: Callable[[np.ndarray, np.ndarray], np.ndarray], rows: np.ndarray,
-                segment: np.ndarray) -> np.ndarray:
+def per_segment(
+    score: Callable[[np.ndarray, np.ndarray], np.ndarray], rows: np.ndarray, segment: np.ndarray
+) -> np.ndarray:
     """``score(rows, segment)`` one segment at a time.
 
     Windows never cross a segment, so this changes no value, except float rounding: a
@@ -240,12 +264,19 @@ def _poison(scores: np.ndarray, bad: int | None) -> np.ndarray:
 def _learned(arch: str, name: str, inputs: str, what: str) -> type[LearnedDetector]:
     spec = get_input_spec(inputs)
     blind = " quality-blind," if spec.quality_blind else ""
-    return type(f"Learned_{name.replace('-', '_')}", (LearnedDetector,), {
-        "__doc__": f"{what} ({inputs} inputs) from a spoofbench checkpoint.",
-        "__module__": __name__,
-        "name": name, "arch": arch, "default_inputs": inputs, "uses": spec.uses,
-        "description": f"{what},{blind} P(attack) per window, alarm at 0.5 (checkpoint)",
-    })
+    return type(
+        f"Learned_{name.replace('-', '_')}",
+        (LearnedDetector,),
+        {
+            "__doc__": f"{what} ({inputs} inputs) from a spoofbench checkpoint.",
+            "__module__": __name__,
+            "name": name,
+            "arch": arch,
+            "default_inputs": inputs,
+            "uses": spec.uses,
+            "description": f"{what},{blind} P(attack) per window, alarm at 0.5 (checkpoint)",
+        },
+    )
 
 
 #: The registered learned detectors: liquid-HO (paper) and its comparisons.
@@ -258,8 +289,13 @@ TransformerDetector = _learned("transformer", "transformer", "full", "Transforme
 CfCDetector = _learned("cfc", "cfc", "full", "ncps CfC liquid baseline")
 
 LEARNED_DETECTORS: tuple[type[LearnedDetector], ...] = (
-    LiquidHODetector, LiquidHOBlindDetector, LSTMDetector, GRUDetector, TCNDetector,
-    TransformerDetector, CfCDetector,
+    LiquidHODetector,
+    LiquidHOBlindDetector,
+    LSTMDetector,
+    GRUDetector,
+    TCNDetector,
+    TransformerDetector,
+    CfCDetector,
 )
 
 
@@ -288,24 +324,34 @@ class SnapshotDetector(FeatureModelDetector):
 
     trained: ClassVar[TrainedSnapshot | None] = None
 
-    def __init__(self, env=None, *, model: TrainedSnapshot | None = None,
-                 allow_mismatch: bool = False, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        env=None,
+        *,
+        model: TrainedSnapshot | None = None,
+        allow_mismatch: bool = False,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(env, **kwargs)
         self.model = model
         self.allow_mismatch = allow_mismatch
         self._trained = model if model is not None else self.trained
         if self._trained is None:
-            raise ConfigError(f"{self.name or type(self).__name__}: no trained snapshot "
-                              "classifier; build the class with snapshot_detector(name, trained)")
+            raise ConfigError(
+                f"{self.name or type(self).__name__}: no trained snapshot "
+                "classifier; build the class with snapshot_detector(name, trained)"
+            )
         self.uses = self._trained.spec.uses
 
     def fit(self, clean: Sequence[pd.DataFrame]) -> SnapshotDetector:
         rate = sampling_rate(clean)
         trained = self._trained
         if not self.allow_mismatch and not math.isclose(rate, trained.rate_hz, rel_tol=1e-6):
-            raise ConfigError(f"detector {self.info_key!r} was trained on {trained.rate_hz:g} Hz "
-                              f"data, these are {rate:g} Hz; retrain it or pass "
-                              "allow_mismatch=True")
+            raise ConfigError(
+                f"detector {self.info_key!r} was trained on {trained.rate_hz:g} Hz "
+                f"data, these are {rate:g} Hz; retrain it or pass "
+                "allow_mismatch=True"
+            )
         from spoofbench.learned.inference import StreamingScorer
 
         self._features = FeatureStream(trained.normalizer, trained.spec)
@@ -326,8 +372,14 @@ def snapshot_detector(name: str, trained: TrainedSnapshot) -> type[SnapshotDetec
     by name, e.g. ``register_detector(name, cls)`` before ``spoofbench.runner.run``)."""
     kind = trained.classifier.kind.upper()
     blind = " quality-blind," if trained.spec.quality_blind else ""
-    return type(f"Snapshot_{name.replace('-', '_')}", (SnapshotDetector,), {
-        "__module__": __name__, "name": name, "trained": trained,
-        "uses": trained.spec.uses,
-        "description": f"GPS-IDS-style {kind} snapshot classifier,{blind} trained on the fly",
-    })
+    return type(
+        f"Snapshot_{name.replace('-', '_')}",
+        (SnapshotDetector,),
+        {
+            "__module__": __name__,
+            "name": name,
+            "trained": trained,
+            "uses": trained.spec.uses,
+            "description": f"GPS-IDS-style {kind} snapshot classifier,{blind} trained on the fly",
+        },
+    )

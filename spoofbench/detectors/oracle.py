@@ -108,8 +108,12 @@ class TrendNoise:
     def _basis(lags: np.ndarray, dt: float, tau_s: float) -> np.ndarray:
         """Columns of D(L) for (σ_w², q, σ_b²) at these lags (frames)."""
         phi = math.exp(-dt / tau_s)
-        drift = np.array([lag + 2.0 * np.sum((lag - np.arange(1, lag)) * phi ** np.arange(1, lag))
-                          for lag in lags])
+        drift = np.array(
+            [
+                lag + 2.0 * np.sum((lag - np.arange(1, lag)) * phi ** np.arange(1, lag))
+                for lag in lags
+            ]
+        )
         return np.column_stack([np.full(len(lags), 2.0), lags * dt, drift * dt * dt])
 
     def structure(self, lags: np.ndarray) -> np.ndarray:
@@ -132,16 +136,27 @@ class TrendNoise:
         longest = max((len(y) for y in runs), default=0)
         max_lag = min(longest // 2, int(round(max_lag_s / dt)) if dt > 0 else 0)
         if max_lag < 4:
-            raise DataError("oracle: cannot fit the residual noise model: the clean tables "
-                            f"have no gap-free run of 8 or more residuals (longest {longest} "
-                            "frames); give longer clean episodes")
+            raise DataError(
+                "oracle: cannot fit the residual noise model: the clean tables "
+                f"have no gap-free run of 8 or more residuals (longest {longest} "
+                "frames); give longer clean episodes"
+            )
         lags = np.unique(np.round(np.geomspace(1, max_lag, N_LAGS)).astype(int))
-        emp = np.array([np.mean(np.concatenate([((y[lag:] - y[:-lag]) ** 2).ravel()
-                                                for y in runs if len(y) > lag]))
-                        for lag in lags])
+        emp = np.array(
+            [
+                np.mean(
+                    np.concatenate(
+                        [((y[lag:] - y[:-lag]) ** 2).ravel() for y in runs if len(y) > lag]
+                    )
+                )
+                for lag in lags
+            ]
+        )
         if not np.all(emp > 0):
-            raise DataError("oracle: the clean tables' accumulated residual does not vary; "
-                            "give clean episodes with real sensor noise")
+            raise DataError(
+                "oracle: the clean tables' accumulated residual does not vary; "
+                "give clean episodes with real sensor noise"
+            )
         best: tuple[float, np.ndarray, float] | None = None
         for tau in DRIFT_TAUS_S:
             basis = cls._basis(lags, dt, float(tau)) / emp[:, None]
@@ -158,16 +173,26 @@ class Oracle(EvidenceDetector):
     """GLR over the onset of the known attack signature in the accumulated residual."""
 
     name: ClassVar[str] = "oracle"
-    description: ClassVar[str] = ("GLR/CUSUM told the true attack shape and noise, onset "
-                                  "unknown (a bound, never ranked)")
+    description: ClassVar[str] = (
+        "GLR/CUSUM told the true attack shape and noise, onset unknown (a bound, never ranked)"
+    )
     score_kind = "statistic"
     #: ≈ ln(36 000): Lorden's bound for one false alarm per hour at 10 Hz.
     default_threshold = 10.5
     is_bound = True
 
-    def __init__(self, env=None, *, family: str = "ramp", rate: float = 0.2,
-                 direction: str | Sequence[float] | None = "lateral", period_s: float = 30.0,
-                 cap: float | None = None, window_s: float = 60.0, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        env=None,
+        *,
+        family: str = "ramp",
+        rate: float = 0.2,
+        direction: str | Sequence[float] | None = "lateral",
+        period_s: float = 30.0,
+        cap: float | None = None,
+        window_s: float = 60.0,
+        **kwargs: Any,
+    ) -> None:
         super().__init__(env, **kwargs)
         number_option("oracle", "window_s", window_s)
         self.family = family
@@ -176,8 +201,7 @@ class Oracle(EvidenceDetector):
         self.cap = cap
         self.window_s = window_s
         self._attack = self._attack_shape(family, rate, period_s, cap)
-        if direction is None or (isinstance(direction, str)
-                                 and direction in RELATIVE_DIRECTIONS):
+        if direction is None or (isinstance(direction, str) and direction in RELATIVE_DIRECTIONS):
             self.direction = direction
             self._unit: np.ndarray | None = None
         else:
@@ -191,8 +215,12 @@ class Oracle(EvidenceDetector):
         direction: Any = attack.direction
         if direction not in RELATIVE_DIRECTIONS:
             direction = attack._fixed_unit()  # bearing/random: fixed in (east, north)
-        params = {"family": attack.family, "rate": attack.rate, "direction": direction,
-                  "cap": attack.cap}
+        params = {
+            "family": attack.family,
+            "rate": attack.rate,
+            "direction": direction,
+            "cap": attack.cap,
+        }
         if hasattr(attack, "period_s"):
             params["period_s"] = attack.period_s
         return params
@@ -222,9 +250,11 @@ class Oracle(EvidenceDetector):
         except (TypeError, ValueError):
             u = np.full(2, np.nan)
         if isinstance(direction, str) or not np.all(np.isfinite(u)) or not u.any():
-            raise ConfigError(f"oracle: option direction must be None, "
-                              f"{' or '.join(map(repr, RELATIVE_DIRECTIONS))}, or a non-zero "
-                              f"(east, north) vector, got {direction!r}")
+            raise ConfigError(
+                f"oracle: option direction must be None, "
+                f"{' or '.join(map(repr, RELATIVE_DIRECTIONS))}, or a non-zero "
+                f"(east, north) vector, got {direction!r}"
+            )
         return float(u[0]), float(u[1])
 
     # -- fitting ------------------------------------------------------------------------------
@@ -240,8 +270,9 @@ class Oracle(EvidenceDetector):
         """Filter state [y_e, y_n, a_e, a_n, b_e, b_n, P_aa, P_ab, P_bb] before any fix."""
         return [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.noise_.drift]
 
-    def _filter_step(self, st: list[float], dt: float, kind: int, r_e: float, r_n: float
-                     ) -> tuple[float, float, float, float, float, float]:
+    def _filter_step(
+        self, st: list[float], dt: float, kind: int, r_e: float, r_n: float
+    ) -> tuple[float, float, float, float, float, float]:
         """Advance the filter by one frame (``dt`` = 0 on a segment's first frame).
 
         Returns ``(φ, K_a, K_b, ν_e/F, ν_n/F, 1/F)``; the gains and 1/F are zero unless a
@@ -279,16 +310,18 @@ class Oracle(EvidenceDetector):
         return ev[..., ETA0] @ self.unwhitener_.T
 
     # -- streaming ------------------------------------------------------------------------------
-    _BUFFERS: ClassVar[tuple[str, ...]] = ("_t0", "_dirs", "_off", "_d", "_mua", "_mub", "_v",
-                                           "_q")
+    _BUFFERS: ClassVar[tuple[str, ...]] = ("_t0", "_dirs", "_off", "_d", "_mua", "_mub", "_v", "_q")
 
     def reset_state(self) -> None:
         super().reset_state()
         # Candidate onsets live in rows [lo, hi) of preallocated buffers, oldest first.
         self._capacity = 64
         for attr in self._BUFFERS:
-            setattr(self, attr, np.empty((self._capacity, 2) if attr in ("_dirs", "_v")
-                                         else self._capacity))
+            setattr(
+                self,
+                attr,
+                np.empty((self._capacity, 2) if attr in ("_dirs", "_v") else self._capacity),
+            )
         self._lo = self._hi = 0
         self._t_prev: float | None = None
         if hasattr(self, "noise_"):
@@ -362,10 +395,10 @@ class Oracle(EvidenceDetector):
                 self._q[live] += rho * rho * inv_f
             elif kind == ANCHOR:
                 mua[:] = d
-            score = max(0.0, float(self._llr(self._dirs[live], self._v[live],
-                                             self._q[live]).max()))
-        self._lo += int(np.searchsorted(self._t0[self._lo:self._hi], t - self.window_s,
-                                        side="right"))
+            score = max(0.0, float(self._llr(self._dirs[live], self._v[live], self._q[live]).max()))
+        self._lo += int(
+            np.searchsorted(self._t0[self._lo : self._hi], t - self.window_s, side="right")
+        )
         self._add_candidate(t, self._directions(np.array([frame["heading"]]))[0])
         self._t_prev = t
         return score

@@ -23,7 +23,13 @@ from spoofbench.evidence import FEATURES, EvidenceStream, ResidualNormalizer, co
 
 #: Observation columns the GNSS–motion residual is computed from.
 RESIDUAL_INPUTS: tuple[str, ...] = (
-    "t", "segment", "gnss_e", "gnss_n", "gnss_valid", "speed", "heading",
+    "t",
+    "segment",
+    "gnss_e",
+    "gnss_n",
+    "gnss_valid",
+    "speed",
+    "heading",
 )
 ETA0 = slice(FEATURES.index("eta0_e"), FEATURES.index("eta0_n") + 1)
 ETA0_NORM = FEATURES.index("eta0_norm")
@@ -35,8 +41,10 @@ def finish_batch(det: Detector, scores: np.ndarray) -> np.ndarray:
     bad = np.flatnonzero(~np.isfinite(scores))
     if len(bad):
         i = int(bad[0])
-        det.error_ = DetectorError(f"detector {det.info_key!r} failed at step {i}: returned "
-                                   f"a non-finite score ({scores[i]})")
+        det.error_ = DetectorError(
+            f"detector {det.info_key!r} failed at step {i}: returned "
+            f"a non-finite score ({scores[i]})"
+        )
         if det.strict:
             raise det.error_
         scores[i:] = math.nan
@@ -55,8 +63,10 @@ class EvidenceDetector(Detector):
 
     def _require_fitted(self) -> None:
         if not hasattr(self, "normalizer_"):
-            raise DetectorError(f"detector {self.info_key!r} is not fitted; call "
-                                "fit(clean_observation_tables) first")
+            raise DetectorError(
+                f"detector {self.info_key!r} is not fitted; call "
+                "fit(clean_observation_tables) first"
+            )
 
     def reset_state(self) -> None:
         if hasattr(self, "_stream"):
@@ -90,8 +100,9 @@ class Residual(EvidenceDetector):
         return finish_batch(self, self.batch_evidence(obs)[:, ETA0_NORM].copy())
 
 
-def mcusum_step(s_e: float, s_n: float, eta_e: float, eta_n: float, k: float
-                ) -> tuple[float, float]:
+def mcusum_step(
+    s_e: float, s_n: float, eta_e: float, eta_n: float, k: float
+) -> tuple[float, float]:
     """Crosier's multivariate CUSUM: add η, then shrink the sum's norm by k (floor 0)."""
     c_e, c_n = s_e + eta_e, s_n + eta_n
     norm = math.hypot(c_e, c_n)

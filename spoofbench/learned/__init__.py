@@ -23,14 +23,27 @@ from importlib import import_module
 from typing import Any
 
 _EXPORTS: dict[str, str] = {
-    "Checkpoint": "checkpoint", "load_checkpoint": "checkpoint", "save_checkpoint": "checkpoint",
-    "INPUT_SPECS": "features", "FeatureScaler": "features", "FeatureStream": "features",
-    "InputSpec": "features", "build_features": "features", "get_input_spec": "features",
-    "StreamingScorer": "inference", "predict_proba": "inference", "score_rows": "inference",
+    "Checkpoint": "checkpoint",
+    "load_checkpoint": "checkpoint",
+    "save_checkpoint": "checkpoint",
+    "INPUT_SPECS": "features",
+    "FeatureScaler": "features",
+    "FeatureStream": "features",
+    "InputSpec": "features",
+    "build_features": "features",
+    "get_input_spec": "features",
+    "StreamingScorer": "inference",
+    "predict_proba": "inference",
+    "score_rows": "inference",
     "LiquidHO": "liquid_ho",
-    "MODELS": "models", "architectures": "models", "build_model": "models",
-    "TrainResult": "train", "fit": "train",
-    "Windows": "windows", "concat": "windows", "make_windows": "windows",
+    "MODELS": "models",
+    "architectures": "models",
+    "build_model": "models",
+    "TrainResult": "train",
+    "fit": "train",
+    "Windows": "windows",
+    "concat": "windows",
+    "make_windows": "windows",
 }
 
 __all__ = sorted(_EXPORTS)

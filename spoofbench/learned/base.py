@@ -36,8 +36,10 @@ class WindowModel(nn.Module):
 
     def check_input(self, windows: torch.Tensor) -> None:
         if windows.ndim != 3 or windows.shape[-1] != self.spec.n_features:
-            raise ConfigError(f"{self.arch}: expected windows (B, L, {self.spec.n_features}) "
-                              f"for input set {self.spec.name!r}, got {tuple(windows.shape)}")
+            raise ConfigError(
+                f"{self.arch}: expected windows (B, L, {self.spec.n_features}) "
+                f"for input set {self.spec.name!r}, got {tuple(windows.shape)}"
+            )
 
 
 def positive(name: str, value: float, *, integer: bool = False) -> None:

@@ -35,13 +35,13 @@ from spoofbench.learned.features import InputSpec
 class _RecurrentClassifier(WindowModel):
     rnn_class: ClassVar[type[nn.RNNBase]]
 
-    def __init__(self, spec: InputSpec, window: int = 10, *, d_h: int = 64,
-                 num_layers: int = 1) -> None:
+    def __init__(
+        self, spec: InputSpec, window: int = 10, *, d_h: int = 64, num_layers: int = 1
+    ) -> None:
         super().__init__(spec, window, d_h=d_h, num_layers=num_layers)
         positive("d_h", d_h, integer=True)
         positive("num_layers", num_layers, integer=True)
-        self.rnn = self.rnn_class(spec.n_features, d_h, num_layers=num_layers,
-                                  batch_first=True)
+        self.rnn = self.rnn_class(spec.n_features, d_h, num_layers=num_layers, batch_first=True)
         self.readout = nn.Linear(d_h, 1)
 
     def forward(self, windows: torch.Tensor) -> torch.Tensor:
@@ -63,8 +63,9 @@ class GRUClassifier(_RecurrentClassifier):
 class _CausalBlock(nn.Module):
     """Two causal dilated convolutions with a residual connection."""
 
-    def __init__(self, c_in: int, c_out: int, kernel_size: int, dilation: int,
-                 dropout: float) -> None:
+    def __init__(
+        self, c_in: int, c_out: int, kernel_size: int, dilation: int, dropout: float
+    ) -> None:
         super().__init__()
         self.pad = (kernel_size - 1) * dilation
         self.conv1 = nn.Conv1d(c_in, c_out, kernel_size, dilation=dilation)
@@ -81,15 +82,31 @@ class _CausalBlock(nn.Module):
 class TCNClassifier(WindowModel):
     arch = "tcn"
 
-    def __init__(self, spec: InputSpec, window: int = 10, *, channels: int = 64,
-                 kernel_size: int = 3, levels: int = 3, dropout: float = 0.0) -> None:
-        super().__init__(spec, window, channels=channels, kernel_size=kernel_size,
-                         levels=levels, dropout=dropout)
-        for name, value in (("channels", channels), ("kernel_size", kernel_size),
-                            ("levels", levels)):
+    def __init__(
+        self,
+        spec: InputSpec,
+        window: int = 10,
+        *,
+        channels: int = 64,
+        kernel_size: int = 3,
+        levels: int = 3,
+        dropout: float = 0.0,
+    ) -> None:
+        super().__init__(
+            spec, window, channels=channels, kernel_size=kernel_size, levels=levels, dropout=dropout
+        )
+        for name, value in (
+            ("channels", channels),
+            ("kernel_size", kernel_size),
+            ("levels", levels),
+        ):
             positive(name, value, integer=True)
-        blocks = [_CausalBlock(spec.n_features if i == 0 else channels, channels,
-                               kernel_size, 2 ** i, dropout) for i in range(levels)]
+        blocks = [
+            _CausalBlock(
+                spec.n_features if i == 0 else channels, channels, kernel_size, 2**i, dropout
+            )
+            for i in range(levels)
+        ]
         self.blocks = nn.Sequential(*blocks)
         self.readout = nn.Linear(channels, 1)
 
@@ -102,30 +119,52 @@ class TCNClassifier(WindowModel):
 class TransformerClassifier(WindowModel):
     arch = "transformer"
 
-    def __init__(self, spec: InputSpec, window: int = 10, *, d_model: int = 64,
-                 nhead: int = 4, num_layers: int = 2, dim_feedforward: int = 128,
-                 dropout: float = 0.0) -> None:
-        super().__init__(spec, window, d_model=d_model, nhead=nhead, num_layers=num_layers,
-                         dim_feedforward=dim_feedforward, dropout=dropout)
-        for name, value in (("d_model", d_model), ("nhead", nhead),
-                            ("num_layers", num_layers), ("dim_feedforward", dim_feedforward)):
+    def __init__(
+        self,
+        spec: InputSpec,
+        window: int = 10,
+        *,
+        d_model: int = 64,
+        nhead: int = 4,
+        num_layers: int = 2,
+        dim_feedforward: int = 128,
+        dropout: float = 0.0,
+    ) -> None:
+        super().__init__(
+            spec,
+            window,
+            d_model=d_model,
+            nhead=nhead,
+            num_layers=num_layers,
+            dim_feedforward=dim_feedforward,
+            dropout=dropout,
+        )
+        for name, value in (
+            ("d_model", d_model),
+            ("nhead", nhead),
+            ("num_layers", num_layers),
+            ("dim_feedforward", dim_feedforward),
+        ):
             positive(name, value, integer=True)
         if d_model % nhead:
             raise ConfigError(f"d_model ({d_model}) must be a multiple of nhead ({nhead})")
         self.embed = nn.Linear(spec.n_features, d_model)
         self.position = nn.Parameter(torch.zeros(window, d_model).normal_(0.0, 0.02))
-        layer = nn.TransformerEncoderLayer(d_model, nhead, dim_feedforward, dropout,
-                                           batch_first=True)
+        layer = nn.TransformerEncoderLayer(
+            d_model, nhead, dim_feedforward, dropout, batch_first=True
+        )
         self.encoder = nn.TransformerEncoder(layer, num_layers, enable_nested_tensor=False)
-        self.register_buffer("mask", nn.Transformer.generate_square_subsequent_mask(window),
-                             persistent=False)
+        self.register_buffer(
+            "mask", nn.Transformer.generate_square_subsequent_mask(window), persistent=False
+        )
         self.readout = nn.Linear(d_model, 1)
 
     def forward(self, windows: torch.Tensor) -> torch.Tensor:
         self.check_input(windows)
         if windows.shape[1] != self.window:
-            raise ConfigError(f"transformer built for windows of {self.window} rows, got "
-                              f"{windows.shape[1]}")
+            raise ConfigError(
+                f"transformer built for windows of {self.window} rows, got {windows.shape[1]}"
+            )
         y = self.encoder(self.embed(windows) + self.position, mask=self.mask, is_causal=True)
         return self.readout(y[:, -1])[:, 0]
 
@@ -133,19 +172,38 @@ class TransformerClassifier(WindowModel):
 class CfCClassifier(WindowModel):
     arch = "cfc"
 
-    def __init__(self, spec: InputSpec, window: int = 10, *, units: int = 64,
-                 mode: str = "default", backbone_units: int = 128,
-                 backbone_layers: int = 1) -> None:
-        super().__init__(spec, window, units=units, mode=mode, backbone_units=backbone_units,
-                         backbone_layers=backbone_layers)
+    def __init__(
+        self,
+        spec: InputSpec,
+        window: int = 10,
+        *,
+        units: int = 64,
+        mode: str = "default",
+        backbone_units: int = 128,
+        backbone_layers: int = 1,
+    ) -> None:
+        super().__init__(
+            spec,
+            window,
+            units=units,
+            mode=mode,
+            backbone_units=backbone_units,
+            backbone_layers=backbone_layers,
+        )
         from ncps.torch import CfC
 
         positive("units", units, integer=True)
         if mode not in ("default", "pure", "no_gate"):
             raise ConfigError(f"unknown CfC mode {mode!r}; choose default, pure or no_gate")
-        self.cfc = CfC(spec.n_features, units, return_sequences=False, batch_first=True,
-                       mode=mode, backbone_units=backbone_units,
-                       backbone_layers=backbone_layers)
+        self.cfc = CfC(
+            spec.n_features,
+            units,
+            return_sequences=False,
+            batch_first=True,
+            mode=mode,
+            backbone_units=backbone_units,
+            backbone_layers=backbone_layers,
+        )
         self.readout = nn.Linear(units, 1)
 
     def forward(self, windows: torch.Tensor) -> torch.Tensor:
@@ -160,8 +218,9 @@ SNAPSHOT_KINDS = ("mlp", "rf")
 class SnapshotClassifier:
     """A scikit-learn classifier of the endpoint frame alone (GPS-IDS style)."""
 
-    def __init__(self, spec: InputSpec, window: int = 10, *, kind: str = "rf",
-                 seed: int = 0, **params: Any) -> None:
+    def __init__(
+        self, spec: InputSpec, window: int = 10, *, kind: str = "rf", seed: int = 0, **params: Any
+    ) -> None:
         if kind not in SNAPSHOT_KINDS:
             raise ConfigError(f"unknown snapshot classifier {kind!r}; choose mlp or rf")
         self.arch = f"snapshot-{kind}"
@@ -171,10 +230,13 @@ class SnapshotClassifier:
 
     def _estimator(self) -> Pipeline:
         if self.kind == "mlp":
-            options = {"hidden_layer_sizes": (64, 32), "max_iter": 300,
-                       "early_stopping": True, **self.params}
-            return make_pipeline(StandardScaler(), MLPClassifier(random_state=self.seed,
-                                                                 **options))
+            options = {
+                "hidden_layer_sizes": (64, 32),
+                "max_iter": 300,
+                "early_stopping": True,
+                **self.params,
+            }
+            return make_pipeline(StandardScaler(), MLPClassifier(random_state=self.seed, **options))
         options = {"n_estimators": 200, "min_samples_leaf": 2, "n_jobs": 1, **self.params}
         return make_pipeline(RandomForestClassifier(random_state=self.seed, **options))
 
@@ -205,5 +267,5 @@ def _forest_proba(forest: RandomForestClassifier, rows: np.ndarray) -> np.ndarra
     rows = np.ascontiguousarray(rows, dtype=np.float32)
     proba = np.zeros((len(rows), forest.n_classes_))
     for tree in forest.estimators_:
-        proba += tree.tree_.predict(rows)[:, :forest.n_classes_]
+        proba += tree.tree_.predict(rows)[:, : forest.n_classes_]
     return (proba / len(forest.estimators_))[:, 1]

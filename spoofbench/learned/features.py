@@ -77,8 +77,10 @@ class InputSpec:
             raise ConfigError(f"input spec {self.name!r}: give exactly three streams")
         unknown = [c for s in self.streams for c in s if c not in KNOWN_COLUMNS]
         if unknown:
-            raise ConfigError(f"input spec {self.name!r}: unknown column(s) "
-                              f"{', '.join(unknown)}; known: {', '.join(KNOWN_COLUMNS)}")
+            raise ConfigError(
+                f"input spec {self.name!r}: unknown column(s) "
+                f"{', '.join(unknown)}; known: {', '.join(KNOWN_COLUMNS)}"
+            )
         if not self.columns:
             raise ConfigError(f"input spec {self.name!r} selects no column")
 
@@ -124,8 +126,16 @@ _CHI0 = ("r_norm", "acc_norm", "gnss_disp", "motion_disp", "speed")
 _CHI0_QUALITY = ("hdop", "sats", "avail0")
 _CHI1 = ("abs_yaw_rate", "abs_accel_long")
 _CHI1_QUALITY = ("avail1",)
-_BEHAVIOUR = ("speed", "yaw_rate", "accel_long", "accel_lat", "steering", "gnss_disp",
-              "motion_disp", "r_norm")
+_BEHAVIOUR = (
+    "speed",
+    "yaw_rate",
+    "accel_long",
+    "accel_lat",
+    "steering",
+    "gnss_disp",
+    "motion_disp",
+    "r_norm",
+)
 
 
 def _nested(name: str, orders: int, blind: bool) -> InputSpec:
@@ -154,12 +164,14 @@ def get_input_spec(name: str | InputSpec) -> InputSpec:
     try:
         return INPUT_SPECS[name]
     except KeyError:
-        raise ConfigError(f"unknown input set {name!r}; known: "
-                          f"{', '.join(sorted(INPUT_SPECS))}") from None
+        raise ConfigError(
+            f"unknown input set {name!r}; known: {', '.join(sorted(INPUT_SPECS))}"
+        ) from None
 
 
-def build_features(obs: pd.DataFrame, normalizer: ResidualNormalizer,
-                   spec: InputSpec) -> np.ndarray:
+def build_features(
+    obs: pd.DataFrame, normalizer: ResidualNormalizer, spec: InputSpec
+) -> np.ndarray:
     """The ``(n, spec.n_features)`` float32 matrix of one observation table (batch path)."""
     evidence = compute_evidence(obs, normalizer)
     out = np.empty((len(obs), spec.n_features), dtype=np.float32)
@@ -178,8 +190,14 @@ class FeatureStream:
     def __init__(self, normalizer: ResidualNormalizer, spec: InputSpec) -> None:
         self.spec = spec
         self._evidence = EvidenceStream(normalizer)
-        self._plan = [(col in OBS_FEATURES, OBS_FEATURES.get(col),
-                       FEATURES.index(col) if col in FEATURES else -1) for col in spec.columns]
+        self._plan = [
+            (
+                col in OBS_FEATURES,
+                OBS_FEATURES.get(col),
+                FEATURES.index(col) if col in FEATURES else -1,
+            )
+            for col in spec.columns
+        ]
 
     def reset(self) -> None:
         self._evidence.reset()
@@ -220,8 +238,10 @@ class FeatureScaler:
         if self.mean_ is None or self.scale_ is None:
             raise DataError("FeatureScaler is not fitted; call fit() on training rows")
         if rows.shape[-1] != len(self.mean_):
-            raise DataError(f"feature rows have {rows.shape[-1]} columns, the scaler "
-                            f"{len(self.mean_)}; use the input set it was fitted on")
+            raise DataError(
+                f"feature rows have {rows.shape[-1]} columns, the scaler "
+                f"{len(self.mean_)}; use the input set it was fitted on"
+            )
         return ((rows - self.mean_) / self.scale_).astype(np.float32)
 
     def to_dict(self) -> dict[str, list[float]]:

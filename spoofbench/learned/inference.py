@@ -64,7 +64,7 @@ def predict_logits(model: WindowModel, windows: Windows, batch_size: int = 4096)
         with torch.inference_mode():
             for a in range(0, len(windows), batch_size):
                 batch = torch.from_numpy(windows.take(slice(a, a + batch_size))).to(dtype)
-                out[a:a + batch_size] = model(batch).numpy()
+                out[a : a + batch_size] = model(batch).numpy()
     finally:
         model.train(was_training)
     return out
@@ -77,8 +77,9 @@ def predict_proba(model: Model, windows: Windows, batch_size: int = 4096) -> np.
     return probability(predict_logits(model, windows, batch_size))
 
 
-def score_rows(model: Model, rows: np.ndarray, segment: np.ndarray,
-               batch_size: int = 4096) -> np.ndarray:
+def score_rows(
+    model: Model, rows: np.ndarray, segment: np.ndarray, batch_size: int = 4096
+) -> np.ndarray:
     """P(attack) at every row of a scaled feature table, over zero-padded windows."""
     return predict_proba(model, make_windows(rows, segment, model.window), batch_size)
 
@@ -90,8 +91,9 @@ class StreamingScorer:
     new segment: the window restarts from zero padding, as in :func:`make_windows`.
     """
 
-    def __init__(self, model: Model, scaler: FeatureScaler | None = None, *,
-                 threads: int | None = 1) -> None:
+    def __init__(
+        self, model: Model, scaler: FeatureScaler | None = None, *, threads: int | None = 1
+    ) -> None:
         self.model = model
         self.scaler = scaler
         self.threads = threads
@@ -116,12 +118,16 @@ class StreamingScorer:
     def update(self, row: np.ndarray, segment: object = 0) -> float:
         row = np.asarray(row, dtype=np.float32)
         if row.shape != (self.model.spec.n_features,):
-            raise ConfigError(f"{self.model.arch}: expected a feature row of "
-                              f"{self.model.spec.n_features} values for input set "
-                              f"{self.model.spec.name!r}, got shape {row.shape}")
+            raise ConfigError(
+                f"{self.model.arch}: expected a feature row of "
+                f"{self.model.spec.n_features} values for input set "
+                f"{self.model.spec.name!r}, got shape {row.shape}"
+            )
         if not np.isfinite(row).all():
-            raise DataError(f"feature row has non-finite values at column(s) "
-                            f"{np.flatnonzero(~np.isfinite(row)).tolist()}; check the frame")
+            raise DataError(
+                f"feature row has non-finite values at column(s) "
+                f"{np.flatnonzero(~np.isfinite(row)).tolist()}; check the frame"
+            )
         if self.scaler is not None:
             row = self.scaler.transform(row[None, :])[0]
         if segment != self._segment:
@@ -131,7 +137,7 @@ class StreamingScorer:
             return float(probability(self._fast.step(row)))
         self._rows.append(row)
         window = np.zeros((1, self.window, len(row)), dtype=np.float32)
-        window[0, self.window - len(self._rows):] = np.stack(self._rows)
+        window[0, self.window - len(self._rows) :] = np.stack(self._rows)
         if isinstance(self.model, SnapshotClassifier):
             return float(self.model.predict_proba(window)[0])
         with torch_threads(self.threads), torch.inference_mode():

@@ -34,8 +34,14 @@ from spoofbench.learned.train import TrainResult, fit
 #: Where training data can come from.
 SOURCES: tuple[str, ...] = ("synthetic", "av-gps-2", "av-gps-1")
 #: The constructor keyword that ``hidden`` sets, per architecture.
-WIDTH_PARAM: dict[str, str] = {"liquid-ho": "d_h", "lstm": "d_h", "gru": "d_h",
-                               "tcn": "channels", "transformer": "d_model", "cfc": "units"}
+WIDTH_PARAM: dict[str, str] = {
+    "liquid-ho": "d_h",
+    "lstm": "d_h",
+    "gru": "d_h",
+    "tcn": "channels",
+    "transformer": "d_model",
+    "cfc": "units",
+}
 
 
 @dataclass(frozen=True)
@@ -68,8 +74,7 @@ class TrainJob:
             raise ConfigError(f"--on {self.on!r}: give one of {', '.join(SOURCES)}")
         get_input_spec(self.inputs)
         if self.arch != "liquid-ho" and (self.tau_min is not None or self.encoder is not None):
-            raise ConfigError(f"--tau-min and --encoder apply to liquid-ho only, not "
-                              f"{self.arch}")
+            raise ConfigError(f"--tau-min and --encoder apply to liquid-ho only, not {self.arch}")
         if self.hidden is not None and self.arch not in WIDTH_PARAM:
             raise ConfigError(f"--hidden does not apply to {self.arch}")
 
@@ -106,11 +111,20 @@ class TrainedModel:
 
     def save(self, path: str | Path) -> Path:
         """Write the checkpoint (torch models only; snapshot classifiers are retrained)."""
-        provenance = {"job": asdict(self.job), "data": self.data_info,
-                      "train_command": command_line(self.job, path)}
-        return save_checkpoint(path, self.model, scaler=self.scaler,
-                               normalizer=self.normalizer, rate_hz=self.rate_hz,
-                               provenance=provenance, train_result=self.result)
+        provenance = {
+            "job": asdict(self.job),
+            "data": self.data_info,
+            "train_command": command_line(self.job, path),
+        }
+        return save_checkpoint(
+            path,
+            self.model,
+            scaler=self.scaler,
+            normalizer=self.normalizer,
+            rate_hz=self.rate_hz,
+            provenance=provenance,
+            train_result=self.result,
+        )
 
 
 #: Job fields that only matter for synthetic data.
@@ -122,39 +136,84 @@ def command_line(job: TrainJob, out: str | Path | None = None) -> str:
     out), so a checkpoint records a command that retrains it exactly."""
     words = ["spoofbench", "train", job.arch]
     defaults = TrainJob(job.arch)
-    for name in ("on", *_SYNTHETIC_ONLY, "inputs", "window", "hidden", "tau_min", "encoder",
-                 "epochs", "batch_size", "lr", "patience", "seed"):
+    for name in (
+        "on",
+        *_SYNTHETIC_ONLY,
+        "inputs",
+        "window",
+        "hidden",
+        "tau_min",
+        "encoder",
+        "epochs",
+        "batch_size",
+        "lr",
+        "patience",
+        "seed",
+    ):
         value = getattr(job, name)
-        if value is None or (value == getattr(defaults, name) and name != "on") or (
-                name in _SYNTHETIC_ONLY and job.on != "synthetic"):
+        if (
+            value is None
+            or (value == getattr(defaults, name) and name != "on")
+            or (name in _SYNTHETIC_ONLY and job.on != "synthetic")
+        ):
             continue
-        words += [f"--{name.replace('_', '-')}", f"{value:g}" if isinstance(value, float)
-                  else str(value)]
+        words += [
+            f"--{name.replace('_', '-')}",
+            f"{value:g}" if isinstance(value, float) else str(value),
+        ]
     if out is not None:
         words += ["--out", str(out)]
     return shlex.join(words)
 
 
-def load_data(job: TrainJob, *, data_dir: str | Path | None = None,
-              cache_dir: str | Path | None = None, progress: bool = False) -> LabelledData:
+def load_data(
+    job: TrainJob,
+    *,
+    data_dir: str | Path | None = None,
+    cache_dir: str | Path | None = None,
+    progress: bool = False,
+) -> LabelledData:
     """The labelled tables a job trains on (blind copies for a quality-blind input set)."""
     blind = job.spec.quality_blind
     if job.on == "synthetic":
-        return synthetic_data(job.env, profile=job.profile, episodes=job.episodes,
-                              val_episodes=job.val_episodes,
-                              attacked_per_seed=job.attacked_per_seed, seed=job.seed,
-                              blind=blind, cache_dir=cache_dir, progress=progress)
+        return synthetic_data(
+            job.env,
+            profile=job.profile,
+            episodes=job.episodes,
+            val_episodes=job.val_episodes,
+            attacked_per_seed=job.attacked_per_seed,
+            seed=job.seed,
+            blind=blind,
+            cache_dir=cache_dir,
+            progress=progress,
+        )
     return avgps_data(job.on, data_dir=data_dir, blind=blind, seed=job.seed)
 
 
-def train_model(job: TrainJob, data: LabelledData, *, windows: PreparedWindows | None = None,
-                progress: bool = False, threads: int | None = 1) -> TrainedModel:
+def train_model(
+    job: TrainJob,
+    data: LabelledData,
+    *,
+    windows: PreparedWindows | None = None,
+    progress: bool = False,
+    threads: int | None = 1,
+) -> TrainedModel:
     """Train ``job``'s model on ``data`` (``windows``: already prepared for its spec and L)."""
     prepared = windows or prepare_windows(data, job.spec, job.window)
     model = build_model(job.arch, job.spec, job.window, seed=job.seed, **job.hparams())
-    result = fit(model, prepared.train, prepared.val, epochs=job.epochs,
-                 batch_size=job.batch_size, lr=job.lr, patience=job.patience, seed=job.seed,
-                 progress=progress, threads=threads)
+    result = fit(
+        model,
+        prepared.train,
+        prepared.val,
+        epochs=job.epochs,
+        batch_size=job.batch_size,
+        lr=job.lr,
+        patience=job.patience,
+        seed=job.seed,
+        progress=progress,
+        threads=threads,
+    )
     info = {**data.info, "windows": {"train": len(prepared.train), "val": len(prepared.val)}}
-    return TrainedModel(job, model, prepared.normalizer, prepared.scaler, data.rate_hz, result,
-                        info)
+    return TrainedModel(
+        job, model, prepared.normalizer, prepared.scaler, data.rate_hz, result, info
+    )

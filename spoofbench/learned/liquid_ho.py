@@ -74,12 +74,21 @@ class LiquidHO(WindowModel):
 
     arch = "liquid-ho"
 
-    def __init__(self, spec: InputSpec, window: int = 10, *, d_h: int = 64,
-                 d_f: int | None = None, tau_min: float = 0.10, delta_l: float = 1.0,
-                 encoder: str = "liquid") -> None:
+    def __init__(
+        self,
+        spec: InputSpec,
+        window: int = 10,
+        *,
+        d_h: int = 64,
+        d_f: int | None = None,
+        tau_min: float = 0.10,
+        delta_l: float = 1.0,
+        encoder: str = "liquid",
+    ) -> None:
         d_f = d_h if d_f is None else d_f
-        super().__init__(spec, window, d_h=d_h, d_f=d_f, tau_min=tau_min, delta_l=delta_l,
-                         encoder=encoder)
+        super().__init__(
+            spec, window, d_h=d_h, d_f=d_f, tau_min=tau_min, delta_l=delta_l, encoder=encoder
+        )
         positive("d_h", d_h, integer=True)
         positive("d_f", d_f, integer=True)
         positive("tau_min", tau_min)
@@ -90,8 +99,7 @@ class LiquidHO(WindowModel):
         self.tau_min, self.delta_l = float(tau_min), float(delta_l)
         streams = spec.stream_indices()
         for k, idx in enumerate(streams):
-            self.register_buffer(f"index{k}", torch.tensor(idx, dtype=torch.long),
-                                 persistent=False)
+            self.register_buffer(f"index{k}", torch.tensor(idx, dtype=torch.long), persistent=False)
         #: Rows of a stream's input block: a constant 1 (the biases), its columns, zeros.
         self.d_x = max(len(i) for i in streams) + 1
         if encoder == "liquid":
@@ -100,8 +108,9 @@ class LiquidHO(WindowModel):
             rnn = nn.LSTM if encoder == "lstm" else nn.GRU
             # An order with no input column (e.g. ξ^(2) in ``aux-only``) reads a constant
             # zero: the encoder then runs on its biases alone, like an empty liquid stream.
-            self.encoders = nn.ModuleList(rnn(max(len(i), 1), d_h, batch_first=True)
-                                          for i in streams)
+            self.encoders = nn.ModuleList(
+                rnn(max(len(i), 1), d_h, batch_first=True) for i in streams
+            )
         self.coupling1 = nn.Linear(2 * d_h, d_h)
         self.coupling2 = nn.Linear(2 * d_h, d_h)
         self.fusion = nn.Linear(3 * d_h, d_f)
@@ -131,15 +140,16 @@ class LiquidHO(WindowModel):
     def stream_inputs(self, windows: torch.Tensor) -> torch.Tensor:
         """Each position's three input blocks ``(L, 3, d_x, B)``: 1, then ξ^(k), then 0s."""
         batch, length, _ = windows.shape
-        rows = windows.permute(1, 2, 0)                                 # (L, F, B)
+        rows = windows.permute(1, 2, 0)  # (L, F, B)
         x = windows.new_zeros(length, 3, self.d_x, batch)
         x[:, :, 0] = 1.0
         for k, idx in enumerate(self.stream_columns()):
-            x[:, k, 1:1 + len(idx)] = rows.index_select(1, idx)
+            x[:, k, 1 : 1 + len(idx)] = rows.index_select(1, idx)
         return x
 
-    def liquid_update(self, tau_pre: torch.Tensor, cand_pre: torch.Tensor,
-                      h: torch.Tensor | None) -> torch.Tensor:
+    def liquid_update(
+        self, tau_pre: torch.Tensor, cand_pre: torch.Tensor, h: torch.Tensor | None
+    ) -> torch.Tensor:
         """One liquid step (Eqs. 11–12) from the τ and candidate pre-activations.
 
         ``h`` None is the zero state; ``keep`` is 1 − λ = exp(−δ_L/τ).
@@ -150,12 +160,12 @@ class LiquidHO(WindowModel):
 
     def _liquid_states(self, windows: torch.Tensor, sequence: bool) -> torch.Tensor:
         if sequence or torch.is_grad_enabled():
-            return self._reference_states(self.fused_weights(), self.stream_inputs(windows),
-                                          sequence)
+            return self._reference_states(
+                self.fused_weights(), self.stream_inputs(windows), sequence
+            )
         return self._final_state_inplace(windows)
 
-    def _reference_states(self, w: torch.Tensor, x: torch.Tensor, sequence: bool
-                          ) -> torch.Tensor:
+    def _reference_states(self, w: torch.Tensor, x: torch.Tensor, sequence: bool) -> torch.Tensor:
         """The recurrence as written (autograd-friendly): final or all states."""
         d_h = self.d_h
         z = torch.bmm(w[:, :, d_h:], x[0])
@@ -166,7 +176,7 @@ class LiquidHO(WindowModel):
             h = self.liquid_update(z[:, :d_h], z[:, d_h:], h)
             states.append(h)
         if not sequence:
-            return h                                                   # (3, d_h, B)
+            return h  # (3, d_h, B)
         # (L, 3, d_h, B) -> (3, d_h, L·B), column = position · B + window
         length, batch = len(x), x.shape[-1]
         return torch.stack(states).permute(1, 2, 0, 3).reshape(3, self.d_h, length * batch)
@@ -188,9 +198,10 @@ class LiquidHO(WindowModel):
         batch, length, _ = windows.shape
         w = self._fast_weights()[0]
         unsafe = self._may_overflow(windows)
-        rows = windows.permute(1, 2, 0).contiguous()                    # (L, F, B)
-        columns = [(k, idx, d_h + 1 + len(idx)) for k, idx in enumerate(self.stream_columns())
-                   if len(idx)]
+        rows = windows.permute(1, 2, 0).contiguous()  # (L, F, B)
+        columns = [
+            (k, idx, d_h + 1 + len(idx)) for k, idx in enumerate(self.stream_columns()) if len(idx)
+        ]
         s = windows.new_zeros(3, d_h + d_x, batch)
         s[:, d_h] = 1.0
         z = windows.new_empty(3, 2 * d_h, batch)
@@ -198,17 +209,18 @@ class LiquidHO(WindowModel):
         minus_delta = torch.tensor(-self.delta_l, dtype=windows.dtype)
         for pos in range(length):
             for k, idx, end in columns:
-                torch.index_select(rows[pos], 0, idx, out=s[k, d_h + 1:end])
-            if pos == 0:                                                # h = 0
+                torch.index_select(rows[pos], 0, idx, out=s[k, d_h + 1 : end])
+            if pos == 0:  # h = 0
                 torch.bmm(w[:, :, d_h:], s[:, d_h:], out=z)
             else:
                 torch.bmm(w, s, out=z)
-            keep.exp_().add_(math.exp(self.tau_min)).log_()             # τ
-            torch.div(minus_delta, keep, out=keep).exp_()               # 1 − λ
-            torch.lerp(cand.tanh_(), h, keep, out=h)                    # c + (1−λ)(h − c)
+            keep.exp_().add_(math.exp(self.tau_min)).log_()  # τ
+            torch.div(minus_delta, keep, out=keep).exp_()  # 1 − λ
+            torch.lerp(cand.tanh_(), h, keep, out=h)  # c + (1−λ)(h − c)
         if unsafe is not None and unsafe.any():
             h[:, :, unsafe] = self._reference_states(
-                self.fused_weights(), self.stream_inputs(windows[unsafe]), sequence=False)
+                self.fused_weights(), self.stream_inputs(windows[unsafe]), sequence=False
+            )
         return h
 
     def _fast_weights(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -223,8 +235,12 @@ class LiquidHO(WindowModel):
             d_h = self.d_h
             w = self.fused_weights(tau_shift=self.tau_min)
             tau_rows = w[:, :d_h].abs()
-            self._fast_cache = (key, w, tau_rows[:, :, :d_h + 1].sum(dim=2).max(),
-                                tau_rows[:, :, d_h + 1:].sum(dim=2).max())
+            self._fast_cache = (
+                key,
+                w,
+                tau_rows[:, :, : d_h + 1].sum(dim=2).max(),
+                tau_rows[:, :, d_h + 1 :].sum(dim=2).max(),
+            )
         return self._fast_cache[1:]
 
     def _may_overflow(self, windows: torch.Tensor) -> torch.Tensor | None:
@@ -239,9 +255,8 @@ class LiquidHO(WindowModel):
         batch, length, _ = windows.shape
         out = []
         for rnn, idx in zip(self.encoders, self.stream_columns(), strict=True):
-            xk = windows.index_select(-1, idx) if len(idx) else windows.new_zeros(
-                batch, length, 1)
-            seq, _ = rnn(xk)                                           # (B, L, d_h)
+            xk = windows.index_select(-1, idx) if len(idx) else windows.new_zeros(batch, length, 1)
+            seq, _ = rnn(xk)  # (B, L, d_h)
             seq = seq if sequence else seq[:, -1:]
             out.append(seq.permute(2, 1, 0).reshape(self.d_h, -1))
         return torch.stack(out)
@@ -261,7 +276,7 @@ class LiquidHO(WindowModel):
             """``layer`` on the blocks stacked, as one GEMM per block (no concatenation)."""
             out = torch.addmm(layer.bias[:, None], layer.weight[:, :d_h], blocks[0])
             for i, block in enumerate(blocks[1:], 1):
-                out.addmm_(layer.weight[:, i * d_h:(i + 1) * d_h], block)
+                out.addmm_(layer.weight[:, i * d_h : (i + 1) * d_h], block)
             return out
 
         h0 = h[0]
@@ -280,7 +295,7 @@ class LiquidHO(WindowModel):
     def fused_sequence(self, windows: torch.Tensor) -> torch.Tensor:
         """The paper's fused sequence F_t ``(B, L, d_f)``: coupling at every position."""
         batch, length, _ = windows.shape
-        f = self.fuse(self._states(windows, sequence=True))           # (d_f, L·B)
+        f = self.fuse(self._states(windows, sequence=True))  # (d_f, L·B)
         return f.view(self.d_f, length, batch).permute(2, 1, 0)
 
     def streamer(self) -> LiquidStream | None:
@@ -313,16 +328,18 @@ class LiquidStream:
             # The input projection is affine in the row: precompute it as one matrix.
             rows = torch.cat([w.new_zeros(1, n_features), torch.eye(n_features, dtype=w.dtype)])
             proj = torch.bmm(w[:, :, d_h:], model.stream_inputs(rows[:, None])[0])
-            proj = proj.permute(2, 0, 1).reshape(n_features + 1, -1)   # (1 + F, 6d_h)
+            proj = proj.permute(2, 0, 1).reshape(n_features + 1, -1)  # (1 + F, 6d_h)
 
             def numpy(t: torch.Tensor):
                 return t.detach().numpy().copy()
 
-            self.w_rec = numpy(w[:, :, :d_h].transpose(1, 2))                # (3, d_h, 2d_h)
+            self.w_rec = numpy(w[:, :, :d_h].transpose(1, 2))  # (3, d_h, 2d_h)
             self.bias = numpy(proj[0].view(3, 1, 2 * d_h))
-            self.w_in = numpy((proj[1:] - proj[:1]).T)                        # (6d_h, F)
-            self.layers = [(numpy(layer.weight), numpy(layer.bias)) for layer in
-                           (model.coupling1, model.coupling2, model.fusion, model.readout)]
+            self.w_in = numpy((proj[1:] - proj[:1]).T)  # (6d_h, F)
+            self.layers = [
+                (numpy(layer.weight), numpy(layer.bias))
+                for layer in (model.coupling1, model.coupling2, model.fusion, model.readout)
+            ]
         self.dtype = self.w_rec.dtype
         h = np.zeros((3, model.window, d_h), dtype=self.dtype)
         for _ in range(model.window - 1):
@@ -337,12 +354,12 @@ class LiquidStream:
     def _advance(self, row: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One liquid step of the L in-flight states; returns (shifted states, finished)."""
         d_h, model = self.model.d_h, self.model
-        z = np.matmul(h, self.w_rec)                                         # (3, L, 2d_h)
+        z = np.matmul(h, self.w_rec)  # (3, L, 2d_h)
         z += (self.w_in @ row).reshape(3, 1, 2 * d_h)
         z += self.bias
-        keep = np.logaddexp(0.0, z[..., :d_h])                                # softplus
+        keep = np.logaddexp(0.0, z[..., :d_h])  # softplus
         keep += model.tau_min
-        np.exp(np.divide(-model.delta_l, keep, out=keep), out=keep)          # 1 − λ
+        np.exp(np.divide(-model.delta_l, keep, out=keep), out=keep)  # 1 − λ
         cand = np.tanh(z[..., d_h:])
         new = cand + keep * (h - cand)
         shifted = np.empty_like(new)

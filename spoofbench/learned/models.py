@@ -24,21 +24,29 @@ from spoofbench.learned.liquid_ho import LiquidHO
 from spoofbench.registry import Registry
 
 MODELS: Registry[type[WindowModel]] = Registry("learned model", "spoofbench.learned_models")
-for _cls in (LiquidHO, LSTMClassifier, GRUClassifier, TCNClassifier, TransformerClassifier,
-             CfCClassifier):
+for _cls in (
+    LiquidHO,
+    LSTMClassifier,
+    GRUClassifier,
+    TCNClassifier,
+    TransformerClassifier,
+    CfCClassifier,
+):
     MODELS.register(_cls.arch, _cls)
 
 
-def build_model(arch: str, spec: InputSpec | str, window: int = 10, *, seed: int = 0,
-                **hparams: Any) -> WindowModel | SnapshotClassifier:
+def build_model(
+    arch: str, spec: InputSpec | str, window: int = 10, *, seed: int = 0, **hparams: Any
+) -> WindowModel | SnapshotClassifier:
     """Build ``arch`` with weights initialised from ``seed`` (global RNG state untouched).
 
     ``snapshot-mlp`` and ``snapshot-rf`` give the scikit-learn snapshot classifiers.
     """
     spec = get_input_spec(spec)
     if arch.startswith("snapshot-"):
-        return SnapshotClassifier(spec, window, kind=arch.removeprefix("snapshot-"),
-                                  seed=seed, **hparams)
+        return SnapshotClassifier(
+            spec, window, kind=arch.removeprefix("snapshot-"), seed=seed, **hparams
+        )
     cls = MODELS.get(arch)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)

@@ -92,8 +92,10 @@ def draw_attack(rng: np.random.Generator) -> Attack:
     family = str(rng.choice(list(RATE_GRID)))
     rate = float(rng.choice(RATE_GRID[family]))
     options: dict[str, Any] = {
-        "rate": rate, "onset_fraction": float(rng.uniform(*ONSET_FRACTION)),
-        "direction": str(rng.choice(DIRECTIONS)), "seed": int(rng.integers(2**31)),
+        "rate": rate,
+        "onset_fraction": float(rng.uniform(*ONSET_FRACTION)),
+        "direction": str(rng.choice(DIRECTIONS)),
+        "seed": int(rng.integers(2**31)),
     }
     if rng.random() < LOSS_OF_LOCK_SHARE:
         options["quality"] = "loss-of-lock"
@@ -106,21 +108,34 @@ def observed_table(ep: Episode, blind: bool) -> pd.DataFrame:
     return shown.observations().assign(label=shown.labels.astype(np.int8))
 
 
-def synthetic_split(env: str | Path, split: str, episodes: int, *, profile: str | None = None,
-                    clean_per_seed: int = 1, attacked_per_seed: int = 3, seed: int = 0,
-                    blind: bool = False, cache_dir: str | Path | None = None,
-                    progress: bool = False) -> tuple[list[pd.DataFrame], list[pd.DataFrame],
-                                                      dict[str, Any]]:
+def synthetic_split(
+    env: str | Path,
+    split: str,
+    episodes: int,
+    *,
+    profile: str | None = None,
+    clean_per_seed: int = 1,
+    attacked_per_seed: int = 3,
+    seed: int = 0,
+    blind: bool = False,
+    cache_dir: str | Path | None = None,
+    progress: bool = False,
+) -> tuple[list[pd.DataFrame], list[pd.DataFrame], dict[str, Any]]:
     """``(all tables, clean tables, description)`` of one split of synthetic episodes."""
     if split not in SEED_BASE:
         raise ConfigError(f"unknown split {split!r}; known: {', '.join(SEED_BASE)}")
-    for name, value in (("episodes", episodes), ("clean_per_seed", clean_per_seed),
-                        ("attacked_per_seed", attacked_per_seed)):
+    for name, value in (
+        ("episodes", episodes),
+        ("clean_per_seed", clean_per_seed),
+        ("attacked_per_seed", attacked_per_seed),
+    ):
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise ConfigError(f"{name} must be a whole number >= 0, got {value!r}")
     if episodes < 1 or clean_per_seed + attacked_per_seed < 1:
-        raise ConfigError(f"the {split} split needs at least one traffic seed and one "
-                          "episode per seed (--episodes, clean/attacked per seed)")
+        raise ConfigError(
+            f"the {split} split needs at least one traffic seed and one "
+            "episode per seed (--episodes, clean/attacked per seed)"
+        )
     scenario = load_scenario(env)
     rng = np.random.default_rng(np.random.SeedSequence([seed, _SPLIT_SALT[split]]))
     per_seed = clean_per_seed + attacked_per_seed
@@ -130,53 +145,105 @@ def synthetic_split(env: str | Path, split: str, episodes: int, *, profile: str 
         for k in range(per_seed):
             attack = draw_attack(rng) if k >= clean_per_seed else None
             sensor = SENSOR_SEED_BASE[split] + i * per_seed + k
-            recipes.append(recipe(scenario, traffic, sensor_seed=sensor, profile=profile,
-                                  attack=attack))
-            attacks.append(None if attack is None else {
-                "family": attack.family, "rate": attack.rate, "direction": attack.direction,
-                "onset_fraction": attack.onset_fraction, "quality": attack.quality})
+            recipes.append(
+                recipe(scenario, traffic, sensor_seed=sensor, profile=profile, attack=attack)
+            )
+            attacks.append(
+                None
+                if attack is None
+                else {
+                    "family": attack.family,
+                    "rate": attack.rate,
+                    "direction": attack.direction,
+                    "onset_fraction": attack.onset_fraction,
+                    "quality": attack.quality,
+                }
+            )
     built = build_many(recipes, cache_dir=cache_dir, progress=progress)
     tables = [observed_table(ep, blind) for ep in built]
     clean = [t for t, a in zip(tables, attacks, strict=True) if a is None]
     families = Counter(a["family"] for a in attacks if a is not None)
-    info = {"scenario": scenario.name, "spec_hash": scenario.spec_hash,
-            "profile": recipes[0].profile,
-            "traffic_seeds": [SEED_BASE[split], SEED_BASE[split] + episodes - 1],
-            "sensor_seeds": [SENSOR_SEED_BASE[split],
-                             SENSOR_SEED_BASE[split] + episodes * per_seed - 1],
-            "episodes": len(recipes), "clean_episodes": len(clean),
-            "attack_families": dict(sorted(families.items()))}
+    info = {
+        "scenario": scenario.name,
+        "spec_hash": scenario.spec_hash,
+        "profile": recipes[0].profile,
+        "traffic_seeds": [SEED_BASE[split], SEED_BASE[split] + episodes - 1],
+        "sensor_seeds": [
+            SENSOR_SEED_BASE[split],
+            SENSOR_SEED_BASE[split] + episodes * per_seed - 1,
+        ],
+        "episodes": len(recipes),
+        "clean_episodes": len(clean),
+        "attack_families": dict(sorted(families.items())),
+    }
     return tables, clean, info
 
 
-def synthetic_data(env: str | Path = "highway", *, profile: str | None = None,
-                   episodes: int = 40, val_episodes: int = 10, clean_per_seed: int = 1,
-                   attacked_per_seed: int = 3, seed: int = 0, blind: bool = False,
-                   cache_dir: str | Path | None = None, progress: bool = False) -> LabelledData:
+def synthetic_data(
+    env: str | Path = "highway",
+    *,
+    profile: str | None = None,
+    episodes: int = 40,
+    val_episodes: int = 10,
+    clean_per_seed: int = 1,
+    attacked_per_seed: int = 3,
+    seed: int = 0,
+    blind: bool = False,
+    cache_dir: str | Path | None = None,
+    progress: bool = False,
+) -> LabelledData:
     """Training data from synthetic episodes (see the module docstring)."""
-    common = dict(profile=profile, clean_per_seed=clean_per_seed,
-                  attacked_per_seed=attacked_per_seed, seed=seed, blind=blind,
-                  cache_dir=cache_dir, progress=progress)
+    common = dict(
+        profile=profile,
+        clean_per_seed=clean_per_seed,
+        attacked_per_seed=attacked_per_seed,
+        seed=seed,
+        blind=blind,
+        cache_dir=cache_dir,
+        progress=progress,
+    )
     train, clean, train_info = synthetic_split(env, "train", episodes, **common)
     val, _, val_info = synthetic_split(env, "val", val_episodes, **common)
     if not clean:
         raise DataError("no clean training episode to fit Σ on; give clean_per_seed >= 1")
     rate = load_scenario(env).gnss_hz
-    info = {"source": "synthetic", "mixture_seed": seed, "blind": blind,
-            "attack_mixture": {"rate_grid": {k: list(v) for k, v in RATE_GRID.items()},
-                               "directions": list(DIRECTIONS),
-                               "onset_fraction": list(ONSET_FRACTION),
-                               "loss_of_lock_share": LOSS_OF_LOCK_SHARE},
-            "train": train_info, "val": val_info}
+    info = {
+        "source": "synthetic",
+        "mixture_seed": seed,
+        "blind": blind,
+        "attack_mixture": {
+            "rate_grid": {k: list(v) for k, v in RATE_GRID.items()},
+            "directions": list(DIRECTIONS),
+            "onset_fraction": list(ONSET_FRACTION),
+            "loss_of_lock_share": LOSS_OF_LOCK_SHARE,
+        },
+        "train": train_info,
+        "val": val_info,
+    }
     return LabelledData(train, val, clean, float(rate), info)
 
 
-def synthetic_test(env: str | Path, episodes: int, *, profile: str | None = None,
-                   seed: int = 0, blind: bool = False, cache_dir: str | Path | None = None,
-                   progress: bool = False) -> list[pd.DataFrame]:
+def synthetic_test(
+    env: str | Path,
+    episodes: int,
+    *,
+    profile: str | None = None,
+    seed: int = 0,
+    blind: bool = False,
+    cache_dir: str | Path | None = None,
+    progress: bool = False,
+) -> list[pd.DataFrame]:
     """A held-out test split (traffic seeds 0…, sensor seeds 4 000 000…), same mixture."""
-    tables, _, _ = synthetic_split(env, "test", episodes, profile=profile, seed=seed,
-                                   blind=blind, cache_dir=cache_dir, progress=progress)
+    tables, _, _ = synthetic_split(
+        env,
+        "test",
+        episodes,
+        profile=profile,
+        seed=seed,
+        blind=blind,
+        cache_dir=cache_dir,
+        progress=progress,
+    )
     return tables
 
 
@@ -194,8 +261,10 @@ def _blocks(frame: pd.DataFrame, share: float) -> tuple[pd.DataFrame, pd.DataFra
                 piece["t"] = piece["t"] - piece["t"].iloc[0]
                 bucket.append(piece)
                 seg_id += 1
-    return (pd.concat(train, ignore_index=True) if train else frame.iloc[:0],
-            pd.concat(val, ignore_index=True) if val else frame.iloc[:0])
+    return (
+        pd.concat(train, ignore_index=True) if train else frame.iloc[:0],
+        pd.concat(val, ignore_index=True) if val else frame.iloc[:0],
+    )
 
 
 def _drop_rows(frame: pd.DataFrame, keep: np.ndarray) -> pd.DataFrame:
@@ -215,22 +284,36 @@ def _normal_runs(frame: pd.DataFrame) -> list[pd.DataFrame]:
     return [frame.iloc[sl] for sl in found if sl.stop - sl.start >= 3]
 
 
-def avgps_data(dataset: str, *, data_dir: str | Path | None = None, blind: bool = False,
-               seed: int = 0, exclude_d3: bool = True) -> LabelledData:
+def avgps_data(
+    dataset: str,
+    *,
+    data_dir: str | Path | None = None,
+    blind: bool = False,
+    seed: int = 0,
+    exclude_d3: bool = True,
+) -> LabelledData:
     """Training data from AV-GPS Dataset 2 or 1 (see the module docstring)."""
     key = str(dataset).removeprefix("av-gps-")
     if key not in ("1", "2"):
-        raise ConfigError(f"cannot train on AV-GPS dataset {dataset!r}; give av-gps-2 or "
-                          "av-gps-1 (Dataset 3 is the held-out test)")
+        raise ConfigError(
+            f"cannot train on AV-GPS dataset {dataset!r}; give av-gps-2 or "
+            "av-gps-1 (Dataset 3 is the held-out test)"
+        )
     folder = avgps_dir(data_dir)
     path = folder / AVGPS_FILES[key].name
     if not path.is_file():
-        raise DataError(f"AV-GPS Dataset {key} is not in {folder} ({path.name} missing); "
-                        f"fetch it with `spoofbench data fetch av-gps --only {key}` "
-                        "(or give --data-dir)")
+        raise DataError(
+            f"AV-GPS Dataset {key} is not in {folder} ({path.name} missing); "
+            f"fetch it with `spoofbench data fetch av-gps --only {key}` "
+            "(or give --data-dir)"
+        )
     episode = load_avgps(key, data_dir)
-    info: dict[str, Any] = {"source": f"av-gps-{key}", "file": path.name,
-                            "blob": episode.meta.get("blob"), "blind": blind}
+    info: dict[str, Any] = {
+        "source": f"av-gps-{key}",
+        "file": path.name,
+        "blob": episode.meta.get("blob"),
+        "blind": blind,
+    }
     if key == "2":
         table = observed_table(episode, blind).assign(clock_s=episode.frame["clock_s"])
         d3 = folder / AVGPS_FILES["3"].name
@@ -241,8 +324,10 @@ def avgps_data(dataset: str, *, data_dir: str | Path | None = None, blind: bool 
             info["dropped_rows_in_d3"] = int((~keep).sum())
             table = _drop_rows(table, keep)
         train, val = _blocks(table.drop(columns="clock_s"), AVGPS_TRAIN_SHARE)
-        info["split"] = (f"chronological inside every segment: first {AVGPS_TRAIN_SHARE:.0%} "
-                         "of its rows train, the rest validate")
+        info["split"] = (
+            f"chronological inside every segment: first {AVGPS_TRAIN_SHARE:.0%} "
+            "of its rows train, the rest validate"
+        )
         train_tables, val_tables = [train], [val]
     else:
         split = split_segments(episode, seed)
@@ -252,8 +337,10 @@ def avgps_data(dataset: str, *, data_dir: str | Path | None = None, blind: bool 
     reference = [r for t in train_tables for r in _normal_runs(t)]
     if not reference:
         raise DataError(f"{path}: the training part has no normal stretch to fit Σ on")
-    info["rows"] = {"train": int(sum(map(len, train_tables))),
-                    "val": int(sum(map(len, val_tables)))}
+    info["rows"] = {
+        "train": int(sum(map(len, train_tables))),
+        "val": int(sum(map(len, val_tables))),
+    }
     return LabelledData(train_tables, val_tables, reference, float(episode.rate_hz), info)
 
 
@@ -269,18 +356,32 @@ class PreparedWindows:
 
 
 def _longest_segment(tables: Sequence[pd.DataFrame]) -> int:
-    return max((s.stop - s.start for t in tables
-                for _, s in segment_slices(t["segment"].to_numpy())), default=0)
+    return max(
+        (s.stop - s.start for t in tables for _, s in segment_slices(t["segment"].to_numpy())),
+        default=0,
+    )
 
 
-def table_windows(tables: Sequence[pd.DataFrame], spec: InputSpec, window: int,
-                  normalizer: ResidualNormalizer, scaler: FeatureScaler, *,
-                  full_only: bool = False) -> Windows:
+def table_windows(
+    tables: Sequence[pd.DataFrame],
+    spec: InputSpec,
+    window: int,
+    normalizer: ResidualNormalizer,
+    scaler: FeatureScaler,
+    *,
+    full_only: bool = False,
+) -> Windows:
     """Scaled, labelled windows of every row of ``tables`` (each table on its own)."""
-    parts = [make_windows(scaler.transform(build_features(t, normalizer, spec)),
-                          t["segment"].to_numpy(), window, labels=t["label"].to_numpy(),
-                          full_only=full_only)
-             for t in tables]
+    parts = [
+        make_windows(
+            scaler.transform(build_features(t, normalizer, spec)),
+            t["segment"].to_numpy(),
+            window,
+            labels=t["label"].to_numpy(),
+            full_only=full_only,
+        )
+        for t in tables
+    ]
     return concat(parts)
 
 
@@ -293,14 +394,21 @@ def prepare_windows(data: LabelledData, spec: InputSpec, window: int) -> Prepare
     """
     longest = _longest_segment([*data.train, *data.val])
     if window > longest:
-        raise ConfigError(f"window length {window} is longer than every segment of the "
-                          f"training data (longest {longest} rows); choose --window <= "
-                          f"{longest}")
+        raise ConfigError(
+            f"window length {window} is longer than every segment of the "
+            f"training data (longest {longest} rows); choose --window <= "
+            f"{longest}"
+        )
     normalizer = ResidualNormalizer().fit(data.reference)
     features = [build_features(t, normalizer, spec) for t in data.train]
     scaler = FeatureScaler().fit(features)
-    train = concat([make_windows(scaler.transform(f), t["segment"].to_numpy(), window,
-                                 labels=t["label"].to_numpy())
-                    for f, t in zip(features, data.train, strict=True)])
+    train = concat(
+        [
+            make_windows(
+                scaler.transform(f), t["segment"].to_numpy(), window, labels=t["label"].to_numpy()
+            )
+            for f, t in zip(features, data.train, strict=True)
+        ]
+    )
     val = table_windows(data.val, spec, window, normalizer, scaler)
     return PreparedWindows(train, val, normalizer, scaler)

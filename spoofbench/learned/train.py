@@ -70,11 +70,13 @@ def _class_counts(windows: Windows, what: str) -> tuple[int, int]:
     n1 = int(np.sum(windows.labels == 1))
     n0 = int(np.sum(windows.labels == 0))
     if n1 == 0:
-        raise DataError(f"{what} data has no attack rows (label 1); add attacked episodes "
-                        "or check the labels")
+        raise DataError(
+            f"{what} data has no attack rows (label 1); add attacked episodes or check the labels"
+        )
     if n0 == 0:
-        raise DataError(f"{what} data has no normal rows (label 0); add clean episodes "
-                        "or check the labels")
+        raise DataError(
+            f"{what} data has no normal rows (label 0); add clean episodes or check the labels"
+        )
     return n0, n1
 
 
@@ -85,17 +87,28 @@ def validation_f1(model: Model, val: Windows, batch_size: int = 4096) -> float:
     return 0.0 if math.isnan(f1) else float(f1)
 
 
-def fit(model: Model, train: Windows, val: Windows, *, epochs: int = 30,
-        batch_size: int = 256, lr: float = 1e-3, patience: int = 5, seed: int = 0,
-        progress: bool = True, threads: int | None = 1) -> TrainResult:
+def fit(
+    model: Model,
+    train: Windows,
+    val: Windows,
+    *,
+    epochs: int = 30,
+    batch_size: int = 256,
+    lr: float = 1e-3,
+    patience: int = 5,
+    seed: int = 0,
+    progress: bool = True,
+    threads: int | None = 1,
+) -> TrainResult:
     """Train ``model`` in place and leave it holding the best-validation-F1 weights."""
     n0, n1 = _class_counts(train, "training")
     _class_counts(val, "validation")
     if train.length != val.length or train.n_features != val.n_features:
-        raise ConfigError(f"training windows ({train.length}×{train.n_features}) and "
-                          f"validation windows ({val.length}×{val.n_features}) differ")
-    for name, value in (("epochs", epochs), ("batch_size", batch_size),
-                        ("patience", patience)):
+        raise ConfigError(
+            f"training windows ({train.length}×{train.n_features}) and "
+            f"validation windows ({val.length}×{val.n_features}) differ"
+        )
+    for name, value in (("epochs", epochs), ("batch_size", batch_size), ("patience", patience)):
         positive(name, value, integer=True)
     positive("lr", lr)
     pos_weight = n0 / n1
@@ -103,27 +116,52 @@ def fit(model: Model, train: Windows, val: Windows, *, epochs: int = 30,
     if isinstance(model, SnapshotClassifier):
         model.fit(train.endpoint_rows()[:, None, :], train.labels)
         f1 = validation_f1(model, val)
-        return TrainResult(1, f1, pos_weight, 1, False, len(train), len(val),
-                           time.perf_counter() - start, [{"epoch": 1, "val_f1": f1}])
+        return TrainResult(
+            1,
+            f1,
+            pos_weight,
+            1,
+            False,
+            len(train),
+            len(val),
+            time.perf_counter() - start,
+            [{"epoch": 1, "val_f1": f1}],
+        )
     if not isinstance(model, WindowModel):
         raise ConfigError(f"cannot train a {type(model).__name__}; build it with build_model")
     with torch_threads(threads), _deterministic(), torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
-        return _fit_torch(model, train, val, epochs, batch_size, lr, patience, seed,
-                          progress, pos_weight, start)
+        return _fit_torch(
+            model, train, val, epochs, batch_size, lr, patience, seed, progress, pos_weight, start
+        )
 
 
-def _fit_torch(model: WindowModel, train: Windows, val: Windows, epochs: int,
-               batch_size: int, lr: float, patience: int, seed: int, progress: bool,
-               pos_weight: float, start: float) -> TrainResult:
+def _fit_torch(
+    model: WindowModel,
+    train: Windows,
+    val: Windows,
+    epochs: int,
+    batch_size: int,
+    lr: float,
+    patience: int,
+    seed: int,
+    progress: bool,
+    pos_weight: float,
+    start: float,
+) -> TrainResult:
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
     optimizer = torch.optim.Adam(model.parameters(), lr=lr)
     loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=torch.tensor(pos_weight))
     labels = torch.from_numpy(train.labels.astype(np.float32))
     best_f1, best_epoch, best_state = -1.0, 0, copy.deepcopy(model.state_dict())
     history: list[dict[str, float]] = []
-    bar = tqdm(range(1, epochs + 1), desc=f"train {model.arch}", unit="epoch",
-               disable=not progress, leave=False)
+    bar = tqdm(
+        range(1, epochs + 1),
+        desc=f"train {model.arch}",
+        unit="epoch",
+        disable=not progress,
+        leave=False,
+    )
     epoch = 0
     for epoch in bar:
         t0 = time.perf_counter()
@@ -131,7 +169,7 @@ def _fit_torch(model: WindowModel, train: Windows, val: Windows, epochs: int,
         order = rng.permutation(len(train))
         total = 0.0
         for a in range(0, len(order), batch_size):
-            idx = order[a:a + batch_size]
+            idx = order[a : a + batch_size]
             logits = model(torch.from_numpy(train.take(idx)))
             loss = loss_fn(logits, labels[idx])
             optimizer.zero_grad(set_to_none=True)
@@ -139,8 +177,14 @@ def _fit_torch(model: WindowModel, train: Windows, val: Windows, epochs: int,
             optimizer.step()
             total += float(loss.detach()) * len(idx)
         f1 = validation_f1(model, val)
-        history.append({"epoch": epoch, "train_loss": total / len(order), "val_f1": f1,
-                        "seconds": time.perf_counter() - t0})
+        history.append(
+            {
+                "epoch": epoch,
+                "train_loss": total / len(order),
+                "val_f1": f1,
+                "seconds": time.perf_counter() - t0,
+            }
+        )
         bar.set_postfix(loss=f"{total / len(order):.4f}", val_f1=f"{f1:.4f}")
         if f1 > best_f1:
             best_f1, best_epoch, best_state = f1, epoch, copy.deepcopy(model.state_dict())
@@ -149,8 +193,17 @@ def _fit_torch(model: WindowModel, train: Windows, val: Windows, epochs: int,
     bar.close()
     model.load_state_dict(best_state)
     model.eval()
-    return TrainResult(best_epoch, best_f1, pos_weight, epoch, epoch < epochs, len(train),
-                       len(val), time.perf_counter() - start, history)
+    return TrainResult(
+        best_epoch,
+        best_f1,
+        pos_weight,
+        epoch,
+        epoch < epochs,
+        len(train),
+        len(val),
+        time.perf_counter() - start,
+        history,
+    )
 
 
 @contextmanager

@@ -26,11 +26,11 @@ from spoofbench.errors import ConfigError, DataError
 class Windows:
     """A set of windows over padded rows; ``labels`` are the endpoint labels (or None)."""
 
-    rows: np.ndarray        # (n_padded, F) float32: segments, each after L − 1 zero rows
-    starts: np.ndarray      # (m,) first padded row of each window
-    length: int             # L
-    end: np.ndarray         # (m,) row index of the endpoint in the source table(s)
-    full: np.ndarray        # (m,) True where the window has no padding
+    rows: np.ndarray  # (n_padded, F) float32: segments, each after L − 1 zero rows
+    starts: np.ndarray  # (m,) first padded row of each window
+    length: int  # L
+    end: np.ndarray  # (m,) row index of the endpoint in the source table(s)
+    full: np.ndarray  # (m,) True where the window has no padding
     labels: np.ndarray | None = None  # (m,) int8
 
     def __len__(self) -> int:
@@ -52,8 +52,9 @@ class Windows:
     def subset(self, index: np.ndarray) -> Windows:
         """The windows selected by a boolean mask or integer index (rows are shared)."""
         labels = None if self.labels is None else self.labels[index]
-        return Windows(self.rows, self.starts[index], self.length, self.end[index],
-                       self.full[index], labels)
+        return Windows(
+            self.rows, self.starts[index], self.length, self.end[index], self.full[index], labels
+        )
 
     @classmethod
     def from_arrays(cls, windows: np.ndarray, labels: np.ndarray | None = None) -> Windows:
@@ -62,13 +63,24 @@ class Windows:
         if windows.ndim != 3:
             raise DataError(f"windows must be (m, L, F), got shape {windows.shape}")
         m, length, _ = windows.shape
-        return cls(windows.reshape(m * length, -1), np.arange(m) * length, length,
-                   np.arange(m), np.ones(m, dtype=bool),
-                   None if labels is None else np.asarray(labels, dtype=np.int8))
+        return cls(
+            windows.reshape(m * length, -1),
+            np.arange(m) * length,
+            length,
+            np.arange(m),
+            np.ones(m, dtype=bool),
+            None if labels is None else np.asarray(labels, dtype=np.int8),
+        )
 
 
-def make_windows(features: np.ndarray, segment: np.ndarray, length: int, *,
-                 labels: np.ndarray | None = None, full_only: bool = False) -> Windows:
+def make_windows(
+    features: np.ndarray,
+    segment: np.ndarray,
+    length: int,
+    *,
+    labels: np.ndarray | None = None,
+    full_only: bool = False,
+) -> Windows:
     """Windows of ``length`` rows ending at every row of one table (or concatenated tables).
 
     ``segment`` gives each row's segment id; a change of id starts a new segment, so
@@ -79,8 +91,10 @@ def make_windows(features: np.ndarray, segment: np.ndarray, length: int, *,
     if isinstance(length, bool) or not isinstance(length, int | np.integer) or length < 1:
         raise ConfigError(f"window length must be a positive integer, got {length!r}")
     if features.ndim != 2 or len(features) != len(segment):
-        raise DataError(f"features {features.shape} and segment ids ({len(segment)}) "
-                        "must describe the same rows")
+        raise DataError(
+            f"features {features.shape} and segment ids ({len(segment)}) "
+            "must describe the same rows"
+        )
     if labels is not None and len(labels) != len(features):
         raise DataError(f"{len(labels)} labels for {len(features)} feature rows")
     bad = np.flatnonzero(~np.isfinite(features).all(axis=1))
@@ -89,16 +103,18 @@ def make_windows(features: np.ndarray, segment: np.ndarray, length: int, *,
     slices = [s for _, s in segment_slices(segment)]
     longest = max((s.stop - s.start for s in slices), default=0)
     if full_only and length > longest:
-        raise ConfigError(f"window length {length} is longer than every segment (longest "
-                          f"{longest} rows); choose a window of at most {longest}")
+        raise ConfigError(
+            f"window length {length} is longer than every segment (longest "
+            f"{longest} rows); choose a window of at most {longest}"
+        )
     pad = length - 1
     rows = np.zeros((len(features) + pad * len(slices), features.shape[1]), dtype=np.float32)
     starts = np.empty(len(features), dtype=np.int64)
-    position = np.empty(len(features), dtype=np.int64)   # row index within its segment
+    position = np.empty(len(features), dtype=np.int64)  # row index within its segment
     offset = 0
     for s in slices:
         n = s.stop - s.start
-        rows[offset + pad: offset + pad + n] = features[s]
+        rows[offset + pad : offset + pad + n] = features[s]
         starts[s] = offset + np.arange(n)
         position[s] = np.arange(n)
         offset += pad + n
