@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from spoofbench.detectors import BUILTIN_DETECTORS, make_detector
-from spoofbench.detectors.handmade import handmade_episode
+from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.env import SpoofEnv
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from spoofbench.attacks import make_attack
 from spoofbench.env import SpoofEnv
-from spoofbench.synth import make_episode
+from spoofbench.recipes import make_episode
 from spoofbench.world import Drive, load_scenario, scenario_names
 
 

@@ -6,7 +6,7 @@ Writes ``results/learned/results.json`` and ``README.md`` (issue 5, §7). Two se
    ``highway`` scenario, one run per attack preset (ramp, drift, meander), on traffic
    seeds 0…N−1. The learned models never saw those seeds: ``spoofbench train`` draws
    training traffic from seed 100 000 on and validation from 200 000
-   (:mod:`spoofbench.learned.synthetic`). Statistic detectors (cusum) are thresholded on
+   (:mod:`spoofbench.learned.training_data`). Statistic detectors (cusum) are thresholded on
    the run's clean calibration episodes (same traffic, fresh sensor seeds from 1 000 000);
    probabilities alarm at γ = 0.5, and every learned model appears a second time as an
    ``@cal`` row whose probability is thresholded like a statistic (γ = 0.5 fires hundreds
@@ -78,7 +78,7 @@ from spoofbench.detectors.learned import (
     train_command,
 )
 from spoofbench.errors import ConfigError, DataError
-from spoofbench.learned.synthetic import LOSS_OF_LOCK_SHARE
+from spoofbench.learned.training_data import LOSS_OF_LOCK_SHARE
 from spoofbench.provenance import code_fingerprint, package_versions
 
 #: Bumped when the layout of a stored piece changes (old pieces are then recomputed).

@@ -33,9 +33,9 @@ _LAZY: dict[str, str] = {
     "ATTACKS": "spoofbench.attacks",
     "make_attack": "spoofbench.attacks",
     "register_attack": "spoofbench.attacks",
-    "make_episode": "spoofbench.synth",
-    "build_many": "spoofbench.synth",
-    "recipe": "spoofbench.synth",
+    "make_episode": "spoofbench.recipes",
+    "build_many": "spoofbench.recipes",
+    "recipe": "spoofbench.recipes",
     # the gym environment
     "SpoofEnv": "spoofbench.env",
     "ENV_ID": "spoofbench.env",
@@ -55,7 +55,7 @@ _LAZY: dict[str, str] = {
     "event_metrics": "spoofbench.scoring",
     "calibrate_threshold": "spoofbench.scoring",
     "false_alarms_per_hour": "spoofbench.scoring",
-    "RunConfig": "spoofbench.runner",
+    "RunConfig": "spoofbench.run_config",
     "run": "spoofbench.runner",
     # AV-GPS
     "load_avgps": "spoofbench.datasets.avgps",

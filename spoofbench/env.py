@@ -28,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from spoofbench import synth
+from spoofbench import recipes
 from spoofbench.attacks import Attack
 from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError
@@ -111,12 +111,12 @@ class SpoofEnv(gym.Env):
         self._fixed = episode
         self._sensor_offset = 0 if sensor_seed is None else int(sensor_seed) - int(seed)
         if episode is None:
-            self._recipe = synth.recipe(
+            self._recipe = recipes.recipe(
                 scenario,
                 seed,
                 sensor_seed=sensor_seed,
                 profile=profile,
-                attack=synth.as_attack(attack, **(attack_options or {})),
+                attack=recipes.as_attack(attack, **(attack_options or {})),
             )
             columns = [*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS]
         else:
@@ -149,7 +149,7 @@ class SpoofEnv(gym.Env):
             self.episode = (
                 self._fixed
                 if self._fixed is not None
-                else synth.build(self._recipe, cache_dir=self.cache_dir)
+                else recipes.build(self._recipe, cache_dir=self.cache_dir)
             )
             self._load_arrays(self.episode)
             frame = None
@@ -165,9 +165,9 @@ class SpoofEnv(gym.Env):
         return obs, 0.0, terminated, False, info
 
     # -- internals -----------------------------------------------------------------------
-    def _with_seed(self, seed: int) -> synth.EpisodeRecipe:
+    def _with_seed(self, seed: int) -> recipes.EpisodeRecipe:
         rec = self._recipe
-        return synth.EpisodeRecipe(
+        return recipes.EpisodeRecipe(
             rec.scenario, seed, seed + self._sensor_offset, rec.profile, rec.attack
         )
 

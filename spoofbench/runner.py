@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,49 +37,11 @@ from spoofbench.episode import Episode
 from spoofbench.errors import ConfigError
 from spoofbench.parallel import fork_map
 from spoofbench.provenance import provenance
-from spoofbench.synth import EpisodeRecipe, as_attack, build_many, recipe
+from spoofbench.recipes import EpisodeRecipe, as_attack, build_many, recipe
+from spoofbench.run_config import CALIBRATION_SEED_BASE, RunConfig
 from spoofbench.world import load_scenario
 
-#: Calibration sensor seeds start here, far from any test seed.
-CALIBRATION_SEED_BASE = 1_000_000
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    """Every option of a run; recorded verbatim in the run folder's ``config.json``."""
-
-    env: str = "highway"
-    profile: str | None = None
-    attack: str = "ramp"
-    attack_options: dict[str, Any] = field(default_factory=dict)
-    episodes: int = 20
-    detectors: tuple[str, ...] = ()
-    seed: int = 0
-    target_far_per_hour: float = 1.0
-    calibration_hours: float = 2.0
-    out: str | None = None
-    cache_dir: str | None = None
-    stream: bool = False
-    workers: int = 2
-
-    def __post_init__(self) -> None:
-        if self.episodes < 1:
-            raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
-        if not (self.target_far_per_hour > 0 and math.isfinite(self.target_far_per_hour)):
-            raise ConfigError(
-                f"--target-far must be a positive number of false alarms per "
-                f"hour, got {self.target_far_per_hour}"
-            )
-        if not (self.calibration_hours > 0 and math.isfinite(self.calibration_hours)):
-            raise ConfigError(f"--calibration-hours must be > 0, got {self.calibration_hours}")
-        if not (isinstance(self.workers, int) and self.workers >= 1):
-            raise ConfigError(f"--workers must be a positive integer, got {self.workers!r}")
-
-    @property
-    def run_name(self) -> str:
-        rate = self.attack_options.get("rate")
-        rate_txt = f"-r{rate:g}" if rate is not None else ""
-        return f"{Path(self.env).stem}-{Path(self.attack).stem}{rate_txt}-seed{self.seed}"
+__all__ = ["CALIBRATION_SEED_BASE", "DetectorResult", "RunConfig", "RunResult", "run"]
 
 
 @dataclass
@@ -269,7 +231,10 @@ def run(
     timings["episodes"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    detectors = [make_detector(n, **_context_params(n, attack, scenario)) for n in names]
+    detectors = [
+        make_detector(n, **{**_context_params(n, attack, scenario), **config.params.get(n, {})})
+        for n in names
+    ]
     calib_obs = [ep.observations() for ep in calib_eps]
     # Streaming stacks every fitted detector on one env, so they must be fitted here; the
     # batch path judges each detector on its own, in parallel processes.

@@ -1,6 +1,6 @@
 """Hand-made observation data for the detector tests (no simulator, no cache).
 
-The synthesiser itself is :func:`spoofbench.detectors.handmade.handmade_episode` (the
+The synthesiser itself is :func:`spoofbench.detectors.curvy_road.handmade_episode` (the
 conformance check needs it too, so it lives in the library); this module fixes the seeds
 and sizes the tests use, and the statistics they judge detectors by.
 """
@@ -12,7 +12,7 @@ import pandas as pd
 from sklearn.metrics import roc_auc_score
 
 from spoofbench.detectors import Detector
-from spoofbench.detectors.handmade import handmade_episode
+from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.episode import Episode
 
 #: Seed ranges kept disjoint: calibration (fit) tables, clean FAR tables, test pairs.

@@ -29,7 +29,7 @@ from spoofbench.datasets.protocol import (
     window_index,
 )
 from spoofbench.detectors import Nis, NisWindow, Quality, make_detector
-from spoofbench.detectors.handmade import handmade_episode
+from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.episode import Episode
 from spoofbench.errors import ConfigError, DataError
 from spoofbench.scoring import alarms_from_scores, false_alarms_per_hour

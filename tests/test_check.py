@@ -14,7 +14,7 @@ import pytest
 
 from spoofbench.detectors import BUILTIN_DETECTORS, Detector
 from spoofbench.detectors.check import CheckReport, check_detector, default_episodes
-from spoofbench.detectors.handmade import handmade_episode
+from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.errors import ConfigError
 
 CLI = str(Path(sys.executable).parent / "spoofbench")

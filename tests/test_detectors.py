@@ -43,7 +43,7 @@ from spoofbench.detectors import (
     make_detector,
     register_detector,
 )
-from spoofbench.detectors.handmade import handmade_episode
+from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.detectors.kalman import fit_odometry_noise
 from spoofbench.detectors.residual import ETA0_NORM, mcusum_step
 from spoofbench.env import SpoofEnv

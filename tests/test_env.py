@@ -11,7 +11,7 @@ from spoofbench.attacks import make_attack
 from spoofbench.env import ENV_ID, TRUTH_KEY, SpoofEnv
 from spoofbench.episode import TRUTH_COLUMNS
 from spoofbench.errors import ConfigError
-from spoofbench.synth import make_episode
+from spoofbench.recipes import make_episode
 
 
 def ramp():

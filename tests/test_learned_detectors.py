@@ -15,7 +15,7 @@ import pytest
 
 from spoofbench.detectors import make_detector
 from spoofbench.detectors.check import check_detector
-from spoofbench.detectors.handmade import handmade_episode
+from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.detectors.learned import (
     CHECKPOINT_DIR,
     LEARNED_DETECTORS,

@@ -19,7 +19,7 @@ from detector_data import first_alarm_delays
 from scipy.signal import lfilter
 
 from spoofbench.detectors import make_detector
-from spoofbench.detectors.handmade import handmade_episode
+from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.detectors.oracle import Oracle, TrendNoise
 from spoofbench.errors import DataError
 

@@ -34,7 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from spoofbench.synth import make_episode
+    from spoofbench.recipes import make_episode
 
     episode = make_episode(
         args.env,

@@ -37,7 +37,7 @@ import numpy as np
 import pandas as pd
 
 from spoofbench.detectors.base import DETECTORS, SCORE_KEY, Detector
-from spoofbench.detectors.handmade import handmade_episode
+from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError
 

@@ -18,7 +18,7 @@ use them.
 
 Test split (the paper scores held-out data, never the validation split that picks the
 epoch): synthetic jobs are tested on traffic seeds 0…N−1 with sensor seeds from
-4 000 000 (:func:`~spoofbench.learned.synthetic.synthetic_split`, split ``test``), the
+4 000 000 (:func:`~spoofbench.learned.training_data.synthetic_split`, split ``test``), the
 same attack mixture; ``av-gps-2`` jobs on the whole of AV-GPS Dataset 3; ``av-gps-1``
 jobs on Dataset 1's test segments (the paper's 21/5/3 split). Scores are the endpoints of
 full windows (t − L + 1 ≥ segment start, the paper's rule), alarms at γ = 0.5 on the
@@ -59,14 +59,14 @@ from spoofbench.learned.jobs import (
     load_data,
     train_model,
 )
-from spoofbench.learned.synthetic import (
+from spoofbench.learned.train import GAMMA
+from spoofbench.learned.training_data import (
     LabelledData,
     observed_table,
     prepare_windows,
     synthetic_split,
     table_windows,
 )
-from spoofbench.learned.train import GAMMA
 from spoofbench.provenance import code_fingerprint, provenance
 from spoofbench.scoring import STEP_METRICS, alarms_from_scores, step_metrics
 

@@ -22,14 +22,14 @@ from spoofbench.learned.baselines import SnapshotClassifier
 from spoofbench.learned.checkpoint import save_checkpoint
 from spoofbench.learned.features import FeatureScaler, InputSpec, get_input_spec
 from spoofbench.learned.models import architectures, build_model
-from spoofbench.learned.synthetic import (
+from spoofbench.learned.train import TrainResult, fit
+from spoofbench.learned.training_data import (
     LabelledData,
     PreparedWindows,
     avgps_data,
     prepare_windows,
     synthetic_data,
 )
-from spoofbench.learned.train import TrainResult, fit
 
 #: Where training data can come from.
 SOURCES: tuple[str, ...] = ("synthetic", "av-gps-2", "av-gps-1")

@@ -1,4 +1,4 @@
-"""Synthetic episodes: the world → sensors → attack stages composed for one seed.
+"""Episode recipes: the world → sensors → attack stages composed for one seed (simulated).
 
 Simulation is the slow stage, so trajectories come from the on-disk cache; sensor noise
 and the attack are cheap and applied afterwards. That makes *paired* episodes free: the

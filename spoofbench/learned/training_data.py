@@ -55,7 +55,7 @@ from spoofbench.errors import ConfigError, DataError
 from spoofbench.evidence import ResidualNormalizer
 from spoofbench.learned.features import FeatureScaler, InputSpec, build_features
 from spoofbench.learned.windows import Windows, concat, make_windows
-from spoofbench.synth import build_many, recipe
+from spoofbench.recipes import build_many, recipe
 from spoofbench.world import load_scenario
 
 #: First traffic seed of each split (the harness tests traffic seeds 0…N−1).
