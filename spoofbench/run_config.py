@@ -16,6 +16,9 @@ from spoofbench.errors import ConfigError
 #: Calibration sensor seeds start here, far from any test seed.
 CALIBRATION_SEED_BASE = 1_000_000
 
+#: Names of the run's threshold rules (see :attr:`RunConfig.threshold_rule`).
+THRESHOLD_RULES: tuple[str, ...] = ("far", "gamma")
+
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -34,6 +37,10 @@ class RunConfig:
     cache_dir: str | None = None
     stream: bool = False
     workers: int = 2
+    #: How alarm thresholds are set (:data:`THRESHOLD_RULES`): ``"far"`` — every detector to
+    #: ``target_far_per_hour`` on clean calibration data; ``"gamma"`` — the paper's rule:
+    #: probabilities alarm at a fixed γ = 0.5, statistics are still calibrated.
+    threshold_rule: str = "far"
     #: Parameter overrides by detector name: ``{"cusum": {"k": 0.5}}`` (``--param``).
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
 
@@ -47,6 +54,10 @@ class RunConfig:
             )
         if not (self.calibration_hours > 0 and math.isfinite(self.calibration_hours)):
             raise ConfigError(f"--calibration-hours must be > 0, got {self.calibration_hours}")
+        if self.threshold_rule not in THRESHOLD_RULES:
+            raise ConfigError(
+                f"--threshold {self.threshold_rule!r}: give one of {', '.join(THRESHOLD_RULES)}"
+            )
         if not (isinstance(self.workers, int) and self.workers >= 1):
             raise ConfigError(f"--workers must be a positive integer, got {self.workers!r}")
 
