@@ -7,6 +7,8 @@ a private cache, and every catalog test reads from that cache.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import pickle
 import time
@@ -20,9 +22,11 @@ import platformdirs
 import pytest
 
 import spoofbench
-from spoofbench import world
+from spoofbench import catalog, world
 from spoofbench.errors import ConfigError
 from spoofbench.world import TRAJ_COLUMNS, Drive, load_scenario, simulate
+from spoofbench.world import cache as world_cache
+from spoofbench.world.ego import _wrap_angle
 
 DEFAULTS = ("highway", "merge", "roundabout", "racetrack", "rover")
 SEEDS = range(20)
@@ -86,7 +90,7 @@ def test_catalog_scenarios_load_with_their_documented_rates_and_profiles():
         assert sc.env_config["simulation_frequency"] % sc.policy_hz == 0
         assert sc.policy_hz % sc.gnss_hz == 0
         assert sc.n_rows == round(sc.duration_s * sc.policy_hz) + 1
-        header = (world.catalog.catalog_dir("envs") / f"{name}.toml").read_text()
+        header = (catalog.catalog_dir("envs") / f"{name}.toml").read_text()
         assert header.startswith(f"# {name}"), f"{name}.toml lacks its comment header"
     assert scenarios["highway"].gnss_hz == 10
     assert scenarios["highway"].profile in ("automotive", "consumer")
@@ -283,7 +287,7 @@ def test_seed_must_be_a_non_negative_integer(tiny):
 
 
 def test_wrap_angle_is_half_open_at_minus_pi():
-    wrap = world._wrap_angle
+    wrap = _wrap_angle
     assert wrap(math.pi) == math.pi and wrap(-math.pi) == math.pi
     assert wrap(3 * math.pi) == pytest.approx(math.pi)
     assert wrap(0.25) == 0.25 and wrap(-0.25) == -0.25
@@ -304,7 +308,7 @@ def test_cache_miss_writes_and_hit_does_not_simulate(tiny, tmp_path, monkeypatch
     path = _npz(cache)
     assert path == world.trajectory_path(tiny, 2, cache) and path.name.startswith("tiny_s2_")
     calls = []
-    monkeypatch.setattr(world, "simulate", lambda *a: calls.append(a) or simulate(*a))
+    monkeypatch.setattr(world_cache, "simulate", lambda *a: calls.append(a) or simulate(*a))
     hit = world.load_trajectory(tiny, 2, cache_dir=cache)
     assert calls == []
     assert hit.to_numpy().tobytes() == fresh.to_numpy().tobytes()
@@ -341,7 +345,7 @@ def test_corrupt_cache_file_is_detected_and_rebuilt(tiny, tmp_path, damage):
     with pytest.warns(RuntimeWarning, match=r"corrupt trajectory cache file .*regenerating"):
         rebuilt = world.load_trajectory(tiny, 4, cache_dir=cache)
     assert rebuilt.to_numpy().tobytes() == fresh.to_numpy().tobytes()
-    assert world._read_cached(tiny, 4, cache) is not None  # the file was rewritten whole
+    assert world_cache._read_cached(tiny, 4, cache) is not None  # the file was rewritten whole
 
 
 def test_cache_dir_argument_beats_env_var_beats_user_cache(tiny, tmp_path, monkeypatch):
@@ -368,6 +372,21 @@ def test_cache_key_covers_spec_seed_and_versions(tiny, tmp_path, monkeypatch):
     assert world.trajectory_key(tiny, 1) != key
 
 
+def test_cache_key_is_sha256_of_spec_seed_versions_and_format(tiny, tmp_path):
+    """The key's recipe is pinned: a change to it would orphan every cached trajectory."""
+    parts = {
+        "spec": tiny.spec_hash,
+        "seed": 3,
+        "spoofbench": spoofbench.__version__,
+        "highway_env": highway_env.__version__,
+        "format": 1,
+    }
+    expected = hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
+    assert world.trajectory_key(tiny, 3) == expected
+    path = world.trajectory_path(tiny, 3, tmp_path)
+    assert path == tmp_path / "trajectories" / f"tiny_s3_{expected[:20]}.npz"
+
+
 def test_parallel_build_equals_serial_and_keeps_seed_order(tiny, tmp_path, monkeypatch):
     seeds = [3, 0, 2, 3]
     parallel = world.load_trajectories(tiny, seeds, cache_dir=tmp_path / "p", workers=2)
@@ -377,7 +396,7 @@ def test_parallel_build_equals_serial_and_keeps_seed_order(tiny, tmp_path, monke
         assert p.to_numpy().tobytes() == s.to_numpy().tobytes()
         assert p.to_numpy().tobytes() == simulate(tiny, seed).to_numpy().tobytes()
     calls = []
-    monkeypatch.setattr(world, "simulate", lambda *a: calls.append(a[1]) or simulate(*a))
+    monkeypatch.setattr(world_cache, "simulate", lambda *a: calls.append(a[1]) or simulate(*a))
     again = world.load_trajectories(tiny, [2, 5, 0], cache_dir=tmp_path / "s", progress=True)
     assert calls == [5]  # only the missing seed is simulated
     assert again[0].to_numpy().tobytes() == serial[2].to_numpy().tobytes()

@@ -1,0 +1,219 @@
+"""The drive: one seeded highway-env episode of a scenario, one policy step of truth at a time.
+
+**The ego.** After ``env.reset(seed=seed)`` the :class:`~spoofbench.world.ego.EgoVehicle`
+replaces the env's controlled vehicle in place (same slot in ``road.vehicles``, and
+``env.vehicle``), so the road steps it exactly once per simulation step, like every other
+car. It re-draws its desired speed from ``speed_range`` every ``speed_change_every_s``
+seconds, as drivers do, so speed varies even on an empty road. Its only randomness besides
+the env's is that speed plan, drawn from a generator seeded by ``seed``.
+
+**Traffic** is highway-env's IDM/MOBIL cars, which collide with the ego but not with each
+other (as in highway-env's ``highway-fast``): they have no give-way rules, and their
+wrecks would otherwise block roundabouts for the rest of an episode. Only the ego's
+crashes matter for truth, and the default scenarios have none on seeds 0–19.
+
+**Stepping.** :class:`Drive` advances the road itself (``road.act(); road.step(dt)`` for
+each simulation step of a policy step, which is what ``AbstractEnv.step`` does) and skips
+the observation and reward that ``env.step`` would compute for an RL agent: nobody reads
+them, and the default ``Kinematics`` observation costs about twice the physics.
+
+**Truth rows** (:data:`TRAJ_COLUMNS`) come at ``policy_hz``, ``t`` from 0. East = x, north = y,
+heading wrapped to (−π, π]. Steering δ and longitudinal acceleration are the commands the
+ego applied over the last simulation step; yaw rate is the kinematic bicycle's
+ψ̇ = v sin β / (L/2), β = atan(½ tan δ), and lateral acceleration is v ψ̇.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+
+from spoofbench.errors import ConfigError
+from spoofbench.world.ego import EgoVehicle, _wrap_angle
+from spoofbench.world.scenario import Scenario
+
+#: Truth columns of a trajectory, one row per policy step.
+TRAJ_COLUMNS: tuple[str, ...] = (
+    "t",
+    "true_e",
+    "true_n",
+    "true_heading",
+    "true_speed",
+    "yaw_rate",
+    "accel_long",
+    "accel_lat",
+    "steering",
+    "crashed",
+)
+#: Salt that separates the ego's speed-plan random stream from any other stream of `seed`.
+_EGO_STREAM_SALT = 0x5B0E60
+
+
+def _check_seed(seed: Any) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ConfigError(f"seed must be a non-negative integer, got {seed!r}")
+    return int(seed)
+
+
+class Drive:
+    """One seeded highway-env drive of a scenario, one policy step of truth at a time."""
+
+    def __init__(self, scenario: Scenario, seed: int) -> None:
+        self.scenario = scenario
+        self.seed = _check_seed(seed)
+        self.n_steps = scenario.n_rows - 1
+        self._substeps = scenario.env_config["simulation_frequency"] // scenario.policy_hz
+        self._sim_dt = 1.0 / scenario.env_config["simulation_frequency"]
+        self._env: Any = None
+        self._ego: EgoVehicle | None = None
+        self._k = -1
+
+    @property
+    def done(self) -> bool:
+        """Whether the last row (t = duration_s) has been produced."""
+        return self._k >= self.n_steps
+
+    @property
+    def crashed(self) -> bool:
+        """Whether the ego has crashed so far in this drive (sticky)."""
+        return bool(self._ego is not None and self._ego.crashed)
+
+    @property
+    def vehicle(self) -> EgoVehicle:
+        """The ego vehicle (for inspection: lane, ``on_road``, …)."""
+        if self._ego is None:
+            raise RuntimeError("call Drive.reset() first")
+        return self._ego
+
+    @property
+    def env(self) -> Any:
+        """The unwrapped highway-env environment (for inspection or rendering)."""
+        if self._env is None:
+            raise RuntimeError("call Drive.reset() first")
+        return self._env
+
+    def reset(self) -> dict[str, float]:
+        """Start (or restart) the drive; return the truth row at t = 0."""
+        if self._env is None:
+            config = copy.deepcopy(self.scenario.env_config)
+            config.update(policy_frequency=self.scenario.policy_hz, offscreen_rendering=True)
+            self._env = gym.make(self.scenario.env_id, config=config, render_mode=None).unwrapped
+        self._env.reset(seed=self.seed)
+        self._speed_rng = np.random.default_rng([_EGO_STREAM_SALT, self.seed])
+        self._ego = self._install_ego(self._draw_speed())
+        self._ego.settle_speed()
+        self._next_speed_change = self._draw_interval()
+        self._k = 0
+        return self._row()
+
+    def step(self) -> dict[str, float]:
+        """Advance one policy step (``simulation_frequency / policy_hz`` simulation steps)."""
+        if self._k < 0:
+            raise RuntimeError("call Drive.reset() before Drive.step()")
+        if self.done:
+            raise RuntimeError("the drive is over (done is True); call reset() to restart")
+        t = self._k / self.scenario.policy_hz
+        if t >= self._next_speed_change:
+            self._ego.desired_speed = self._draw_speed()
+            self._next_speed_change += self._draw_interval()
+        road = self._env.road
+        for _ in range(self._substeps):
+            road.act()
+            road.step(self._sim_dt)
+        self._env.steps += self._substeps
+        self._env.time += 1.0 / self.scenario.policy_hz
+        self._k += 1
+        return self._row()
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+            self._env = None
+
+    def _draw_speed(self) -> float:
+        return float(self._speed_rng.uniform(*self.scenario.ego["speed_range"]))
+
+    def _draw_interval(self) -> float:
+        return float(self._speed_rng.uniform(*self.scenario.ego["speed_change_every_s"]))
+
+    def _install_ego(self, desired_speed: float) -> EgoVehicle:
+        """Put an EgoVehicle in the controlled vehicle's place (road slot and env.vehicle)."""
+        env, old = self._env, self._env.vehicle
+        ego = EgoVehicle(
+            env.road,
+            old.position,
+            heading=old.heading,
+            speed=old.speed,
+            target_lane_index=getattr(old, "target_lane_index", None),
+            target_speed=desired_speed,
+            route=self._route(old),
+        )
+        ego.configure(self.scenario.ego, desired_speed)
+        if hasattr(old, "color"):
+            ego.color = old.color
+        env.road.vehicles[env.road.vehicles.index(old)] = ego
+        env.vehicle = ego
+        for vehicle in env.road.vehicles:  # traffic collides with the ego only (see module doc)
+            vehicle.check_collisions = vehicle is ego
+        return ego
+
+    def _route(self, old: Any) -> list[tuple[str, str, int | None]] | None:
+        """The spec's route as lane indices, else the env's own route for its ego."""
+        nodes = self.scenario.ego["route"]
+        edges = list(zip(nodes, nodes[1:], strict=False))
+        self._check_roads(edges + [tuple(road) for road in self.scenario.ego["yield_at"]])
+        if not nodes:
+            route = getattr(old, "route", None)
+            return list(route) if route else None
+        if edges[0] != tuple(old.lane_index[:2]):
+            raise ConfigError(
+                f"scenario {self.scenario.name!r}: ego.route must start on the "
+                f"ego's road, {old.lane_index[0]!r} -> {old.lane_index[1]!r}"
+            )
+        return [(a, b, None) for a, b in edges]
+
+    def _check_roads(self, roads: list[tuple[str, str]]) -> None:
+        graph = self._env.road.network.graph
+        for a, b in roads:
+            if b not in graph.get(a, {}):
+                raise ConfigError(
+                    f"scenario {self.scenario.name!r}: the ego's route or "
+                    f"yield_at names a road {a!r} -> {b!r} that "
+                    f"{self.scenario.env_id} does not have; its nodes: "
+                    f"{', '.join(sorted(graph))}"
+                )
+
+    def _row(self) -> dict[str, float]:
+        ego = self._ego
+        steering = float(ego.action["steering"])
+        speed = float(ego.speed)
+        beta = math.atan(0.5 * math.tan(steering))
+        yaw_rate = speed * math.sin(beta) / (ego.LENGTH / 2)
+        return {
+            "t": self._k / self.scenario.policy_hz,
+            "true_e": float(ego.position[0]),
+            "true_n": float(ego.position[1]),
+            "true_heading": _wrap_angle(float(ego.heading)),
+            "true_speed": speed,
+            "yaw_rate": yaw_rate,
+            "accel_long": float(ego.action["acceleration"]),
+            "accel_lat": speed * yaw_rate,
+            "steering": steering,
+            "crashed": float(ego.crashed),
+        }
+
+
+def simulate(scenario: Scenario, seed: int) -> pd.DataFrame:
+    """Run one Drive to the end; a crash is recorded in ``crashed``, not raised."""
+    drive = Drive(scenario, seed)
+    rows = [drive.reset()]
+    while not drive.done:
+        rows.append(drive.step())
+    drive.close()
+    data = np.array([[row[c] for c in TRAJ_COLUMNS] for row in rows], dtype=np.float64)
+    return pd.DataFrame(data, columns=list(TRAJ_COLUMNS))
