@@ -19,16 +19,19 @@ predict-only.
 Streaming runs filterpy. filterpy costs ~100 µs per step, too slow for hours of
 calibration driving, so the batch path runs the same equations (same Joseph-form update)
 on plain floats: F, Q, R, H and P₀ are identical per axis, so both axes share one 2×2
-covariance and the filter is two scalar recursions. The conformance check holds the two
-paths equal.
+covariance and the filter is two scalar recursions. The odometry motion is computed for
+all frames at once in numpy and Q once per distinct interval; the loop does only the
+recursion (~1 µs a frame), and each built-in turns the innovations into its statistic
+with array code. The batch path is bit-identical to the per-frame loop it replaced, and
+the conformance check holds it equal to filterpy.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -49,6 +52,15 @@ STEP_FAR = 1.0 / 36_000
 BIAS0_VAR = 1.0
 #: A tested fix: (NIS, |y|², tr S).
 Innovation = tuple[float, float, float]
+
+
+class Fixes(NamedTuple):
+    """The batch filter's innovations, one entry per frame (zero where untested)."""
+
+    tested: np.ndarray
+    nis: np.ndarray
+    yy: np.ndarray
+    trs: np.ndarray
 
 
 def fit_odometry_noise(clean: Sequence[pd.DataFrame]) -> tuple[float, float]:
@@ -193,56 +205,139 @@ class KalmanDetector(Detector):
         return self.score(frame["t"], self.filter_step(frame))
 
     def score_batch(self, obs: pd.DataFrame) -> np.ndarray:
-        """The same filter on plain floats (both axes share one 2×2 covariance)."""
-        var, _ = self._noise_levels()
+        """The same filter on plain floats (both axes share one 2×2 covariance).
+
+        A built-in's statistic is then vectorised from the per-fix innovations
+        (:meth:`_batch_scores`); a subclass with its own ``accept`` or ``score`` has them
+        called frame by frame, in streaming's order.
+        """
+        self._noise_levels()
         self.begin_episode()
-        cols = {
-            c: obs[c].to_numpy(float).tolist()
-            for c in ("t", "gnss_e", "gnss_n", "speed", "heading")
-        }
-        t, ge, gn, spd, psi = (cols[c] for c in ("t", "gnss_e", "gnss_n", "speed", "heading"))
-        valid = (obs["gnss_valid"].to_numpy() > 0).tolist()
-        first = segment_starts(obs["segment"].to_numpy()).tolist()
-        scores = np.empty(len(obs))
-        started = False
-        q_dt: float | None = None
-        for i in range(len(obs)):
-            if first[i]:
-                self.reset_state()
-                started = False
-            tested = None
-            if not started:
-                if valid[i]:
-                    started = True
-                    xe, be, xn, bn = ge[i], 0.0, gn[i], 0.0
-                    p00, p01, p11 = var, 0.0, BIAS0_VAR
-            else:
-                dt = t[i] - t[i - 1]
-                if dt != q_dt:
-                    q_dt = dt
-                    (q00, q01), (_, q11) = self._q_block(dt).tolist()
-                me, mn = _interval_motion(spd[i - 1], spd[i], psi[i - 1], psi[i], dt)
-                xe, xn = xe + dt * be + me, xn + dt * bn + mn
-                f00 = p00 + dt * p01
-                f01 = p01 + dt * p11
-                p00, p01, p11 = f00 + dt * f01 + q00, f01 + q01, p11 + q11
-                if valid[i]:
-                    ye, yn = ge[i] - xe, gn[i] - xn
-                    s = p00 + var
-                    si = 1.0 / s
-                    yy = ye * ye + yn * yn
-                    tested = (yy * si, yy, 2.0 * s)
-                    if self.accept(*tested):
-                        k0, k1 = p00 * si, p01 * si
-                        xe, be = xe + k0 * ye, be + k1 * ye
-                        xn, bn = xn + k0 * yn, bn + k1 * yn
-                        a = 1.0 - k0
-                        n00 = a * a * p00 + k0 * k0 * var
-                        n01 = a * (p01 - k1 * p00) + k0 * k1 * var
-                        n11 = (p11 - k1 * p01) - k1 * (p01 - k1 * p00) + k1 * k1 * var
-                        p00, p01, p11 = n00, n01, n11
-            scores[i] = self.score(t[i], tested)
+        t = obs["t"].to_numpy(float)
+        first = segment_starts(obs["segment"].to_numpy())
+        if self._vectorised():
+            fixes = self._innovations(obs, gate_sq=self._gate_sq())
+            scores = self._batch_scores(t, first, fixes)
+        else:
+            scores = np.empty(len(obs))
+            t_list = t.tolist()
+
+            def on_frame(i: int, tested: Innovation | None) -> bool:
+                if first[i]:
+                    self.reset_state()
+                accept = tested is None or self.accept(*tested)
+                scores[i] = self.score(t_list[i], tested)
+                return accept
+
+            self._innovations(obs, on_frame=on_frame)
         return finish_batch(self, scores)
+
+    # -- the batch filter ----------------------------------------------------------------
+    def _vectorised(self) -> bool:
+        """Whether ``accept`` and ``score`` are a built-in pair with a vectorised statistic."""
+        return (type(self).accept, type(self).score) in _VECTORISED
+
+    def _gate_sq(self) -> float | None:
+        """gate² of a built-in gate (None: every fix is fused)."""
+        return None
+
+    def _batch_scores(self, t: np.ndarray, first: np.ndarray, fixes: Fixes) -> np.ndarray:
+        """The scores of a whole table from its per-frame innovations."""
+        raise NotImplementedError
+
+    def _q_floats(self, dt: float) -> tuple[float, float, float]:
+        """``_q_block(dt)`` as (q00, q01, q11) on plain floats, with the very same
+        operations as filterpy's ``Q_discrete_white_noise`` (bit-identical, and ~50× faster
+        than building the matrix)."""
+        var = self.bias_psd / dt
+        return 0.25 * dt**4 * var + self.odo_psd_ * dt, 0.5 * dt**3 * var, dt**2 * var
+
+    def _innovations(
+        self,
+        obs: pd.DataFrame,
+        *,
+        gate_sq: float | None = None,
+        on_frame: Callable[[int, Innovation | None], bool] | None = None,
+    ) -> Fixes:
+        """Run the filter over a table: the innovation of every tested fix.
+
+        Fixes are fused unless ``yy / (gate_sq · tr S) > 1`` (EkfGate's test), or, given
+        ``on_frame(i, innovation)``, unless it returns False; it is called on every frame.
+        The motion and process noise are precomputed in numpy, the recursion runs on plain
+        floats: the operations of :meth:`filter_step` in the same order.
+        """
+        var, _ = self._noise_levels()
+        n = len(obs)
+        t = obs["t"].to_numpy(float)
+        ge = obs["gnss_e"].to_numpy(float)
+        gn = obs["gnss_n"].to_numpy(float)
+        spd = obs["speed"].to_numpy(float)
+        psi = obs["heading"].to_numpy(float)
+        valid = obs["gnss_valid"].to_numpy() > 0
+        first = segment_starts(obs["segment"].to_numpy())
+        dt = np.zeros(n)
+        me, mn = np.zeros(n), np.zeros(n)
+        if n > 1:
+            dt[1:] = np.diff(t)
+            me[1:], mn[1:] = _interval_motion(spd[:-1], spd[1:], psi[:-1], psi[1:], dt[1:])
+        tested = np.zeros(n, dtype=bool)
+        nis, yy_out, trs_out = np.zeros(n), np.zeros(n), np.zeros(n)
+        q_of: dict[float, tuple[float, float, float]] = {}
+        started = False
+        xe = be = xn = bn = p00 = p01 = p11 = 0.0
+        rows = zip(
+            first.tolist(),
+            valid.tolist(),
+            dt.tolist(),
+            me.tolist(),
+            mn.tolist(),
+            ge.tolist(),
+            gn.tolist(),
+            strict=True,
+        )
+        for i, (start, ok, d, m_e, m_n, z_e, z_n) in enumerate(rows):
+            if start:
+                started = False
+            if not started:
+                if ok:
+                    started = True
+                    xe, be, xn, bn = z_e, 0.0, z_n, 0.0
+                    p00, p01, p11 = var, 0.0, BIAS0_VAR
+                if on_frame is not None:
+                    on_frame(i, None)
+                continue
+            q = q_of.get(d)
+            if q is None:
+                q = q_of[d] = self._q_floats(d)
+            xe, xn = xe + d * be + m_e, xn + d * bn + m_n
+            f00 = p00 + d * p01
+            f01 = p01 + d * p11
+            p00, p01, p11 = f00 + d * f01 + q[0], f01 + q[1], p11 + q[2]
+            if not ok:
+                if on_frame is not None:
+                    on_frame(i, None)
+                continue
+            ye, yn = z_e - xe, z_n - xn
+            s = p00 + var
+            si = 1.0 / s
+            yy = ye * ye + yn * yn
+            trs = 2.0 * s
+            tested[i] = True
+            nis[i], yy_out[i], trs_out[i] = yy * si, yy, trs
+            if on_frame is not None:
+                fuse = on_frame(i, (yy * si, yy, trs))
+            else:
+                fuse = gate_sq is None or yy / (gate_sq * trs) <= 1.0
+            if fuse:
+                k0, k1 = p00 * si, p01 * si
+                xe, be = xe + k0 * ye, be + k1 * ye
+                xn, bn = xn + k0 * yn, bn + k1 * yn
+                a = 1.0 - k0
+                n00 = a * a * p00 + k0 * k0 * var
+                n01 = a * (p01 - k1 * p00) + k0 * k1 * var
+                n11 = (p11 - k1 * p01) - k1 * (p01 - k1 * p00) + k1 * k1 * var
+                p00, p01, p11 = n00, n01, n11
+        return Fixes(tested, nis, yy_out, trs_out)
 
 
 class Nis(KalmanDetector):
@@ -257,6 +352,9 @@ class Nis(KalmanDetector):
 
     def score(self, t: float, innovation: Innovation | None) -> float:
         return 0.0 if innovation is None else innovation[0]
+
+    def _batch_scores(self, t: np.ndarray, first: np.ndarray, fixes: Fixes) -> np.ndarray:
+        return np.where(fixes.tested, fixes.nis, 0.0)
 
 
 class NisWindow(KalmanDetector):
@@ -287,6 +385,23 @@ class NisWindow(KalmanDetector):
         if innovation is not None:
             self._recent.append(innovation[0])
         return float(sum(self._recent))
+
+    def _batch_scores(self, t: np.ndarray, first: np.ndarray, fixes: Fixes) -> np.ndarray:
+        """Each fix's window sum, added oldest first as ``sum(deque)`` does (so
+        bit-identical), then held over the frames without a fix (0 before the first)."""
+        rows = np.flatnonzero(fixes.tested)
+        values = fixes.nis[rows]
+        # Position of each fix among its segment's fixes.
+        seg_of_fix = np.cumsum(first)[rows]
+        new_seg = np.ones(len(rows), dtype=bool)
+        new_seg[1:] = seg_of_fix[1:] != seg_of_fix[:-1]
+        index = np.arange(len(rows))
+        position = index - np.maximum.accumulate(np.where(new_seg, index, 0))
+        sums = np.zeros(len(rows))
+        for back in range(min(self.window, len(rows)) - 1, -1, -1):
+            inside = position >= back
+            sums += np.where(inside, values[np.where(inside, index - back, 0)], 0.0)
+        return _hold(first, fixes.tested, sums, 0.0)
 
 
 class EkfGate(KalmanDetector):
@@ -329,3 +444,39 @@ class EkfGate(KalmanDetector):
             self._last_pass = t
             return -1.0 if innovation is None else self._ratio - 1.0
         return t - self._last_pass
+
+    def _gate_sq(self) -> float | None:
+        return self.gate**2
+
+    def _batch_scores(self, t: np.ndarray, first: np.ndarray, fixes: Fixes) -> np.ndarray:
+        """``score`` vectorised: the failing flag of the last tested fix is held (False
+        from a segment start), and so is the time of the last passing frame."""
+        tested = fixes.tested
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(tested, fixes.yy / (self._gate_sq() * fixes.trs), 0.0)
+        failing = _hold(first, tested, ratio[tested] > 1.0, False)
+        # A segment's first frame is never tested, so it always passes: the hold of the
+        # last passing time never reaches back into the previous segment.
+        last_pass = t[np.maximum.accumulate(np.where(failing, 0, np.arange(len(t))))]
+        passing = np.where(tested, ratio - 1.0, -1.0)
+        return np.where(failing, t - last_pass, passing)
+
+
+def _hold(first: np.ndarray, at: np.ndarray, values: np.ndarray, before: Any) -> np.ndarray:
+    """Per frame, the entry of ``values`` (one per True of ``at``) of the latest frame of
+    its segment with ``at``, or ``before`` when there is none yet."""
+    rank = np.cumsum(at)  # 1-based index into values of the latest ``at`` frame so far
+    starts = np.flatnonzero(first)
+    before_segment = (rank - at)[starts][np.cumsum(first) - 1]
+    filled = np.empty(len(values) + 1, dtype=np.result_type(values, np.asarray(before)))
+    filled[0] = before
+    filled[1:] = values
+    return filled[np.where(rank > before_segment, rank, 0)]
+
+
+#: (accept, score) pairs whose statistic :meth:`KalmanDetector._batch_scores` vectorises.
+_VECTORISED = {
+    (KalmanDetector.accept, Nis.score),
+    (KalmanDetector.accept, NisWindow.score),
+    (EkfGate.accept, EkfGate.score),
+}
