@@ -1,7 +1,9 @@
 """spoofbench: a benchmark for detectors of gradual GNSS spoofing on road vehicles.
 
 The public API is listed in ``__all__``. Heavy parts (highway-env, torch, filterpy) load
-on first use, so ``import spoofbench`` stays quick for a CLI ``--help``.
+on first use, so ``import spoofbench`` stays quick for a CLI ``--help``. Importing the
+package registers the gymnasium ids ``spoofbench/SpoofEnv-v0`` and
+``spoofbench/SpoofEnvFlat-v0`` (string entry points: the env module loads on ``gym.make``).
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 from importlib import import_module
 from typing import Any
 
+from spoofbench.env_ids import ENV_ID, FLAT_ENV_ID, register_envs
 from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError, DataError, DetectorError, SpoofbenchError
 
@@ -38,7 +41,6 @@ _LAZY: dict[str, str] = {
     "recipe": "spoofbench.recipes",
     # the gym environment
     "SpoofEnv": "spoofbench.env",
-    "ENV_ID": "spoofbench.env",
     # evidence and detectors
     "ResidualNormalizer": "spoofbench.evidence",
     "compute_evidence": "spoofbench.evidence",
@@ -66,6 +68,8 @@ _LAZY: dict[str, str] = {
 }
 
 __all__ = [
+    "ENV_ID",
+    "FLAT_ENV_ID",
     "OBS_COLUMNS",
     "OPTIONAL_OBS_COLUMNS",
     "TRUTH_COLUMNS",
@@ -77,6 +81,9 @@ __all__ = [
     "__version__",
     *_LAZY,
 ]
+
+
+register_envs()
 
 
 def __getattr__(name: str) -> Any:

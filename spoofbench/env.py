@@ -1,9 +1,10 @@
 """SpoofEnv: a gymnasium environment that presents an episode one sensor frame per step.
 
-Registered as ``spoofbench/SpoofEnv-v0``. The observation is a ``Dict`` of scalar
-``Box`` spaces, one per observation column (what a car sees). Truth — label, true
-position, attack offset — is only in ``info["truth"]``; detectors are wrappers that read
-the observation and must not look there.
+Registered on ``import spoofbench`` as ``spoofbench/SpoofEnv-v0`` (``Dict`` observation)
+and ``spoofbench/SpoofEnvFlat-v0`` (flat float32 ``Box``, ``obs_mode="box"``). The
+observation is what a car sees; truth (label, true position, attack offset) is only in
+``info["truth"]``. Detectors are wrappers that read the observation and never ``info``.
+docs/environment.md is the reference for the spaces, the seeding and every keyword.
 
 While a frame has no fix (``gnss_valid = 0``) its GNSS fields read 0.0, since a
 gymnasium space cannot hold NaN; the Episode table keeps NaN there.
@@ -30,15 +31,21 @@ from gymnasium import spaces
 
 from spoofbench import recipes
 from spoofbench.attacks import Attack
+from spoofbench.env_ids import ENV_ID, FLAT_ENV_ID, register_envs
 from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError
 from spoofbench.sensors import SensorSuite, get_profile
 from spoofbench.world import Drive, Scenario
 
-ENV_ID = "spoofbench/SpoofEnv-v0"
+__all__ = ["ENV_ID", "FLAT_ENV_ID", "MODES", "OBS_MODES", "SpoofEnv", "register_envs"]
+
 #: The ``info`` key holding this frame's truth (scoring only).
 TRUTH_KEY = "truth"
 MODES = ("replay", "live")
+#: ``"dict"``: a ``Dict`` of scalar ``Box``es; ``"box"``: one flat float32 ``Box``.
+OBS_MODES = ("dict", "box")
+#: Unseeded resets draw the next traffic seed uniformly below this bound (from np_random).
+SEED_BOUND = 2**31
 
 
 #: Observation bounds, SI units. Positions are local east/north metres.
@@ -61,7 +68,8 @@ BOUNDS: dict[str, tuple[float, float]] = {
 }
 
 
-def observation_space(columns: list[str]) -> spaces.Dict:
+def observation_space(columns: list[str] | tuple[str, ...]) -> spaces.Dict:
+    """The ``Dict`` space: one float64 scalar ``Box`` per column, in column order."""
     return spaces.Dict(
         {
             c: spaces.Box(*BOUNDS.get(c, (-np.inf, np.inf)), shape=(), dtype=np.float64)
@@ -70,18 +78,34 @@ def observation_space(columns: list[str]) -> spaces.Dict:
     )
 
 
+def flat_observation_space(columns: list[str] | tuple[str, ...]) -> spaces.Box:
+    """The flat space: a float32 vector, entry ``j`` is ``columns[j]`` (same bounds)."""
+    low, high = zip(*(BOUNDS.get(c, (-np.inf, np.inf)) for c in columns), strict=True)
+    return spaces.Box(
+        np.array(low, dtype=np.float32), np.array(high, dtype=np.float32), dtype=np.float32
+    )
+
+
 class SpoofEnv(gym.Env):
     """Replays (or simulates live) one attacked episode, one frame per step.
 
-    Parameters
+    Parameters (docs/environment.md, "Constructor keywords", has the full story)
     ----------
     episode:
-        A prebuilt episode to replay (synthetic or AV-GPS). ``reset`` replays it again.
-    scenario, seed, sensor_seed, profile, attack:
-        Otherwise the episode recipe. ``reset(seed=s)`` switches to traffic and sensor
-        seed ``s``; a plain ``reset()`` moves on to the next seed.
+        A prebuilt episode to replay (synthetic or AV-GPS). Every ``reset`` replays it.
+    scenario, seed, sensor_seed, profile, attack, attack_options:
+        Otherwise the episode recipe. ``reset(seed=s)`` gives the episode with traffic
+        seed ``s`` and sensor seed ``s + (sensor_seed - seed)`` and seeds ``np_random``;
+        an unseeded ``reset()`` draws the next traffic seed from ``np_random``. ``seed``
+        (default None) is what the first unseeded reset uses: ``SpoofEnv(seed=4).reset()``
+        is ``SpoofEnv().reset(seed=4)``.
     mode:
         ``"replay"`` or ``"live"`` (live needs a recipe, not an episode).
+    cache_dir:
+        The trajectory cache (default ``$SPOOFBENCH_CACHE`` or the per-user cache).
+    obs_mode:
+        ``"dict"`` (default) or ``"box"``: a float32 vector in :attr:`columns` order,
+        the form stable-baselines3 and other RL libraries take as it is.
     """
 
     metadata = {"render_modes": []}
@@ -91,57 +115,75 @@ class SpoofEnv(gym.Env):
         episode: Episode | None = None,
         *,
         scenario: str | Path | Scenario = "highway",
-        seed: int = 0,
+        seed: int | None = None,
         sensor_seed: int | None = None,
         profile: str | None = None,
         attack: str | Attack | None = None,
         attack_options: dict | None = None,
         mode: str = "replay",
         cache_dir: str | Path | None = None,
+        obs_mode: str = "dict",
     ) -> None:
         if mode not in MODES:
             raise ConfigError(f"unknown SpoofEnv mode {mode!r}; known: {', '.join(MODES)}")
+        if obs_mode not in OBS_MODES:
+            raise ConfigError(
+                f"unknown SpoofEnv obs_mode {obs_mode!r}; known: {', '.join(OBS_MODES)}"
+            )
         if mode == "live" and episode is not None:
             raise ConfigError(
                 "live mode simulates its own episode; pass a scenario and "
                 "seed instead of an episode"
             )
+        if sensor_seed is not None and seed is None:
+            raise ConfigError(
+                "SpoofEnv: sensor_seed needs seed too (the sensor seed follows the traffic "
+                "seed at the offset sensor_seed - seed); pass seed= as well"
+            )
         self.mode = mode
+        self.obs_mode = obs_mode
         self.cache_dir = cache_dir
         self._fixed = episode
+        self._first_seed = None if seed is None else int(seed)
         self._sensor_offset = 0 if sensor_seed is None else int(sensor_seed) - int(seed)
         if episode is None:
-            self._recipe = recipes.recipe(
+            self._recipe: recipes.EpisodeRecipe | None = recipes.recipe(
                 scenario,
-                seed,
+                0 if seed is None else seed,
                 sensor_seed=sensor_seed,
                 profile=profile,
                 attack=recipes.as_attack(attack, **(attack_options or {})),
             )
-            columns = [*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS]
+            names = (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS)
         else:
             self._recipe = None
-            columns = episode.obs_columns
-        self.columns = columns
-        self.observation_space = observation_space(columns)
+            names = tuple(episode.obs_columns)
+        #: Observation column names in the order of the flat ``Box``: the ``Dict``'s key
+        #: order (gymnasium sorts it), so ``FlattenObservation`` gives the same order.
+        self.columns: tuple[str, ...] = tuple(observation_space(names).spaces)
+        columns = self.columns
+        self.observation_space = (
+            flat_observation_space(columns) if obs_mode == "box" else observation_space(columns)
+        )
         self.action_space = spaces.Discrete(2)
         self.episode: Episode | None = None
         self._index = 0
         self._n = 0
-        self._resets = 0
 
     # -- gymnasium API -------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is None and self._first_seed is not None:
+            seed = self._first_seed
+        self._first_seed = None
         super().reset(seed=seed)
         options = options or {}
         if "episode" in options:
-            self._fixed = options["episode"]
-        if self._recipe is not None and self._fixed is None:
-            if seed is not None:
-                self._recipe = self._with_seed(int(seed))
-            elif self._resets:
-                self._recipe = self._with_seed(self._recipe.seed + 1)
-        self._resets += 1
+            self._fixed = self._check_episode(options["episode"])
+        seeds: dict[str, int] = {}
+        if self._fixed is None:
+            traffic = int(seed) if seed is not None else self._draw_seed()
+            self._recipe = self._with_seed(traffic)
+            seeds = {"traffic_seed": self._recipe.seed, "sensor_seed": self._recipe.sensor_seed}
         self._index = 0
         if self.mode == "live":
             frame = self._start_live()
@@ -153,7 +195,9 @@ class SpoofEnv(gym.Env):
             )
             self._load_arrays(self.episode)
             frame = None
-        return self._emit(frame)
+        obs, info = self._emit(frame)
+        info.update(seeds)
+        return obs, info
 
     def step(self, action: Any):
         if self._index >= self._n - 1:
@@ -165,34 +209,62 @@ class SpoofEnv(gym.Env):
         return obs, 0.0, terminated, False, info
 
     # -- internals -----------------------------------------------------------------------
+    def _draw_seed(self) -> int:
+        """The next traffic seed, from ``np_random`` (so sub-envs seeded apart stay apart)."""
+        low = max(0, -self._sensor_offset)  # the sensor seed must not go negative
+        return int(self.np_random.integers(low, SEED_BOUND))
+
     def _with_seed(self, seed: int) -> recipes.EpisodeRecipe:
         rec = self._recipe
         return recipes.EpisodeRecipe(
             rec.scenario, seed, seed + self._sensor_offset, rec.profile, rec.attack
         )
 
+    def _check_episode(self, episode: Any) -> Episode:
+        if self.mode == "live":
+            raise ConfigError(
+                "reset(options={'episode': ...}) replays an episode; live mode cannot, "
+                "make the env with mode='replay'"
+            )
+        if not isinstance(episode, Episode):
+            raise ConfigError(
+                f"reset(options={{'episode': ...}}) needs a spoofbench Episode, "
+                f"got {type(episode).__name__}"
+            )
+        if tuple(observation_space(episode.obs_columns).spaces) != self.columns:
+            raise ConfigError(
+                f"reset(options={{'episode': ...}}): the episode's observation columns "
+                f"({', '.join(episode.obs_columns)}) differ from this env's "
+                f"({', '.join(self.columns)}); make a new SpoofEnv(episode) for it"
+            )
+        return episode
+
     def _load_arrays(self, episode: Episode) -> None:
         frame = episode.frame
-        self._obs = np.nan_to_num(frame[self.columns].to_numpy(dtype=np.float64), nan=0.0)
+        obs = np.nan_to_num(frame[list(self.columns)].to_numpy(dtype=np.float64), nan=0.0)
+        self._obs = obs.astype(np.float32) if self.obs_mode == "box" else obs
         truth_cols = [c for c in TRUTH_COLUMNS if c in frame]
         self._truth_cols = truth_cols
         self._truth = frame[truth_cols].to_numpy(dtype=np.float64)
-        self._t = frame["t"].to_numpy()
+        self._t = frame["t"].to_numpy(dtype=np.float64)
         self._n = len(frame)
 
     def _emit(self, frame: dict[str, float] | None):
+        """This frame's observation and info, as new objects (callers may keep them)."""
         i = self._index
         if frame is None:
             row = self._obs[i]
-            obs = {c: row[j, ...] for j, c in enumerate(self.columns)}
+            t = float(self._t[i])
             truth = dict(zip(self._truth_cols, self._truth[i].tolist(), strict=True))
         else:
-            obs = {
-                c: np.array(np.nan_to_num(frame[c], nan=0.0), dtype=np.float64)
-                for c in self.columns
-            }
+            row = np.nan_to_num(np.array([frame[c] for c in self.columns], dtype=np.float64))
+            t = float(frame["t"])
             truth = {c: float(frame[c]) for c in TRUTH_COLUMNS if c in frame}
-        return obs, {TRUTH_KEY: truth, "step": i, "t": float(obs["t"])}
+        if self.obs_mode == "box":
+            obs: Any = np.array(row, dtype=np.float32)
+        else:
+            obs = {c: np.array(row[j], dtype=np.float64) for j, c in enumerate(self.columns)}
+        return obs, {TRUTH_KEY: truth, "step": i, "t": t}
 
     def _start_live(self) -> dict[str, float]:
         rec = self._recipe
@@ -215,12 +287,3 @@ class SpoofEnv(gym.Env):
     def _attacked(self, frame: dict[str, float]) -> dict[str, float]:
         attack = self._recipe.attack
         return attack.step(frame) if attack is not None else frame
-
-
-def register_envs() -> None:
-    """Register ``spoofbench/SpoofEnv-v0`` with gymnasium (idempotent)."""
-    if ENV_ID not in gym.envs.registry:
-        gym.register(id=ENV_ID, entry_point="spoofbench.env:SpoofEnv")
-
-
-register_envs()

@@ -83,13 +83,19 @@ def test_paired_seeds_differ_only_where_the_attack_acts(highway_short, cache_dir
 
 
 def test_reset_seeds(highway_short, cache_dir) -> None:
+    """reset(seed=s) is the drive of traffic seed s; a plain reset() draws the next traffic
+    seed from np_random, so it is reproducible after a seeded reset and never seed s + 1."""
     env = SpoofEnv(scenario=highway_short, cache_dir=cache_dir)
-    a, _ = env.reset(seed=1)
+    a, ia = env.reset(seed=1)
     b, _ = env.reset(seed=1)
-    c, _ = env.reset()  # moves on to seed 2
-    d, _ = env.reset(seed=2)
+    c, ic = env.reset()
+    assert (ia["traffic_seed"], ia["sensor_seed"]) == (1, 1)
+    drawn = int(np.random.default_rng(1).integers(0, 2**31))  # np_random of reset(seed=1)
+    assert ic["traffic_seed"] == ic["sensor_seed"] == drawn
+    d, _ = env.reset(seed=drawn)
     assert float(a["gnss_e"]) == float(b["gnss_e"])
     assert float(c["gnss_e"]) == float(d["gnss_e"]) != float(a["gnss_e"])
+    assert env.episode.meta["seed"] == drawn
 
 
 def test_replays_a_given_episode_and_refuses_stepping_past_the_end(
