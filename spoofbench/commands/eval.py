@@ -16,6 +16,7 @@ from typing import Any
 
 from spoofbench.commands.common import (
     add_data_dir_option,
+    add_plugin_option,
     nonnegative_int,
     positive_float,
     positive_int,
@@ -162,6 +163,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="probability threshold in (0, 1) (default: the paper's, 0.5)",
     )
     add_data_dir_option(av, "; fetch the files with 'spoofbench data fetch av-gps'")
+    add_plugin_option(av)
     av.add_argument("--json", action="store_true", help="print the results as JSON")
     av.add_argument(
         "--out",
