@@ -41,13 +41,19 @@ Attack events (:func:`attack_events`, :func:`event_metrics`, :func:`summarize_ev
     frames between the previous event of the same segment (or the segment start) and this
     onset, so per-event counts add up without double counting.
 
+Stretches and clean hours (:func:`stretch_slices`, :func:`clean_hours`)
+    A *stretch* is a maximal run of consecutive scored rows inside one segment. The one
+    way spoofbench counts hours of clean driving — for calibration and for false alarms
+    per hour on held-out data alike — is: a stretch lasts ``t[-1] - t[0] + dt`` seconds
+    (each frame stands for the interval up to the next frame, the last one for one sample
+    interval ``dt``, so stretches add up), and clean hours are the sum over stretches.
+    Callers pass ``dt`` = the nominal frame period (``1 / Episode.rate_hz``); without it,
+    the median step of ``t``. See docs/evaluation.md, 'Clean hours'.
+
 Alarm onsets and false alarms per hour (:func:`alarm_onsets`, :func:`false_alarms_per_hour`)
     An alarm onset is a rising edge of the alarm sequence; an alarm already on at the first
-    frame of a stretch counts as one. A stretch of N frames lasts ``t[-1] - t[0] + dt``
-    seconds (each frame stands for one sample interval, so stretches add up), with ``dt``
-    the median step of ``t`` unless given. Clean data are passed as a list of arrays, one
-    per continuous stretch (split segmented episodes with ``Episode.segments()``).
-    False alarms per hour = total onsets / total hours.
+    frame of a stretch counts as one. Clean data are passed as a list of arrays, one per
+    stretch (:func:`stretch_slices`). False alarms per hour = total onsets / clean hours.
 
 Calibration (:func:`calibrate_threshold`)
     Thresholds are fitted on clean data only (the function takes no labels). The onset
@@ -87,9 +93,11 @@ __all__ = [
     "alarms_from_scores",
     "attack_events",
     "calibrate_threshold",
+    "clean_hours",
     "event_metrics",
     "false_alarms_per_hour",
     "step_metrics",
+    "stretch_slices",
     "summarize_events",
 ]
 
@@ -215,7 +223,8 @@ def _paired(values: Any, times: Any, vname: str, tname: str) -> list[tuple[Any, 
 
 
 def _duration_s(t: np.ndarray, dt: float | None, name: str) -> float:
-    """Seconds of driving a stretch represents: ``t[-1] - t[0] + dt``."""
+    """Seconds of driving a stretch represents: ``t[-1] - t[0] + dt`` (see 'Stretches and
+    clean hours' in the module docstring; the only place the rule is written)."""
     if dt is None:
         if len(t) < 2:
             raise DataError(
@@ -279,6 +288,32 @@ def step_metrics(
         "roc_auc": roc,
         "pr_auc": pr,
     }
+
+
+# -- stretches and clean hours ----------------------------------------------------------
+
+
+def stretch_slices(keep: ArrayLike, segment: ArrayLike) -> list[slice]:
+    """Maximal runs of True in ``keep`` that stay inside one segment (the stretches)."""
+    keep = np.asarray(keep, dtype=bool)
+    start = keep & (segment_starts(np.asarray(segment)) | ~np.concatenate(([False], keep[:-1])))
+    run_id = np.where(keep, np.cumsum(start), 0)
+    return [sl for rid, sl in segment_slices(run_id) if rid]
+
+
+def clean_hours(t_list: Sequence[ArrayLike] | np.ndarray, dt: float | None = None) -> float:
+    """Hours of clean driving that stretches stand for: Σ (``t[-1] - t[0] + dt``) / 3600.
+
+    One item of ``t_list`` per stretch; ``dt`` as in :func:`false_alarms_per_hour`.
+    """
+    _check_dt(dt)
+    seconds = 0.0
+    for i, t in enumerate(_stretches(t_list, "t_list")):
+        a = _vector(t, f"t_list[{i}]")
+        seconds += _duration_s(
+            _times(a, len(a), np.zeros(len(a)), f"t_list[{i}]"), dt, f"t_list[{i}]"
+        )
+    return seconds / _SECONDS_PER_HOUR
 
 
 # -- alarm onsets and false alarms per hour ---------------------------------------------

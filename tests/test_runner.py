@@ -3,12 +3,13 @@ itself."""
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import asdict
 
 import pandas as pd
 import pytest
 
+from spoofbench.atomic import dumps_json
 from spoofbench.detectors import Detector, register_detector
 from spoofbench.runner import DetectorResult, RunConfig, RunResult, run
 
@@ -16,6 +17,11 @@ DETECTORS = ("null", "random", "cusum", "nis", "oracle")
 
 # The runs here calibrate on minutes, not hours, of clean driving: the warning is expected.
 pytestmark = pytest.mark.filterwarnings("ignore::spoofbench.scoring.CalibrationWarning")
+
+
+def _plain(obj):
+    """As written to metrics.json (NaN as None), so that runs compare with ==."""
+    return json.loads(dumps_json(obj))
 
 
 def _run(tmp_path, spec, cache, name: str, **options) -> tuple[list[dict], pd.DataFrame]:
@@ -31,8 +37,30 @@ def _run(tmp_path, spec, cache, name: str, **options) -> tuple[list[dict], pd.Da
         **options,
     )
     result = run(config, progress=False)
-    metrics = [asdict(d) for d in result.detectors]
+    metrics = _plain([d.to_dict() for d in result.detectors])
     return metrics, pd.read_csv(tmp_path / name / "scores.csv.gz")
+
+
+def _raw_scores(metrics: list[dict]) -> list[float]:
+    return [
+        ev["score_at_detection"]
+        for d in metrics
+        for ev in d["event_records"]
+        if ev["score_at_detection"] is not None
+    ]
+
+
+def _without_raw_scores(metrics: list[dict]) -> list[dict]:
+    return [
+        {
+            **d,
+            "event_records": [
+                {k: v for k, v in ev.items() if k != "score_at_detection"}
+                for ev in d["event_records"]
+            ],
+        }
+        for d in metrics
+    ]
 
 
 def test_batch_on_any_number_of_workers_equals_the_streamed_wrapper_stack(
@@ -41,7 +69,11 @@ def test_batch_on_any_number_of_workers_equals_the_streamed_wrapper_stack(
     serial, serial_scores = _run(tmp_path, highway_short, cache_dir, "serial", workers=1)
     forked, forked_scores = _run(tmp_path, highway_short, cache_dir, "forked", workers=2)
     stream, stream_scores = _run(tmp_path, highway_short, cache_dir, "stream", stream=True)
-    assert serial == forked == stream
+    assert serial == forked
+    # Streaming equals batch in every measured number; raw scores agree to float rounding
+    # (a batch path may vectorise what streaming does frame by frame).
+    assert _without_raw_scores(serial) == _without_raw_scores(stream)
+    assert _raw_scores(serial) == pytest.approx(_raw_scores(stream), rel=1e-9)
     pd.testing.assert_frame_equal(serial_scores, forked_scores)
     pd.testing.assert_frame_equal(serial_scores, stream_scores)
     assert {d["name"] for d in serial} == set(DETECTORS)
@@ -102,7 +134,7 @@ def test_a_broken_detector_is_named_with_its_step_and_the_others_are_kept(
     alone, _ = _run(
         tmp_path, highway_short, cache_dir, f"alone{workers}", workers=workers, detectors=("cusum",)
     )
-    assert asdict(result["cusum"]) == alone[0]
+    assert _plain(result["cusum"].to_dict()) == alone[0]
 
 
 def _result(

@@ -1,0 +1,134 @@
+"""What a detector is judged on: clean calibration data and test episodes, with the rows
+that are scored.
+
+Both hold :class:`~spoofbench.episode.Episode` objects (times, segments and the frame
+rate come with them). ``scored`` selects the rows that count, per episode — every row by
+default; the AV-GPS protocol scores only the endpoints of full windows
+(:func:`spoofbench.datasets.avgps.endpoint_mask`). The detector still sees every row of
+an episode (its score at a row may use the rows before it); only the scored rows enter
+thresholds and metrics. See docs/evaluation.md, 'Calibration and test data'.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from spoofbench.episode import Episode
+from spoofbench.errors import DataError
+from spoofbench.scoring import clean_hours, stretch_slices
+
+__all__ = ["CalibrationSet", "RowSelector", "TestSet", "frame_period", "scored_rows", "stretches"]
+
+#: Rows that count, per episode: ``scored(episode)`` is a boolean array of its length.
+RowSelector = Callable[[Episode], np.ndarray]
+
+
+def scored_rows(episode: Episode, scored: RowSelector | None) -> np.ndarray:
+    """The boolean mask of ``episode``'s scored rows (every row when ``scored`` is None)."""
+    if scored is None:
+        return np.ones(len(episode), dtype=bool)
+    mask = np.asarray(scored(episode), dtype=bool)
+    if mask.shape != (len(episode),):
+        raise DataError(
+            f"{episode.source}: the scored-row selector gave shape {mask.shape} for "
+            f"{len(episode)} rows; it must return one bool per row"
+        )
+    return mask
+
+
+def stretches(episode: Episode, rows: np.ndarray) -> list[slice]:
+    """The stretches of ``episode`` among ``rows`` (a boolean mask): maximal runs of
+    consecutive rows inside one segment (:func:`spoofbench.scoring.stretch_slices`)."""
+    return stretch_slices(rows, episode.frame["segment"].to_numpy())
+
+
+def frame_period(episodes: Sequence[Episode], what: str) -> float:
+    """The one frame period (1 / rate) of ``episodes``; mixed rates are an error."""
+    rates = {ep.rate_hz for ep in episodes}
+    if len(rates) > 1:
+        shown = ", ".join(f"{r:g} Hz" for r in sorted(rates))
+        raise DataError(
+            f"{what}: episodes at different rates ({shown}); judge each rate on its own"
+        )
+    return 1.0 / rates.pop() if rates else 1.0
+
+
+def _hours(episodes: Sequence[Episode], scored: RowSelector | None, what: str) -> float:
+    times = []
+    for ep in episodes:
+        t = ep.frame["t"].to_numpy()
+        times += [t[sl] for sl in stretches(ep, scored_rows(ep, scored))]
+    return clean_hours(times, frame_period(episodes, what)) if times else 0.0
+
+
+@dataclass(frozen=True)
+class CalibrationSet:
+    """Clean data: detectors are fitted on ``fit`` and thresholded on ``threshold``.
+
+    ``threshold`` defaults to the fit episodes. ``scored`` selects the threshold data's
+    scored rows (fit tables are always passed whole). Labels are never read.
+    """
+
+    fit: tuple[Episode, ...]
+    threshold: tuple[Episode, ...] | None = None
+    scored: RowSelector | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "fit", tuple(self.fit))
+        if self.threshold is not None:
+            object.__setattr__(self, "threshold", tuple(self.threshold))
+
+    @property
+    def threshold_episodes(self) -> tuple[Episode, ...]:
+        return self.fit if self.threshold is None else self.threshold
+
+    def hours(self) -> float:
+        """Clean hours of the threshold data's scored rows (docs/evaluation.md)."""
+        return _hours(self.threshold_episodes, self.scored, "calibration data")
+
+
+@dataclass(frozen=True)
+class TestSet:
+    """Test episodes (metrics and events on their scored rows), and optionally held-out
+    clean episodes for false alarms per hour.
+
+    Without ``clean``, false alarms per hour are counted on the normal (label 0) scored
+    rows of ``episodes`` themselves.
+    """
+
+    __test__ = False  # not a pytest class
+
+    episodes: tuple[Episode, ...]
+    clean: tuple[Episode, ...] = ()
+    scored: RowSelector | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "episodes", tuple(self.episodes))
+        object.__setattr__(self, "clean", tuple(self.clean))
+
+    @property
+    def all_episodes(self) -> tuple[Episode, ...]:
+        """Every episode a detector scores: the test episodes, then the clean ones."""
+        return (*self.episodes, *self.clean)
+
+    def false_alarm_rows(self) -> list[tuple[int, np.ndarray]]:
+        """``(index into all_episodes, rows)`` of the data false alarms are counted on."""
+        if self.clean:
+            n = len(self.episodes)
+            return [(n + i, scored_rows(ep, self.scored)) for i, ep in enumerate(self.clean)]
+        return [
+            (i, scored_rows(ep, self.scored) & (ep.labels == 0))
+            for i, ep in enumerate(self.episodes)
+        ]
+
+    def clean_hours(self) -> float:
+        """Clean hours behind the false alarms per hour (docs/evaluation.md)."""
+        eps = self.all_episodes
+        times = []
+        for i, rows in self.false_alarm_rows():
+            t = eps[i].frame["t"].to_numpy()
+            times += [t[sl] for sl in stretches(eps[i], rows)]
+        return clean_hours(times, frame_period(eps, "test data")) if times else 0.0

@@ -1,0 +1,641 @@
+"""Judging detectors: fit → threshold → score → metrics, each detector on its own.
+
+:func:`judge` is the one path every caller takes (``spoofbench run``, ``eval av-gps``,
+``ablate``, ``benchmarks/learned_results.py``): it fits a detector on the clean fit
+tables, asks the threshold rule for its threshold (scoring the clean threshold data if
+the rule needs scores), scores the test episodes, and measures them
+(:func:`measure`). :func:`judge_all` judges many detectors, over forked workers or
+stacked on one streaming environment; :func:`judge_scores` measures precomputed scores
+(a recorded flag, a model scored outside a Detector).
+
+Failure isolation (docs/evaluation.md, 'Failure isolation'): every detector gets its own
+copy of every table; a detector that raises, returns NaN or the wrong shape, or modifies
+a table it was given, gets a one-line error naming it and the step, NaN scores and no
+metrics — and every other detector's numbers stay exactly what they are without it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from functools import cached_property
+from typing import Any, Protocol
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from spoofbench.episode import Episode
+from spoofbench.errors import ConfigError
+from spoofbench.evaluation.data import (
+    CalibrationSet,
+    TestSet,
+    frame_period,
+    scored_rows,
+    stretches,
+)
+from spoofbench.evaluation.rules import (
+    CleanScores,
+    TargetFalseAlarmRate,
+    Threshold,
+    ThresholdRule,
+)
+from spoofbench.parallel import fork_map
+from spoofbench.scoring import (
+    alarms_from_scores,
+    event_metrics,
+    false_alarms_per_hour,
+    step_metrics,
+    summarize_events,
+)
+
+__all__ = [
+    "DetectorLike",
+    "DetectorResult",
+    "Measurement",
+    "Preflight",
+    "judge",
+    "judge_all",
+    "judge_scores",
+    "measure",
+    "offset_norm",
+    "score_stack",
+]
+
+
+class DetectorLike(Protocol):
+    """What the core needs of a detector (:class:`spoofbench.detectors.Detector` has it)."""
+
+    score_kind: str
+    threshold: float | None
+    error_: Any
+
+    @property
+    def info_key(self) -> str: ...
+
+    @property
+    def alarm_threshold(self) -> float: ...
+
+    def fit(self, clean: Sequence[pd.DataFrame]) -> Any: ...
+
+    def score_batch(self, obs: pd.DataFrame) -> np.ndarray: ...
+
+
+#: A pre-flight check run on each detector before fitting: a message refuses it.
+Preflight = Callable[[Any], "str | None"]
+
+
+@dataclass
+class DetectorResult:
+    """Everything measured about one detector: the one result type of every caller.
+
+    ``step`` are :func:`~spoofbench.scoring.step_metrics` on the scored test rows,
+    ``events`` the :func:`~spoofbench.scoring.summarize_events` summary and
+    ``event_records`` one dict per attack event (rows are rows of the episode
+    ``episode``), ``false_alarms_per_hour`` is counted on ``clean_hours`` of held-out
+    clean data. ``scores`` holds the raw scores of every test episode, then of every
+    held-out clean episode (NaN when the detector failed); it is left out of
+    :meth:`to_dict`.
+    """
+
+    name: str
+    description: str = ""
+    score_kind: str = "statistic"
+    is_bound: bool = False
+    params: dict[str, Any] = field(default_factory=dict)
+    threshold: float = math.nan
+    threshold_rule: str = ""
+    calibration: dict[str, Any] | None = None
+    step: dict[str, float] = field(default_factory=dict)
+    events: dict[str, Any] = field(default_factory=dict)
+    event_records: list[dict[str, Any]] = field(default_factory=list)
+    false_alarms_per_hour: float = math.nan
+    clean_hours: float = math.nan
+    error: str | None = None
+    scores: list[np.ndarray] = field(default_factory=list, repr=False, compare=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON-ready fields (everything but the raw scores)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "scores"}
+
+    def row(self) -> dict[str, Any]:
+        """The leaderboard row (``spoofbench run``'s table)."""
+        return {
+            "detector": self.name + (" (bound)" if self.is_bound else ""),
+            "detection_rate": self.events.get("detection_rate", math.nan),
+            "median_delay_s": self.events.get("median_delay_s", math.nan),
+            "median_offset_m": self.events.get("median_offset_at_detection_m", math.nan),
+            "false_alarms_per_h": self.false_alarms_per_hour,
+            "f1": self.step.get("f1", math.nan),
+            "roc_auc": self.step.get("roc_auc", math.nan),
+            "error": self.error or "",
+        }
+
+
+class _Failed(Exception):
+    """A detector broke the contract at one step (the message names it and the step)."""
+
+
+# -- the tables each detector is handed a copy of ------------------------------------------
+
+
+class _Frames:
+    """The observation tables of one evaluation, built once and never handed out: each
+    detector gets copies, and its copy is compared with these afterwards."""
+
+    def __init__(self, calibration: CalibrationSet | None, test: TestSet) -> None:
+        self.calibration = calibration
+        self.test = test
+
+    def build(self, *, threshold: bool, scoring: bool) -> None:
+        """Build the shared tables now, before any fork, so that workers inherit them."""
+        tables = [self.fit, self.threshold if threshold else [], self.scoring if scoring else []]
+        del tables
+
+    @cached_property
+    def fit(self) -> list[pd.DataFrame]:
+        return (
+            [] if self.calibration is None else [ep.observations() for ep in self.calibration.fit]
+        )
+
+    @cached_property
+    def threshold(self) -> list[pd.DataFrame]:
+        if self.calibration is None:
+            return []
+        if self.calibration.threshold is None:
+            return self.fit
+        return [ep.observations() for ep in self.calibration.threshold]
+
+    @cached_property
+    def scoring(self) -> list[pd.DataFrame]:
+        return [ep.observations() for ep in self.test.all_episodes]
+
+
+def _fit(det: Any, name: str, tables: Sequence[pd.DataFrame]) -> None:
+    given = [t.copy() for t in tables]
+    handed = list(given)
+    try:
+        det.fit(handed)
+    except Exception as exc:
+        raise _Failed(f"detector {name!r} failed to fit: {exc}") from None
+    if len(handed) != len(given) or any(a is not b for a, b in zip(handed, given, strict=False)):
+        raise _Failed(
+            f"detector {name!r} modified the list of tables it was given in fit; "
+            "a detector must not change its inputs"
+        )
+    for i, (mine, ref) in enumerate(zip(given, tables, strict=True)):
+        if not mine.equals(ref):
+            raise _Failed(
+                f"detector {name!r} modified its input table in fit (table {i + 1} of "
+                f"{len(tables)}); a detector must not change its inputs (work on a copy)"
+            )
+
+
+def _checked(values: Any, name: str, n: int, step: str, error: Any = None) -> np.ndarray:
+    """``values`` as one finite float per frame, or a :class:`_Failed` saying what is wrong."""
+    if error is not None:
+        raise _Failed(f"{error} ({step})")
+    try:
+        scores = np.array(values, dtype=float)
+    except (TypeError, ValueError):
+        raise _Failed(
+            f"detector {name!r} returned a {type(values).__name__} instead of one score "
+            f"per frame ({step})"
+        ) from None
+    if scores.ndim == 0:
+        raise _Failed(f"detector {name!r} returned a scalar for {n} frames ({step})")
+    if scores.ndim != 1:
+        raise _Failed(
+            f"detector {name!r} returned an array of shape {scores.shape} for {n} frames "
+            f"({step}); return one score per frame"
+        )
+    if len(scores) != n:
+        raise _Failed(f"detector {name!r} returned {len(scores)} scores for {n} frames ({step})")
+    bad = np.flatnonzero(~np.isfinite(scores))
+    if len(bad):
+        raise _Failed(
+            f"detector {name!r} returned a non-finite score ({scores[bad[0]]}) at frame "
+            f"{int(bad[0])} ({step})"
+        )
+    return scores
+
+
+def _score(det: Any, name: str, table: pd.DataFrame, step: str) -> np.ndarray:
+    mine = table.copy()
+    try:
+        values = det.score_batch(mine)
+    except Exception as exc:
+        raise _Failed(f"detector {name!r} failed to score: {exc} ({step})") from None
+    scores = _checked(values, name, len(table), step, getattr(det, "error_", None))
+    if not mine.equals(table):
+        raise _Failed(
+            f"detector {name!r} modified its input table in score_batch ({step}); a "
+            "detector must not change its inputs (work on a copy)"
+        )
+    return scores
+
+
+# -- thresholds ----------------------------------------------------------------------------
+
+
+def clean_scores(
+    episodes: Sequence[Episode], scores: Sequence[np.ndarray], scored: Any
+) -> CleanScores:
+    """Scores and times of the stretches of the scored rows (what a rule is given)."""
+    values, times = [], []
+    for ep, s in zip(episodes, scores, strict=True):
+        t = ep.frame["t"].to_numpy()
+        for sl in stretches(ep, scored_rows(ep, scored)):
+            values.append(s[sl])
+            times.append(t[sl])
+    return CleanScores(tuple(values), tuple(times), frame_period(episodes, "calibration data"))
+
+
+def _threshold(det: Any, name: str, rule: ThresholdRule, frames: _Frames) -> Threshold:
+    leaf = rule.rule_for(det)
+    clean = None
+    if leaf.needs_scores:
+        cal = frames.calibration
+        if cal is None or not cal.threshold_episodes:
+            raise ConfigError(
+                f"threshold rule {leaf.describe()!r} needs clean calibration data; give "
+                "calibration episodes"
+            )
+        scores = [_score(det, name, t, "calibration") for t in frames.threshold]
+        clean = clean_scores(cal.threshold_episodes, scores, cal.scored)
+    try:
+        found = leaf.find(clean)
+    except Exception as exc:
+        raise _Failed(
+            f"detector {name!r}: threshold rule {leaf.describe()!r} failed: {exc}"
+        ) from None
+    if not isinstance(found, Threshold):
+        found = Threshold(found, leaf.describe())
+    value = found.value
+    if value is not None and (
+        isinstance(value, bool) or not isinstance(value, int | float | np.number) or np.isnan(value)
+    ):
+        raise _Failed(
+            f"detector {name!r}: threshold rule {leaf.describe()!r} gave {value!r}; a "
+            "rule must give a number or None"
+        )
+    return Threshold(None if value is None else float(value), found.rule, found.calibration)
+
+
+# -- metrics ---------------------------------------------------------------------------
+
+
+@dataclass
+class Measurement:
+    """The metrics of one detector's scores at one threshold (see :class:`DetectorResult`)."""
+
+    step: dict[str, float]
+    events: dict[str, Any]
+    event_records: list[dict[str, Any]]
+    false_alarms_per_hour: float
+    clean_hours: float
+
+
+def offset_norm(ep: Episode) -> np.ndarray:
+    """The true offset's magnitude per row in metres (NaN where the episode has none)."""
+    if "offset_e" not in ep.frame:
+        return np.full(len(ep), np.nan)
+    return np.hypot(ep.frame["offset_e"].to_numpy(), ep.frame["offset_n"].to_numpy())
+
+
+def _none_if_nan(value: Any) -> Any:
+    if value is None or value is pd.NA or (isinstance(value, float) and math.isnan(value)):
+        return None
+    return value
+
+
+def _compress(ep: Episode, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The scored rows of ``ep`` as ``(row index, stretch id, first row of its stretch)``."""
+    spans = stretches(ep, rows)
+    lengths = np.array([sl.stop - sl.start for sl in spans], dtype=np.int64)
+    index = np.concatenate([np.arange(sl.start, sl.stop) for sl in spans] or [np.zeros(0)])
+    first = np.zeros(len(index), dtype=bool)
+    first[np.cumsum(lengths) - lengths] = True
+    return index.astype(np.int64), np.repeat(np.arange(len(spans)), lengths), first
+
+
+def _records(
+    i: int, ep: Episode, table: pd.DataFrame, index: np.ndarray, first: np.ndarray, s: np.ndarray
+) -> list[dict[str, Any]]:
+    """One dict per event of ``table`` (rows of the compressed arrays) in episode rows."""
+    seg = ep.frame["segment"].to_numpy()
+    out = []
+    for ev in table.itertuples(index=False):
+        k = int(ev.detection_row) if ev.detected else None
+        out.append(
+            {
+                "episode": i,
+                "segment": int(seg[index[ev.onset_row]]),
+                "onset_row": int(index[ev.onset_row]),
+                "stop_row": int(index[ev.stop_row - 1]) + 1,
+                "onset_s": float(ev.onset_s),
+                # The attack starts inside the scored rows, not at a stretch's first row,
+                # so its delay means something.
+                "onset_observed": not bool(first[ev.onset_row]),
+                "detected": k is not None,
+                "detection_row": None if k is None else int(index[k]),
+                "detection_s": None if k is None else float(ev.detection_s),
+                "delay_steps": None if k is None else int(ev.delay_steps),
+                "delay_s": None if k is None else float(ev.delay_s),
+                "offset_at_detection_m": _none_if_nan(ev.offset_at_detection_m),
+                "score_at_detection": None if k is None else float(s[k]),
+                "alarms_before_onset": int(ev.alarms_before_onset),
+            }
+        )
+    return out
+
+
+def measure(scores: Sequence[np.ndarray], test: TestSet, threshold: float) -> Measurement:
+    """Metrics of ``scores`` (one array per episode of ``test.all_episodes``) at
+    ``threshold``: per step and per event on the scored rows of the test episodes, false
+    alarms per hour on the held-out clean data (docs/evaluation.md, 'Metrics')."""
+    episodes = test.all_episodes
+    if len(scores) != len(episodes):
+        raise ConfigError(f"measure: {len(scores)} score arrays for {len(episodes)} episodes")
+    labels, values, alarms, tables, records = [], [], [], [], []
+    for i, ep in enumerate(test.episodes):
+        index, stretch_id, first = _compress(ep, scored_rows(ep, test.scored))
+        if not len(index):
+            continue
+        s = np.asarray(scores[i], dtype=float)[index]
+        a = alarms_from_scores(s, threshold)
+        y = ep.labels[index]
+        t = ep.frame["t"].to_numpy()[index]
+        table = event_metrics(y, a, t, stretch_id, offset_norm(ep)[index])
+        labels.append(y)
+        values.append(s)
+        alarms.append(a)
+        tables.append(table)
+        records += _records(i, ep, table, index, first, s)
+    step: dict[str, float] = {}
+    events: dict[str, Any] = {}
+    if tables:
+        step = step_metrics(np.concatenate(labels), np.concatenate(alarms), np.concatenate(values))
+        events = summarize_events(pd.concat(tables, ignore_index=True))
+    fa_alarms, fa_times = [], []
+    for i, rows in test.false_alarm_rows():
+        ep = episodes[i]
+        t = ep.frame["t"].to_numpy()
+        s = np.asarray(scores[i], dtype=float)
+        for sl in stretches(ep, rows):
+            fa_alarms.append(alarms_from_scores(s[sl], threshold))
+            fa_times.append(t[sl])
+    far, hours = math.nan, 0.0
+    if fa_times:
+        far = false_alarms_per_hour(fa_alarms, fa_times, dt=frame_period(episodes, "test data"))
+        hours = test.clean_hours()
+    return Measurement(step, events, records, far, hours)
+
+
+# -- one detector ------------------------------------------------------------------------
+
+
+def _params(det: Any) -> dict[str, Any]:
+    """``det.get_params()`` as JSON-ready values (others as their repr)."""
+    try:
+        params = dict(det.get_params())
+    except Exception as exc:  # a broken get_params is reported, not fatal
+        return {"<error>": f"get_params failed: {exc}"}
+    return {str(k): _plain(v) for k, v in params.items()}
+
+
+def _plain(value: Any) -> Any:
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    return repr(value)
+
+
+def _blank(det: Any, test: TestSet) -> DetectorResult:
+    cls = type(det)
+    return DetectorResult(
+        name=det.info_key,
+        description=getattr(cls, "description", ""),
+        score_kind=getattr(det, "score_kind", "statistic"),
+        is_bound=bool(getattr(det, "is_bound", False)),
+        params=_params(det),
+        scores=[np.full(len(ep), np.nan) for ep in test.all_episodes],
+    )
+
+
+def _fill(result: DetectorResult, scores: list[np.ndarray], test: TestSet) -> DetectorResult:
+    m = measure(scores, test, result.threshold)
+    result.step, result.events, result.event_records = m.step, m.events, m.event_records
+    result.false_alarms_per_hour, result.clean_hours = m.false_alarms_per_hour, m.clean_hours
+    result.scores = scores
+    return result
+
+
+def _prepare(
+    det: Any, frames: _Frames, rule: ThresholdRule, preflight: Preflight | None
+) -> DetectorResult:
+    """Pre-flight, fit and threshold ``det``; a failure is written into the result."""
+    result = _blank(det, frames.test)
+    name = result.name
+    try:
+        if preflight is not None:
+            try:
+                refusal = preflight(det)
+            except Exception as exc:
+                refusal = f"the pre-flight check failed: {exc}"
+            if refusal:
+                raise _Failed(f"detector {name!r} refused: {refusal}")
+        if frames.calibration is not None:
+            _fit(det, name, frames.fit)
+        found = _threshold(det, name, rule, frames)
+        det.threshold = found.value
+        result.threshold = float(det.alarm_threshold)
+        result.threshold_rule = found.rule
+        result.calibration = found.calibration
+    except _Failed as failure:
+        result.error = str(failure)
+    return result
+
+
+def _judge(
+    det: Any, frames: _Frames, rule: ThresholdRule, preflight: Preflight | None
+) -> DetectorResult:
+    result = _prepare(det, frames, rule, preflight)
+    if result.error is not None:
+        return result
+    try:
+        scores = [_score(det, result.name, t, "scoring") for t in frames.scoring]
+    except _Failed as failure:
+        result.error = str(failure)
+        return result
+    return _fill(result, scores, frames.test)
+
+
+def judge(
+    detector: DetectorLike,
+    calibration: CalibrationSet | None,
+    test: TestSet,
+    rule: ThresholdRule | None = None,
+    *,
+    preflight: Preflight | None = None,
+) -> DetectorResult:
+    """Fit ``detector`` on the clean fit tables, set its threshold by ``rule`` (default:
+    1 false alarm per hour on the clean threshold data), score ``test`` and measure it.
+
+    ``detector`` is fitted and thresholded in place. It never raises for a detector's
+    fault: the result's ``error`` says what went wrong and at which step.
+    ``calibration=None`` skips fitting (for a rule that needs no scores).
+    """
+    return _judge(detector, _Frames(calibration, test), rule or TargetFalseAlarmRate(), preflight)
+
+
+def _judge_task(shared: tuple[Any, ...], index: int) -> DetectorResult:
+    detectors, frames, rule, preflight = shared
+    return _judge(detectors[index], frames, rule, preflight)
+
+
+def judge_all(
+    detectors: Sequence[DetectorLike],
+    calibration: CalibrationSet | None,
+    test: TestSet,
+    rule: ThresholdRule | None = None,
+    *,
+    workers: int = 1,
+    stream: bool = False,
+    preflight: Preflight | None = None,
+    progress: bool = False,
+) -> list[DetectorResult]:
+    """:func:`judge` every detector on its own, in order.
+
+    Batch (default): over ``workers`` forked processes; each detector is judged alone on
+    its own copies of the same frames, so the numbers do not depend on ``workers`` (the
+    detectors are fitted in the workers, not here). ``stream=True``: every detector is
+    fitted and thresholded here, then all are stacked as wrappers on one
+    :class:`~spoofbench.env.SpoofEnv` per episode and scored one frame per step.
+    """
+    rule = rule or TargetFalseAlarmRate()
+    names = [d.info_key for d in detectors]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ConfigError(
+            f"detector name(s) {', '.join(map(repr, twice))} given twice; give each "
+            "detector its own key="
+        )
+    frames = _Frames(calibration, test)
+    frames.build(
+        threshold=any(rule.rule_for(d).needs_scores for d in detectors), scoring=not stream
+    )
+    if stream:
+        return _judge_stream(detectors, frames, rule, preflight, progress)
+    return fork_map(
+        _judge_task,
+        (detectors, frames, rule, preflight),
+        len(detectors),
+        workers=workers,
+        desc="calibrating and scoring",
+        unit="detector",
+        progress=progress,
+    )
+
+
+# -- streaming ---------------------------------------------------------------------------
+
+
+def score_stack(
+    episode: Episode, detectors: Sequence[Any]
+) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Stream one episode through a stack of detector wrappers.
+
+    Returns the scores per detector key, and the failure message of every detector that
+    raised or returned a non-finite score (its later scores are NaN; the others go on).
+    """
+    from spoofbench.env import SpoofEnv
+
+    env: Any = SpoofEnv(episode)
+    for det in detectors:
+        env = det.wrap(env)
+    scores: dict[str, list[float]] = {d.info_key: [] for d in detectors}
+    _, info = env.reset()
+    done = False
+    while True:
+        for key, value in info.get("spoof_score", {}).items():
+            scores[key].append(value)
+        if done:
+            break
+        _, _, terminated, truncated, info = env.step(0)
+        done = terminated or truncated
+    errors = {d.info_key: str(d.error_) for d in detectors if d.error_ is not None}
+    return {k: np.asarray(v, dtype=float) for k, v in scores.items()}, errors
+
+
+def _judge_stream(
+    detectors: Sequence[Any],
+    frames: _Frames,
+    rule: ThresholdRule,
+    preflight: Preflight | None,
+    progress: bool,
+) -> list[DetectorResult]:
+    results = [_prepare(det, frames, rule, preflight) for det in detectors]
+    live = [(det, r) for det, r in zip(detectors, results, strict=True) if r.error is None]
+    streamed: dict[str, list[np.ndarray]] = {r.name: [] for _, r in live}
+    for ep in tqdm(
+        frames.test.all_episodes,
+        desc="streaming",
+        unit="episode",
+        disable=not progress,
+        leave=False,
+    ):
+        on = [(det, r) for det, r in live if r.error is None]
+        scores, errors = score_stack(ep, [det for det, _ in on])
+        for _, r in on:
+            try:
+                streamed[r.name].append(
+                    _checked(scores[r.name], r.name, len(ep), "scoring", errors.get(r.name))
+                )
+            except _Failed as failure:
+                r.error = str(failure)
+    for _, r in live:
+        if r.error is None:
+            _fill(r, streamed[r.name], frames.test)
+    return results
+
+
+# -- precomputed scores -------------------------------------------------------------------
+
+
+def judge_scores(
+    name: str,
+    scores: Sequence[Any],
+    test: TestSet,
+    threshold: float,
+    **fields: Any,
+) -> DetectorResult:
+    """Measure precomputed ``scores`` (one array per episode of ``test.all_episodes``) at
+    ``threshold``, with the same checks and metrics as :func:`judge`.
+
+    ``fields`` fill the rest of the result (``score_kind``, ``threshold_rule``, …).
+    """
+    episodes = test.all_episodes
+    result = DetectorResult(
+        name=name,
+        threshold=float(threshold),
+        scores=[np.full(len(ep), np.nan) for ep in episodes],
+        **fields,
+    )
+    if len(scores) != len(episodes):
+        result.error = f"{name!r}: {len(scores)} score arrays for {len(episodes)} episodes"
+        return result
+    try:
+        checked = [
+            _checked(s, name, len(ep), "scoring") for s, ep in zip(scores, episodes, strict=True)
+        ]
+    except _Failed as failure:
+        result.error = str(failure)
+        return result
+    return _fill(result, checked, test)
