@@ -1,4 +1,4 @@
-"""GNSS spoofing attacks: an offset d(t) added to the reported GNSS position (DESIGN §4).
+"""GNSS spoofing attacks: an offset d(t) added to the reported GNSS position.
 
 With τ = t − onset, an attack family gives the signed magnitude m(τ) of the offset along a
 unit direction u fixed at onset, so d(t) = m(τ)·u for onset ≤ t (< onset + duration) and
@@ -26,6 +26,11 @@ Streaming (:meth:`Attack.step`, one frame at a time, for the live environment) a
 agree to the bit. Families are registered by name in :data:`ATTACKS` (entry-point group
 ``spoofbench.attacks``); :func:`make_attack` builds one from a preset in ``attacks/``, a
 TOML path, or a family name.
+
+A family of your own subclasses :class:`Attack`, gives :meth:`Attack.magnitude`, stores
+each constructor keyword under its own name (as scikit-learn estimators do) and is
+registered with :func:`register_attack`; its own keywords then appear in
+:meth:`Attack.get_params` and :meth:`Attack.describe`, so a run records them.
 """
 
 from __future__ import annotations
@@ -299,8 +304,35 @@ class Attack(abc.ABC):
         meta = {**episode.meta, "attack": self.describe()}
         return Episode(frame, meta, source=episode.source)
 
+    def get_params(self) -> dict[str, Any]:
+        """Every constructor option and its value, a plugin family's own ones included.
+
+        Read from the attribute of the same name, else from the options
+        :func:`make_attack` was given, else the signature's default; so
+        ``type(a)(**a.get_params())`` rebuilds the attack.
+        """
+        given = getattr(self, "options_", {})
+        defaults = _defaults(type(self))
+        out: dict[str, Any] = {}
+        for name in attack_options(type(self))[0]:
+            if hasattr(self, name):
+                out[name] = getattr(self, name)
+            elif name in given:
+                out[name] = given[name]
+            else:
+                out[name] = defaults.get(name)
+        return out
+
     def describe(self) -> dict[str, Any]:
-        """The attack as episode metadata (JSON-ready)."""
+        """The attack as episode metadata (JSON-ready): the fixed keys below, then any
+        option of a plugin family's own (from :meth:`get_params`)."""
+        out = self._describe_fixed()
+        for key, value in self.get_params().items():
+            if out.get(key) is None:  # absent, or a slot only some families fill (period_s)
+                out[key] = value
+        return out
+
+    def _describe_fixed(self) -> dict[str, Any]:
         unit = self.unit_
         return {
             "name": self.name,
@@ -386,9 +418,6 @@ class Meander(Attack):
         w = 2 * math.pi / self.period_s
         return self.rate * (np.sin(w * tau) + w * tau * np.cos(w * tau))
 
-    def describe(self) -> dict[str, Any]:
-        return {**super().describe(), "period_s": self.period_s}
-
 
 class Step(Attack):
     """d = rate (metres) from onset: a jump, the non-gradual control."""
@@ -412,6 +441,12 @@ def register_attack(name: str, cls: type[Attack], *, overwrite: bool = False) ->
     if not (isinstance(cls, type) and issubclass(cls, Attack)):
         raise ConfigError(
             f"attack {name!r}: {cls!r} is not a subclass of spoofbench.attacks.Attack"
+        )
+    missing = sorted(getattr(cls, "__abstractmethods__", ()))
+    if missing:
+        raise ConfigError(
+            f"attack {name!r}: {cls.__module__}.{cls.__qualname__} does not define "
+            f"{', '.join(missing)}; give it magnitude(self, tau) -> offset in metres"
         )
     return ATTACKS.register(name, cls, overwrite=overwrite)
 
@@ -437,6 +472,44 @@ def attack_options(cls: type[Attack]) -> tuple[tuple[str, ...], tuple[str, ...]]
         if not any(p.kind is p.VAR_KEYWORD for p in params):
             break
     return tuple(names), tuple(required)
+
+
+def _defaults(cls: type[Attack]) -> dict[str, Any]:
+    """Signature defaults of every option of ``cls`` (following ``**options``)."""
+    found: dict[str, Any] = {}
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        params = list(inspect.signature(init).parameters.values())[1:]
+        for p in params:
+            if p.default is not p.empty:
+                found.setdefault(p.name, p.default)
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            break
+    return found
+
+
+def option_parameters(cls: type[Attack]) -> dict[str, inspect.Parameter]:
+    """The :class:`inspect.Parameter` of every option of ``cls`` (for type checks)."""
+    found: dict[str, inspect.Parameter] = {}
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        params = list(inspect.signature(init).parameters.values())[1:]
+        for p in params:
+            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY):
+                found.setdefault(p.name, p)
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            break
+    return found
+
+
+def merge_options(defaults: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Attack options ``defaults`` updated by ``overrides`` (see :func:`_merge`): what a
+    preset and the CLI, or a recorded run and the CLI, combine with."""
+    return _merge(defaults, overrides)
 
 
 def _merge(defaults: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
@@ -485,6 +558,7 @@ def _build(
     except ConfigError as exc:
         raise ConfigError(f"attack {name!r} ({where}): {exc}") from None
     attack.name = name
+    attack.options_ = params
     if not attack.family:
         attack.family = family
     return attack
@@ -520,8 +594,34 @@ def make_attack(name_or_path: str | Path, **overrides: Any) -> Attack:
         return _from_preset(name, table, path, given)
     if text in ATTACKS:
         return _build(ATTACKS.get(text), text, text, {}, given, f"family {text!r}")
-    raise ConfigError(
+    raise _unknown(text)
+
+
+def _unknown(text: str) -> ConfigError:
+    skipped = ATTACKS.skipped_error(text)
+    if skipped is not None:
+        return skipped
+    return ConfigError(
         f"unknown attack {text!r}; presets: "
         f"{', '.join(catalog_names('attacks')) or '(none)'}; families: "
-        f"{', '.join(ATTACKS)} (or give a .toml path)"
+        f"{', '.join(ATTACKS)} (or give a .toml path; a family of your own needs "
+        "--plugin FILE.py or an entry point in 'spoofbench.attacks')"
     )
+
+
+def attack_class(name_or_path: str | Path) -> type[Attack]:
+    """The class :func:`make_attack` would build for ``name_or_path`` (preset, TOML path or
+    family), without building it: what ``--param ATTACK.KEY=VALUE`` is checked against."""
+    text = str(name_or_path)
+    if text.endswith(".toml") or "/" in text or text in catalog_names("attacks"):
+        _, table, path = resolve("attacks", name_or_path)
+        family = table.get("family")
+        if not isinstance(family, str):
+            raise ConfigError(f'{path}: needs family = "..." (one of {", ".join(ATTACKS)})')
+        try:
+            return ATTACKS.get(family)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
+    if text in ATTACKS:
+        return ATTACKS.get(text)
+    raise _unknown(text)

@@ -10,7 +10,8 @@ import functools
 import hashlib
 import platform
 import sys
-from importlib.metadata import PackageNotFoundError, version
+from collections.abc import Iterable
+from importlib.metadata import PackageNotFoundError, packages_distributions, version
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,40 @@ def package_versions() -> dict[str, str | None]:
             found[name] = version(name)
         except PackageNotFoundError:
             found[name] = None
+    return found
+
+
+@functools.lru_cache(maxsize=4)
+def _distributions(path: tuple[str, ...]) -> dict[str, list[str]]:
+    """Top-level import name → the distributions that install it (scanned once per
+    ``sys.path``, which is what they are discovered on)."""
+    return packages_distributions()
+
+
+def plugin_versions(classes: Iterable[type]) -> dict[str, str]:
+    """Where each class comes from, keyed ``module:QualName``: ``"built-in"`` for
+    spoofbench's own, ``"NAME VERSION"`` of the installed distribution that ships its
+    module, or ``"script"`` for a module no distribution ships (``--plugin FILE.py``,
+    ``__main__``, a notebook).
+
+    A run records it beside :func:`package_versions`, so a plugin's number can be traced
+    to the plugin release that made it.
+    """
+    found: dict[str, str] = {}
+    for cls in classes:
+        module = getattr(cls, "__module__", None) or "__main__"
+        key = f"{module}:{getattr(cls, '__qualname__', repr(cls))}"
+        top = module.partition(".")[0]
+        if top == "spoofbench":
+            found[key] = "built-in"
+            continue
+        shipped = []
+        for dist in _distributions(tuple(sys.path)).get(top, []):
+            try:
+                shipped.append(f"{dist} {version(dist)}")
+            except PackageNotFoundError:
+                continue
+        found[key] = " + ".join(sorted(set(shipped))) if shipped else "script"
     return found
 
 
