@@ -15,16 +15,30 @@ segment-reset  no state crosses a segment boundary
 truth-blind    scores are unchanged when ``info["truth"]`` is perturbed or stripped,
                through a wrapper stack on a real :class:`~spoofbench.env.SpoofEnv`
 batch-stream   ``score_batch`` equals stepping the wrapper (to 1e-9)
-uses           columns outside ``uses`` (and ``segment``) do not change the scores
+uses           columns outside ``uses`` (and ``segment``) do not change the scores; with
+               ``uses = ()`` (undeclared) it finds and lists the columns that do
 =============  ==========================================================================
 
 and reports the median per-step latency of :meth:`Detector.observe`. A check that needs
 a property that already failed (most need determinism) is skipped, so a report names the
 property that is broken rather than everything downstream of it.
+
+``uses`` is a declaration, not a requirement: ``uses = ()`` means *undeclared* (the
+detector may read any observation column). Fairness does not rest on it — truth-blindness
+is proved over every observation column either way — but the quality-blind track of
+AV-GPS can only say which hidden columns a detector reads when it declares them, so the
+``uses`` check of an undeclared detector passes and names the columns its scores depend
+on, ready to paste into ``uses``.
+
+:func:`quick_check` runs the checks that need no long run (determinism, truth-blind,
+episode reset, batch = streaming) on two short curvy-road episodes, in about a second,
+and returns one line naming the detector and the failed check, or None: the harness's
+pre-flight.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -271,16 +285,21 @@ class _Checker:
     # -- properties ----------------------------------------------------------------------
     def api(self) -> str:
         cls = self.cls
-        if not isinstance(cls.name, str) or not cls.name:
-            raise _CheckFailed("class attribute name is empty; set it or register the class")
+        if not isinstance(cls.name, str):
+            raise _CheckFailed(f"class attribute name must be a string, got {cls.name!r}")
         desc = cls.description
-        if not isinstance(desc, str) or not desc.strip() or "\n" in desc:
-            raise _CheckFailed("class attribute description must be one non-empty line")
+        if not isinstance(desc, str) or not desc.strip() or "\n" in desc.strip():
+            raise _CheckFailed(
+                "class attribute description must be one non-empty line; give the class "
+                "a docstring (its summary is the default) or set description"
+            )
         if cls.score_kind not in _KINDS:
             raise _CheckFailed(f"score_kind {cls.score_kind!r} is not one of {_KINDS}")
         if not isinstance(cls.is_bound, bool):
             raise _CheckFailed(f"is_bound must be a bool, got {cls.is_bound!r}")
         known = (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS)
+        if isinstance(cls.uses, str) or not all(isinstance(c, str) for c in cls.uses):
+            raise _CheckFailed(f"uses must be a tuple of column names, got {cls.uses!r}")
         odd = [c for c in cls.uses if c not in known]
         if odd:
             raise _CheckFailed(f"uses names non-observation column(s) {', '.join(odd)}")
@@ -433,6 +452,8 @@ class _Checker:
         return f"score_batch equals streaming (max |diff| {worst:.1e})"
 
     def uses(self) -> str:
+        if not self.cls.uses:
+            return self.undeclared_uses()
         declared = set(self.cls.uses) | {"segment"}
         for i, obs in enumerate(self.obs):
             other = [c for c in obs.columns if c not in declared]
@@ -446,6 +467,25 @@ class _Checker:
                     f"{', '.join(other)}; list what it reads in `uses`, " + _first_diff(base, new)
                 )
         return f"other columns do not matter (uses: {', '.join(self.cls.uses) or 'none'})"
+
+    def undeclared_uses(self) -> str:
+        """``uses = ()``: find, column by column, the ones the scores depend on."""
+        read = []
+        columns = [c for c in self.obs[0].columns if c != "segment"]
+        for j, col in enumerate(columns):
+            for i, obs in enumerate(self.obs):
+                if col not in obs:
+                    continue
+                pert = _perturb(obs, np.arange(len(obs)), [col], self.rng(7000 + 100 * i + j))
+                if not _same(self.batch(self.fresh(), obs), self.batch(self.fresh(), pert)):
+                    read.append(col)
+                    break
+        if not read:
+            return "undeclared (uses = ()); no observation column changes the scores"
+        return (
+            "undeclared (uses = ()); the scores depend on "
+            f"{', '.join(read)}: declare uses = {tuple(read)!r}"
+        )
 
     def latency(self) -> float:
         det = self.fresh()
@@ -521,8 +561,19 @@ def check_detector(
     cls(**params)  # a bad parameter value is the user's error, raised before checking
     checker = _Checker(cls, params, eps, fit_tables, seed)
     report = CheckReport(detector=cls.name or cls.__name__)
+    report.results = _run_checks(checker, _CHECKS)
+    if any(r.name == "finite" and r.status == "pass" for r in report.results):
+        report.latency_us = checker.latency()
+    return report
+
+
+def _run_checks(
+    checker: _Checker, checks: Sequence[tuple[str, tuple[str, ...]]]
+) -> list[CheckResult]:
+    """Run ``checks`` in order, skipping each whose prerequisites did not pass."""
+    results = []
     status: dict[str, Status] = {}
-    for name, needs in _CHECKS:
+    for name, needs in checks:
         missing = [n for n in needs if status.get(n) != "pass"]
         if missing:
             result = CheckResult(name, "skip", f"needs {', '.join(missing)}")
@@ -532,10 +583,70 @@ def check_detector(
             except _CheckFailed as exc:
                 result = CheckResult(name, "fail", str(exc))
             except Exception as exc:
-                one_line = " ".join(str(exc).split())
-                result = CheckResult(name, "fail", f"raised {type(exc).__name__}: {one_line}")
+                result = CheckResult(name, "fail", f"raised {_one_line(exc)}")
         status[name] = result.status
-        report.results.append(result)
-    if status.get("finite") == "pass":
-        report.latency_us = checker.latency()
-    return report
+        results.append(result)
+    return results
+
+
+def _one_line(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+
+
+# -- the pre-flight ---------------------------------------------------------------------------
+#: The checks :func:`quick_check` runs: those that need no long run (determinism first, as
+#: the others compare fresh instances and would misreport an unseeded detector).
+QUICK_CHECKS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("determinism", ()),
+    ("truth-blind", ("determinism",)),
+    ("episode-reset", ("determinism",)),
+    ("batch-stream", ("determinism",)),
+)
+
+
+@functools.lru_cache(maxsize=8)
+def quick_episodes(seed: int = 0, rate_hz: float = 10.0) -> tuple[list[Episode], pd.DataFrame]:
+    """The pre-flight's data: a 12 s ramp-attacked curvy-road episode with two segments and
+    a GNSS outage, a 12 s clean one, and 30 s of clean driving to fit on (cached: callers
+    must not modify them)."""
+    kw = dict(duration_s=12.0, rate_hz=rate_hz, segments=2)
+    episodes = [
+        handmade_episode(seed, attack="ramp", rate=1.0, onset_s=3.0, outage=(8.0, 0.5), **kw),
+        handmade_episode(seed + 1, **kw),
+    ]
+    return episodes, handmade_episode(seed + 2, duration_s=30.0, rate_hz=rate_hz).observations()
+
+
+def quick_check(
+    detector: Detector | type[Detector] | str, *, seed: int = 0, rate_hz: float = 10.0
+) -> str | None:
+    """The conformance checks that need no long run, on short curvy-road episodes.
+
+    ``detector`` is an instance (checked through fresh copies built from its
+    :meth:`~Detector.get_params`, so it is never fitted or touched), a class or a
+    registered name; ``rate_hz`` is the sensor rate of the episodes (give the run's, for
+    detectors such as learned ones that fit to a rate). Returns None when the detector is
+    truth-blind, resets between episodes and scores the same in batch as streaming; else
+    one line naming it and the failed check. Takes about a second per detector.
+    """
+    if isinstance(detector, Detector):
+        cls, name = type(detector), detector.info_key
+        try:
+            params = detector.get_params()
+        except Exception as exc:
+            return (
+                f"detector {name!r} failed the quick check (api): get_params() raised "
+                f"{_one_line(exc)}; store every constructor keyword under its own name"
+            )
+    else:
+        cls = _resolve(detector)
+        name, params = (detector if isinstance(detector, str) else cls.name or cls.__name__), {}
+    episodes, fit_on = quick_episodes(seed, float(rate_hz))
+    checker = _Checker(cls, params, list(episodes), [fit_on], seed)
+    for result in _run_checks(checker, QUICK_CHECKS):
+        if result.status == "fail":
+            return (
+                f"detector {name!r} failed the quick check ({result.name}): {result.reason}; "
+                f"see 'spoofbench check {name}' for the full report"
+            )
+    return None
