@@ -1,13 +1,20 @@
 """The options of one ``spoofbench run``, validated on construction.
 
 Kept apart from :mod:`spoofbench.runner` (which executes a run) so that the CLI, a rerun
-from a recorded ``config.json`` and the sweep build and check the same object.
+from a recorded ``config.json`` (:func:`load_run_config`) and the sweep build and check
+the same object, with the same one-line errors. Detector names, their parameters and the
+attack's options are checked here, before any episode is built; a parameter's type is
+read off the class's constructor (its default, else its annotation).
 """
 
 from __future__ import annotations
 
+import inspect
+import json
 import math
-from dataclasses import dataclass, field
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +26,10 @@ CALIBRATION_SEED_BASE = 1_000_000
 #: Names of the run's threshold rules (see :attr:`RunConfig.threshold_rule`).
 THRESHOLD_RULES: tuple[str, ...] = ("far", "gamma")
 
+#: Detector keywords a run sets itself: the ``info`` key is the detector's name, and a
+#: failing detector is isolated rather than raised (``strict``).
+RUN_OWNED_PARAMS: tuple[str, ...] = ("key", "strict")
+
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -27,8 +38,11 @@ class RunConfig:
     env: str = "highway"
     profile: str | None = None
     attack: str = "ramp"
+    #: Attack options over the preset's (``--rate``, ``--param ATTACK.KEY=VALUE``).
     attack_options: dict[str, Any] = field(default_factory=dict)
     episodes: int = 20
+    #: Detector names (default: every built-in). ``+NAME`` adds NAME to the others given,
+    #: or to the built-ins when only ``+`` names are given; stored expanded.
     detectors: tuple[str, ...] = ()
     seed: int = 0
     target_far_per_hour: float = 1.0
@@ -43,8 +57,13 @@ class RunConfig:
     threshold_rule: str = "far"
     #: Parameter overrides by detector name: ``{"cusum": {"k": 0.5}}`` (``--param``).
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: Modules or script paths imported first for the detectors/attacks they register
+    #: (``--plugin``); script paths are stored absolute, so a rerun finds them.
+    plugins: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        _check_types(self)
+        object.__setattr__(self, "plugins", load_plugins(self.plugins))
         if self.episodes < 1:
             raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
         if not (self.target_far_per_hour > 0 and math.isfinite(self.target_far_per_hour)):
@@ -60,9 +79,325 @@ class RunConfig:
             )
         if not (isinstance(self.workers, int) and self.workers >= 1):
             raise ConfigError(f"--workers must be a positive integer, got {self.workers!r}")
+        object.__setattr__(self, "detectors", expand_detectors(self.detectors))
+        object.__setattr__(self, "attack_options", dict(self.attack_options))
+        check_attack_options(self.attack, self.attack_options)
+        object.__setattr__(self, "params", check_params(self.params, self.detectors))
 
     @property
     def run_name(self) -> str:
         rate = self.attack_options.get("rate")
-        rate_txt = f"-r{rate:g}" if rate is not None else ""
+        rate_txt = f"-r{rate:g}" if isinstance(rate, int | float) else ""
         return f"{Path(self.env).stem}-{Path(self.attack).stem}{rate_txt}-seed{self.seed}"
+
+
+# -- field types -------------------------------------------------------------------------------
+_OPTION_OF = {
+    "env": "--env",
+    "profile": "--profile",
+    "attack": "--attack",
+    "attack_options": "attack options",
+    "episodes": "--episodes",
+    "detectors": "--detector",
+    "seed": "--seed",
+    "target_far_per_hour": "--target-far",
+    "calibration_hours": "--calibration-hours",
+    "out": "--out",
+    "cache_dir": "--cache-dir",
+    "stream": "--stream",
+    "workers": "--workers",
+    "threshold_rule": "--threshold",
+    "params": "--param",
+    "plugins": "--plugin",
+}
+_NUMBER = (int, float)
+_TYPES: dict[str, tuple[tuple[type, ...], str, bool]] = {
+    # field: (accepted types, what to say, None allowed)
+    "env": ((str,), "a scenario name or .toml path", False),
+    "profile": ((str,), "a sensor profile name", True),
+    "attack": ((str,), "an attack preset, family or .toml path", False),
+    "attack_options": ((dict,), "a table of attack options", False),
+    "episodes": ((int,), "a whole number", False),
+    "detectors": ((tuple, list), "a list of detector names", False),
+    "seed": ((int,), "a whole number >= 0", False),
+    "target_far_per_hour": (_NUMBER, "a number", False),
+    "calibration_hours": (_NUMBER, "a number", False),
+    "out": ((str,), "a folder path", True),
+    "cache_dir": ((str,), "a folder path", True),
+    "stream": ((bool,), "true or false", False),
+    "workers": ((int,), "a whole number", False),
+    "threshold_rule": ((str,), f"one of {', '.join(THRESHOLD_RULES)}", False),
+    "params": ((dict,), "a table {detector: {key: value}}", False),
+    "plugins": ((tuple, list), "a list of modules or .py paths", False),
+}
+
+
+def _check_types(config: RunConfig) -> None:
+    """Each field's type, so a hand-edited ``config.json`` fails in one line, not deep
+    inside the run."""
+    for name, (kinds, what, nullable) in _TYPES.items():
+        value = getattr(config, name)
+        if value is None and nullable:
+            continue
+        bad_bool = isinstance(value, bool) and bool not in kinds
+        if bad_bool or not isinstance(value, kinds):
+            raise ConfigError(f"{_OPTION_OF[name]} must be {what}, got {value!r}")
+    if config.seed < 0:
+        raise ConfigError(f"--seed must be a whole number >= 0, got {config.seed}")
+    for name in config.detectors:
+        if not isinstance(name, str) or not name.strip("+ "):
+            raise ConfigError(f"--detector needs a detector name, got {name!r}")
+
+
+def load_plugins(plugins: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """Import each plugin (idempotent); script paths come back absolute."""
+    from spoofbench.registry import load_plugin
+
+    out = []
+    for spec in plugins:
+        if not isinstance(spec, str):
+            raise ConfigError(f"--plugin needs a module name or a .py path, got {spec!r}")
+        module = load_plugin(spec)
+        path = getattr(module, "__file__", None)
+        is_script = spec.endswith(".py") or "/" in spec
+        out.append(str(Path(path).resolve()) if is_script and path else spec)
+    return tuple(out)
+
+
+# -- detectors -------------------------------------------------------------------------------
+def expand_detectors(names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """The detector names a run scores: ``+NAME`` adds to the plain names given, or to the
+    built-ins when none is; ``()`` stays ``()`` (the runner's default, every built-in)."""
+    plain = [n for n in names if not n.startswith("+")]
+    added = [n[1:].strip() for n in names if n.startswith("+")]
+    if added and not plain:
+        from spoofbench.detectors import builtin_detectors
+
+        plain = builtin_detectors()
+    out: list[str] = []
+    for name in [*plain, *added]:
+        if name in out:
+            raise ConfigError(f"--detector {name} is given twice; give each detector once")
+        out.append(name)
+    return tuple(out)
+
+
+def run_detectors(detectors: tuple[str, ...]) -> list[str]:
+    """The names a run with ``RunConfig.detectors == detectors`` scores."""
+    if detectors:
+        return list(detectors)
+    from spoofbench.detectors import builtin_detectors
+
+    return builtin_detectors()
+
+
+def detector_param_names(cls: type) -> list[str]:
+    """What ``--param NAME.KEY`` may set on a detector class (not what the run owns)."""
+    return [p for p in cls.param_names() if p not in RUN_OWNED_PARAMS]
+
+
+def check_params(
+    params: Mapping[str, Any], detectors: tuple[str, ...]
+) -> dict[str, dict[str, Any]]:
+    """Check ``{detector: {key: value}}`` against the run's detectors and each class's
+    constructor: a known detector of this run, a parameter it has, a value of its type
+    and one its constructor accepts. Returns a plain-dict copy."""
+    if not params:
+        return {}
+    from spoofbench.detectors import DETECTORS
+
+    names = run_detectors(detectors)
+    out: dict[str, dict[str, Any]] = {}
+    for name, given in params.items():
+        if not isinstance(name, str) or not isinstance(given, Mapping):
+            raise ConfigError(
+                f"--param: params must map a detector name to {{key: value}}, got "
+                f"{name!r}: {given!r}; e.g. --param cusum.k=0.5"
+            )
+        try:
+            cls = DETECTORS.get(name)
+        except ConfigError as exc:
+            raise ConfigError(f"--param {name}.KEY: {exc}") from None
+        if name not in names:
+            raise ConfigError(
+                f"--param {name}.KEY: detector {name!r} is not in this run (its detectors: "
+                f"{', '.join(names)}); add it with --detector +{name}"
+            )
+        allowed = detector_param_names(cls)
+        signature = _detector_parameters(cls)
+        for key, value in given.items():
+            where = f"--param {name}.{key}"
+            if key not in allowed:
+                raise ConfigError(
+                    f"{where}: detector {name!r} has no parameter {key!r}; its parameters: "
+                    f"{', '.join(allowed) or '(none)'}"
+                )
+            check_value_type(where, f"detector {name!r}", key, value, signature.get(key), allowed)
+        try:
+            cls(**given)
+        except ConfigError as exc:
+            raise ConfigError(f"--param {name}: {exc}") from None
+        except Exception as exc:
+            raise ConfigError(
+                f"--param {name}: detector {name!r} rejected {dict(given)!r} "
+                f"({type(exc).__name__}: {' '.join(str(exc).split())})"
+            ) from None
+        out[name] = dict(given)
+    return out
+
+
+def _detector_parameters(cls: type) -> dict[str, inspect.Parameter]:
+    """Constructor parameters along the MRO, as ``Detector.param_names`` lists them."""
+    found: dict[str, inspect.Parameter] = {}
+    kinds = (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if init is None or klass.__module__.startswith("gymnasium"):
+            continue
+        for p in inspect.signature(init).parameters.values():
+            if p.kind in kinds and p.name not in ("self", "env"):
+                found.setdefault(p.name, p)
+    return found
+
+
+# -- the attack ------------------------------------------------------------------------------
+def check_attack_options(attack: str, options: Mapping[str, Any]) -> None:
+    """Each option is one the attack's class takes, of its type (values are then checked
+    when the runner builds the attack)."""
+    if not options:
+        return
+    from spoofbench.attacks import attack_class, option_parameters
+
+    cls = attack_class(attack)
+    signature = option_parameters(cls)
+    allowed = list(signature)
+    label = Path(str(attack)).stem
+    for key, value in options.items():
+        where = f"--param {label}.{key}"
+        if key not in signature:
+            raise ConfigError(
+                f"{where}: attack {label!r} has no option {key!r}; its options: "
+                f"{', '.join(allowed)}"
+            )
+        check_value_type(where, f"attack {label!r}", key, value, signature[key], allowed)
+
+
+# -- value types -----------------------------------------------------------------------------
+_KIND_NAMES = {bool: "true or false", int: "a whole number", float: "a number", str: "a string"}
+_TOKEN = re.compile(r"[A-Za-z_][A-Za-z_0-9.]*")
+
+
+def _accepted(param: inspect.Parameter) -> tuple[set[type], bool] | None:
+    """Types a parameter accepts and whether None is one, read off its default and its
+    annotation; None when neither says (anything goes)."""
+    kinds: set[type] = set()
+    nullable = False
+    if param.default is None:
+        nullable = True
+    elif isinstance(param.default, bool | int | float | str):
+        kinds.add(type(param.default))
+    annotation = param.annotation
+    if annotation is not param.empty:
+        if isinstance(annotation, str):
+            text = annotation
+        elif isinstance(annotation, type):
+            text = annotation.__name__
+        else:
+            text = str(annotation)
+        tokens = {t.rpartition(".")[2] for t in _TOKEN.findall(text)}
+        if tokens & {"Any", "object"}:
+            return None
+        for token, kind in (("bool", bool), ("int", int), ("float", float), ("str", str)):
+            if token in tokens:
+                kinds.add(kind)
+        if "Path" in tokens:
+            kinds.add(str)
+        nullable = nullable or bool(tokens & {"None", "Optional"})
+    if not kinds:
+        return None
+    if float in kinds:
+        kinds.add(int)  # 1 is a fine float
+    return kinds, nullable
+
+
+def check_value_type(
+    where: str,
+    owner: str,
+    key: str,
+    value: Any,
+    param: inspect.Parameter | None,
+    allowed: list[str],
+) -> None:
+    """Raise a one-line error when ``value`` is not of the type ``param`` takes."""
+    accepted = None if param is None else _accepted(param)
+    if accepted is None:
+        return
+    kinds, nullable = accepted
+    if (value is None and nullable) or (value is not None and type(value) in kinds):
+        return
+    shown = [k for k in (bool, int, float, str) if k in kinds and not (k is int and float in kinds)]
+    wanted = " or ".join(_KIND_NAMES[k] for k in shown) + (" or null" if nullable else "")
+    listing = "options" if owner.startswith("attack") else "parameters"
+    raise ConfigError(
+        f"{where}={json.dumps(value)}: {owner} takes {wanted} for {key}, not "
+        f"{_describe(value)}; its {listing}: {', '.join(allowed)}"
+    )
+
+
+def _describe(value: Any) -> str:
+    if value is None:
+        return "null"
+    return {bool: "true/false", int: "a whole number", float: "a number", str: "a string"}.get(
+        type(value), f"a {type(value).__name__}"
+    )
+
+
+# -- a recorded run ----------------------------------------------------------------------------
+def load_run_config(path: str | Path) -> RunConfig:
+    """The :class:`RunConfig` recorded in a run folder's ``config.json`` (its ``options``).
+
+    Anything that is not such a file is one line naming it and what is wrong.
+    """
+    path = Path(path)
+    hint = "give the config.json of a run folder (results/runs/NAME/config.json)"
+    if path.is_dir():
+        if (path / "config.json").is_file():
+            path = path / "config.json"
+        else:
+            raise ConfigError(f"--config {path}: a folder without config.json; {hint}")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"--config {path}: no such file; {hint}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"--config {path}: cannot read it ({exc}); {hint}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(
+            f"--config {path}: not valid JSON (line {exc.lineno}, column {exc.colno}: "
+            f"{exc.msg}); {hint}"
+        ) from None
+    if not isinstance(data, dict) or not isinstance(data.get("options"), dict):
+        found = sorted(data)[:6] if isinstance(data, dict) else type(data).__name__
+        what = (
+            "a run's metrics.json, not its config.json"
+            if isinstance(data, dict) and "detectors" in data and "config" in data
+            else f"not a run's config (no 'options' table; found {found})"
+        )
+        raise ConfigError(f"--config {path}: {what}; {hint}")
+    options = dict(data["options"])
+    known = {f.name for f in fields(RunConfig)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ConfigError(
+            f"--config {path}: unknown option(s) {', '.join(unknown)} in 'options' (written "
+            f"by another spoofbench version?); known: {', '.join(sorted(known))}"
+        )
+    for key in ("detectors", "plugins"):
+        if isinstance(options.get(key), list):
+            options[key] = tuple(options[key])
+    try:
+        return RunConfig(**options)
+    except ConfigError as exc:
+        raise ConfigError(f"--config {path}: {exc}") from None

@@ -3,23 +3,17 @@
 from __future__ import annotations
 
 import argparse
-import json
 from typing import Any
 
-from spoofbench.commands.common import nonnegative_int
+from spoofbench.commands.common import add_plugin_option, nonnegative_int, parse_value
 
 
 def detector_param(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE``; VALUE is read as JSON when it parses (numbers, lists, null), else
-    kept as a string."""
+    """``KEY=VALUE``; VALUE as :func:`~spoofbench.commands.common.parse_value` reads it."""
     key, sep, value = text.partition("=")
     if not sep or not key.strip():
         raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. rate=0.5)")
-    try:
-        parsed = json.loads(value)
-    except json.JSONDecodeError:
-        parsed = value
-    return key.strip(), parsed
+    return key.strip(), parse_value(value.strip())
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -31,7 +25,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "blindness to info['truth'], batch equal to streaming, declared "
         "columns, and per-step latency. Exits 1 when a check fails.",
     )
-    parser.add_argument("name", help="registered detector name (see 'spoofbench detectors')")
+    parser.add_argument(
+        "name",
+        help="registered detector name (see 'spoofbench detectors'; one a script registers "
+        "needs --plugin FILE.py)",
+    )
     parser.add_argument(
         "--seed",
         type=nonnegative_int,
@@ -47,6 +45,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="detector parameter, repeatable (e.g. -p rate=0.5)",
     )
+    add_plugin_option(parser)
     parser.set_defaults(func=run)
 
 

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
+from collections.abc import Sequence
 from typing import Any
 
 from spoofbench.attacks import Attack, make_attack
+from spoofbench.errors import ConfigError
 
 
 def finite_float(text: str) -> float:
@@ -185,3 +188,60 @@ def attack_from_args(args: argparse.Namespace) -> Attack | None:
     if args.attack is None:
         return None
     return make_attack(args.attack, **attack_options(args))
+
+
+# -- plugins and parameters ------------------------------------------------------------------
+class _PluginAction(argparse.Action):
+    """``--plugin``: import at parse time, so what the plugin registers is known to every
+    later check of the command (``--detector``, ``--param``, ``--attack``)."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: str | Sequence[Any] | None,
+        option_string: str | None = None,
+    ) -> None:
+        from spoofbench.run_config import load_plugins
+
+        try:
+            loaded = load_plugins([str(values)])
+        except ConfigError as exc:
+            parser.error(str(exc))
+        items = list(getattr(namespace, self.dest, None) or [])
+        setattr(namespace, self.dest, [*items, *loaded])
+
+
+def add_plugin_option(parser: argparse._ActionsContainer) -> None:
+    """``--plugin MODULE_OR_FILE.py``, spelled the same by every command that takes a
+    detector or attack name."""
+    parser.add_argument(
+        "--plugin",
+        action=_PluginAction,
+        default=[],
+        metavar="MODULE_OR_FILE.py",
+        help="import this module or script first, so the detectors and attacks it "
+        "registers (register_detector / register_attack) are known; repeatable. "
+        "Installed packages declaring the 'spoofbench.detectors' or 'spoofbench.attacks' "
+        "entry points need no --plugin",
+    )
+
+
+def parse_value(text: str) -> Any:
+    """A parameter value as the user means it: JSON when it parses (``0.5``, ``3``,
+    ``true``, ``null``, ``"x"``, ``[1, 2]``), else the text itself (``lateral``)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def named_param(text: str) -> tuple[str, str, Any]:
+    """``NAME.KEY=VALUE`` → ``(name, key, value)``; NAME may itself contain dots."""
+    target, sep, value = text.partition("=")
+    name, dot, key = target.strip().rpartition(".")
+    if not sep or not dot or not name or not key:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not NAME.KEY=VALUE (e.g. cusum.k=0.5 or meander.period_s=20)"
+        )
+    return name, key, parse_value(value.strip())

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from spoofbench.commands.common import add_plugin_option
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
@@ -11,8 +13,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="list the registered detectors",
         description="List every registered detector (built-in and from packages declaring "
         "the 'spoofbench.detectors' entry-point group) with its score kind, "
-        "whether it is a bound (reported, never ranked) and what it does.",
+        "whether it is a bound (reported, never ranked) and what it does. An entry point "
+        "that does not import, or is not a Detector, is skipped with one warning line.",
     )
+    add_plugin_option(parser)
     parser.set_defaults(func=run)
 
 

@@ -1,18 +1,70 @@
-"""``spoofbench run``: the main job — every detector on one attack, at a calibrated FAR."""
+"""``spoofbench run``: the main job — every detector on one attack, at a calibrated FAR.
+
+Every option's parser default is None, so the command can tell an option the user gave
+from one left out: left-out ones come from :class:`~spoofbench.run_config.RunConfig`'s
+defaults, or from a recorded run with ``--config``, which given options override.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+from typing import Any
 
 from spoofbench.atomic import dumps_json
 from spoofbench.commands.common import (
     add_attack_options,
+    add_plugin_option,
     add_scenario_options,
     attack_options,
+    named_param,
     positive_float,
     positive_int,
 )
+from spoofbench.errors import ConfigError
+
+EPILOG = """\
+detectors:
+  --detector NAME      only NAME (repeat for several)
+  --detector +NAME     NAME in addition to the default set (every built-in), or to the
+                       plain names given; e.g. --detector +mine --plugin mine.py
+
+parameters:
+  --param NAME.KEY=VALUE sets parameter KEY of detector NAME (see 'spoofbench detectors'
+  and the class's constructor) or option KEY of the attack (NAME: the attack's name, e.g.
+  ramp, or 'attack'). VALUE is read as JSON when it parses (0.5, 3, true, null, "x"),
+  else as text. An unknown name or key, or a value of the wrong type, is an error that
+  lists the valid keys. Examples: --param cusum.k=0.3 --param meander.period_s=20
+
+rerunning a run:
+  spoofbench run --config results/runs/NAME/config.json
+  reruns the recorded options (plugins included) into a fresh folder NAME-rerun (or
+  --out), then reports every metric that differs from the recorded metrics.json
+  ("identical" when none). Options given beside --config override the recorded ones;
+  --detector +NAME adds to the recorded detectors.
+"""
+
+#: Parser destination → RunConfig field, for the options that are RunConfig fields.
+_FIELDS = {
+    "env": "env",
+    "profile": "profile",
+    "attack": "attack",
+    "episodes": "episodes",
+    "seed": "seed",
+    "target_far": "target_far_per_hour",
+    "calibration_hours": "calibration_hours",
+    "out": "out",
+    "cache_dir": "cache_dir",
+    "stream": "stream",
+    "workers": "workers",
+    "threshold": "threshold_rule",
+}
+#: Fields that may name a file or folder: recorded absolute, so a rerun from another
+#: working directory finds them.
+_PATHS = ("env", "attack", "cache_dir")
+#: Aliases for the attack's parameters, beside the attack's own name.
+ATTACK_ALIASES = ("attack",)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -23,6 +75,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "threshold on clean episodes with fresh sensor seeds, score all "
         "detectors on identical frames, print a table and write a run folder "
         "under results/runs/.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_scenario_options(parser)
     parser.add_argument(
@@ -35,9 +89,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--detector",
         action="append",
         default=[],
-        metavar="NAME",
-        help="detector to score (repeatable; default: every built-in; see 'spoofbench detectors')",
+        metavar="[+]NAME",
+        help="detector to score (repeatable; default: every built-in; +NAME adds NAME to "
+        "the default set; see 'spoofbench detectors')",
     )
+    parser.add_argument(
+        "--param",
+        type=named_param,
+        action="append",
+        default=[],
+        metavar="NAME.KEY=VALUE",
+        help="a detector's parameter or the attack's option, repeatable (e.g. "
+        "cusum.k=0.3, meander.period_s=20; see below)",
+    )
+    add_plugin_option(parser)
     add_attack_options(parser, default="ramp")
     cal = parser.add_argument_group("calibration")
     cal.add_argument(
@@ -56,11 +121,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="hours of clean calibration driving (default: 2, enough to "
         "resolve 1 false alarm per hour; more give a steadier threshold)",
     )
+    cal.add_argument(
+        "--threshold",
+        choices=("far", "gamma"),
+        default="far",
+        help="far: every detector's threshold set to --target-far on clean calibration "
+        "data; gamma: the paper's rule, probabilities alarm at a fixed 0.5 and statistics "
+        "are calibrated (default: far)",
+    )
+    parser.add_argument(
+        "--config",
+        default=None,
+        metavar="RUN/config.json",
+        help="rerun a recorded run with its options (given options override them) into a "
+        "fresh folder, and report any metric that differs from its metrics.json",
+    )
     parser.add_argument(
         "--out",
         default=None,
         metavar="DIR",
-        help="run folder to write (default: results/runs/<name>)",
+        help="run folder to write (default: results/runs/<name>; with --config: "
+        "<recorded folder>-rerun)",
     )
     parser.add_argument(
         "--stream",
@@ -82,35 +163,194 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="print the metrics as JSON on stdout instead of the table",
     )
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
-    parser.set_defaults(func=run)
+    # None marks "not given": the real defaults are RunConfig's (or the recorded run's).
+    parser.set_defaults(func=run, **dict.fromkeys(_FIELDS))
 
 
+# -- from arguments to a RunConfig -----------------------------------------------------------
+def split_params(
+    params: list[tuple[str, str, Any]], attack: str
+) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+    """``--param`` triples → ``(detector params, attack options)``. NAME is the attack's
+    when it is the attack's name (its file stem for a path) or ``attack``."""
+    detectors: dict[str, dict[str, Any]] = {}
+    options: dict[str, Any] = {}
+    names = {Path(str(attack)).stem, str(attack), *ATTACK_ALIASES}
+    for name, key, value in params:
+        if name in names:
+            options[key] = value
+        else:
+            detectors.setdefault(name, {})[key] = value
+    return detectors, options
+
+
+def config_from_args(args: argparse.Namespace) -> tuple[Any, Path | None]:
+    """The run's :class:`RunConfig` and, with ``--config``, the recorded config's path."""
+    from dataclasses import asdict
+
+    from spoofbench.attacks import merge_options
+    from spoofbench.run_config import (
+        RunConfig,
+        expand_detectors,
+        load_run_config,
+        run_detectors,
+    )
+
+    recorded_path = None
+    if args.config is not None:
+        recorded = load_run_config(args.config)
+        recorded_path = Path(args.config)
+        if recorded_path.is_dir():
+            recorded_path = recorded_path / "config.json"
+        base = asdict(recorded)
+        base["out"] = None  # a rerun never overwrites the recorded folder
+    else:
+        base = asdict(RunConfig())
+    options = dict(base)
+    for dest, name in _FIELDS.items():
+        value = getattr(args, dest, None)
+        if value is not None:
+            options[name] = _absolute(value) if name in _PATHS else value
+    if options.get("out") is None and recorded_path is not None:
+        options["out"] = str(fresh_folder(recorded_path.parent))
+    attack_changed = args.attack is not None and args.attack != base["attack"]
+    det_params, attack_params = split_params(args.param, options["attack"])
+    flags = {k: v for k, v in attack_options(args).items() if v is not None}
+    clash = sorted(set(flags) & set(attack_params))
+    if clash:
+        raise ConfigError(
+            f"--param {options['attack']}.{clash[0]} and the option for {clash[0]} are both "
+            "given; give one"
+        )
+    recorded_attack = {} if attack_changed else dict(base["attack_options"])
+    options["attack_options"] = merge_options(recorded_attack, {**flags, **attack_params})
+    params = {k: dict(v) for k, v in base["params"].items()}
+    if args.detector:
+        plus = all(n.startswith("+") for n in args.detector)
+        options["detectors"] = expand_detectors(
+            (*base["detectors"], *args.detector) if plus else tuple(args.detector)
+        )
+        kept = run_detectors(options["detectors"])
+        params = {k: v for k, v in params.items() if k in kept}  # recorded, still scored
+    for name, given in det_params.items():
+        params[name] = {**params.get(name, {}), **given}
+    options["params"] = params
+    options["plugins"] = (*base["plugins"], *(p for p in args.plugin if p not in base["plugins"]))
+    return RunConfig(**options), recorded_path
+
+
+def _absolute(value: str) -> str:
+    """``value`` as an absolute path when it names an existing file or folder."""
+    path = Path(value).expanduser()
+    is_path = value.endswith(".toml") or "/" in value or path.is_dir()
+    return str(path.resolve()) if is_path and path.exists() else value
+
+
+def fresh_folder(recorded: Path) -> Path:
+    """``RUN-rerun``, or ``RUN-rerun2``, … : the first that does not exist."""
+    for i in range(1, 10_000):
+        candidate = recorded.with_name(f"{recorded.name}-rerun{'' if i == 1 else i}")
+        if not candidate.exists():
+            return candidate
+    raise ConfigError(f"--config: no free rerun folder beside {recorded}; give --out")
+
+
+# -- comparing a rerun ------------------------------------------------------------------------
+#: Fields of a detector's metrics that describe it or time it rather than measure it.
+_NOT_MEASURED = ("name", "description", "seconds", "timings", "timings_s")
+
+
+def _flatten(value: Any, prefix: str, out: dict[str, Any]) -> None:
+    if isinstance(value, dict):
+        for key, item in value.items():
+            _flatten(item, f"{prefix}.{key}" if prefix else str(key), out)
+    elif isinstance(value, list):
+        for i, item in enumerate(value):
+            _flatten(item, f"{prefix}[{i}]", out)
+    else:
+        out[prefix] = value
+
+
+def _equal(a: Any, b: Any) -> bool:
+    """JSON values equal (NaN is written as null, so plain equality; 1 == 1.0, True != 1)."""
+    return isinstance(a, bool) == isinstance(b, bool) and a == b
+
+
+def metric_differences(recorded: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """Every measured value that differs between two ``metrics.json`` contents, one line
+    each (``detector metric: recorded -> new``); empty when they are identical."""
+
+    def by_name(data: dict[str, Any]) -> dict[str, dict[str, Any]]:
+        out: dict[str, dict[str, Any]] = {}
+        for det in data.get("detectors", []):
+            flat: dict[str, Any] = {}
+            _flatten({k: v for k, v in det.items() if k not in _NOT_MEASURED}, "", flat)
+            out[str(det.get("name"))] = flat
+        return out
+
+    old, cur = by_name(recorded), by_name(new)
+    lines = []
+    if not _equal(recorded.get("calibration_hours"), new.get("calibration_hours")):
+        lines.append(
+            f"calibration_hours: {recorded.get('calibration_hours')!r} -> "
+            f"{new.get('calibration_hours')!r}"
+        )
+    for name in [*old, *(n for n in cur if n not in old)]:
+        if name not in cur:
+            lines.append(f"{name}: only in the recorded run")
+            continue
+        if name not in old:
+            lines.append(f"{name}: only in the new run")
+            continue
+        for metric in [*old[name], *(m for m in cur[name] if m not in old[name])]:
+            a, b = old[name].get(metric, "(absent)"), cur[name].get(metric, "(absent)")
+            if not _equal(a, b):
+                lines.append(f"{name} {metric}: {a!r} -> {b!r}")
+    return lines
+
+
+def _load_json(path: Path) -> dict[str, Any] | None:
+    import json
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _comparison(recorded_config: Path, folder: Path) -> list[str]:
+    """The lines that report a rerun against the recorded metrics."""
+    recorded = _load_json(recorded_config.parent / "metrics.json")
+    if recorded is None:
+        return [
+            f"rerun of {recorded_config}: no readable metrics.json beside it; nothing to "
+            "compare with"
+        ]
+    new = _load_json(folder / "metrics.json") or {}
+    diffs = metric_differences(recorded, new)
+    if not diffs:
+        n = len(new.get("detectors", []))
+        return [f"rerun of {recorded_config}: identical ({n} detectors, every metric)"]
+    return [f"rerun of {recorded_config}: {len(diffs)} difference(s)", *diffs]
+
+
+# -- the command -----------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
-    from spoofbench.runner import RunConfig, format_table
+    from spoofbench.runner import format_table
     from spoofbench.runner import run as run_job
 
-    options = {k: v for k, v in attack_options(args).items() if v is not None}
-    config = RunConfig(
-        env=args.env,
-        profile=args.profile,
-        attack=args.attack,
-        attack_options=options,
-        episodes=args.episodes,
-        detectors=tuple(args.detector),
-        seed=args.seed,
-        target_far_per_hour=args.target_far,
-        calibration_hours=args.calibration_hours,
-        out=args.out,
-        cache_dir=args.cache_dir,
-        stream=args.stream,
-        workers=args.workers,
-    )
+    config, recorded = config_from_args(args)
     progress = not args.no_progress and not args.json
     result = run_job(
         config, progress=progress, log=None if args.json else lambda m: print(m, file=sys.stderr)
     )
+    comparison = _comparison(recorded, Path(result.folder)) if recorded is not None else []
     if args.json:
-        print(dumps_json(result.to_json()))
+        data = result.to_json()
+        if recorded is not None:
+            data["rerun"] = {"of": str(recorded), "report": comparison}
+        print(dumps_json(data))
         return 0
     print(
         f"spoofbench run: {config.run_name} — {config.episodes} episodes, thresholds "
@@ -129,6 +369,8 @@ def run(args: argparse.Namespace) -> int:
             f"twins: {', '.join(over)}"
         )
     print(f"run folder: {result.folder}")
+    for line in comparison:
+        print(line)
     for det in result.detectors:
         if det.error:
             print(f"warning: {det.error}", file=sys.stderr)
