@@ -1,7 +1,7 @@
 """Sensor emulation: a truth trajectory seen through GNSS, IMU, wheel and steering sensors.
 
 A :class:`SensorSuite` turns the truth rows of one GNSS interval into one observation
-frame (DESIGN §3):
+frame (the models and every figure: docs/sensors.md, 'Sensors'):
 
 - **GNSS** position = truth + a per-axis first-order Gauss–Markov bias + white noise, both
   scaled by HDOP relative to its mean; HDOP is a slowly varying log-normal process and the

@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[1]
 AVGPS_DIR = Path(os.environ.get("SPOOFBENCH_AVGPS_DIR", REPO.parent / "shared" / "data" / "av-gps"))
 D2 = AVGPS_DIR / "AV-GPS-Dataset-2.csv"
 D3 = AVGPS_DIR / "AV-GPS-Dataset-3.csv"
-#: Git blob ids from DESIGN §7 / the data folder's README.
+#: Git blob ids, written out independently of the code (docs/avgps.md, 'Download').
 BLOB = {
     "1": "a6662ac62caa82e122e11467e3bbee932115734b",
     "d1-normal": "d540df5fe790af80b4a2b50ab9a55e568eca89ce",

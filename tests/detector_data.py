@@ -77,10 +77,11 @@ def paired_auc(det: Detector, pairs: list[tuple[Episode, Episode]]) -> tuple[flo
     """P(attacked score > clean score at the same frame of the paired episode), ties
     counting half, over the attacked frames, and its standard error across pairs.
 
-    The paired form of ROC-AUC (DESIGN §6: same traffic and noise with and without the
-    attack): null, and any detector blind to the attack, scores exactly 0.5. Pairing
-    removes the noise that varies between episodes and over time (HDOP, odometry
-    errors), which swamps the few-percent effect of a gradual ramp on a memoryless test.
+    The paired form of ROC-AUC (docs/scoring.md, 'Paired ROC-AUC': same traffic and noise
+    with and without the attack): null, and any detector blind to the attack, scores
+    exactly 0.5. Pairing removes the noise that varies between episodes and over time
+    (HDOP, odometry errors), which swamps the few-percent effect of a gradual ramp on a
+    memoryless test.
     """
     wins = []
     for attacked, clean in pairs:

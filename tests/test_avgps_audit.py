@@ -77,7 +77,7 @@ def test_hdop_rule_on_d3(audit3: AuditReport) -> None:
     rule = audit3.rules["rule GPS HDOP >= 99"]
     f1, far = _rule_scores(D3, [0, 636])
     assert rule["f1"] == pytest.approx(f1) and rule["far"] == far == 0
-    assert round(rule["f1"], 4) == 0.9721  # DESIGN §7
+    assert round(rule["f1"], 4) == 0.9721  # docs/avgps-facts.md, 'The one-line quality rule'
     assert (rule["tp"], rule["fp"], rule["fn"]) == (383, 0, 22)
 
 
@@ -90,8 +90,9 @@ def test_hdop_rule_on_d2(audit2: AuditReport) -> None:
     assert round(rule["far"], 4) == 0.0002
 
 
-def test_design_figure_for_d2_needs_no_gap_split() -> None:
-    """DESIGN's D2 F1 0.9976 / FAR 0.0002 is the rule on rows 9.. with no gap splitting."""
+def test_reference_figure_for_d2_needs_no_gap_split() -> None:
+    """The reference D2 figure, F1 0.9976 / FAR 0.0002, is the rule on rows 9.. with no gap
+    splitting (docs/avgps-facts.md, 'The one-line quality rule')."""
     report = audit_avgps(D2, segment_rules=SegmentRules(max_gap_s=math.inf))
     rule = report.rules["rule GPS HDOP >= 99"]
     f1, far = _rule_scores(D2, [0, 1706, 3964, 6890])

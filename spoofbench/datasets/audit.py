@@ -36,7 +36,8 @@ from spoofbench.scoring import event_metrics, step_metrics
 
 #: A column whose orientation-free ROC-AUC alone reaches this is flagged as a shortcut.
 SHORTCUT_AUC = 0.95
-#: The one-line quality rule of DESIGN §7: alarm when HDOP >= this.
+#: The one-line quality rule (docs/avgps-facts.md, 'The one-line quality rule'): alarm
+#: when HDOP >= this.
 HDOP_RULE_THRESHOLD = 99.0
 _RULE_METRICS = ("f1", "far", "fnr", "precision", "recall", "accuracy", "tp", "fp", "fn", "tn")
 

@@ -54,7 +54,7 @@ class AvgpsFile:
     description: str
 
 
-#: The four AV-GPS CSVs by key, in download order (DESIGN §7).
+#: The four AV-GPS CSVs by key, in download order (docs/avgps.md, 'Download').
 AVGPS_FILES: dict[str, AvgpsFile] = {
     f.key: f
     for f in (

@@ -3,8 +3,9 @@
 In AV-GPS the attack rows are mostly loss of fix: HDOP = VDOP = 100, fix type 1, zero
 satellites, dates and times that separate the attack recordings from the normal ones.
 A detector that reads those columns scores almost perfectly without looking at motion
-at all (DESIGN §7), so every AV-GPS result is also reported on a *quality-blind* track
-where they are hidden. :func:`blind_episode` is that track's only door.
+at all (docs/avgps-facts.md, 'The one-line quality rule'), so every AV-GPS result is
+also reported on a *quality-blind* track where they are hidden. :func:`blind_episode` is
+that track's only door.
 """
 
 from __future__ import annotations

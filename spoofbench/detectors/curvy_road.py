@@ -2,11 +2,12 @@
 
 The conformance check and the detector tests need small, realistic observation tables
 that do not depend on highway-env or the trajectory cache: a car at about 25 m/s on a
-road of gentle curves, GNSS with Gauss–Markov plus white noise (DESIGN §3), wheel speed
-with a scale-factor error, a biased heading, and optionally an attack (DESIGN §4), an
-outage and several segments. Attacks are the real ones of :mod:`spoofbench.attacks`,
-applied to the clean episode, so the clean and the attacked episode of one seed are
-paired: same noise, they differ only where the attack acts.
+road of gentle curves, GNSS with Gauss–Markov plus white noise (as in docs/sensors.md,
+'GNSS'), wheel speed with a scale-factor error, a biased heading, and optionally an
+attack (docs/attacks.md, 'Families'), an outage and several segments. Attacks are the
+real ones of :mod:`spoofbench.attacks`, applied to the clean episode, so the clean and
+the attacked episode of one seed are paired: same noise, they differ only where the
+attack acts.
 """
 
 from __future__ import annotations
