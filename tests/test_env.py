@@ -9,7 +9,7 @@ from gymnasium.utils.env_checker import check_env
 
 from spoofbench.attacks import make_attack
 from spoofbench.env import ENV_ID, TRUTH_KEY, SpoofEnv
-from spoofbench.episode import TRUTH_COLUMNS
+from spoofbench.episode import TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError
 from spoofbench.recipes import make_episode
 
@@ -35,10 +35,13 @@ def stack(frames) -> dict[str, np.ndarray]:
     return {k: np.array([float(f[k]) for f in frames]) for k in frames[0]}
 
 
-@pytest.mark.parametrize("mode", ["replay", "live"])
-def test_check_env_passes(mode, highway_short, cache_dir) -> None:
-    env = SpoofEnv(scenario=highway_short, attack=ramp(), mode=mode, cache_dir=cache_dir)
-    check_env(env, skip_render_check=True)
+@pytest.mark.parametrize("mode, obs_mode", [("replay", "dict"), ("live", "dict"), ("live", "box")])
+def test_check_env_passes(mode, obs_mode, highway_short, cache_dir) -> None:
+    # No check skipped: with no render modes, the render checks have nothing to render.
+    env = SpoofEnv(
+        scenario=highway_short, attack=ramp(), mode=mode, obs_mode=obs_mode, cache_dir=cache_dir
+    )
+    check_env(env)
 
 
 def test_registered_id_makes_the_env(highway_short, cache_dir) -> None:
@@ -110,6 +113,22 @@ def test_replays_a_given_episode_and_refuses_stepping_past_the_end(
         env.step(0)
 
 
-def test_bad_mode_is_a_config_error() -> None:
+def test_bad_options_are_config_errors() -> None:
     with pytest.raises(ConfigError, match="unknown SpoofEnv mode 'fast'; known: replay, live"):
         SpoofEnv(mode="fast")
+    with pytest.raises(ConfigError, match="unknown SpoofEnv obs_mode 'flat'; known: dict, box"):
+        SpoofEnv(obs_mode="flat")
+
+
+def test_reset_options_episode_switches_the_replayed_episode(highway_short, cache_dir) -> None:
+    ep = make_episode(highway_short, 4, attack=ramp(), cache_dir=cache_dir)
+    env = SpoofEnv(scenario=highway_short, cache_dir=cache_dir)
+    assert env.reset(seed=2)[0]["gnss_e"] != ep.frame["gnss_e"].iloc[0]
+    assert env.reset(options={"episode": ep})[0]["gnss_e"] == ep.frame["gnss_e"].iloc[0]
+    again, _ = rollout(env)  # it stays: a plain reset replays the new episode
+    np.testing.assert_array_equal(stack(again)["gnss_e"], ep.frame["gnss_e"].to_numpy())
+    short = Episode(ep.frame.drop(columns=["gnss_speed", "gnss_course"]))
+    with pytest.raises(ConfigError, match="observation columns .* differ from this env's"):
+        env.reset(options={"episode": short})
+    with pytest.raises(ConfigError, match="needs a spoofbench Episode, got DataFrame"):
+        env.reset(options={"episode": ep.frame})
