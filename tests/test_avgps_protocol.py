@@ -9,29 +9,29 @@ import pytest
 from avgps_d1_standin import write_standin_d1
 from avgps_support import D2, D3, needs_data
 
-from spoofbench.datasets.avgps import load_avgps
+from spoofbench.datasets.avgps import endpoint_mask, load_avgps
 from spoofbench.datasets.protocol import (
-    PAPER_SPLIT,
-    RECORDED_EKF,
     TRACKS,
     AvgpsEvaluation,
-    DatasetResult,
-    DetectorResult,
     ProtocolConfig,
     calibration_data,
-    check_detectors,
-    clean_stretches,
-    default_detectors,
-    endpoint_stretches,
     evaluate_dataset,
     evaluate_sources,
-    split_segments,
+)
+from spoofbench.datasets.selection import PAPER_SPLIT, clean_stretches, split_segments
+from spoofbench.datasets.tables import (
+    RECORDED_EKF,
+    DatasetResult,
+    TableRow,
+    check_detectors,
+    default_detectors,
     window_index,
 )
 from spoofbench.detectors import Nis, NisWindow, Quality, make_detector
 from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.episode import Episode
 from spoofbench.errors import ConfigError, DataError
+from spoofbench.evaluation import stretches
 from spoofbench.scoring import alarms_from_scores, false_alarms_per_hour
 
 pytestmark = needs_data
@@ -60,7 +60,7 @@ def _result(evaluation: AvgpsEvaluation, dataset: str, track: str) -> DatasetRes
     return next(r for r in evaluation.results if (r.dataset, r.track) == (dataset, track))
 
 
-def _row(evaluation: AvgpsEvaluation, dataset: str, track: str, name: str) -> DetectorResult:
+def _row(evaluation: AvgpsEvaluation, dataset: str, track: str, name: str) -> TableRow:
     return next(d for d in _result(evaluation, dataset, track).detectors if d.detector == name)
 
 
@@ -220,7 +220,9 @@ def test_calibrated_thresholds_hold_the_target_on_the_calibration_data(sources, 
         row = _row(evaluation, "3", "normal", name)
         assert row.threshold_rule.startswith("1 FA/h") and row.calibration["resolved"]
         det = make_detector(name).fit([clean.observations()])
-        scores, times = endpoint_stretches(clean, det.score_batch(clean.observations()), 10)
+        values, t = det.score_batch(clean.observations()), clean.frame["t"].to_numpy()
+        spans = stretches(clean, endpoint_mask(clean, 10))  # the endpoint rows of each stretch
+        scores, times = [values[sl] for sl in spans], [t[sl] for sl in spans]
         alarms = [alarms_from_scores(s, row.threshold).astype(int) for s in scores]
         assert false_alarms_per_hour(alarms, times, dt=1.0) <= 1.0
         below = [

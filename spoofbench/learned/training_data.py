@@ -48,7 +48,7 @@ import pandas as pd
 from spoofbench.attacks import Attack, make_attack
 from spoofbench.datasets.avgps import load_avgps
 from spoofbench.datasets.fetch import AVGPS_FILES, avgps_dir
-from spoofbench.datasets.protocol import runs, select_segments, split_segments
+from spoofbench.datasets.selection import runs, select_segments, split_segments
 from spoofbench.datasets.shortcuts import blind_episode
 from spoofbench.episode import Episode, segment_slices
 from spoofbench.errors import ConfigError, DataError
