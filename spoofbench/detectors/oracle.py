@@ -64,9 +64,9 @@ noise, a Gauss–Markov bias modelled as a random walk) moves the threshold, not
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -77,7 +77,7 @@ from spoofbench.detectors.options import number_option
 from spoofbench.detectors.residual import AVAIL0, ETA0, EvidenceDetector, finish_batch
 from spoofbench.episode import segment_starts
 from spoofbench.errors import ConfigError, DataError
-from spoofbench.evidence import raw_residuals
+from spoofbench.evidence import FEATURES, raw_residuals
 
 #: Directions relative to the observed heading at the candidate onset (sign unknown).
 RELATIVE_DIRECTIONS: tuple[str, ...] = ("lateral", "longitudinal")
@@ -238,10 +238,12 @@ class Oracle(EvidenceDetector):
     def offset(self, tau: np.ndarray) -> np.ndarray:
         """The signed offset magnitude d(τ) the oracle expects, zero until τ > 0."""
         on = tau > 0
-        m = np.asarray(self._attack.magnitude(np.where(on, tau, 0.0)), dtype=float)
-        if self.cap is not None:
-            m = np.clip(m, -self.cap, self.cap)
-        return np.where(on, m, 0.0)
+        return np.where(on, self._onset_offset(np.where(on, tau, 0.0)), 0.0)
+
+    def _onset_offset(self, tau: np.ndarray) -> np.ndarray:
+        """:meth:`offset` where every τ is > 0 (the batch path's case: time increases)."""
+        m = np.asarray(self._attack.magnitude(tau), dtype=float)
+        return m if self.cap is None else np.clip(m, -self.cap, self.cap)
 
     @staticmethod
     def _vector(direction: Any) -> tuple[float, float]:
@@ -270,80 +272,49 @@ class Oracle(EvidenceDetector):
         """Filter state [y_e, y_n, a_e, a_n, b_e, b_n, P_aa, P_ab, P_bb] before any fix."""
         return [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.noise_.drift]
 
-    def _filter_step(
-        self, st: list[float], dt: float, kind: int, r_e: float, r_n: float
-    ) -> tuple[float, float, float, float, float, float]:
-        """Advance the filter by one frame (``dt`` = 0 on a segment's first frame).
-
-        Returns ``(φ, K_a, K_b, ν_e/F, ν_n/F, 1/F)``; the gains and 1/F are zero unless a
-        residual was measured.
-        """
-        y_e, y_n, a_e, a_n, b_e, b_n, paa, pab, pbb = st
+    def _filter_rows(
+        self, st: list[float], frames: Iterable[tuple[bool, float, int, float, float]]
+    ) -> list[tuple[float, ...]]:
+        """Advance the filter over frames ``(start, Δt, kind, r_e, r_n)`` (``start``
+        restarts it, with Δt = 0) and return each frame's coefficients of the candidates'
+        recursion, in :class:`Row` order. Streaming passes one frame, batch all of them."""
         noise = self.noise_
-        phi = math.exp(-dt / noise.drift_tau_s)
-        a_e += dt * b_e
-        a_n += dt * b_n
-        b_e *= phi
-        b_n *= phi
-        paa = paa + 2.0 * dt * pab + dt * dt * pbb + noise.level * dt
-        pab = phi * (pab + dt * pbb)
-        pbb = phi * phi * pbb + noise.drift * (1.0 - phi * phi)
-        ka = kb = w_e = w_n = inv_f = 0.0
-        if kind == MEASURE:
-            y_e += r_e
-            y_n += r_n
-            inv_f = 1.0 / (paa + noise.white)
-            ka, kb = paa * inv_f, pab * inv_f
-            w_e, w_n = (y_e - a_e) * inv_f, (y_n - a_n) * inv_f
-            a_e += paa * w_e
-            a_n += paa * w_n
-            b_e += pab * w_e
-            b_n += pab * w_n
-            paa, pab, pbb = paa - paa * ka, pab - pab * ka, pbb - pab * kb
-        elif kind == ANCHOR:
-            a_e, a_n, paa, pab = y_e, y_n, noise.white, 0.0
+        tau, level, drift, white = noise.drift_tau_s, noise.level, noise.drift, noise.white
+        y_e, y_n, a_e, a_n, b_e, b_n, paa, pab, pbb = st
+        out = []
+        for start, dt, kind, r_e, r_n in frames:
+            if start:
+                y_e, y_n, a_e, a_n, b_e, b_n, paa, pab, pbb = self._filter_start()
+            phi = math.exp(-dt / tau)
+            a_e += dt * b_e
+            a_n += dt * b_n
+            b_e *= phi
+            b_n *= phi
+            paa = paa + 2.0 * dt * pab + dt * dt * pbb + level * dt
+            pab = phi * (pab + dt * pbb)
+            pbb = phi * phi * pbb + drift * (1.0 - phi * phi)
+            if kind == MEASURE:
+                y_e += r_e
+                y_n += r_n
+                inv_f = 1.0 / (paa + white)
+                ka, kb = paa * inv_f, pab * inv_f
+                w_e, w_n = (y_e - a_e) * inv_f, (y_n - a_n) * inv_f
+                a_e += paa * w_e
+                a_n += paa * w_n
+                b_e += pab * w_e
+                b_n += pab * w_n
+                paa, pab, pbb = paa - paa * ka, pab - pab * ka, pbb - pab * kb
+                out.append((dt, phi, 1.0 - ka, kb, w_e, w_n, 0.5 * inv_f, 1.0))
+                continue
+            if kind == ANCHOR:
+                a_e, a_n, paa, pab = y_e, y_n, white, 0.0
+            out.append((dt, phi, float(kind == NO_FIX), 0.0, 0.0, 0.0, 0.0, 0.0))
         st[:] = y_e, y_n, a_e, a_n, b_e, b_n, paa, pab, pbb
-        return phi, ka, kb, w_e, w_n, inv_f
+        return out
 
     def _residual(self, ev: np.ndarray) -> np.ndarray:
         """The raw residual r (east, north) of evidence rows."""
         return ev[..., ETA0] @ self.unwhitener_.T
-
-    # -- streaming ------------------------------------------------------------------------------
-    _BUFFERS: ClassVar[tuple[str, ...]] = ("_t0", "_dirs", "_off", "_d", "_mua", "_mub", "_v", "_q")
-
-    def reset_state(self) -> None:
-        super().reset_state()
-        # Candidate onsets live in rows [lo, hi) of preallocated buffers, oldest first.
-        self._capacity = 64
-        for attr in self._BUFFERS:
-            setattr(
-                self,
-                attr,
-                np.empty((self._capacity, 2) if attr in ("_dirs", "_v") else self._capacity),
-            )
-        self._lo = self._hi = 0
-        self._t_prev: float | None = None
-        if hasattr(self, "noise_"):
-            self._filter = self._filter_start()
-
-    def _add_candidate(self, t: float, direction: np.ndarray) -> None:
-        if self._hi == self._capacity:
-            live = slice(self._lo, self._hi)
-            size = self._hi - self._lo
-            if size > self._capacity // 2:
-                self._capacity *= 2
-            for attr in self._BUFFERS:
-                old = getattr(self, attr)
-                new = np.empty((self._capacity, *old.shape[1:]))
-                new[:size] = old[live]
-                setattr(self, attr, new)
-            self._lo, self._hi = 0, size
-        i = self._hi
-        self._t0[i], self._dirs[i] = t, direction
-        self._off[i] = self._d[i] = self._mua[i] = self._mub[i] = self._q[i] = 0.0
-        self._v[i] = 0.0
-        self._hi += 1
 
     def _directions(self, heading: np.ndarray) -> np.ndarray:
         """Unit signature direction of onsets at these headings; zeros when unknown."""
@@ -356,18 +327,17 @@ class Oracle(EvidenceDetector):
             return np.column_stack([np.cos(heading), np.sin(heading)])
         return np.zeros((n, 2))
 
-    def _llr(self, dirs: np.ndarray, v: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Log-likelihood ratio of each candidate from its sums V and Q."""
-        if self._unit is None and self.direction is None:
-            return np.hypot(v[:, 0], v[:, 1]) - 0.5 * q
-        proj = dirs[:, 0] * v[:, 0] + dirs[:, 1] * v[:, 1]
-        if self._unit is None:
-            proj = np.abs(proj)
-        return proj - 0.5 * q
-
     @staticmethod
     def _kind(avail: bool, valid: bool) -> int:
         return MEASURE if avail else ANCHOR if valid else NO_FIX
+
+    # -- streaming ------------------------------------------------------------------------------
+    def reset_state(self) -> None:
+        super().reset_state()
+        self._cands = _Candidates()
+        self._t_prev: float | None = None
+        if hasattr(self, "noise_"):
+            self._filter = self._filter_start()
 
     def update(self, frame: Mapping[str, float]) -> float:
         ev = self.evidence(frame)
@@ -375,59 +345,86 @@ class Oracle(EvidenceDetector):
         dt = 0.0 if self._t_prev is None else t - self._t_prev
         kind = self._kind(ev[AVAIL0] > 0, frame["gnss_valid"] > 0)
         r_e, r_n = self._residual(ev).tolist()
-        phi, ka, kb, w_e, w_n, inv_f = self._filter_step(self._filter, dt, kind, r_e, r_n)
+        row = Row(*self._filter_rows(self._filter, [(False, dt, kind, r_e, r_n)])[0])
+        cands = self._cands
         score = 0.0
-        if self._hi > self._lo:
-            live = slice(self._lo, self._hi)
-            off = self.offset(t - self._t0[live])
-            d, mua, mub = self._d[live], self._mua[live], self._mub[live]
-            if kind == MEASURE:
-                d += off - self._off[live]
-            self._off[live] = off
-            mua += dt * mub
-            mub *= phi
-            rho = d - mua
-            if kind == MEASURE:
-                mua += ka * rho
-                mub += kb * rho
-                self._v[live, 0] += rho * w_e
-                self._v[live, 1] += rho * w_n
-                self._q[live] += rho * rho * inv_f
-            elif kind == ANCHOR:
-                mua[:] = d
-            score = max(0.0, float(self._llr(self._dirs[live], self._v[live], self._q[live]).max()))
-        self._lo += int(
-            np.searchsorted(self._t0[self._lo : self._hi], t - self.window_s, side="right")
-        )
-        self._add_candidate(t, self._directions(np.array([frame["heading"]]))[0])
+        if len(cands):
+            live = cands.live()
+            off = self.offset(t - cands.t0[live])
+            inc = (off - cands.off[live]) * row.measure
+            cands.off[live] = off
+            cross_n = None
+            if self._unit is not None:
+                cross = self._unit[0] * row.w_e + self._unit[1] * row.w_n
+            elif self.direction is None:
+                cross, cross_n = row.w_e, row.w_n
+            else:
+                dirs = cands.dirs(live)
+                cross = dirs[0] * row.w_e + dirs[1] * row.w_n
+            llr = self._advance(cands.sums(live), inc, row, cross, cross_n)
+            score = max(0.0, float(llr.max()))
+        cands.drop_before(t - self.window_s)
+        cands.add(t, self._directions(np.array([frame["heading"]]))[0])
         self._t_prev = t
         return score
+
+    def _advance(
+        self, sums: _Sums, inc: np.ndarray, row: Row, cross: Any, cross_n: Any = None
+    ) -> np.ndarray:
+        """Advance candidates' sums by one frame and return their log-likelihood ratios.
+
+        Per candidate, with e = D − μ_a (the signature's filter error), the signature's
+        increment ΔD and the frame's coefficients ``row`` (scalars, or one entry per
+        candidate; only Δt, φ, keep, K_b and 1/2F are read):
+
+            ρ = e + ΔD − Δt·μ_b,   μ_b ← φ·μ_b + K_b·ρ,   e ← keep·ρ,
+            P ← P + ρ·(u·ν/F),     H ← H + ρ²/(2F),       Λ = ±P − H
+
+        (keep = 1 − K_a on a measured residual, 0 at an anchor, 1 without a fix; ν/F, 1/F
+        and K_b are zero unless measured). ``cross`` is u·ν/F, so P = uᵀV and H = Q/2 of
+        the module docstring; with the direction unknown, ``cross`` and ``cross_n`` are
+        ν/F itself, V = (P, P_n) and Λ = ‖V‖ − H. Streaming and batch run this one
+        function, so they differ only by the rounding of the evidence they read (~1e-15).
+        """
+        e, mub, p, p_n, half_q = sums
+        rho = e + inc
+        rho -= row.dt * mub
+        mub *= row.phi
+        mub += row.kb * rho
+        np.multiply(row.keep, rho, out=e)
+        p += rho * cross
+        if cross_n is not None:
+            p_n += rho * cross_n
+        half_q += rho * rho * row.half_inv_f
+        if cross_n is not None:
+            return np.hypot(p, p_n) - half_q
+        if self._unit is None:
+            return np.abs(p) - half_q
+        return p - half_q
 
     # -- batch ----------------------------------------------------------------------------------
     def score_batch(self, obs: pd.DataFrame) -> np.ndarray:
         """Streaming's recursion run along the lag: entry k of the lag-ℓ arrays holds the
         sums of the candidate onset created at row k, as seen at row k + ℓ, so one pass
-        per lag replaces one pass per row (same operations in the same order as
-        streaming)."""
-        ev = self.batch_evidence(obs)
+        per lag replaces one pass per row (the same :meth:`_advance` as streaming, on
+        arrays). The filter runs once over the table on plain floats; the offsets and
+        direction products are computed for blocks of lags small enough to stay in cache.
+        """
+        self._require_fitted()
+        self.begin_episode()
+        r, avail, _, _ = raw_residuals(obs)
+        # η exactly as the evidence computes it, then back to r (as streaming does).
+        r = self._residual(_eta_columns(self.normalizer_.transform(r)))
         t = obs["t"].to_numpy(float)
         n = len(t)
         first = segment_starts(obs["segment"].to_numpy())
-        avail = ev[:, AVAIL0] > 0
         valid = obs["gnss_valid"].to_numpy() > 0
-        r = self._residual(ev).tolist()
-        rows = np.empty((n, 7))  # dt, φ, K_a, K_b, ν_e/F, ν_n/F, 1/F
-        st = self._filter_start()
-        for i in range(n):
-            if first[i]:
-                st = self._filter_start()
-            dt = 0.0 if first[i] else t[i] - t[i - 1]
-            rows[i, 0] = dt
-            rows[i, 1:] = self._filter_step(st, dt, self._kind(avail[i], valid[i]), *r[i])
-        dt_r, phi_r, ka_r, kb_r = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3]
-        w_r, invf_r = rows[:, 4:6], rows[:, 6]
-        measure = avail.astype(float)
-        anchor = ~avail & valid
+        dt = np.zeros(n)
+        dt[1:] = np.where(first[1:], 0.0, np.diff(t))
+        kind = np.where(avail, MEASURE, np.where(valid, ANCHOR, NO_FIX))
+        frames = zip(first.tolist(), dt.tolist(), kind.tolist(), *r.T.tolist(), strict=True)
+        table = np.array(self._filter_rows(self._filter_start(), frames), dtype=float)
+        rows = Row(*(np.ascontiguousarray(c) for c in table.reshape(n, len(Row._fields)).T))
         # Candidate k is live at row k + ℓ while in its segment and its onset is no older
         # than the window at row k + ℓ − 1 (streaming drops it after that row).
         max_lag = np.empty(n, dtype=int)
@@ -436,25 +433,145 @@ class Oracle(EvidenceDetector):
             ts = t[lo:hi]
             last = np.minimum(np.searchsorted(ts, ts + self.window_s, side="left"), hi - lo - 1)
             max_lag[lo:hi] = last - np.arange(hi - lo)
-        dirs = self._directions(obs["heading"].to_numpy(float))
+        longest = int(max_lag.max(initial=0))
+        # A candidate is dropped after lag max_lag (it may stay in the shrinking arrays):
+        # H = +∞ from then on makes its Λ = −∞, so the running maximum ignores it. Sorted
+        # by that lag, the candidates that die at each lag are one run.
+        by_death = np.argsort(max_lag, kind="stable")
+        deaths = np.searchsorted(max_lag[by_death], np.arange(longest + 2)).tolist()
+        dir_e, dir_n = np.ascontiguousarray(self._directions(obs["heading"].to_numpy(float)).T)
+        relative = self._unit is None and self.direction is not None
         best = np.zeros(n)
-        off, d, mua, mub, q = (np.zeros(n) for _ in range(5))
-        v = np.zeros((n, 2))
-        # The same operations, in the same order, as streaming's update (adding an exact
-        # zero where streaming skips a step); arrays shrink to the n − ℓ live entries.
-        for lag in range(1, int(max_lag.max(initial=0)) + 1):
-            m = n - lag
-            i = slice(lag, n)
-            off_new = self.offset(t[i] - t[:m])
-            d = d[:m] + (off_new - off[:m]) * measure[i]
-            off = off_new
-            mub = mub[:m]
-            mua = mua[:m] + dt_r[i] * mub
-            mub = mub * phi_r[i]
-            rho = d - mua
-            mua = np.where(anchor[i], d, mua + ka_r[i] * rho)
-            mub = mub + kb_r[i] * rho
-            v = v[:m] + rho[:, None] * w_r[i]
-            q = q[:m] + rho * rho * invf_r[i]
-            np.maximum(best[i], self._llr(dirs[:m], v, q), out=best[i], where=max_lag[:m] >= lag)
+        sums = _Sums(*(np.zeros(n) for _ in _Sums._fields))
+        # Rows padded past the table's end (the entries that read them are never live).
+        t_pad = np.concatenate([t, np.full(longest + 1, t[-1] if n else 0.0)])
+        meas_pad, we_pad, wn_pad = (
+            np.concatenate([x, np.zeros(longest + 1)]) for x in (rows.measure, rows.w_e, rows.w_n)
+        )
+        uw = self._unit[0] * rows.w_e + self._unit[1] * rows.w_n if self._unit is not None else None
+        # Row ℓ of these views is the padded column from row ℓ on: entry [ℓ, k] is row k + ℓ.
+        t_at, meas_at, we_at, wn_at = (_shifted(x, n) for x in (t_pad, meas_pad, we_pad, wn_pad))
+        # Where time increases inside segments every live τ is > 0 (the entries that are
+        # not live do not matter), so the offset needs no test of τ.
+        increasing = bool(np.all((np.diff(t) > 0) | first[1:]))
+        offset = self._onset_offset if increasing else self.offset
+        block = max(1, min(longest, _BLOCK_ELEMENTS // max(n, 1)))
+        read = rows._replace(w_e=None, w_n=None, measure=None)  # what _advance reads
+        off_prev = np.zeros(n)
+        for lag0 in range(1, longest + 1, block):
+            lags = range(lag0, min(lag0 + block, longest + 1))
+            at = slice(lag0, lags.stop)
+            off = offset(t_at[at] - t)
+            inc = np.empty_like(off)
+            np.subtract(off[0], off_prev, out=inc[0])
+            np.subtract(off[1:], off[:-1], out=inc[1:])
+            inc *= meas_at[at]
+            off_prev = off[-1]
+            if relative:
+                cross = dir_e * we_at[at] + dir_n * wn_at[at]
+            for j, lag in enumerate(lags):
+                m = n - lag
+                i = slice(lag, n)
+                if deaths[lag] > deaths[lag - 1]:
+                    dying = by_death[deaths[lag - 1] : deaths[lag]]
+                    sums.half_q[dying[dying < m]] = np.inf
+                if uw is not None:
+                    c, c_n = uw[i], None
+                elif relative:
+                    c, c_n = cross[j, :m], None
+                else:
+                    c, c_n = rows.w_e[i], rows.w_n[i]
+                row = Row(*(None if c is None else c[i] for c in read))
+                llr = self._advance(_Sums(*(x[:m] for x in sums)), inc[j, :m], row, c, c_n)
+                np.maximum(best[i], llr, out=best[i])
         return finish_batch(self, best)
+
+
+def _shifted(x: np.ndarray, n: int) -> np.ndarray:
+    """The view whose row ℓ is ``x[ℓ : ℓ + n]`` (no copy)."""
+    return np.lib.stride_tricks.sliding_window_view(x, n)
+
+
+def _eta_columns(eta0: np.ndarray) -> np.ndarray:
+    """η⁽⁰⁾ in an evidence matrix (other features zero), the layout
+    :meth:`Oracle._residual` reads, so r comes back with the very same operations."""
+    ev = np.zeros((len(eta0), len(FEATURES)))
+    ev[:, ETA0] = eta0
+    return ev
+
+
+#: Elements per block of lags whose offsets the batch path computes at once.
+_BLOCK_ELEMENTS = 1 << 15
+
+
+class Row(NamedTuple):
+    """One frame's coefficients of the candidates' recursion (:meth:`Oracle._advance`):
+    Δt, φ, keep, K_b, ν_e/F, ν_n/F, 1/(2F), and 1.0 where a residual was measured."""
+
+    dt: Any
+    phi: Any
+    keep: Any
+    kb: Any
+    w_e: Any
+    w_n: Any
+    half_inv_f: Any
+    measure: Any
+
+
+class _Sums(NamedTuple):
+    """A candidate set's recursion state: e, μ_b, P (or V_e), V_n, H (arrays)."""
+
+    e: np.ndarray
+    mub: np.ndarray
+    p: np.ndarray
+    p_n: np.ndarray
+    half_q: np.ndarray
+
+
+class _Candidates:
+    """Streaming's candidate onsets, oldest first, in columns [lo, hi) of one growing
+    buffer whose rows are the onset time, the direction (east, north), the last offset and
+    the :class:`_Sums`."""
+
+    T0, DIR, OFF, SUMS = 0, slice(1, 3), 3, slice(4, 4 + len(_Sums._fields))
+
+    def __init__(self, capacity: int = 64) -> None:
+        self.buf = np.empty((4 + len(_Sums._fields), capacity))
+        self.lo = self.hi = 0
+
+    def __len__(self) -> int:
+        return self.hi - self.lo
+
+    def live(self) -> slice:
+        return slice(self.lo, self.hi)
+
+    @property
+    def t0(self) -> np.ndarray:
+        return self.buf[self.T0]
+
+    @property
+    def off(self) -> np.ndarray:
+        return self.buf[self.OFF]
+
+    def dirs(self, live: slice) -> np.ndarray:
+        return self.buf[self.DIR, live]
+
+    def sums(self, live: slice) -> _Sums:
+        return _Sums(*self.buf[self.SUMS, live])
+
+    def drop_before(self, t_min: float) -> None:
+        """Drop the candidates with onset at or before ``t_min`` (out of the window)."""
+        self.lo += int(np.searchsorted(self.t0[self.lo : self.hi], t_min, side="right"))
+
+    def add(self, t: float, direction: np.ndarray) -> None:
+        """A new candidate onset at ``t`` with zero sums."""
+        capacity = self.buf.shape[1]
+        if self.hi == capacity:
+            size = len(self)
+            new = np.empty((len(self.buf), 2 * capacity if size > capacity // 2 else capacity))
+            new[:, :size] = self.buf[:, self.live()]
+            self.buf, self.lo, self.hi = new, 0, size
+        column = self.buf[:, self.hi]
+        column[:] = 0.0
+        column[self.T0], column[self.DIR] = t, direction
+        self.hi += 1
