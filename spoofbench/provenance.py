@@ -11,7 +11,12 @@ import hashlib
 import platform
 import sys
 from collections.abc import Iterable
-from importlib.metadata import PackageNotFoundError, packages_distributions, version
+from importlib.metadata import (
+    PackageNotFoundError,
+    entry_points,
+    packages_distributions,
+    version,
+)
 from pathlib import Path
 from typing import Any
 
@@ -42,11 +47,25 @@ def package_versions() -> dict[str, str | None]:
     return found
 
 
+#: Entry-point groups whose declaring distributions ship spoofbench plugins.
+PLUGIN_GROUPS = ("spoofbench.detectors", "spoofbench.attacks")
+
+
 @functools.lru_cache(maxsize=4)
 def _distributions(path: tuple[str, ...]) -> dict[str, list[str]]:
     """Top-level import name → the distributions that install it (scanned once per
-    ``sys.path``, which is what they are discovered on)."""
-    return packages_distributions()
+    ``sys.path``, which is what they are discovered on): from the distributions' file
+    lists, and from the modules their spoofbench entry points name (a distribution
+    installed without a file list still declares those)."""
+    found = {top: list(dists) for top, dists in packages_distributions().items()}
+    for group in PLUGIN_GROUPS:
+        for ep in entry_points(group=group):
+            dist = getattr(ep, "dist", None)
+            name = dist.metadata["Name"] if dist is not None else None
+            top = ep.module.partition(".")[0]
+            if name and name not in found.setdefault(top, []):
+                found[top].append(name)
+    return found
 
 
 def plugin_versions(classes: Iterable[type]) -> dict[str, str]:

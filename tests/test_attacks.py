@@ -596,3 +596,27 @@ def test_an_entry_point_attack_works_by_name(tmp_path, monkeypatch):
     assert attack.family == "cubic" and attack.name == "cubic"
     tau = np.array([0.0, 1.0, 2.0])
     assert np.allclose(attack.magnitude_rate(tau), 0.03 * tau**2, atol=1e-6)
+
+
+def test_get_params_rebuild_every_family_and_describe_carries_a_plugins_options(monkeypatch):
+    from spoofbench.attacks import attack_class
+
+    for name in ("ramp", "drift", "meander", "step", "loss-of-lock", "fusionripper"):
+        attack = make_attack(name, rate=0.3, onset_s=4.0)
+        rebuilt = type(attack)(**attack.get_params())
+        assert rebuilt.get_params() == attack.get_params()
+        assert type(attack) is attack_class(name)
+    assert make_attack("meander", rate=1.0, onset_s=0.0, period_s=12.0).describe()["period_s"] == 12
+
+    class Wobble(Zigzag):
+        def __init__(self, rate, *, wobble_hz: float = 0.5, **options):
+            super().__init__(rate, **options)
+            self.wobble_hz = wobble_hz
+
+    monkeypatch.setattr(ATTACKS, "_items", dict(ATTACKS._items))
+    register_attack("wobble", Wobble)
+    wobble = make_attack("wobble", rate=0.3, onset_s=1.0, wobble_hz=2.0)
+    assert wobble.get_params()["wobble_hz"] == 2.0
+    assert wobble.describe()["wobble_hz"] == 2.0 and wobble.describe()["period_s"] is None
+    with pytest.raises(ConfigError, match="unknown attack 'nope'.*--plugin FILE.py"):
+        attack_class("nope")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import ClassVar
 
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 from spoofbench.detectors import BUILTIN_DETECTORS, Detector
-from spoofbench.detectors.check import CheckReport, check_detector, default_episodes
+from spoofbench.detectors.check import CheckReport, check_detector, default_episodes, quick_check
 from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.errors import ConfigError
 
@@ -255,3 +256,44 @@ def test_cli_check_and_detectors():
     for cls in BUILTIN_DETECTORS:
         assert cls.score_kind in rows[cls.name] and cls.description in rows[cls.name]
         assert ("  bound  " in rows[cls.name]) == cls.is_bound
+
+
+# -- the pre-flight ----------------------------------------------------------------------------
+@pytest.mark.parametrize("cls", BUILTIN_DETECTORS, ids=lambda c: c.name)
+def test_quick_check_admits_every_builtin_in_seconds(cls):
+    from spoofbench.detectors import make_detector
+
+    quick_check(cls.name)  # warm: imports (torch, highway-env) are not the check's cost
+    det = make_detector(cls.name)
+    before = det.get_params()
+    start = time.perf_counter()
+    assert quick_check(det) is None
+    assert time.perf_counter() - start < 10.0
+    assert det.get_params() == before and not hasattr(det, "normalizer_")  # untouched
+
+
+@pytest.mark.parametrize(
+    "cls, failing",
+    [
+        (GlobalRandom, "determinism"),
+        (TruthPeeker, "truth-blind"),
+        (EpisodeLeak, "episode-reset"),
+        (BatchDiffers, "batch-stream"),
+    ],
+    ids=lambda x: x.__name__ if isinstance(x, type) else x,
+)
+def test_quick_check_names_the_detector_and_the_failed_check(cls, failing):
+    line = quick_check(cls(key="mine"))
+    assert line is not None and "\n" not in line
+    assert line.startswith(f"detector 'mine' failed the quick check ({failing}): ")
+    assert line.endswith("see 'spoofbench check mine' for the full report")
+    by_class = quick_check(cls)
+    assert by_class is not None
+    assert by_class.startswith(f"detector '{cls.name}' failed the quick check ({failing}): ")
+
+
+def test_quick_check_leaves_the_long_checks_to_spoofbench_check():
+    # causality, segment reset, finiteness and uses need the full check's perturbations
+    for cls in (FuturePeeker, SegmentLeak, NanAtStep, UndeclaredColumn):
+        assert quick_check(cls) is None, cls.name
+        assert not check_detector(cls).passed

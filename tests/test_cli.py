@@ -134,6 +134,33 @@ def test_episode_export(tmp_path, highway_short, cache_dir) -> None:
         (["run", "--profile", "military"], "unknown sensor profile"),
         (["run", "--out", "/proc/spoofbench-run"], "cannot write"),
         (["episode", "--onset", "1e6", "--attack", "ramp", "--out", "x.csv"], "onset"),
+        (["run", "--detector", "mine"], "an entry point in 'spoofbench.detectors'"),
+        (["run", "--attack", "zigzag"], "a family of your own needs --plugin FILE.py"),
+        (["run", "--plugin", "nowhere/mine.py"], "--plugin nowhere/mine.py: no such file"),
+        (["eval", "av-gps", "--plugin", "nowhere/x.py"], "--plugin nowhere/x.py: no such file"),
+        (["detectors", "--plugin", "no_such_mod"], "no module named 'no_such_mod'"),
+        (["check", "mine", "--plugin", "nowhere/x.py"], "--plugin nowhere/x.py: no such file"),
+        (["run", "--param", "nope.k=1"], "--param nope.KEY: unknown detector 'nope'; known:"),
+        (
+            ["run", "--detector", "cusum", "--param", "cusum.kk=1"],
+            "--param cusum.kk: detector 'cusum' has no parameter 'kk'; its parameters: k, ",
+        ),
+        (
+            ["run", "--detector", "cusum", "--param", "cusum.k=fast"],
+            "--param cusum.k=\"fast\": detector 'cusum' takes a number for k, not a string; "
+            "its parameters: k, ",
+        ),
+        (
+            ["run", "--detector", "cusum", "--param", "nis.window=3"],
+            "detector 'nis' is not in this run (its detectors: cusum); add it with --detector +nis",
+        ),
+        (["run", "--param", "ramp.foo=1"], "attack 'ramp' has no option 'foo'; its options: rate"),
+        (["run", "--param", "attack.rate=fast"], "attack 'ramp' takes a number for rate"),
+        (["run", "--param", "ramp.rate=0.2", "--rate", "0.3"], "are both given; give one"),
+        (["run", "--param", "k=1"], "is not NAME.KEY=VALUE"),
+        (["run", "--detector", "+cusum"], "--detector cusum is given twice"),
+        (["run", "--threshold", "median"], "invalid choice: 'median'"),
+        (["run", "--config", "nowhere/config.json"], "--config nowhere/config.json: no such file"),
     ],
 )
 def test_bad_input_is_one_line(args, needle, tmp_path, cache_dir) -> None:
@@ -142,3 +169,121 @@ def test_bad_input_is_one_line(args, needle, tmp_path, cache_dir) -> None:
     err = proc.stderr.strip()
     assert "Traceback" not in err and len(err.splitlines()) == 1, err
     assert needle in err
+
+
+# -- choosing, tuning and rerunning ---------------------------------------------------------
+def parsed_config(*argv: str):
+    from spoofbench.cli import build_parser
+    from spoofbench.commands.run import config_from_args
+
+    return config_from_args(build_parser().parse_args(["run", *argv]))[0]
+
+
+def test_detector_plus_param_and_threshold_options() -> None:
+    from spoofbench.detectors import builtin_detectors
+
+    assert parsed_config().detectors == ()
+    assert parsed_config("--detector", "cusum").detectors == ("cusum",)
+    plus = parsed_config("--detector", "+lstm", "--param", "cusum.k=0.3")
+    assert plus.detectors == (*builtin_detectors(), "lstm")
+    assert plus.params == {"cusum": {"k": 0.3}}
+    assert parsed_config("--detector", "cusum", "--detector", "+nis").detectors == ("cusum", "nis")
+    assert parsed_config("--threshold", "gamma").threshold_rule == "gamma"
+    assert parsed_config().threshold_rule == "far"
+    meander = parsed_config("--attack", "meander", "--param", "meander.period_s=20", "--rate", "1")
+    assert meander.attack_options == {"period_s": 20, "rate": 1.0}
+    assert parsed_config("--param", "attack.direction=longitudinal").attack_options == {
+        "direction": "longitudinal"
+    }
+
+
+def test_help_documents_plus_param_plugin_and_config(capsys) -> None:
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for needle in (
+        "--detector +NAME NAME in addition to the default set",
+        "--param NAME.KEY=VALUE",
+        "--plugin MODULE_OR_FILE.py",
+        "--threshold {far,gamma}",
+        "Options given beside --config override the recorded ones",
+    ):
+        assert needle in text, needle
+
+
+@pytest.mark.parametrize(
+    ("content", "needle"),
+    [
+        ("{not json", "not valid JSON (line 1, column 2"),
+        ("[1, 2]", "not a run's config (no 'options' table; found list)"),
+        ('{"config": {}, "detectors": []}', "a run's metrics.json, not its config.json"),
+        ('{"options": {"episodes": 2, "colour": "red"}}', "unknown option(s) colour"),
+        ('{"options": {"episodes": "two"}}', "--episodes must be a whole number, got 'two'"),
+        ('{"options": {"params": {"cusum": {"kk": 1}}}}', "cusum' has no parameter 'kk'"),
+    ],
+)
+def test_config_that_is_not_a_runs_config_is_one_line(tmp_path, cache_dir, content, needle):
+    path = tmp_path / "config.json"
+    path.write_text(content)
+    proc = cli("run", "--config", str(path), cache=cache_dir, check=False)
+    assert proc.returncode == 2
+    err = proc.stderr.strip()
+    assert len(err.splitlines()) == 1 and err.startswith(f"spoofbench: error: --config {path}: ")
+    assert needle in err, err
+
+
+def test_rerun_from_config_reports_identical_then_differences(
+    tmp_path, highway_short, cache_dir
+) -> None:
+    first = tmp_path / "run"
+    cli(
+        "run",
+        "--env",
+        str(highway_short),
+        "--onset",
+        "5",
+        "--rate",
+        "0.5",
+        "--episodes",
+        "2",
+        "--calibration-hours",
+        "0.05",
+        "--detector",
+        "cusum",
+        "--detector",
+        "null",
+        "--param",
+        "cusum.k=0.2",
+        "--no-progress",
+        "--out",
+        str(first),
+        cache=cache_dir,
+    )
+    config = json.loads((first / "config.json").read_text())
+    assert config["options"]["params"] == {"cusum": {"k": 0.2}}
+    assert config["options"]["detectors"] == ["cusum", "null"]
+    same = cli("run", "--config", str(first / "config.json"), "--no-progress", cache=cache_dir)
+    rerun = tmp_path / "run-rerun"
+    assert f"run folder: {rerun}" in same.stdout
+    assert f"rerun of {first / 'config.json'}: identical (2 detectors, every metric)" in same.stdout
+    assert json.loads((rerun / "config.json").read_text())["options"]["out"] == str(rerun)
+
+    changed = cli(
+        "run",
+        "--config",
+        str(first),
+        "--param",
+        "cusum.k=0.5",
+        "--json",
+        cache=cache_dir,
+    )
+    data = json.loads(changed.stdout)
+    assert data["folder"] == str(tmp_path / "run-rerun2")
+    assert data["config"]["params"] == {"cusum": {"k": 0.5}}
+    report = data["rerun"]["report"]
+    assert report[0].endswith(f"{len(report) - 1} difference(s)") and len(report) > 1
+    assert all(line.startswith("cusum ") for line in report[1:]), report
+    recorded = json.loads((first / "metrics.json").read_text())["detectors"]
+    old = next(d for d in recorded if d["name"] == "cusum")["threshold"]
+    new = next(d for d in data["detectors"] if d["name"] == "cusum")["threshold"]
+    assert old != new and f"cusum threshold: {old!r} -> {new!r}" in report
