@@ -8,18 +8,20 @@ import shutil
 from dataclasses import asdict, fields
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from spoofbench.cli import main
 from spoofbench.errors import ConfigError
-from spoofbench.learned import ablation
 from spoofbench.learned.ablation import (
     DEFAULTS,
     TABLES,
     Ablation,
     CellStore,
+    cells,
     grid,
     parse_tables,
+    render_markdown,
     render_table,
     run_ablation,
     unique_jobs,
@@ -72,13 +74,13 @@ def test_parse_tables() -> None:
 def _counting(monkeypatch) -> list[TrainJob]:
     """Record every training the ablation starts."""
     calls: list[TrainJob] = []
-    real = ablation.train_model
+    real = cells.train_model
 
     def counted(job, *args, **kwargs):
         calls.append(job)
         return real(job, *args, **kwargs)
 
-    monkeypatch.setattr(ablation, "train_model", counted)
+    monkeypatch.setattr(cells, "train_model", counted)
     return calls
 
 
@@ -148,7 +150,7 @@ def test_a_code_change_retrains_instead_of_reusing_stale_cells(
     resumed, base, cache_dir, monkeypatch
 ) -> None:
     first, out, calls = resumed
-    monkeypatch.setattr(ablation, "code_fingerprint", lambda: "edited-code")
+    monkeypatch.setattr(cells, "code_fingerprint", lambda: "edited-code")
     again = run_ablation(base, ["encoder"], out=out, test_episodes=1, cache_dir=cache_dir)
     assert len(calls) == 3 and again.reused == 0 and again.trained == 3
     assert set(again.keys.values()).isdisjoint(first.keys.values())
@@ -164,6 +166,54 @@ def test_the_adopted_cell_is_shared_across_tables(resumed, base, cache_dir) -> N
     proposed = next(r for r in both.rows if r.label == "Proposed")
     liquid = next(r for r in both.rows if r.label == "Adaptive Liquid Encoder")
     assert both.keys[proposed.job] == both.keys[liquid.job] == first.keys[liquid.job]
+
+
+def test_a_failing_cell_is_reported_and_the_others_go_on(resumed, base, cache_dir, monkeypatch):
+    first, out, calls = resumed
+    by_encoder = {r.job.encoder: r.job for r in first.rows}
+    for encoder in ("lstm", "gru"):
+        CellStore(out).path(first.keys[by_encoder[encoder]]).unlink()
+    counted = cells.train_model
+
+    def gru_breaks(job, *args, **kwargs):
+        if job.encoder == "gru":
+            raise RuntimeError("out of memory")
+        return counted(job, *args, **kwargs)
+
+    monkeypatch.setattr(cells, "train_model", gru_breaks)
+    messages: list[str] = []
+    again = run_ablation(
+        base, ["encoder"], out=out, test_episodes=1, cache_dir=cache_dir, say=messages.append
+    )
+    gru, lstm = by_encoder["gru"], by_encoder["lstm"]
+    key = first.keys[gru]
+    assert again.failed == {
+        key: f"cell {key} (full gru L=10 d_h=64 τ_min=0.1) failed to train: out of memory"
+    }
+    assert messages == [f"spoofbench ablate: {again.failed[key]}"]
+    assert [j.encoder for j in calls] == ["lstm"] and again.trained == 1 and again.reused == 1
+    # the other cells are exactly what they are without the failing one
+    assert again.records[first.keys[lstm]]["test"] == first.records[first.keys[lstm]]["test"]
+    assert not CellStore(out).path(key).exists()  # not stored: a rerun tries it again
+    text = render_markdown(again)
+    gru_line = next(ln for ln in text.splitlines() if ln.startswith("| GRU Replacement"))
+    assert gru_line.count("error") == 6
+    assert "**" in next(ln for ln in text.splitlines() if ln.startswith("| LSTM Replacement"))
+
+
+def test_a_cell_whose_scores_are_not_finite_fails_to_score(resumed, base, cache_dir, monkeypatch):
+    first, out, _ = resumed
+    gru = next(r.job for r in first.rows if r.job.encoder == "gru")
+    CellStore(out).path(first.keys[gru]).unlink()
+    monkeypatch.setattr(
+        cells, "predict_proba", lambda model, windows: np.full(len(windows), np.nan)
+    )
+    again = run_ablation(base, ["encoder"], out=out, test_episodes=1, cache_dir=cache_dir)
+    message = again.failed[first.keys[gru]]
+    assert (
+        "failed to score: 'full gru L=10 d_h=64 τ_min=0.1' returned a non-finite score" in message
+    )
+    assert "(scoring)" in message and again.reused == 2
 
 
 def _fake(rows_of: str, values: list[float]) -> Ablation:
@@ -256,7 +306,7 @@ def test_cli_reuses_cells_and_writes_readme_and_json(
     ]
     assert main(args) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["run"] == {"trained": 0, "reused": 3, "recomputed": []}
+    assert summary["run"] == {"trained": 0, "reused": 3, "recomputed": [], "failed": {}}
     assert [r["label"] for r in summary["tables"]["encoder"]] == [
         "LSTM Replacement",
         "GRU Replacement",

@@ -93,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
     print(ablation.render_markdown(result), end="")
     print(
         f"\n{result.trained} cell(s) trained, {result.reused} reused"
-        f"{f', {len(result.recomputed)} corrupt recomputed' if result.recomputed else ''}; "
+        f"{f', {len(result.recomputed)} corrupt recomputed' if result.recomputed else ''}"
+        f"{f', {len(result.failed)} failed (see above)' if result.failed else ''}; "
         f"wrote {out / 'README.md'} and {out / 'results.json'}"
     )
     return 0

@@ -192,31 +192,30 @@ def _fit(det: Any, name: str, tables: Sequence[pd.DataFrame]) -> None:
             )
 
 
-def _checked(values: Any, name: str, n: int, step: str, error: Any = None) -> np.ndarray:
-    """``values`` as one finite float per frame, or a :class:`_Failed` saying what is wrong."""
+def _checked(values: Any, who: str, n: int, step: str, error: Any = None) -> np.ndarray:
+    """``values`` as one finite float per frame, or a :class:`_Failed` saying what is wrong
+    (``who`` names the scorer: ``detector 'x'``)."""
     if error is not None:
         raise _Failed(f"{error} ({step})")
     try:
         scores = np.array(values, dtype=float)
     except (TypeError, ValueError):
         raise _Failed(
-            f"detector {name!r} returned a {type(values).__name__} instead of one score "
-            f"per frame ({step})"
+            f"{who} returned a {type(values).__name__} instead of one score per frame ({step})"
         ) from None
     if scores.ndim == 0:
-        raise _Failed(f"detector {name!r} returned a scalar for {n} frames ({step})")
+        raise _Failed(f"{who} returned a scalar for {n} frames ({step})")
     if scores.ndim != 1:
         raise _Failed(
-            f"detector {name!r} returned an array of shape {scores.shape} for {n} frames "
+            f"{who} returned an array of shape {scores.shape} for {n} frames "
             f"({step}); return one score per frame"
         )
     if len(scores) != n:
-        raise _Failed(f"detector {name!r} returned {len(scores)} scores for {n} frames ({step})")
+        raise _Failed(f"{who} returned {len(scores)} scores for {n} frames ({step})")
     bad = np.flatnonzero(~np.isfinite(scores))
     if len(bad):
         raise _Failed(
-            f"detector {name!r} returned a non-finite score ({scores[bad[0]]}) at frame "
-            f"{int(bad[0])} ({step})"
+            f"{who} returned a non-finite score ({scores[bad[0]]}) at frame {int(bad[0])} ({step})"
         )
     return scores
 
@@ -227,7 +226,7 @@ def _score(det: Any, name: str, table: pd.DataFrame, step: str) -> np.ndarray:
         values = det.score_batch(mine)
     except Exception as exc:
         raise _Failed(f"detector {name!r} failed to score: {exc} ({step})") from None
-    scores = _checked(values, name, len(table), step, getattr(det, "error_", None))
+    scores = _checked(values, f"detector {name!r}", len(table), step, getattr(det, "error_", None))
     if not mine.equals(table):
         raise _Failed(
             f"detector {name!r} modified its input table in score_batch ({step}); a "
@@ -596,7 +595,13 @@ def _judge_stream(
         for _, r in on:
             try:
                 streamed[r.name].append(
-                    _checked(scores[r.name], r.name, len(ep), "scoring", errors.get(r.name))
+                    _checked(
+                        scores[r.name],
+                        f"detector {r.name!r}",
+                        len(ep),
+                        "scoring",
+                        errors.get(r.name),
+                    )
                 )
             except _Failed as failure:
                 r.error = str(failure)
@@ -633,7 +638,8 @@ def judge_scores(
         return result
     try:
         checked = [
-            _checked(s, name, len(ep), "scoring") for s, ep in zip(scores, episodes, strict=True)
+            _checked(s, repr(name), len(ep), "scoring")
+            for s, ep in zip(scores, episodes, strict=True)
         ]
     except _Failed as failure:
         result.error = str(failure)
