@@ -6,7 +6,8 @@ Writes ``results/learned/results.json`` and ``README.md`` (issue 5, §7). Two se
    ``highway`` scenario, one run per attack preset (ramp, drift, meander), on traffic
    seeds 0…N−1. The learned models never saw those seeds: ``spoofbench train`` draws
    training traffic from seed 100 000 on and validation from 200 000
-   (:mod:`spoofbench.learned.training_data`). Statistic detectors (cusum) are thresholded on
+   (:mod:`spoofbench.learned.training_data`). The runs use the ``gamma`` threshold rule
+   (docs/evaluation.md, 'Threshold rules'): statistic detectors (cusum) are thresholded on
    the run's clean calibration episodes (same traffic, fresh sensor seeds from 1 000 000);
    probabilities alarm at γ = 0.5, and every learned model appears a second time as an
    ``@cal`` row whose probability is thresholded like a statistic (γ = 0.5 fires hundreds
@@ -27,6 +28,11 @@ snapshot classifiers (MLP, random forest) cannot be shipped (scikit-learn persis
 as pickles), so this script trains them on the fly with the same :class:`TrainJob`
 defaults as the shipped checkpoints. Every model's training protocol (data, seeds,
 command, selection) goes into the outputs.
+
+Every row is judged by the evaluation core (:mod:`spoofbench.evaluation`, through ``run``
+and ``evaluate_avgps``): a row whose model cannot be built (a missing checkpoint, a
+snapshot classifier that fails to train) or whose detector fails is reported with its
+error, and every other row keeps its numbers.
 
 Resumable: each piece (one attack, one AV-GPS track) is stored in ``results.json`` as
 soon as it is done, atomically, with a fingerprint of its configuration, of spoofbench's
@@ -78,11 +84,12 @@ from spoofbench.detectors.learned import (
     train_command,
 )
 from spoofbench.errors import ConfigError, DataError
+from spoofbench.evaluation import Preflight
 from spoofbench.learned.training_data import LOSS_OF_LOCK_SHARE
 from spoofbench.provenance import code_fingerprint, package_versions
 
 #: Bumped when the layout of a stored piece changes (old pieces are then recomputed).
-PIECE_FORMAT = 1
+PIECE_FORMAT = 2
 SYNTHETIC_ENV = "highway"
 AVGPS_ENV = "rover"
 ATTACKS: tuple[str, ...] = ("ramp", "drift", "meander")
@@ -223,12 +230,23 @@ def row_fingerprint(row: Row, env: str, rate_hz: float) -> dict[str, Any]:
     if row.snapshot:
         return {"row": row.name, "job": asdict(Snapshots.job(row.arch, env, row.inputs))}
     if row.learned:
-        return {"row": row.name, "sha256": file_sha256(checkpoint_path(row, rate_hz))}
+        path = shipped_checkpoint(row.arch, row.inputs or "", rate_hz)
+        if not path.is_file():  # reported in the row (see `buildable`)
+            return {"row": row.name, "missing": path.name}
+        return {"row": row.name, "sha256": file_sha256(path)}
     return {"row": row.name}
 
 
 def model_protocol(row: Row, env: str, rate_hz: float, snapshots: Snapshots) -> dict[str, Any]:
-    """How a row's model was trained, for the models table (no training for a classical)."""
+    """How a row's model was trained, for the models table (its error if it has no model)."""
+    try:
+        return _model_protocol(row, env, rate_hz, snapshots)
+    except Exception as exc:  # one missing model must not sink the table
+        label = f"{row.base} @ {rate_hz:g} Hz" if row.learned else row.name
+        return {"row": label, "kind": "error", "error": str(exc)}
+
+
+def _model_protocol(row: Row, env: str, rate_hz: float, snapshots: Snapshots) -> dict[str, Any]:
     label = f"{row.base} @ {rate_hz:g} Hz" if row.learned else row.name
     if not row.learned:
         return {
@@ -312,15 +330,43 @@ def detector_class(row: Row, env: str, snapshots: Snapshots) -> type[Detector]:
     )
 
 
+class Unbuilt(Detector):
+    """Stands in for a row whose model could not be built; the pre-flight hook refuses it,
+    so the core reports the row with that error and judges every other row as usual."""
+
+    score_kind = "probability"
+    description = "a row whose model could not be built"
+
+    def update(self, frame: Any) -> float:
+        return 0.0
+
+
+def buildable(
+    rows: Sequence[Row], env: str, rate_hz: float, snapshots: Snapshots
+) -> tuple[dict[str, type[Detector]], Preflight]:
+    """Each row's detector class, and the pre-flight hook that refuses the rows whose
+    model could not be built (a missing checkpoint, a snapshot that failed to train)."""
+    classes: dict[str, type[Detector]] = {}
+    broken: dict[str, str] = {}
+    for row in rows:
+        try:
+            if row.learned and not row.snapshot:
+                checkpoint_path(row, rate_hz)
+            classes[row.name] = detector_class(row, env, snapshots)
+        except Exception as exc:
+            broken[row.name] = f"its model could not be built: {exc}"
+            classes[row.name] = type(f"Unbuilt_{row.name}", (Unbuilt,), {"name": row.name})
+    return classes, lambda det: broken.get(det.info_key)
+
+
 def synthetic_piece(attack: str, args: argparse.Namespace, snapshots: Snapshots) -> dict[str, Any]:
     """One ``spoofbench run`` of every synthetic row on one attack preset."""
     from spoofbench.runner import RunConfig, run
 
+    classes, preflight = buildable(SYNTHETIC_ROWS, SYNTHETIC_ENV, 10.0, snapshots)
     for row in SYNTHETIC_ROWS:
-        if row.snapshot or row.calibrated:
-            register_detector(
-                row.name, detector_class(row, SYNTHETIC_ENV, snapshots), overwrite=True
-            )
+        if row.snapshot or row.calibrated or issubclass(classes[row.name], Unbuilt):
+            register_detector(row.name, classes[row.name], overwrite=True)
     with tempfile.TemporaryDirectory(prefix="spoofbench-learned-") as tmp:
         folder = Path(args.runs_dir or tmp) / f"{SYNTHETIC_ENV}-{attack}"
         config = RunConfig(
@@ -332,8 +378,9 @@ def synthetic_piece(attack: str, args: argparse.Namespace, snapshots: Snapshots)
             calibration_hours=args.calibration_hours,
             out=str(folder),
             cache_dir=args.cache_dir,
+            threshold_rule="gamma",  # learned rows at γ; their @cal twins calibrated
         )
-        result = run(config, progress=args.progress)
+        result = run(config, progress=args.progress, preflight=preflight)
         attack_meta = json.loads((folder / "config.json").read_text())["attack"]
     by_name = {d.name: d for d in result.detectors}
     detectors = []
@@ -347,6 +394,7 @@ def synthetic_piece(attack: str, args: argparse.Namespace, snapshots: Snapshots)
                 "threshold": det.threshold,
                 "step": det.step,
                 "events": det.events,
+                "error": det.error,
             }
         )
     return {
@@ -358,18 +406,23 @@ def synthetic_piece(attack: str, args: argparse.Namespace, snapshots: Snapshots)
     }
 
 
-def avgps_detector(row: Row, snapshots: Snapshots) -> Detector:
+def avgps_detector(row: Row, cls: type[Detector]) -> Detector:
     """A protocol row: a configured detector keyed by the row name."""
-    cls = detector_class(row, AVGPS_ENV, snapshots)
-    params = {"inputs": row.inputs} if row.learned and not row.snapshot else {}
-    return cls(key=row.name, **params)
+    learned = row.learned and not row.snapshot and not issubclass(cls, Unbuilt)
+    return cls(key=row.name, **({"inputs": row.inputs} if learned else {}))
 
 
 def avgps_piece(track: str, args: argparse.Namespace, snapshots: Snapshots) -> dict[str, Any]:
     """Protocol (b) on D2 and D3, one track, every row of that track."""
-    specs = [avgps_detector(r, snapshots) for r in AVGPS_ROWS[track]]
+    classes, preflight = buildable(AVGPS_ROWS[track], AVGPS_ENV, 1.0, snapshots)
+    specs = [avgps_detector(r, classes[r.name]) for r in AVGPS_ROWS[track]]
     evaluation = evaluate_avgps(
-        None, specs, config=ProtocolConfig(protocol="b"), tracks=(track,), data_dir=args.data_dir
+        None,
+        specs,
+        config=ProtocolConfig(protocol="b"),
+        tracks=(track,),
+        data_dir=args.data_dir,
+        preflight=preflight,
     )
     return evaluation.to_dict()
 
@@ -469,6 +522,9 @@ def models_table(models: list[dict[str, Any]]) -> list[str]:
         if m["kind"] == "classical":
             rows.append([m["row"], "classical", "—", "—", "—", "—", "—", m["protocol"]])
             continue
+        if m["kind"] == "error":
+            rows.append([m["row"], "—", "—", "—", "—", "—", "—", "error: " + m["error"]])
+            continue
         epoch = f"{m['best_epoch']} ({m['epochs_run']})" if "best_epoch" in m else "1"
         how = f"`{m['command']}`" if m["kind"] == "checkpoint" else m["protocol"]
         rows.append(
@@ -498,6 +554,12 @@ def synthetic_table(piece: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
         for d in piece["detectors"]
     ]
     return headings, rows
+
+
+def error_notes(piece: dict[str, Any]) -> list[str]:
+    """One line per row that failed (its numbers are '–'), then a blank line."""
+    notes = [f"- `{d['detector']}`: {d['error']}" for d in piece["detectors"] if d.get("error")]
+    return [*notes, ""] if notes else []
 
 
 def attack_caption(piece: dict[str, Any]) -> str:
@@ -582,6 +644,7 @@ def format_markdown(report: dict[str, Any]) -> str:
                 "",
                 *render_markdown(headings, rows),
                 "",
+                *error_notes(piece),
             ]
     avgps = report["av_gps"]
     if avgps:
