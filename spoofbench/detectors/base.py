@@ -344,8 +344,9 @@ class Detector(gym.Wrapper, gym.utils.RecordConstructorArgs, metaclass=_Detector
 
     # -- unbound -------------------------------------------------------------------------
     def __getattr__(self, name: str) -> Any:
-        # Only reached when normal lookup fails: for "env", the detector is unbound.
-        if name == "env":
+        # Only reached when normal lookup fails: for "env" (or a gym.Wrapper property that
+        # read it, since a property raising AttributeError lands here), it is unbound.
+        if name == "env" or ("env" not in self.__dict__ and hasattr(gym.Wrapper, name)):
             raise NotBoundError(
                 f"detector {self.info_key!r} is not bound to an environment; bind it with "
                 f"det.wrap(env) or make_detector({self.info_key!r}, env) first"
