@@ -3,7 +3,13 @@
 - :mod:`~spoofbench.datasets.fetch`: verified download and where data live;
 - :mod:`~spoofbench.datasets.avgps`: strict CSV reading, segmentation, column mapping;
 - :mod:`~spoofbench.datasets.shortcuts`: the shortcut columns and the quality-blind track;
-- :mod:`~spoofbench.datasets.audit`: how well each column alone detects the attack.
+- :mod:`~spoofbench.datasets.audit`: how well each column alone detects the attack;
+- :mod:`~spoofbench.datasets.selection`: data selection for the protocol (segment split,
+  clean stretches, calibration data), knowing no detector;
+- :mod:`~spoofbench.datasets.tables`: one table of the paper's protocol, every detector
+  judged by the evaluation core (:mod:`spoofbench.evaluation`);
+- :mod:`~spoofbench.datasets.protocol`: the protocol's configuration and whole
+  evaluations (``evaluate_avgps``), imported on their own (they need the detectors).
 """
 
 from spoofbench.datasets.audit import AuditReport, audit_avgps
