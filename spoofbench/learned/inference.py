@@ -21,6 +21,7 @@ from contextlib import contextmanager
 import numpy as np
 import torch
 
+from spoofbench.episode import segment_slices
 from spoofbench.errors import ConfigError, DataError
 from spoofbench.learned.base import WindowModel
 from spoofbench.learned.baselines import SnapshotClassifier
@@ -80,8 +81,33 @@ def predict_proba(model: Model, windows: Windows, batch_size: int = 4096) -> np.
 def score_rows(
     model: Model, rows: np.ndarray, segment: np.ndarray, batch_size: int = 4096
 ) -> np.ndarray:
-    """P(attack) at every row of a scaled feature table, over zero-padded windows."""
-    return predict_proba(model, make_windows(rows, segment, model.window), batch_size)
+    """P(attack) at every row of a scaled feature table, over zero-padded windows.
+
+    A liquid-HO model scores each segment's padded run of rows without gathering its
+    windows (:meth:`~spoofbench.learned.liquid_ho.LiquidHO.run_logits`); every other
+    model scores the gathered windows in batches of ``batch_size``.
+    """
+    windows = make_windows(rows, segment, model.window)
+    if getattr(model, "encoder", None) != "liquid":
+        return predict_proba(model, windows, batch_size)
+    return probability(_run_logits(model, windows, np.asarray(segment)))
+
+
+def _run_logits(model: WindowModel, windows: Windows, segment: np.ndarray) -> np.ndarray:
+    """Endpoint logits of every window, one segment's padded run at a time."""
+    was_training = model.training
+    model.eval()
+    dtype = model_dtype(model)
+    out = np.empty(len(windows), dtype=np.float64)
+    try:
+        with torch.inference_mode():
+            for _, rows in segment_slices(segment):
+                first = int(windows.starts[rows.start])
+                run = windows.rows[first : first + rows.stop - rows.start + model.window - 1]
+                out[rows] = model.run_logits(torch.from_numpy(run).to(dtype)).numpy()
+    finally:
+        model.train(was_training)
+    return out
 
 
 class StreamingScorer:

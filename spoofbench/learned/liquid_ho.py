@@ -223,6 +223,58 @@ class LiquidHO(WindowModel):
             )
         return h
 
+    def run_logits(self, rows: torch.Tensor, chunk: int = 1024) -> torch.Tensor:
+        """Endpoint logits of the windows that start at each of the first ``len(rows) − L +
+        1`` rows of one padded run (a segment after its L − 1 zero rows, as
+        :func:`~spoofbench.learned.windows.make_windows` lays it out): ``forward`` of
+        those windows, without gathering them (inference only, liquid encoder).
+
+        Consecutive windows share their rows, so each row's input projection
+        ``A_ξ ξ + b`` is computed once, not once per position, and a position of ``chunk``
+        windows is one GEMM on the states plus a slice of those projections. tanh is
+        computed as 2σ(2x) − 1 (float rounding apart, a third faster). Windows whose
+        exponent might overflow (see :meth:`_may_overflow`) take the reference path; the
+        test is per window, so a window's logit depends on its own rows alone.
+        """
+        d_h, length = self.d_h, self.window
+        n = len(rows) - length + 1
+        out = rows.new_empty(max(n, 0))
+        if n <= 0:
+            return out
+        w, bound, gain = self._fast_weights()
+        w_rec = w[:, :, :d_h].contiguous()
+        w_in = w[:, :, d_h:].contiguous()
+        e_tau_min = math.exp(self.tau_min)
+        minus_delta = torch.tensor(-self.delta_l, dtype=rows.dtype)
+        for a in range(0, n, chunk):
+            b = min(n, a + chunk)
+            size = b - a
+            proj = torch.bmm(w_in, self.stream_inputs(rows[a : b + length - 1, None, :])[0])
+            z = rows.new_empty(3, 2 * d_h, size)
+            h = rows.new_zeros(3, d_h, size)
+            keep, cand = z[:, :d_h], z[:, d_h:]
+            for pos in range(length):
+                if pos == 0:  # h = 0
+                    z.copy_(proj[:, :, :size])
+                else:
+                    torch.baddbmm(proj[:, :, pos : pos + size], w_rec, h, out=z)
+                keep.exp_().add_(e_tau_min).log_()  # τ
+                torch.div(minus_delta, keep, out=keep).exp_()  # 1 − λ
+                cand.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)  # tanh
+                torch.lerp(cand, h, keep, out=h)  # c + (1−λ)(h − c)
+            out[a:b] = self.head(h)
+        peak = rows.abs().amax(dim=1)
+        if bound + gain * peak.max() >= _SAFE_EXP:
+            unsafe = bound + gain * peak.unfold(0, length, 1).amax(dim=1) >= _SAFE_EXP
+            if unsafe.any():
+                index = unsafe.nonzero()[:, :1] + torch.arange(length)
+                windows = rows[index]
+                h = self._reference_states(
+                    self.fused_weights(), self.stream_inputs(windows), sequence=False
+                )
+                out[unsafe] = self.head(h)
+        return out
+
     def _fast_weights(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``fused_weights(tau_shift=τ_min)`` and its overflow bound, cached until a
         parameter changes (each inference call would otherwise rebuild them).
