@@ -371,11 +371,11 @@ class Detector(gym.Wrapper, gym.utils.RecordConstructorArgs, metaclass=_Detector
 DETECTORS: Registry[type[Detector]] = Registry("detector", "spoofbench.detectors")
 
 
-def register_detector(name: str, cls: type[Detector], *, overwrite: bool = False) -> type[Detector]:
-    """Make ``cls`` available by ``name`` (CLI ``--detector name``, leaderboards).
+def validate_detector_class(name: str, cls: Any, *, claim_name: bool = True) -> type[Detector]:
+    """Check that ``cls`` can be detector ``name``; give it the name if it has none.
 
-    A class without its own ``name`` takes ``name``; one that does not implement
-    ``update`` is refused with a one-line :class:`DetectorError`.
+    One-line :class:`DetectorError` for a non-Detector or a class without ``update``.
+    :func:`register_detector` uses it, and so can entry-point loading.
     """
     if not (isinstance(cls, type) and issubclass(cls, Detector)):
         raise DetectorError(
@@ -388,10 +388,20 @@ def register_detector(name: str, cls: type[Detector], *, overwrite: bool = False
             "update(frame); define update(self, frame) -> float, the score of one "
             "observation frame"
         )
-    DETECTORS.register(name, cls, overwrite=overwrite)
-    if not cls.__dict__.get("name"):
+    if claim_name and not cls.__dict__.get("name"):
         cls.name = name
     return cls
+
+
+def register_detector(name: str, cls: type[Detector], *, overwrite: bool = False) -> type[Detector]:
+    """Make ``cls`` available by ``name`` (CLI ``--detector name``, leaderboards).
+
+    A class without its own ``name`` takes ``name``; one that does not implement
+    ``update`` is refused with a one-line :class:`DetectorError`.
+    """
+    validate_detector_class(name, cls, claim_name=False)
+    DETECTORS.register(name, cls, overwrite=overwrite)  # a refused duplicate keeps its name
+    return validate_detector_class(name, cls)
 
 
 def make_detector(name: str, env: gym.Env | None = None, **params: Any) -> Detector:
