@@ -140,6 +140,13 @@ class _Failed(Exception):
 # -- the tables each detector is handed a copy of ------------------------------------------
 
 
+def _table(ep: Episode) -> pd.DataFrame:
+    """``ep.observations()`` built as one block per dtype: the per-detector copies and the
+    comparisons after each call are then a few times cheaper (same values, same dtypes)."""
+    obs = ep.observations()
+    return pd.DataFrame({c: obs[c].to_numpy() for c in obs.columns}, index=obs.index)
+
+
 class _Frames:
     """The observation tables of one evaluation, built once and never handed out: each
     detector gets copies, and its copy is compared with these afterwards."""
@@ -155,9 +162,7 @@ class _Frames:
 
     @cached_property
     def fit(self) -> list[pd.DataFrame]:
-        return (
-            [] if self.calibration is None else [ep.observations() for ep in self.calibration.fit]
-        )
+        return [] if self.calibration is None else [_table(ep) for ep in self.calibration.fit]
 
     @cached_property
     def threshold(self) -> list[pd.DataFrame]:
@@ -165,11 +170,11 @@ class _Frames:
             return []
         if self.calibration.threshold is None:
             return self.fit
-        return [ep.observations() for ep in self.calibration.threshold]
+        return [_table(ep) for ep in self.calibration.threshold]
 
     @cached_property
     def scoring(self) -> list[pd.DataFrame]:
-        return [ep.observations() for ep in self.test.all_episodes]
+        return [_table(ep) for ep in self.test.all_episodes]
 
 
 def _fit(det: Any, name: str, tables: Sequence[pd.DataFrame]) -> None:
