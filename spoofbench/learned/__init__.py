@@ -9,7 +9,7 @@ Layers, each consuming only the ones above it::
     inference   batch scoring and the streaming scorer (equal to 1e-5)
     train       weighted-BCE training with validation-F1 selection
     checkpoint  safetensors checkpoints with config, statistics and provenance
-    synthetic   labelled training data from synthetic episodes and AV-GPS files
+    training_data  labelled training data from synthetic episodes and AV-GPS files
     jobs        one training job end to end (data → windows → fit → checkpoint)
 
 The names below are imported on first use (PEP 562): importing
