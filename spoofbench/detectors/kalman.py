@@ -31,13 +31,10 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, ClassVar, NamedTuple
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 import numpy as np
 import pandas as pd
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
-from scipy.stats import chi2
 
 from spoofbench.detectors.base import Detector
 from spoofbench.detectors.options import number_option
@@ -46,10 +43,37 @@ from spoofbench.episode import segment_starts
 from spoofbench.errors import DataError, DetectorError
 from spoofbench.evidence import _interval_motion, raw_residuals
 
+if TYPE_CHECKING:  # filterpy (and the scipy it pulls in) loads only when streaming
+    from filterpy.kalman import KalmanFilter
+
 #: Per-step false-alarm probability behind the default thresholds: 1 per hour at 10 Hz.
 STEP_FAR = 1.0 / 36_000
 #: Prior variance of the GNSS–odometry velocity discrepancy at a segment start, (m/s)².
 BIAS0_VAR = 1.0
+
+
+def chi2_isf(p: float, dof: int) -> float:
+    """The χ² quantile with ``dof`` degrees of freedom exceeded with probability ``p``
+    (what ``scipy.stats.chi2.isf`` returns, bit for bit, from the lighter ``scipy.special``)."""
+    from scipy.special import chdtri
+
+    return float(chdtri(dof, p))
+
+
+class _Chi2Threshold:
+    """A class attribute computed on first read: :func:`chi2_isf` at :data:`STEP_FAR`, so
+    importing the detectors does not load scipy."""
+
+    def __init__(self, dof: int) -> None:
+        self.dof = dof
+        self.value: float | None = None
+
+    def __get__(self, obj: object, owner: type | None = None) -> float:
+        if self.value is None:
+            self.value = chi2_isf(STEP_FAR, self.dof)
+        return self.value
+
+
 #: A tested fix: (NIS, |y|², tr S).
 Innovation = tuple[float, float, float]
 
@@ -144,6 +168,8 @@ class KalmanDetector(Detector):
 
     def _q_block(self, dt: float) -> np.ndarray:
         """Process noise of one axis ``[position, bias]`` over ``dt`` seconds."""
+        from filterpy.common import Q_discrete_white_noise
+
         return Q_discrete_white_noise(dim=2, dt=dt, var=self.bias_psd / dt) + np.array(
             [[self.odo_psd_ * dt, 0.0], [0.0, 0.0]]
         )
@@ -154,6 +180,8 @@ class KalmanDetector(Detector):
         self._dt: float | None = None
 
     def _start(self, e: float, n: float) -> KalmanFilter:
+        from filterpy.kalman import KalmanFilter
+
         var, _ = self._noise_levels()
         kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=2)
         kf.x = np.array([[e], [0.0], [n], [0.0]])
@@ -348,7 +376,7 @@ class Nis(KalmanDetector):
         "chi-square NIS of a GNSS/odometry Kalman filter (filterpy), per step"
     )
     score_kind = "statistic"
-    default_threshold = float(chi2.isf(STEP_FAR, 2))
+    default_threshold = _Chi2Threshold(2)
 
     def score(self, t: float, innovation: Innovation | None) -> float:
         return 0.0 if innovation is None else innovation[0]
@@ -368,14 +396,14 @@ class NisWindow(KalmanDetector):
     name: ClassVar[str] = "nis-window"
     description: ClassVar[str] = "windowed NIS: sum over the last W fixes, chi-square 2W dof"
     score_kind = "statistic"
-    default_threshold = float(chi2.isf(STEP_FAR, 2 * 10))
+    default_threshold = _Chi2Threshold(2 * 10)
 
     def __init__(self, env=None, *, window: int = 10, **kwargs: Any) -> None:
         super().__init__(env, **kwargs)
         self.window = number_option(
             "nis-window", "window", window, low=1, inclusive=True, integer=True
         )
-        self.default_threshold = float(chi2.isf(STEP_FAR, 2 * window))
+        self.default_threshold = chi2_isf(STEP_FAR, 2 * window)
 
     def reset_state(self) -> None:
         super().reset_state()

@@ -66,18 +66,19 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar, NamedTuple
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import nnls
 
-from spoofbench.attacks import ATTACKS, Attack, attack_options
 from spoofbench.detectors.options import number_option
 from spoofbench.detectors.residual import AVAIL0, ETA0, EvidenceDetector, finish_batch
 from spoofbench.episode import segment_starts
 from spoofbench.errors import ConfigError, DataError
 from spoofbench.evidence import FEATURES, raw_residuals
+
+if TYPE_CHECKING:  # the attacks (and the sensor models they use) load when an oracle is made
+    from spoofbench.attacks import Attack
 
 #: Directions relative to the observed heading at the candidate onset (sign unknown).
 RELATIVE_DIRECTIONS: tuple[str, ...] = ("lateral", "longitudinal")
@@ -124,6 +125,8 @@ class TrendNoise:
     @classmethod
     def fit(cls, clean: Sequence[pd.DataFrame], max_lag_s: float) -> TrendNoise:
         """Weighted NNLS of the model's structure function to the clean tables' one."""
+        from scipy.optimize import nnls
+
         runs, steps = [], [np.zeros(0)]
         for obs in clean:
             r, avail, _, _ = raw_residuals(obs)
@@ -228,6 +231,8 @@ class Oracle(EvidenceDetector):
     @staticmethod
     def _attack_shape(family: str, rate: float, period_s: float, cap: float | None) -> Attack:
         """The attack family's own shape (spoofbench.attacks), onset at τ = 0."""
+        from spoofbench.attacks import ATTACKS, attack_options
+
         try:
             cls = ATTACKS.get(family)
             options = {"period_s": period_s} if "period_s" in attack_options(cls)[0] else {}
