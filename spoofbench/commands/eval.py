@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 import shlex
+import sys
 import textwrap
 from pathlib import Path
 from typing import Any
@@ -244,7 +245,15 @@ def run_avgps(args: argparse.Namespace) -> int:
         print(format_text(report))
         if args.out:
             print(f"\nwrote {Path(args.out) / 'README.md'} and {Path(args.out) / 'results.json'}")
+    for error in failures(report):  # the rows say it too; the others are unaffected
+        print(f"warning: {error}", file=sys.stderr)
     return 0
+
+
+def failures(report: dict[str, Any]) -> list[str]:
+    """Each distinct error of a detector row, in table order."""
+    errors = [d["error"] for r in report["results"] for d in r["detectors"] if d["error"]]
+    return list(dict.fromkeys(errors))
 
 
 # -- tables ----------------------------------------------------------------------------
