@@ -3,6 +3,10 @@
 Each subcommand lives in :mod:`spoofbench.commands` as a module with
 ``add_parser(subparsers)``; the parser it adds sets ``func``. Errors a user can fix are
 printed as one line (``spoofbench: error: …``) with exit status 2, never a traceback.
+
+A command line that names its command imports that command's module only (``spoofbench
+detectors`` never loads the simulator, torch or the training code); ``spoofbench --help``
+and a bad command name import them all, to list them.
 """
 
 from __future__ import annotations
@@ -25,7 +29,8 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands: Sequence[str] = COMMANDS) -> argparse.ArgumentParser:
+    """The parser with the subcommands ``commands`` (by default every one)."""
     parser = OneLineParser(
         prog="spoofbench",
         description="Benchmark detectors of gradual GNSS spoofing on road vehicles.",
@@ -34,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"spoofbench {__version__}")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=OneLineParser)
-    for name in COMMANDS:
+    for name in commands:
         try:
             module = import_module(f"spoofbench.commands.{name}")
         except ModuleNotFoundError as exc:
@@ -45,8 +50,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def named_command(argv: Sequence[str]) -> str | None:
+    """The subcommand ``argv`` starts with, if it is one of :data:`COMMANDS`."""
+    return argv[0] if argv and argv[0] in COMMANDS else None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = named_command(argv)
+    parser = build_parser([command] if command else COMMANDS)
     args = parser.parse_args(argv)
     if not hasattr(args, "func"):
         parser.print_help()
