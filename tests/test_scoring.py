@@ -21,9 +21,11 @@ from spoofbench.scoring import (
     alarms_from_scores,
     attack_events,
     calibrate_threshold,
+    clean_hours,
     event_metrics,
     false_alarms_per_hour,
     step_metrics,
+    stretch_slices,
     summarize_events,
 )
 
@@ -362,6 +364,32 @@ def test_false_alarms_per_hour_hand_computed():
     assert false_alarms_per_hour([a1, a2], [t1, t2]) == pytest.approx(5 / 0.5)
     assert false_alarms_per_hour(a1, t1) == pytest.approx(3 / (600 / 3600))
     assert false_alarms_per_hour([np.zeros(10)], [np.arange(10.0)]) == 0.0
+
+
+def test_stretches_are_runs_of_kept_rows_inside_one_segment():
+    keep = np.array([1, 1, 0, 1, 1, 1, 1, 0, 0, 1], dtype=bool)
+    seg = np.array([0, 0, 0, 0, 0, 1, 1, 1, 2, 2])
+    assert stretch_slices(keep, seg) == [slice(0, 2), slice(3, 5), slice(5, 7), slice(9, 10)]
+    assert stretch_slices(np.zeros(4, dtype=bool), np.zeros(4)) == []
+    assert stretch_slices(np.zeros(0, dtype=bool), np.zeros(0)) == []
+
+
+def test_clean_hours_is_the_rule_false_alarms_and_calibration_count_by():
+    # a stretch lasts t[-1] - t[0] + dt: a 2 s step inside counts as driving, each
+    # stretch adds one period at its end
+    t1, t2 = np.array([0.0, 1.0, 3.0, 4.0]), np.array([10.0, 11.0])
+    assert clean_hours([t1, t2], dt=1.0) == pytest.approx((5.0 + 2.0) / 3600)
+    assert clean_hours([t1, t2]) == pytest.approx((5.0 + 2.0) / 3600)  # median step 1 s
+    alarms = [np.array([1, 0, 0, 0]), np.array([0, 1])]
+    assert false_alarms_per_hour(alarms, [t1, t2], dt=1.0) == pytest.approx(
+        2 / clean_hours([t1, t2], dt=1.0)
+    )
+    cal = calibrate_threshold([np.zeros(4), np.zeros(2)], [t1, t2], 1.0, dt=1.0)
+    assert cal.hours == clean_hours([t1, t2], dt=1.0)
+    with pytest.raises(ConfigError, match="dt=0"):
+        clean_hours([t1], dt=0)
+    with pytest.raises(DataError, match=r"t_list\[0\], row 2: time does not increase"):
+        clean_hours([[0.0, 1.0, 1.0]], dt=1.0)
 
 
 def test_false_alarms_per_hour_dt_and_errors():
