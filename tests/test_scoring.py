@@ -374,6 +374,7 @@ def test_stretches_are_runs_of_kept_rows_inside_one_segment():
     assert stretch_slices(np.zeros(0, dtype=bool), np.zeros(0)) == []
 
 
+@pytest.mark.filterwarnings("ignore::spoofbench.scoring.CalibrationWarning")
 def test_clean_hours_is_the_rule_false_alarms_and_calibration_count_by():
     # a stretch lasts t[-1] - t[0] + dt: a 2 s step inside counts as driving, each
     # stretch adds one period at its end
