@@ -44,6 +44,7 @@ from spoofbench.evaluation.rules import (
 from spoofbench.parallel import fork_map
 from spoofbench.scoring import (
     alarms_from_scores,
+    clean_hours,
     event_metrics,
     false_alarms_per_hour,
     step_metrics,
@@ -156,9 +157,11 @@ class _Frames:
         self.test = test
 
     def build(self, *, threshold: bool, scoring: bool) -> None:
-        """Build the shared tables now, before any fork, so that workers inherit them."""
-        tables = [self.fit, self.threshold if threshold else [], self.scoring if scoring else []]
-        del tables
+        """Build the shared tables now, before any fork, so that the workers inherit them
+        (each would otherwise build its own)."""
+        for name, wanted in (("fit", True), ("threshold", threshold), ("scoring", scoring)):
+            if wanted:
+                getattr(self, name)  # a cached property: computed once, here
 
     @cached_property
     def fit(self) -> list[pd.DataFrame]:
@@ -392,8 +395,9 @@ def measure(scores: Sequence[np.ndarray], test: TestSet, threshold: float) -> Me
             fa_times.append(t[sl])
     far, hours = math.nan, 0.0
     if fa_times:
-        far = false_alarms_per_hour(fa_alarms, fa_times, dt=frame_period(episodes, "test data"))
-        hours = test.clean_hours()
+        dt = frame_period(episodes, "test data")
+        far = false_alarms_per_hour(fa_alarms, fa_times, dt=dt)
+        hours = clean_hours(fa_times, dt)
     return Measurement(step, events, records, far, hours)
 
 
