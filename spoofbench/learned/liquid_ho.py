@@ -40,6 +40,7 @@ paths equal to a per-equation reference.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -51,6 +52,14 @@ from spoofbench.learned.base import WindowModel, positive
 from spoofbench.learned.features import InputSpec
 
 ENCODERS = ("liquid", "lstm", "gru")
+
+
+def _tanh_(x: torch.Tensor) -> torch.Tensor:
+    """tanh in place as 2σ(2x) − 1: equal to ``torch.tanh`` to float rounding (a few
+    1e-16), and on CPU about twice as fast in float64."""
+    return x.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)
+
+
 #: Bound on the fast path's exponent (float32's exp overflows just above 88.7).
 _SAFE_EXP = 80.0
 
@@ -251,18 +260,24 @@ class LiquidHO(WindowModel):
             size = b - a
             proj = torch.bmm(w_in, self.stream_inputs(rows[a : b + length - 1, None, :])[0])
             z = rows.new_empty(3, 2 * d_h, size)
-            h = rows.new_zeros(3, d_h, size)
+            h = rows.new_empty(3, d_h, size)
             keep, cand = z[:, :d_h], z[:, d_h:]
             for pos in range(length):
-                if pos == 0:  # h = 0
-                    z.copy_(proj[:, :, :size])
+                if pos == 0:  # h = 0: z is the projection, read by the first passes
+                    torch.exp(proj[:, :d_h, :size], out=keep)
+                    torch.mul(proj[:, d_h:, :size], 2.0, out=cand)
                 else:
                     torch.baddbmm(proj[:, :, pos : pos + size], w_rec, h, out=z)
-                keep.exp_().add_(e_tau_min).log_()  # τ
+                    keep.exp_()
+                    cand.mul_(2.0)
+                keep.add_(e_tau_min).log_()  # τ
                 torch.div(minus_delta, keep, out=keep).exp_()  # 1 − λ
-                cand.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)  # tanh
-                torch.lerp(cand, h, keep, out=h)  # c + (1−λ)(h − c)
-            out[a:b] = self.head(h)
+                cand.sigmoid_().mul_(2.0).sub_(1.0)  # tanh, as in _tanh_ (2x is done)
+                if pos == 0:
+                    torch.addcmul(cand, keep, cand, value=-1.0, out=h)  # c − (1−λ)c
+                else:
+                    torch.lerp(cand, h, keep, out=h)  # c + (1−λ)(h − c)
+            out[a:b] = self.head(h, tanh=_tanh_)
         peak = rows.abs().amax(dim=1)
         if bound + gain * peak.max() >= _SAFE_EXP:
             unsafe = bound + gain * peak.unfold(0, length, 1).amax(dim=1) >= _SAFE_EXP
@@ -320,7 +335,7 @@ class LiquidHO(WindowModel):
         return self._rnn_states(windows, sequence)
 
     # -- coupling, fusion, readout (feature-major: columns are windows) -------------------
-    def fuse(self, h: torch.Tensor) -> torch.Tensor:
+    def fuse(self, h: torch.Tensor, tanh: Callable[[torch.Tensor], torch.Tensor] = torch.tanh):
         """Eqs. 13–14 on states ``h (3, d_h, N)``: the fused representation ``(d_f, N)``."""
         d_h = self.d_h
 
@@ -332,13 +347,15 @@ class LiquidHO(WindowModel):
             return out
 
         h0 = h[0]
-        h1 = torch.tanh(linear(self.coupling1, h[1], h0))
-        h2 = torch.tanh(linear(self.coupling2, h[2], h1))
-        return torch.tanh(linear(self.fusion, h0, h1, h2))
+        h1 = tanh(linear(self.coupling1, h[1], h0))
+        h2 = tanh(linear(self.coupling2, h[2], h1))
+        return tanh(linear(self.fusion, h0, h1, h2))
 
-    def head(self, h: torch.Tensor) -> torch.Tensor:
+    def head(
+        self, h: torch.Tensor, tanh: Callable[[torch.Tensor], torch.Tensor] = torch.tanh
+    ) -> torch.Tensor:
         """Endpoint logits ``(N,)`` from final encoder states ``(3, d_h, N)``."""
-        f = self.fuse(h)
+        f = self.fuse(h, tanh)
         return torch.addmm(self.readout.bias[:, None], self.readout.weight, f)[0]
 
     def forward(self, windows: torch.Tensor) -> torch.Tensor:
