@@ -24,6 +24,7 @@ by name and step without touching the others' numbers.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -35,6 +36,7 @@ import pandas as pd
 
 from spoofbench import atomic
 from spoofbench.detectors import DETECTORS, builtin_detectors, make_detector
+from spoofbench.detectors.check import quick_check
 from spoofbench.episode import Episode
 from spoofbench.errors import ConfigError
 from spoofbench.evaluation import (
@@ -47,7 +49,7 @@ from spoofbench.evaluation import (
     run_rule,
     score_stack,
 )
-from spoofbench.provenance import provenance
+from spoofbench.provenance import plugin_versions, provenance
 from spoofbench.recipes import EpisodeRecipe, as_attack, build_many, recipe
 from spoofbench.run_config import CALIBRATION_SEED_BASE, RunConfig
 from spoofbench.world import load_scenario
@@ -131,12 +133,14 @@ def run(
     progress: bool = True,
     log: Callable[[str], None] | None = None,
     *,
-    preflight: Preflight | None = None,
+    preflight: Preflight | None | str = "quick",
 ) -> RunResult:
     """Execute one run and write its folder; see the module docstring for the steps.
 
     ``preflight(detector)`` runs on each detector before it is fitted; a message refuses
-    the detector, which is then reported with that error and not ranked.
+    the detector, which is then reported with that error and not ranked. The default,
+    ``"quick"``, is :func:`~spoofbench.detectors.check.quick_check` at the scenario's
+    sensor rate (truth-blind, reset, batch = streaming on short episodes); ``None`` skips it.
     """
     say = log or (lambda _msg: None)
     timings: dict[str, float] = {}
@@ -146,6 +150,8 @@ def run(
     scenario = load_scenario(config.env)
     attack = as_attack(config.attack, **config.attack_options)
     rule = run_rule(config.threshold_rule, config.target_far_per_hour)
+    if preflight == "quick":
+        preflight = functools.partial(quick_check, rate_hz=float(scenario.gnss_hz))
     names = resolve_detectors(config.detectors)
     seeds = list(range(config.seed, config.seed + config.episodes))
 
@@ -198,7 +204,8 @@ def run(
     timings["detectors"] = time.perf_counter() - clock  # fit, threshold, score, measure
 
     result = RunResult(config, folder, results, calibration.hours(), timings)
-    _write_folder(result, test, test_eps, clean_eps)
+    plugins = plugin_versions([type(d) for d in detectors] + ([type(attack)] if attack else []))
+    _write_folder(result, test, test_eps, clean_eps, plugins)
     return result
 
 
@@ -215,6 +222,7 @@ def _write_folder(
     recipes: Sequence[EpisodeRecipe],
     test_eps: Sequence[Episode],
     clean_eps: Sequence[Episode],
+    plugins: dict[str, str],
 ) -> None:
     folder = result.folder
     config = {
@@ -236,6 +244,7 @@ def _write_folder(
             }
             for d in result.detectors
         },
+        "plugins": plugins,
         "provenance": provenance(),
     }
     atomic.write_json(folder / "config.json", config)

@@ -352,8 +352,13 @@ def run(args: argparse.Namespace) -> int:
             data["rerun"] = {"of": str(recorded), "report": comparison}
         print(dumps_json(data))
         return 0
+    rule = (
+        "thresholds"
+        if config.threshold_rule == "far"
+        else "probabilities at the paper's gamma = 0.5, statistic thresholds"
+    )
     print(
-        f"spoofbench run: {config.run_name} — {config.episodes} episodes, thresholds "
+        f"spoofbench run: {config.run_name} — {config.episodes} episodes, {rule} "
         f"calibrated on {result.calibration_hours:.1f} h of clean driving to "
         f"{config.target_far_per_hour:g} false alarm/h"
     )
