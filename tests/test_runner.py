@@ -127,7 +127,8 @@ def test_a_broken_detector_is_named_with_its_step_and_the_others_are_kept(
         cache_dir=str(cache_dir),
         workers=workers,
     )
-    result = {d.name: d for d in run(config, progress=False).detectors}
+    # No pre-flight: this is the core's isolation of failures during the run itself.
+    result = {d.name: d for d in run(config, progress=False, preflight=None).detectors}
     assert "detector 'nan-at-30' failed at step 30" in result["nan-at-30"].error
     assert "non-finite" in result["nan-at-30"].error
     assert result["fails-to-fit"].error == "detector 'fails-to-fit' failed to fit: boom"
@@ -171,3 +172,49 @@ def test_table_ranks_within_the_false_alarm_budget_first_and_bounds_last(tmp_pat
         "noisy",
         "bound (bound)",
     ]
+
+
+class ReadsTheLabel(Detector):
+    """Scores the speed plus the label it reads from ``info["truth"]`` when stepped (a
+    cheat that only the wrapper path can commit)."""
+
+    name = "reads-the-label"
+    _label = 0.0
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._label = float(info.get("truth", {}).get("label", 0.0))
+        return obs, reward, terminated, truncated, self._annotate(obs, info)
+
+    def update(self, frame) -> float:
+        return frame["speed"] + self._label
+
+
+def test_run_refuses_a_detector_that_fails_the_quick_check_and_records_plugins(
+    tmp_path, highway_short, cache_dir
+):
+    register_detector(ReadsTheLabel.name, ReadsTheLabel, overwrite=True)
+    config = RunConfig(
+        env=str(highway_short),
+        attack="ramp",
+        attack_options={"rate": 0.5, "onset_s": 5},
+        episodes=2,
+        detectors=("cusum", "reads-the-label"),
+        calibration_hours=0.05,
+        out=str(tmp_path / "refused"),
+        cache_dir=str(cache_dir),
+    )
+    result = run(config, progress=False)
+    by_name = {d.name: d for d in result.detectors}
+    error = by_name["reads-the-label"].error
+    assert error.startswith("detector 'reads-the-label' refused: failed the quick check ")
+    assert "truth-blind" in error and "\n" not in error
+    assert result.table()["detector"].tolist()[-1] == "reads-the-label"  # never ranked
+    alone, _ = _run(tmp_path, highway_short, cache_dir, "alone", detectors=("cusum",))
+    assert _plain(by_name["cusum"].to_dict()) == alone[0]
+    recorded = json.loads((tmp_path / "refused" / "config.json").read_text())
+    assert recorded["plugins"] == {
+        "spoofbench.attacks:Ramp": "built-in",
+        "spoofbench.detectors.residual:Cusum": "built-in",
+        f"{__name__}:ReadsTheLabel": "script",
+    }

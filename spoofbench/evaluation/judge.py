@@ -458,6 +458,8 @@ def _prepare(
             except Exception as exc:
                 refusal = f"the pre-flight check failed: {exc}"
             if refusal:
+                # A check that names the detector itself is not named twice.
+                refusal = str(refusal).removeprefix(f"detector {name!r} ")
                 raise _Failed(f"detector {name!r} refused: {refusal}")
         if frames.calibration is not None:
             _fit(det, name, frames.fit)
