@@ -1,22 +1,34 @@
-"""Per-step streaming latency and batch throughput of every classical detector.
+"""Batch throughput of every built-in detector beside ``cusum``'s, and streaming latency.
 
-Streams a hand-made 10-minute, 10 Hz episode through ``SpoofEnv`` with the detector as
-its wrapper (median µs per ``env.step``, the bare environment's own cost shown in the
-first row), then scores the same observation table with ``score_batch`` (frames/s, best
-of three). Run: ``python benchmarks/bench_detectors.py [--minutes M]``.
+Scores a hand-made 10-minute, 10 Hz episode (a 0.5 m/s ramp) with each built-in's
+``score_batch``: frames/s (best of ``--rounds``; the detectors take turns round by round,
+so a neighbour's load on a shared machine hits them alike) and the ratio to ``cusum``'s
+frames/s in the same run (issue 9's goal: every built-in at least 1/3). Then, unless
+``--no-stream``, the median µs per ``env.step`` with the detector as the ``SpoofEnv``'s
+wrapper (the bare environment's own cost in the first row).
+
+Machines differ by up to 3x, so the ``nn.LSTM`` reference rate of
+``benchmarks/bench_liquid.py`` is measured first, in the same sitting, to scale by.
+
+Run: ``python benchmarks/bench_detectors.py [--minutes M] [--rounds R] [--no-stream]``
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import gymnasium as gym
 import numpy as np
+from bench_liquid import reference_line
 
 from spoofbench.detectors import BUILTIN_DETECTORS, make_detector
 from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.env import SpoofEnv
+
+#: Issue 9: every built-in's batch path at least this fraction of cusum's frames/s.
+GOAL_RATIO = 1 / 3
 
 
 def stream_latency_us(env: gym.Env) -> float:
@@ -31,32 +43,46 @@ def stream_latency_us(env: gym.Env) -> float:
     return float(np.median(times)) / 1000.0
 
 
-def batch_fps(det, obs, repeats: int = 3) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        det.score_batch(obs)
-        best = min(best, time.perf_counter() - t0)
-    return len(obs) / best
+def batch_seconds(detectors: dict, obs, rounds: int) -> dict[str, float]:
+    """Best wall seconds of each detector's ``score_batch(obs)``, taking turns per round."""
+    best = dict.fromkeys(detectors, np.inf)
+    for det in detectors.values():
+        det.score_batch(obs)  # warm-up: first-call costs (imports, caches) are not timed
+    for _ in range(rounds):
+        for name, det in detectors.items():
+            t0 = time.perf_counter()
+            det.score_batch(obs)
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return best
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0, help="episode length")
+    parser.add_argument("--rounds", type=int, default=7, help="timed batch rounds")
+    parser.add_argument("--no-stream", action="store_true", help="skip streaming latency")
     args = parser.parse_args()
+    print(f"cores: {os.cpu_count()}; {reference_line()}")
     episode = handmade_episode(1, duration_s=60 * args.minutes, attack="ramp", rate=0.5)
     fit_on = [handmade_episode(2, duration_s=120.0).observations()]
     obs = episode.observations()
     print(f"{len(episode)} frames at {episode.rate_hz:g} Hz (hand-made, ramp 0.5 m/s)")
-    print(f"{'detector':<12} {'stream µs/step':>15} {'stream frames/s':>16} {'batch frames/s':>15}")
+    detectors = {cls.name: make_detector(cls.name).fit(fit_on) for cls in BUILTIN_DETECTORS}
+    seconds = batch_seconds(detectors, obs, args.rounds)
+    cusum = len(obs) / seconds["cusum"]
+    print(f"{'detector':<12} {'batch frames/s':>15} {'/ cusum':>8}  goal >= {GOAL_RATIO:.2f}")
+    for name, s in seconds.items():
+        fps = len(obs) / s
+        mark = "ok" if fps >= GOAL_RATIO * cusum else "BELOW"
+        print(f"{name:<12} {fps:>15,.0f} {fps / cusum:>8.2f}  {mark}")
+    if args.no_stream:
+        return
+    print(f"{'detector':<12} {'stream µs/step':>15} {'stream frames/s':>16}")
     bare = stream_latency_us(SpoofEnv(episode))
-    print(f"{'(bare env)':<12} {bare:>15.1f} {1e6 / bare:>16,.0f} {'':>15}")
-    for cls in BUILTIN_DETECTORS:
-        det = make_detector(cls.name).fit(fit_on)
+    print(f"{'(bare env)':<12} {bare:>15.1f} {1e6 / bare:>16,.0f}")
+    for name, det in detectors.items():
         step_us = stream_latency_us(det.wrap(SpoofEnv(episode)))
-        print(
-            f"{cls.name:<12} {step_us:>15.1f} {1e6 / step_us:>16,.0f} {batch_fps(det, obs):>15,.0f}"
-        )
+        print(f"{name:<12} {step_us:>15.1f} {1e6 / step_us:>16,.0f}")
 
 
 if __name__ == "__main__":

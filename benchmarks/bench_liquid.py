@@ -50,19 +50,66 @@ class LSTMReference(nn.Module):
         return self.head(h[-1])[:, 0]
 
 
-def batched(args: argparse.Namespace, spec, x: torch.Tensor) -> None:
-    liquid = build_model("liquid-ho", spec, args.window, d_h=args.d_h).eval()
-    lstm = LSTMReference(spec.n_features, args.d_h).eval()
-    models = {"liquid-HO": liquid, "nn.LSTM": lstm}
+def random_windows(batch: int, window: int, n_features: int) -> torch.Tensor:
+    """The benchmark's input: seeded standard-normal windows ``(batch, L, F)``."""
+    return torch.randn(batch, window, n_features, generator=torch.Generator().manual_seed(0))
+
+
+def time_models(
+    models: dict[str, nn.Module], x: torch.Tensor, repeats: int
+) -> dict[str, list[float]]:
+    """Seconds per call of each model on ``x``, interleaved round by round."""
     times: dict[str, list[float]] = {k: [] for k in models}
     with torch.inference_mode():
         for model in models.values():
             model(x)
-        for _ in range(args.repeats):
+        for _ in range(repeats):
             for name, model in models.items():
                 t0 = time.perf_counter()
                 model(x)
                 times[name].append(time.perf_counter() - t0)
+    return times
+
+
+def lstm_reference_rate(
+    batch: int = 1024,
+    *,
+    threads: int | None = None,
+    window: int = 10,
+    d_h: int = 64,
+    inputs: str = "full",
+    repeats: int = 30,
+) -> float:
+    """The yardstick other benchmarks print beside their timings: windows/s (best of
+    ``repeats``) of :class:`LSTMReference` at ``batch`` windows, with ``threads`` torch
+    threads (default: torch's), on the machine as it is now."""
+    spec = get_input_spec(inputs)
+    before = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        model = LSTMReference(spec.n_features, d_h).eval()
+        x = random_windows(batch, window, spec.n_features)
+        return batch / min(time_models({"nn.LSTM": model}, x, repeats)["nn.LSTM"])
+    finally:
+        torch.set_num_threads(before)
+
+
+def reference_line() -> str:
+    """:func:`lstm_reference_rate` at batch 1024 measured now, with torch's default
+    threads and with one, as the line other benchmarks print beside their timings."""
+    default, one = lstm_reference_rate(1024), lstm_reference_rate(1024, threads=1)
+    return (
+        f"nn.LSTM reference (benchmarks/bench_liquid.py, batch 1024): {default:,.0f} "
+        f"windows/s ({one:,.0f} on 1 thread)"
+    )
+
+
+def batched(args: argparse.Namespace, spec, x: torch.Tensor) -> None:
+    liquid = build_model("liquid-ho", spec, args.window, d_h=args.d_h).eval()
+    lstm = LSTMReference(spec.n_features, args.d_h).eval()
+    models = {"liquid-HO": liquid, "nn.LSTM": lstm}
+    times = time_models(models, x, args.repeats)
     rate = {k: len(x) / min(v) for k, v in times.items()}
     median = {k: len(x) / statistics.median(v) for k, v in times.items()}
     paired = statistics.median(
@@ -164,13 +211,7 @@ def main() -> None:
     spec = get_input_spec(args.inputs)
     if "batched" not in args.skip:
         for size in args.batch:
-            batched(
-                args,
-                spec,
-                torch.randn(
-                    size, args.window, spec.n_features, generator=torch.Generator().manual_seed(0)
-                ),
-            )
+            batched(args, spec, random_windows(size, args.window, spec.n_features))
     if "streaming" not in args.skip:
         streaming(args, spec)
     if "training" not in args.skip:
