@@ -426,7 +426,12 @@ class LiquidStream:
         z = np.matmul(h, self.w_rec)  # (3, L, 2d_h)
         z += (self.w_in @ row).reshape(3, 1, 2 * d_h)
         z += self.bias
-        keep = np.logaddexp(0.0, z[..., :d_h])  # softplus
+        # softplus as max(a, 0) + log1p(e^−|a|): np.logaddexp(0, a)'s own formula, but
+        # with numpy's vectorised exp and log1p (logaddexp loops element by element).
+        pre = z[..., :d_h]
+        keep = np.exp(-np.abs(pre))
+        np.log1p(keep, out=keep)
+        keep += np.maximum(pre, 0.0)
         keep += model.tau_min
         np.exp(np.divide(-model.delta_l, keep, out=keep), out=keep)  # 1 − λ
         cand = np.tanh(z[..., d_h:])
