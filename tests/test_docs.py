@@ -31,7 +31,6 @@ DOCS = REPO / "docs"
 #: file that no longer does must leave this list.
 DESIGN_REFERENCES_PENDING: frozenset[str] = frozenset(
     {
-        "docs/avgps.md",
         "spoofbench/detectors/baselines.py",
         "spoofbench/detectors/oracle.py",
         "spoofbench/detectors/residual.py",

@@ -26,7 +26,7 @@ segment per recording and, once the rows duplicated in D3 are dropped, a single 
 segment.) Rows whose recorded clock stamp also occurs in Dataset 3 are dropped when D3
 is at hand: D2's attack rows were cut from D3's drive, so a model trained on them would
 have seen D3's test rows. ``1`` (Dataset 1) uses the paper's split of its segments
-(:func:`spoofbench.datasets.protocol.split_segments`, 21/5/3, seeded): training and
+(:func:`spoofbench.datasets.selection.split_segments`, 21/5/3, seeded): training and
 validation segments here, the test segments stay unseen for the evaluation. Σ is fitted
 on the normal stretches of the training part.
 
