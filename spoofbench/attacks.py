@@ -455,38 +455,39 @@ for _cls in (Ramp, Drift, Meander, Step):
     register_attack(_cls.family, _cls)
 
 
-def attack_options(cls: type[Attack]) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """``(all options, required options)`` of an attack class, following ``**options``."""
-    names: list[str] = []
-    required: list[str] = []
+def _init_parameters(cls: type[Attack]) -> list[inspect.Parameter]:
+    """The constructor parameters of ``cls``, following ``**options`` up the MRO (a
+    family that forwards its options to its base has the base's options too)."""
+    found: list[inspect.Parameter] = []
     for klass in cls.__mro__:
         init = klass.__dict__.get("__init__")
         if init is None:
             continue
         params = list(inspect.signature(init).parameters.values())[1:]
-        for p in params:
-            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in names:
-                names.append(p.name)
-                if p.default is p.empty:
-                    required.append(p.name)
+        found += params
         if not any(p.kind is p.VAR_KEYWORD for p in params):
             break
+    return found
+
+
+def attack_options(cls: type[Attack]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``(all options, required options)`` of an attack class, following ``**options``."""
+    names: list[str] = []
+    required: list[str] = []
+    for p in _init_parameters(cls):
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in names:
+            names.append(p.name)
+            if p.default is p.empty:
+                required.append(p.name)
     return tuple(names), tuple(required)
 
 
 def _defaults(cls: type[Attack]) -> dict[str, Any]:
     """Signature defaults of every option of ``cls`` (following ``**options``)."""
     found: dict[str, Any] = {}
-    for klass in cls.__mro__:
-        init = klass.__dict__.get("__init__")
-        if init is None:
-            continue
-        params = list(inspect.signature(init).parameters.values())[1:]
-        for p in params:
-            if p.default is not p.empty:
-                found.setdefault(p.name, p.default)
-        if not any(p.kind is p.VAR_KEYWORD for p in params):
-            break
+    for p in _init_parameters(cls):
+        if p.default is not p.empty:
+            found.setdefault(p.name, p.default)
     return found
 
 
