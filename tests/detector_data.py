@@ -102,3 +102,20 @@ def first_alarm_delays(det: Detector, episodes: list[Episode], threshold: float)
         t = ep.frame["t"].to_numpy()
         delays.append(t[on + hit[0]] - t[on] if len(hit) else np.inf)
     return np.array(delays)
+
+
+class BreaksOnTest(Detector):
+    """Fitted and calibrated fine; raises when it scores a test file (once thresholded)."""
+
+    name = "breaks-on-test"
+    description = "test detector that raises when it scores a test file"
+
+    def update(self, frame) -> float:
+        if self.threshold is not None:
+            raise RuntimeError("boom")
+        return 0.0
+
+    def score_batch(self, obs):
+        if self.threshold is not None:
+            raise RuntimeError("boom")
+        return np.zeros(len(obs))

@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 from avgps_d1_standin import write_standin_d1
 from avgps_support import D2, D3, needs_data
+from detector_data import BreaksOnTest
 
 from spoofbench.cli import main
-from spoofbench.detectors import Detector, register_detector
+from spoofbench.detectors import register_detector
 
 pytestmark = needs_data
 
@@ -263,39 +263,22 @@ def test_help_documents_the_protocol(capsys) -> None:
         assert needle in out
 
 
-class _FailsOnTheTestFile(Detector):
-    """Fitted and calibrated fine; raises when it scores a test file."""
-
-    name = "fails-on-test"
-    description = "test detector that raises on the test file"
-
-    def update(self, frame) -> float:
-        if self.threshold is not None:
-            raise RuntimeError("boom")
-        return 0.0
-
-    def score_batch(self, obs):
-        if self.threshold is not None:
-            raise RuntimeError("boom")
-        return np.zeros(len(obs))
-
-
 def test_a_broken_detector_is_a_row_with_its_error_not_a_crash(data_dir: str, capsys) -> None:
-    register_detector(_FailsOnTheTestFile.name, _FailsOnTheTestFile, overwrite=True)
+    register_detector(BreaksOnTest.name, BreaksOnTest, overwrite=True)
     base = ["eval", "av-gps", "--data-dir", data_dir, "--dataset", "3", "--track", "normal"]
     code, out, err = _run([*base, "--detector", "cusum", "--json"], capsys)
     alone = json.loads(out)["results"][0]["detectors"]
     code, out, err = _run(
-        [*base, "--detector", "fails-on-test", "--detector", "cusum", "--json"], capsys
+        [*base, "--detector", "breaks-on-test", "--detector", "cusum", "--json"], capsys
     )
     assert code == 0
-    message = "detector 'fails-on-test' failed to score: boom (scoring)"
+    message = "detector 'breaks-on-test' failed to score: boom (scoring)"
     assert err == f"warning: {message}\n"
     rows = {d["detector"]: d for d in json.loads(out)["results"][0]["detectors"]}
-    assert rows["fails-on-test"]["error"] == message and rows["fails-on-test"]["metrics"] == {}
+    assert rows["breaks-on-test"]["error"] == message and rows["breaks-on-test"]["metrics"] == {}
     assert [rows[d["detector"]] for d in alone] == alone  # the other rows are untouched
-    code, out, _ = _run([*base, "--detector", "fails-on-test"], capsys)
+    code, out, _ = _run([*base, "--detector", "breaks-on-test"], capsys)
     assert any(
-        line.startswith("fails-on-test") and f"error: {message}" in line
+        line.startswith("breaks-on-test") and f"error: {message}" in line
         for line in out.splitlines()
     )

@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from avgps_support import D2, D3, needs_data
+from detector_data import BreaksOnTest
 
 from spoofbench.atomic import dumps_json
 from spoofbench.datasets.avgps import endpoint_mask, load_avgps
@@ -446,26 +447,9 @@ def test_judge_scores_checks_and_measures_precomputed_scores(test_set):
 # -- eval av-gps through the core ------------------------------------------------------------
 
 
-class ScoresBreakOnTest(Detector):
-    """Fine on the clean calibration data, raises on the test file."""
-
-    name = "breaks-on-test"
-    description = "test detector that raises when it scores a test file"
-
-    def update(self, frame) -> float:
-        if self.threshold is not None:
-            raise RuntimeError("boom")
-        return 0.0
-
-    def score_batch(self, obs):
-        if self.threshold is not None:
-            raise RuntimeError("boom")
-        return np.zeros(len(obs))
-
-
 @needs_data
 def test_a_broken_detector_no_longer_sinks_the_avgps_table():
-    register_detector(ScoresBreakOnTest.name, ScoresBreakOnTest, overwrite=True)
+    register_detector(BreaksOnTest.name, BreaksOnTest, overwrite=True)
     sources = {"2": load_avgps(D2), "3": load_avgps(D3)}
     alone = evaluate_sources(sources, ["3"], ["cusum", "quality"], tracks=("normal",))
     both = evaluate_sources(
