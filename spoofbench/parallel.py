@@ -10,7 +10,7 @@ fork is unavailable (or one worker is asked for), the tasks run here, one after 
 from __future__ import annotations
 
 import multiprocessing
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 from tqdm import tqdm
@@ -37,16 +37,25 @@ def fork_map(
     desc: str = "",
     unit: str = "task",
     progress: bool = False,
+    order: Sequence[int] | None = None,
 ) -> list[R]:
-    """``[func(shared, i) for i in range(n_tasks)]``, over up to ``workers`` processes."""
+    """``[func(shared, i) for i in range(n_tasks)]``, over up to ``workers`` processes.
+
+    ``order`` is the order the tasks are started in (the costliest first keeps a worker
+    from starting the longest task last); the results are in index order regardless.
+    """
     global _JOB
     bar = {"desc": desc, "unit": unit, "total": n_tasks, "disable": not progress, "leave": False}
     workers = min(workers, n_tasks)
+    started = list(range(n_tasks)) if order is None else list(order)
+    if sorted(started) != list(range(n_tasks)):
+        raise ValueError(f"order must be a permutation of range({n_tasks}), got {started}")
     if workers <= 1 or "fork" not in multiprocessing.get_all_start_methods():
         return [func(shared, i) for i in tqdm(range(n_tasks), **bar)]
     _JOB = (func, shared)
     try:
         with multiprocessing.get_context("fork").Pool(workers) as pool:
-            return list(tqdm(pool.imap(_run_task, range(n_tasks)), **bar))
+            done = dict(zip(started, tqdm(pool.imap(_run_task, started), **bar), strict=True))
+        return [done[i] for i in range(n_tasks)]
     finally:
         _JOB = None

@@ -126,6 +126,9 @@ class Detector(gym.Wrapper, gym.utils.RecordConstructorArgs, metaclass=_Detector
     default_threshold: ClassVar[float] = 0.5
     #: A bound (e.g. an oracle told the truth attack shape) is reported, never ranked.
     is_bound: ClassVar[bool] = False
+    #: A scheduling hint: judging starts detectors with a higher cost first, so the
+    #: slowest one is not started last. It never changes a number.
+    relative_cost: ClassVar[float] = 1.0
     #: Observation columns the detector reads; the quality-blind track checks it.
     uses: ClassVar[tuple[str, ...]] = ()
 

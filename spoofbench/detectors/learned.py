@@ -107,6 +107,8 @@ class FeatureModelDetector(Detector):
     """
 
     score_kind = "probability"
+    #: A neural network over every window: the slowest kind of detector to judge.
+    relative_cost = 10.0
     #: What ``fit`` does, for the not-fitted message.
     fit_hint: ClassVar[str] = ""
 

@@ -551,7 +551,14 @@ def judge_all(
         desc="calibrating and scoring",
         unit="detector",
         progress=progress,
+        # The costliest first, so that no worker starts the longest detector last.
+        order=sorted(range(len(detectors)), key=lambda i: -_relative_cost(detectors[i])),
     )
+
+
+def _relative_cost(det: DetectorLike) -> float:
+    cost = getattr(det, "relative_cost", 1.0)
+    return float(cost) if isinstance(cost, int | float) else 1.0
 
 
 # -- streaming ---------------------------------------------------------------------------
