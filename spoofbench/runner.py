@@ -145,6 +145,7 @@ def run(
     say = log or (lambda _msg: None)
     timings: dict[str, float] = {}
     clock = time.perf_counter()
+    _preload()
     folder = Path(config.out) if config.out else Path("results") / "runs" / config.run_name
     check_writable(folder)
     scenario = load_scenario(config.env)
@@ -209,6 +210,14 @@ def run(
     return result
 
 
+def _preload() -> None:
+    """Import here, once, the libraries that every forked worker of a run needs and that
+    the package loads lazily (the sensors' filterpy, scikit-learn's metrics): the workers
+    then inherit them instead of each importing its own (about a second apiece)."""
+    import filterpy.kalman  # noqa: F401
+    import sklearn.metrics  # noqa: F401
+
+
 def _context_params(name: str, attack: Any, scenario: Any) -> dict[str, Any]:
     """Bounds (oracles) are told the true attack shape; competitors are told nothing."""
     cls = DETECTORS.get(name)
@@ -265,10 +274,7 @@ def _write_folder(
                 table[det.name] = det.scores[first + i]
             frames.append(table)
     scores_table = pd.concat(frames, ignore_index=True)
-    atomic.write_with(
-        folder / "scores.csv.gz",
-        lambda tmp: scores_table.to_csv(tmp, index=False, compression="gzip"),
-    )
+    atomic.write_csv_gz(folder / "scores.csv.gz", scores_table)
     atomic.write_json(folder / "metrics.json", result.to_json())
     atomic.write_text(folder / "table.txt", format_table(result.table()) + "\n")
 

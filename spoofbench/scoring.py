@@ -78,7 +78,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
-from sklearn.metrics import average_precision_score, roc_auc_score
 
 from spoofbench.episode import segment_slices, segment_starts
 from spoofbench.errors import ConfigError, DataError
@@ -271,6 +270,10 @@ def step_metrics(
     both_classes = 0 < tp + fn < len(y)
     roc = pr = math.nan
     if s is not None and both_classes:
+        # scikit-learn loads here, on first use: importing scoring stays light (~1 s less
+        # start-up for every command).
+        from sklearn.metrics import average_precision_score, roc_auc_score
+
         roc = float(roc_auc_score(y, s))
         pr = float(average_precision_score(y, s))
     return {

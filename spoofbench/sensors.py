@@ -37,12 +37,10 @@ import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
-from filterpy.kalman import KalmanFilter
-from scipy.signal import lfilter
 
 from spoofbench.episode import (
     OBS_COLUMNS,
@@ -52,6 +50,9 @@ from spoofbench.episode import (
     frame_scalars,
 )
 from spoofbench.errors import ConfigError, DataError
+
+if TYPE_CHECKING:
+    from filterpy.kalman import KalmanFilter
 
 DEG = math.pi / 180.0
 #: Standard gravity, for accelerometer figures quoted in µg.
@@ -321,6 +322,8 @@ def _gauss_markov(w: np.ndarray, sigma: float, phi: float, prev: np.ndarray | No
         zi = np.zeros((1, *w.shape[1:]))
     else:
         zi = (phi * prev)[None, ...]
+    from scipy.signal import lfilter  # loaded on first use: importing sensors stays light
+
     y, _ = lfilter([1.0], [1.0, -phi], x, axis=0, zi=zi)
     return y
 
@@ -453,6 +456,8 @@ class _HeadingFilter:
 
     def start(self, compass: float) -> float:
         p, dt = self.profile, self.dt
+        from filterpy.kalman import KalmanFilter  # loaded on first use (it pulls in scipy.stats)
+
         kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
         kf.F = np.array([[1.0, -dt], [0.0, 1.0]])
         kf.B = np.array([[dt], [0.0]])

@@ -368,7 +368,7 @@ def test_cache_key_covers_spec_seed_and_versions(tiny, tmp_path, monkeypatch):
     monkeypatch.setattr(spoofbench, "__version__", "99.0")
     assert world.trajectory_key(tiny, 1) != key
     monkeypatch.undo()
-    monkeypatch.setattr(highway_env, "__version__", "0.0.1")
+    monkeypatch.setattr(world_cache, "highway_env_version", lambda: "0.0.1")
     assert world.trajectory_key(tiny, 1) != key
 
 
@@ -382,6 +382,7 @@ def test_cache_key_is_sha256_of_spec_seed_versions_and_format(tiny, tmp_path):
         "format": 1,
     }
     expected = hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
+    assert world_cache.highway_env_version() == highway_env.__version__
     assert world.trajectory_key(tiny, 3) == expected
     path = world.trajectory_path(tiny, 3, tmp_path)
     assert path == tmp_path / "trajectories" / f"tiny_s3_{expected[:20]}.npz"

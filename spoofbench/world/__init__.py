@@ -26,8 +26,18 @@ from spoofbench.world.cache import (
     trajectory_path,
 )
 from spoofbench.world.drive import TRAJ_COLUMNS, Drive, simulate
-from spoofbench.world.ego import EgoVehicle
 from spoofbench.world.scenario import Scenario, load_scenario, scenario_names
+
+
+def __getattr__(name: str) -> object:
+    """:class:`EgoVehicle` subclasses a highway-env vehicle, so it (and highway-env) load
+    on first use: reading the trajectory cache needs neither."""
+    if name == "EgoVehicle":
+        from spoofbench.world.ego import EgoVehicle
+
+        return EgoVehicle
+    raise AttributeError(f"module 'spoofbench.world' has no attribute {name!r}")
+
 
 __all__ = [
     "CACHE_FORMAT",

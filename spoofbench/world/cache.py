@@ -20,9 +20,9 @@ import warnings
 import zipfile
 from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from importlib.metadata import version
 from pathlib import Path
 
-import highway_env
 import numpy as np
 import pandas as pd
 import platformdirs
@@ -44,6 +44,12 @@ def trajectory_cache_dir(cache_dir: str | Path | None = None) -> Path:
     return Path(root) / "trajectories"
 
 
+def highway_env_version() -> str:
+    """The installed highway-env's version (what ``highway_env.__version__`` reports), read
+    from its distribution metadata without importing it: a warm cache never simulates."""
+    return version("highway-env")
+
+
 def trajectory_key(scenario: Scenario, seed: int) -> str:
     """sha256 over everything that determines a trajectory."""
     from spoofbench import __version__
@@ -52,7 +58,7 @@ def trajectory_key(scenario: Scenario, seed: int) -> str:
         "spec": scenario.spec_hash,
         "seed": _check_seed(seed),
         "spoofbench": __version__,
-        "highway_env": highway_env.__version__,
+        "highway_env": highway_env_version(),
         "format": CACHE_FORMAT,
     }
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()

@@ -27,15 +27,17 @@ from __future__ import annotations
 
 import copy
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 import pandas as pd
 
 from spoofbench.errors import ConfigError
-from spoofbench.world.ego import EgoVehicle, _wrap_angle
 from spoofbench.world.scenario import Scenario
+
+if TYPE_CHECKING:
+    from spoofbench.world.ego import EgoVehicle
 
 #: Truth columns of a trajectory, one row per policy step.
 TRAJ_COLUMNS: tuple[str, ...] = (
@@ -102,6 +104,8 @@ class Drive:
         if self._env is None:
             config = copy.deepcopy(self.scenario.env_config)
             config.update(policy_frequency=self.scenario.policy_hz, offscreen_rendering=True)
+            import highway_env  # noqa: F401  (registers its envs; loaded only to simulate)
+
             self._env = gym.make(self.scenario.env_id, config=config, render_mode=None).unwrapped
         self._env.reset(seed=self.seed)
         self._speed_rng = np.random.default_rng([_EGO_STREAM_SALT, self.seed])
@@ -143,6 +147,8 @@ class Drive:
 
     def _install_ego(self, desired_speed: float) -> EgoVehicle:
         """Put an EgoVehicle in the controlled vehicle's place (road slot and env.vehicle)."""
+        from spoofbench.world.ego import EgoVehicle
+
         env, old = self._env, self._env.vehicle
         ego = EgoVehicle(
             env.road,
@@ -189,6 +195,8 @@ class Drive:
                 )
 
     def _row(self) -> dict[str, float]:
+        from spoofbench.world.ego import _wrap_angle
+
         ego = self._ego
         steering = float(ego.action["steering"])
         speed = float(ego.speed)

@@ -188,6 +188,10 @@ def _scenario_from_table(name: str, table: dict[str, Any], path: Path) -> Scenar
 
 
 def _highway_env_ids() -> list[str]:
+    """The single-agent highway-env ids (importing highway-env registers them; it loads
+    here, when a spec is checked, not when the package is imported)."""
+    import highway_env  # noqa: F401
+
     return sorted(
         env_id
         for env_id, spec in gym.registry.items()
