@@ -7,6 +7,8 @@ through these helpers.
 
 from __future__ import annotations
 
+import gzip
+import io
 import json
 import math
 import os
@@ -14,11 +16,14 @@ import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from spoofbench.errors import ConfigError
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 @contextmanager
@@ -75,6 +80,23 @@ def write_with(target: str | Path, writer: Callable[[Path], None], suffix: str =
     """Let ``writer`` fill a temporary path (e.g. ``df.to_csv``), then publish it."""
     with atomic_path(target, suffix=suffix) as tmp:
         writer(tmp)
+
+
+def write_csv_gz(target: str | Path, frame: pd.DataFrame) -> None:
+    """``frame`` as gzip-compressed CSV, atomically and reproducibly: the gzip header
+    holds no file name (the temporary one would leak in) and no timestamp, so the same
+    table always gives the same bytes. Level 1: a third of the default level's time for
+    nearly the same size."""
+
+    def write(tmp: Path) -> None:
+        with (
+            open(tmp, "wb") as raw,
+            gzip.GzipFile(filename="", mode="wb", fileobj=raw, compresslevel=1, mtime=0) as gz,
+            io.TextIOWrapper(gz, encoding="utf-8", newline="") as text,
+        ):
+            frame.to_csv(text, index=False)
+
+    write_with(target, write)
 
 
 def _finite(obj: Any) -> Any:

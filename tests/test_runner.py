@@ -75,6 +75,9 @@ def test_batch_on_any_number_of_workers_equals_the_streamed_wrapper_stack(
     assert _without_raw_scores(serial) == _without_raw_scores(stream)
     assert _raw_scores(serial) == pytest.approx(_raw_scores(stream), rel=1e-9)
     pd.testing.assert_frame_equal(serial_scores, forked_scores)
+    # the same run writes the same bytes (no temporary name or time in the gzip header)
+    written = [(tmp_path / n / "scores.csv.gz").read_bytes() for n in ("serial", "forked")]
+    assert written[0] == written[1]
     pd.testing.assert_frame_equal(serial_scores, stream_scores)
     assert {d["name"] for d in serial} == set(DETECTORS)
     assert all(d["error"] is None for d in serial)
