@@ -29,8 +29,9 @@ from spoofbench.episode import segment_starts
 from spoofbench.errors import DataError
 
 #: Names of the per-frame evidence features, in the order of :func:`compute_evidence`'s
-#: matrix. ``acc_norm`` is the absolute-consistency cue (DESIGN §7): the norm of a leaky
-#: per-segment sum of η, which keeps a frozen or jumped fix visible after the jump.
+#: matrix. ``acc_norm`` is the absolute-consistency cue (docs/avgps-facts.md, 'The
+#: absolute-consistency cue'): the norm of a leaky per-segment sum of η, which keeps a
+#: frozen or jumped fix visible after the jump.
 FEATURES: tuple[str, ...] = (
     "eta0_e",
     "eta0_n",

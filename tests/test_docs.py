@@ -29,15 +29,7 @@ DOCS = REPO / "docs"
 #: Files whose design-document references await the change their owner makes (see
 #: docs/ARCHITECTURE.md for the pages that replace them). Each must still hold one; a
 #: file that no longer does must leave this list.
-DESIGN_REFERENCES_PENDING: frozenset[str] = frozenset(
-    {
-        "spoofbench/detectors/baselines.py",
-        "spoofbench/detectors/oracle.py",
-        "spoofbench/detectors/residual.py",
-        "spoofbench/evidence.py",
-        "spoofbench/learned/features.py",
-    }
-)
+DESIGN_REFERENCES_PENDING: frozenset[str] = frozenset()
 
 
 # --------------------------------------------------------------------------- markdown

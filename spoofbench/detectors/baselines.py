@@ -1,8 +1,9 @@
 """Reference detectors without a model: ``null``, ``random`` and the ``quality`` shortcut.
 
 ``null`` and ``random`` bracket chance: a real detector must beat both. ``quality`` is the
-AV-GPS shortcut (DESIGN §7): on AV-GPS the attacks are mostly loss of fix, so a rule on
-HDOP and satellite count scores near-perfectly while knowing nothing about motion. It
+AV-GPS shortcut (docs/avgps-facts.md, 'The one-line quality rule'): on AV-GPS the
+attacks are mostly loss of fix, so a rule on HDOP and satellite count scores
+near-perfectly while knowing nothing about motion. It
 reads quality columns, so it is the detector the quality-blind track defeats.
 """
 

@@ -1,7 +1,8 @@
 """``oracle``: a detector told the true attack shape and noise, reported as a bound.
 
-DESIGN §6: the oracle gives the lower bound on delay at a given false-alarm rate, the
-physical limit the other detectors' curves are drawn against. It knows the attack
+docs/scoring.md, 'The bound': the oracle gives the lower bound on delay at a given
+false-alarm rate, the physical limit the other detectors' curves are drawn against. It
+knows the attack
 family, rate, direction (or that the direction is unknown), meander period and cap, and a
 noise model of the residual fitted on clean data; it does *not* know the onset. It reads
 only observation frames and its constructor parameters, never ``info``.

@@ -117,8 +117,9 @@ class Cusum(EvidenceDetector):
 
     ``S_t = (S_{t−1} + η_t)·max(0, 1 − k/‖S_{t−1} + η_t‖)``, score ``‖S_t‖``. It
     accumulates a persistent bias of η in any direction — a ramp's constant residual
-    (DESIGN §4) — while the drift ``k`` (in σ per step) drains noise; it is tuned for a
-    bias of about 2k σ per step. Frames without a residual leave S unchanged; S restarts
+    (docs/attacks.md, 'Families') — while the drift ``k`` (in σ per step) drains noise;
+    it is tuned for a bias of about 2k σ per step. Frames without a residual leave S
+    unchanged; S restarts
     at every segment. A constant odometry bias (wheel scale error, heading bias) is a
     residual bias too: above k (≈1 % scale error at 25 m/s with 0.2 m GNSS white noise)
     the statistic drifts up on clean driving, which the calibrated threshold absorbs.

@@ -10,8 +10,9 @@ exactly e_t and liquid-HO picks its three streams out of it.
 Context cues (our choice; the paper leaves χ open):
 
 - χ^(0), cues about the residual *level*: ``r_norm`` (the raw residual norm in metres,
-  which the whitening hides), ``acc_norm`` (the absolute-consistency cue of DESIGN §7:
-  a leaky per-segment sum of η that keeps a jumped or frozen fix visible after the
+  which the whitening hides), ``acc_norm`` (the absolute-consistency cue of
+  docs/avgps-facts.md, 'The absolute-consistency cue': a leaky per-segment sum of η
+  that keeps a jumped or frozen fix visible after the
   jump), ``gnss_disp`` and ``motion_disp`` (the two displacement norms: a frozen fix has
   zero GNSS displacement while the car moves), ``speed``; and, except in the
   quality-blind variants, ``hdop``, ``sats`` and ``avail0``.
