@@ -35,7 +35,7 @@ from typing import Any
 import pandas as pd
 
 from spoofbench import atomic
-from spoofbench.detectors import DETECTORS, builtin_detectors, make_detector
+from spoofbench.detectors import DETECTORS, Detector, builtin_detectors, make_detector
 from spoofbench.detectors.check import quick_check
 from spoofbench.episode import Episode
 from spoofbench.errors import ConfigError
@@ -139,7 +139,7 @@ def run(
 
     ``preflight(detector)`` runs on each detector before it is fitted; a message refuses
     the detector, which is then reported with that error and not ranked. The default,
-    ``"quick"``, is :func:`~spoofbench.detectors.check.quick_check` at the scenario's
+    ``"quick"``, is :func:`quick_check_uncertified` at the scenario's
     sensor rate (truth-blind, reset, batch = streaming on short episodes); ``None`` skips it.
     """
     say = log or (lambda _msg: None)
@@ -152,7 +152,7 @@ def run(
     attack = as_attack(config.attack, **config.attack_options)
     rule = run_rule(config.threshold_rule, config.target_far_per_hour)
     if preflight == "quick":
-        preflight = functools.partial(quick_check, rate_hz=float(scenario.gnss_hz))
+        preflight = functools.partial(quick_check_uncertified, rate_hz=float(scenario.gnss_hz))
     names = resolve_detectors(config.detectors)
     seeds = list(range(config.seed, config.seed + config.episodes))
 
@@ -208,6 +208,23 @@ def run(
     plugins = plugin_versions([type(d) for d in detectors] + ([type(attack)] if attack else []))
     _write_folder(result, test, test_eps, clean_eps, plugins)
     return result
+
+
+def quick_check_uncertified(det: Detector, *, rate_hz: float) -> str | None:
+    """:func:`~spoofbench.detectors.check.quick_check`, except for a built-in detector
+    with its default parameters: the test suite certifies exactly that object with the
+    full conformance check (``tests/test_check.py``), so checking it again would only cost
+    the run time. A plugin, or a built-in given other parameters (``--param``, a bound's
+    attack shape), is checked."""
+    cls = type(det)
+    if cls.__module__.startswith("spoofbench.") and _scoring_params(det) == _scoring_params(cls()):
+        return None
+    return quick_check(det, rate_hz=rate_hz)
+
+
+def _scoring_params(det: Detector) -> dict[str, Any]:
+    """The parameters that can change a detector's scores (not its ``key`` or ``strict``)."""
+    return {k: v for k, v in det.get_params().items() if k not in ("key", "strict")}
 
 
 def _preload() -> None:

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from spoofbench.atomic import dumps_json
-from spoofbench.detectors import Detector, register_detector
+from spoofbench.detectors import Detector, make_detector, register_detector
 from spoofbench.runner import DetectorResult, RunConfig, RunResult, run
 
 DETECTORS = ("null", "random", "cusum", "nis", "oracle")
@@ -221,3 +221,15 @@ def test_run_refuses_a_detector_that_fails_the_quick_check_and_records_plugins(
         "spoofbench.detectors.residual:Cusum": "built-in",
         f"{__name__}:ReadsTheLabel": "script",
     }
+
+
+def test_the_quick_check_is_skipped_only_for_builtins_with_default_parameters(monkeypatch):
+    import spoofbench.runner as runner
+
+    checked = []
+    monkeypatch.setattr(runner, "quick_check", lambda det, rate_hz: checked.append(det.info_key))
+    assert runner.quick_check_uncertified(make_detector("cusum"), rate_hz=10.0) is None
+    assert checked == []  # certified by tests/test_check.py
+    runner.quick_check_uncertified(make_detector("cusum", k=0.3), rate_hz=10.0)
+    runner.quick_check_uncertified(ReadsTheLabel(key="mine"), rate_hz=10.0)
+    assert checked == ["cusum", "mine"]
