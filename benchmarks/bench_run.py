@@ -26,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench_liquid import reference_line
+from bench_liquid import lstm_reference_rate
 
 COMMAND = ["run", "--attack", "ramp", "--rate", "0.2", "--no-progress"]
 
@@ -54,6 +54,10 @@ def show(label: str, wall: float, phases: dict[str, float]) -> None:
     )
 
 
+#: Issue 9's goals, on a 2-core machine where the reference runs at REFERENCE_RATE.
+WARM_GOAL_S, COLD_GOAL_S, REFERENCE_RATE = 15.0, 90.0, 90_000.0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cold", action="store_true", help="time a run on an empty cache first")
@@ -62,7 +66,13 @@ def main() -> None:
     parser.add_argument("--no-prime", action="store_true", help="the cache is known to be full")
     parser.add_argument("extra", nargs="*", help="more `spoofbench run` options (after --)")
     args = parser.parse_args()
-    print(f"cores: {os.cpu_count()}; {reference_line()}")
+    default, one = lstm_reference_rate(1024), lstm_reference_rate(1024, threads=1)
+    print(
+        f"cores: {os.cpu_count()}; nn.LSTM reference (benchmarks/bench_liquid.py, batch "
+        f"1024): {default:,.0f} windows/s ({one:,.0f} on 1 thread)"
+    )
+    # Issue 9's goals hold where that reference is REFERENCE_RATE: scale them by it.
+    scale = REFERENCE_RATE / default
     print(f"command: spoofbench {' '.join(COMMAND + args.extra)}")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
@@ -70,12 +80,16 @@ def main() -> None:
         if args.cold:
             cache = Path(tmp) / "cache"
             show("cold", *timed_run(cache, out, args.extra))
+            print(f"cold goal here: <= {COLD_GOAL_S * scale:.1f} s ({COLD_GOAL_S:g} s scaled)")
         elif not args.no_prime:
             timed_run(cache, out, args.extra)  # fill the cache; not timed
         runs = [timed_run(cache, out, args.extra) for _ in range(args.warm_repeats)]
         for wall, phases in runs:
             show("warm", wall, phases)
-        print(f"warm best {min(r[0] for r in runs):.1f} s (goal <= 15 s, scaled by the reference)")
+        print(
+            f"warm best {min(r[0] for r in runs):.1f} s; goal here: <= {WARM_GOAL_S * scale:.1f} s "
+            f"({WARM_GOAL_S:g} s scaled by the reference)"
+        )
 
 
 if __name__ == "__main__":
