@@ -119,3 +119,21 @@ class BreaksOnTest(Detector):
         if self.threshold is not None:
             raise RuntimeError("boom")
         return np.zeros(len(obs))
+
+
+class TruthPeeker(Detector):
+    """Overrides ``step`` to read the label out of ``info["truth"]`` (a cheat that only
+    the wrapper path can commit: the conformance check's truth-blind test catches it)."""
+
+    name = "truth-peeker"
+    description = "a deliberately broken detector"
+    uses = ("speed",)
+    _label = 0.0
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._label = float(info.get("truth", {}).get("label", 0.0))
+        return obs, reward, terminated, truncated, self._annotate(obs, info)
+
+    def update(self, frame):
+        return frame["speed"] + self._label

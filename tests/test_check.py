@@ -12,6 +12,7 @@ from typing import ClassVar
 
 import numpy as np
 import pytest
+from detector_data import TruthPeeker
 
 from spoofbench.detectors import BUILTIN_DETECTORS, Detector
 from spoofbench.detectors.check import CheckReport, check_detector, default_episodes, quick_check
@@ -105,21 +106,6 @@ class SegmentLeak(Base):
     def update(self, frame):
         self._sum += frame["speed"]
         return self._sum
-
-
-class TruthPeeker(Base):
-    """Overrides ``step`` to read the label out of ``info["truth"]``."""
-
-    name = "truth-peeker"
-    _label = 0.0
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self._label = float(info.get("truth", {}).get("label", 0.0))
-        return obs, reward, terminated, truncated, self._annotate(obs, info)
-
-    def update(self, frame):
-        return frame["speed"] + self._label
 
 
 class BatchDiffers(Base):

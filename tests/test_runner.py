@@ -8,6 +8,7 @@ import math
 
 import pandas as pd
 import pytest
+from detector_data import TruthPeeker
 
 from spoofbench.atomic import dumps_json
 from spoofbench.detectors import Detector, make_detector, register_detector
@@ -177,49 +178,33 @@ def test_table_ranks_within_the_false_alarm_budget_first_and_bounds_last(tmp_pat
     ]
 
 
-class ReadsTheLabel(Detector):
-    """Scores the speed plus the label it reads from ``info["truth"]`` when stepped (a
-    cheat that only the wrapper path can commit)."""
-
-    name = "reads-the-label"
-    _label = 0.0
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self._label = float(info.get("truth", {}).get("label", 0.0))
-        return obs, reward, terminated, truncated, self._annotate(obs, info)
-
-    def update(self, frame) -> float:
-        return frame["speed"] + self._label
-
-
 def test_run_refuses_a_detector_that_fails_the_quick_check_and_records_plugins(
     tmp_path, highway_short, cache_dir
 ):
-    register_detector(ReadsTheLabel.name, ReadsTheLabel, overwrite=True)
+    register_detector(TruthPeeker.name, TruthPeeker, overwrite=True)
     config = RunConfig(
         env=str(highway_short),
         attack="ramp",
         attack_options={"rate": 0.5, "onset_s": 5},
         episodes=2,
-        detectors=("cusum", "reads-the-label"),
+        detectors=("cusum", "truth-peeker"),
         calibration_hours=0.05,
         out=str(tmp_path / "refused"),
         cache_dir=str(cache_dir),
     )
     result = run(config, progress=False)
     by_name = {d.name: d for d in result.detectors}
-    error = by_name["reads-the-label"].error
-    assert error.startswith("detector 'reads-the-label' refused: failed the quick check ")
+    error = by_name["truth-peeker"].error
+    assert error.startswith("detector 'truth-peeker' refused: failed the quick check ")
     assert "truth-blind" in error and "\n" not in error
-    assert result.table()["detector"].tolist()[-1] == "reads-the-label"  # never ranked
+    assert result.table()["detector"].tolist()[-1] == "truth-peeker"  # never ranked
     alone, _ = _run(tmp_path, highway_short, cache_dir, "alone", detectors=("cusum",))
     assert _plain(by_name["cusum"].to_dict()) == alone[0]
     recorded = json.loads((tmp_path / "refused" / "config.json").read_text())
     assert recorded["plugins"] == {
         "spoofbench.attacks:Ramp": "built-in",
         "spoofbench.detectors.residual:Cusum": "built-in",
-        f"{__name__}:ReadsTheLabel": "script",
+        "detector_data:TruthPeeker": "script",
     }
 
 
@@ -231,5 +216,5 @@ def test_the_quick_check_is_skipped_only_for_builtins_with_default_parameters(mo
     assert runner.quick_check_uncertified(make_detector("cusum"), rate_hz=10.0) is None
     assert checked == []  # certified by tests/test_check.py
     runner.quick_check_uncertified(make_detector("cusum", k=0.3), rate_hz=10.0)
-    runner.quick_check_uncertified(ReadsTheLabel(key="mine"), rate_hz=10.0)
+    runner.quick_check_uncertified(TruthPeeker(key="mine"), rate_hz=10.0)
     assert checked == ["cusum", "mine"]
