@@ -472,14 +472,9 @@ def _init_parameters(cls: type[Attack]) -> list[inspect.Parameter]:
 
 def attack_options(cls: type[Attack]) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """``(all options, required options)`` of an attack class, following ``**options``."""
-    names: list[str] = []
-    required: list[str] = []
-    for p in _init_parameters(cls):
-        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in names:
-            names.append(p.name)
-            if p.default is p.empty:
-                required.append(p.name)
-    return tuple(names), tuple(required)
+    params = option_parameters(cls)
+    required = [name for name, p in params.items() if p.default is p.empty]
+    return tuple(params), tuple(required)
 
 
 def _defaults(cls: type[Attack]) -> dict[str, Any]:
@@ -494,16 +489,9 @@ def _defaults(cls: type[Attack]) -> dict[str, Any]:
 def option_parameters(cls: type[Attack]) -> dict[str, inspect.Parameter]:
     """The :class:`inspect.Parameter` of every option of ``cls`` (for type checks)."""
     found: dict[str, inspect.Parameter] = {}
-    for klass in cls.__mro__:
-        init = klass.__dict__.get("__init__")
-        if init is None:
-            continue
-        params = list(inspect.signature(init).parameters.values())[1:]
-        for p in params:
-            if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY):
-                found.setdefault(p.name, p)
-        if not any(p.kind is p.VAR_KEYWORD for p in params):
-            break
+    for p in _init_parameters(cls):
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY):
+            found.setdefault(p.name, p)
     return found
 
 

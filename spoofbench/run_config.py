@@ -224,7 +224,7 @@ def check_params(
                 f"{', '.join(names)}); add it with --detector +{name}"
             )
         allowed = detector_param_names(cls)
-        signature = _detector_parameters(cls)
+        signature = cls.constructor_parameters()
         for key, value in given.items():
             where = f"--param {name}.{key}"
             if key not in allowed:
@@ -244,20 +244,6 @@ def check_params(
             ) from None
         out[name] = dict(given)
     return out
-
-
-def _detector_parameters(cls: type) -> dict[str, inspect.Parameter]:
-    """Constructor parameters along the MRO, as ``Detector.param_names`` lists them."""
-    found: dict[str, inspect.Parameter] = {}
-    kinds = (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
-    for klass in cls.__mro__:
-        init = klass.__dict__.get("__init__")
-        if init is None or klass.__module__.startswith("gymnasium"):
-            continue
-        for p in inspect.signature(init).parameters.values():
-            if p.kind in kinds and p.name not in ("self", "env"):
-                found.setdefault(p.name, p)
-    return found
 
 
 # -- the attack ------------------------------------------------------------------------------

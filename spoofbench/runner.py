@@ -35,7 +35,7 @@ from typing import Any
 import pandas as pd
 
 from spoofbench import atomic
-from spoofbench.detectors import DETECTORS, Detector, builtin_detectors, make_detector
+from spoofbench.detectors import DETECTORS, Detector, make_detector
 from spoofbench.detectors.check import quick_check
 from spoofbench.episode import Episode
 from spoofbench.errors import ConfigError
@@ -51,7 +51,12 @@ from spoofbench.evaluation import (
 )
 from spoofbench.provenance import plugin_versions, provenance
 from spoofbench.recipes import EpisodeRecipe, as_attack, build_many, recipe
-from spoofbench.run_config import CALIBRATION_SEED_BASE, RunConfig
+from spoofbench.run_config import (
+    CALIBRATION_SEED_BASE,
+    RUN_OWNED_PARAMS,
+    RunConfig,
+    run_detectors,
+)
 from spoofbench.world import load_scenario
 
 __all__ = [
@@ -109,7 +114,7 @@ class RunResult:
 def resolve_detectors(names: Iterable[str]) -> list[str]:
     """The detectors to score, each once (default: the built-ins); unknown names fail here,
     listing the known ones."""
-    names = list(dict.fromkeys(names)) or builtin_detectors()
+    names = list(dict.fromkeys(run_detectors(tuple(names))))
     for name in names:
         DETECTORS.get(name)
     return names
@@ -224,7 +229,7 @@ def quick_check_uncertified(det: Detector, *, rate_hz: float) -> str | None:
 
 def _scoring_params(det: Detector) -> dict[str, Any]:
     """The parameters that can change a detector's scores (not its ``key`` or ``strict``)."""
-    return {k: v for k, v in det.get_params().items() if k not in ("key", "strict")}
+    return {k: v for k, v in det.get_params().items() if k not in RUN_OWNED_PARAMS}
 
 
 def _preload() -> None:

@@ -202,20 +202,24 @@ class Detector(gym.Wrapper, gym.utils.RecordConstructorArgs, metaclass=_Detector
         return self.default_threshold if self.threshold is None else float(self.threshold)
 
     @classmethod
-    def param_names(cls) -> list[str]:
-        """Constructor keywords of the class and its bases (``self`` and ``env`` aside)."""
-        names: list[str] = []
+    def constructor_parameters(cls) -> dict[str, inspect.Parameter]:
+        """Constructor keywords of the class and its bases (``self`` and ``env`` aside), by
+        name, the most derived definition first: what ``get_params`` stores and what
+        ``--param`` may set and type-check."""
+        found: dict[str, inspect.Parameter] = {}
         kinds = (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
         for klass in cls.__mro__:
             if klass is gym.Wrapper:
                 break
-            sig = inspect.signature(klass.__init__)
-            names += [
-                p.name
-                for p in sig.parameters.values()
-                if p.kind in kinds and p.name not in ("self", "env") and p.name not in names
-            ]
-        return names
+            for p in inspect.signature(klass.__init__).parameters.values():
+                if p.kind in kinds and p.name not in ("self", "env"):
+                    found.setdefault(p.name, p)
+        return found
+
+    @classmethod
+    def param_names(cls) -> list[str]:
+        """Constructor keywords of the class and its bases (``self`` and ``env`` aside)."""
+        return list(cls.constructor_parameters())
 
     def get_params(self) -> dict[str, Any]:
         names = self.param_names()
