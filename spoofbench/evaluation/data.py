@@ -56,11 +56,11 @@ def frame_period(episodes: Sequence[Episode], what: str) -> float:
     return 1.0 / rates.pop() if rates else 1.0
 
 
-def _hours(episodes: Sequence[Episode], scored: RowSelector | None, what: str) -> float:
-    times = []
-    for ep in episodes:
-        t = ep.frame["t"].to_numpy()
-        times += [t[sl] for sl in stretches(ep, scored_rows(ep, scored))]
+def _hours(
+    selected: Sequence[tuple[Episode, np.ndarray]], episodes: Sequence[Episode], what: str
+) -> float:
+    """Clean hours of the stretches of each ``(episode, rows)`` at ``episodes``' rate."""
+    times = [ep.frame["t"].to_numpy()[sl] for ep, rows in selected for sl in stretches(ep, rows)]
     return clean_hours(times, frame_period(episodes, what)) if times else 0.0
 
 
@@ -87,7 +87,8 @@ class CalibrationSet:
 
     def hours(self) -> float:
         """Clean hours of the threshold data's scored rows (docs/evaluation.md)."""
-        return _hours(self.threshold_episodes, self.scored, "calibration data")
+        eps = self.threshold_episodes
+        return _hours([(ep, scored_rows(ep, self.scored)) for ep in eps], eps, "calibration data")
 
 
 @dataclass(frozen=True)
@@ -127,8 +128,4 @@ class TestSet:
     def clean_hours(self) -> float:
         """Clean hours behind the false alarms per hour (docs/evaluation.md)."""
         eps = self.all_episodes
-        times = []
-        for i, rows in self.false_alarm_rows():
-            t = eps[i].frame["t"].to_numpy()
-            times += [t[sl] for sl in stretches(eps[i], rows)]
-        return clean_hours(times, frame_period(eps, "test data")) if times else 0.0
+        return _hours([(eps[i], rows) for i, rows in self.false_alarm_rows()], eps, "test data")
