@@ -171,6 +171,12 @@ class Registry(Generic[T]):
         return iter(self.names())
 
 
+def is_plugin_file(spec: str) -> bool:
+    """Whether a ``--plugin`` names a script (a ``.py`` path) rather than a module."""
+    text = str(spec).strip()
+    return text.endswith(".py") or "/" in text or Path(text).is_file()
+
+
 def load_plugin(spec: str) -> ModuleType:
     """Import a user's module (``pkg.mod``) or script (``path/mine.py``) for what it registers.
 
@@ -181,8 +187,7 @@ def load_plugin(spec: str) -> ModuleType:
     text = str(spec).strip()
     if not text:
         raise ConfigError("--plugin needs a module name or a path to a .py file")
-    is_file = text.endswith(".py") or "/" in text or Path(text).is_file()
-    if not is_file:
+    if not is_plugin_file(text):
         try:
             return importlib.import_module(text)
         except ModuleNotFoundError as exc:

@@ -151,7 +151,7 @@ def _check_types(config: RunConfig) -> None:
 
 def load_plugins(plugins: tuple[str, ...] | list[str]) -> tuple[str, ...]:
     """Import each plugin (idempotent); script paths come back absolute."""
-    from spoofbench.registry import load_plugin
+    from spoofbench.registry import is_plugin_file, load_plugin
 
     out = []
     for spec in plugins:
@@ -159,8 +159,7 @@ def load_plugins(plugins: tuple[str, ...] | list[str]) -> tuple[str, ...]:
             raise ConfigError(f"--plugin needs a module name or a .py path, got {spec!r}")
         module = load_plugin(spec)
         path = getattr(module, "__file__", None)
-        is_script = spec.endswith(".py") or "/" in spec
-        out.append(str(Path(path).resolve()) if is_script and path else spec)
+        out.append(str(Path(path).resolve()) if is_plugin_file(spec) and path else spec)
     return tuple(out)
 
 
