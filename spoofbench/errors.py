@@ -22,3 +22,9 @@ class DataError(SpoofbenchError, ValueError):
 
 class DetectorError(SpoofbenchError, RuntimeError):
     """A detector raised or produced a non-finite score."""
+
+
+def one_line(exc: BaseException) -> str:
+    """``Type: message`` on one line (newlines folded), for errors that quote another."""
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__

@@ -24,7 +24,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any, Generic, TypeVar
 
-from spoofbench.errors import ConfigError, SpoofbenchError
+from spoofbench.errors import ConfigError, SpoofbenchError, one_line
 
 T = TypeVar("T")
 
@@ -46,11 +46,6 @@ PLUGIN_FILES: dict[str, str] = {}
 def _resolve(ref: str) -> Callable[..., Any]:
     module, _, attr = ref.partition(":")
     return getattr(importlib.import_module(module), attr)
-
-
-def _one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 def entry_point_origin(ep: EntryPoint) -> tuple[str, str]:
@@ -117,7 +112,7 @@ class Registry(Generic[T]):
             obj = ep.load()
         except Exception as exc:  # a broken plugin must not break spoofbench
             return (
-                f"{where} does not import ({_one_line(exc)}); reinstall or fix {package}, "
+                f"{where} does not import ({one_line(exc)}); reinstall or fix {package}, "
                 f"or uninstall it (pip uninstall {package})"
             )
         if self._items.get(ep.name) is obj:
@@ -196,9 +191,9 @@ def load_plugin(spec: str) -> ModuleType:
                     f"--plugin {text}: no module named {exc.name!r} and no such file; give a "
                     "path to a .py file or an importable module name"
                 ) from None
-            raise ConfigError(f"--plugin {text}: importing it raised {_one_line(exc)}") from None
+            raise ConfigError(f"--plugin {text}: importing it raised {one_line(exc)}") from None
         except Exception as exc:
-            raise ConfigError(f"--plugin {text}: importing it raised {_one_line(exc)}") from None
+            raise ConfigError(f"--plugin {text}: importing it raised {one_line(exc)}") from None
     path = Path(text).expanduser().resolve()
     if not path.is_file():
         raise ConfigError(f"--plugin {text}: no such file; give the path to your .py file")
@@ -228,6 +223,6 @@ def load_plugin(spec: str) -> ModuleType:
         raise ConfigError(f"--plugin {text}: {exc}") from None
     except Exception as exc:
         del sys.modules[name]
-        raise ConfigError(f"--plugin {text}: importing it raised {_one_line(exc)}") from None
+        raise ConfigError(f"--plugin {text}: importing it raised {one_line(exc)}") from None
     PLUGIN_FILES[name] = str(path)
     return module

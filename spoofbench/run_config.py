@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from spoofbench.errors import ConfigError
+from spoofbench.errors import ConfigError, one_line
 
 #: Calibration sensor seeds start here, far from any test seed.
 CALIBRATION_SEED_BASE = 1_000_000
@@ -238,8 +238,7 @@ def check_params(
             raise ConfigError(f"--param {name}: {exc}") from None
         except Exception as exc:
             raise ConfigError(
-                f"--param {name}: detector {name!r} rejected {dict(given)!r} "
-                f"({type(exc).__name__}: {' '.join(str(exc).split())})"
+                f"--param {name}: detector {name!r} rejected {dict(given)!r} ({one_line(exc)})"
             ) from None
         out[name] = dict(given)
     return out

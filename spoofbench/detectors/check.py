@@ -53,7 +53,7 @@ import pandas as pd
 from spoofbench.detectors.base import DETECTORS, SCORE_KEY, Detector
 from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
-from spoofbench.errors import ConfigError
+from spoofbench.errors import ConfigError, one_line
 
 Status = Literal["pass", "fail", "skip"]
 #: Batch and streaming may differ by float rounding (vectorised vs per-frame arithmetic).
@@ -583,14 +583,10 @@ def _run_checks(
             except _CheckFailed as exc:
                 result = CheckResult(name, "fail", str(exc))
             except Exception as exc:
-                result = CheckResult(name, "fail", f"raised {_one_line(exc)}")
+                result = CheckResult(name, "fail", f"raised {one_line(exc)}")
         status[name] = result.status
         results.append(result)
     return results
-
-
-def _one_line(exc: BaseException) -> str:
-    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"
 
 
 # -- the pre-flight ---------------------------------------------------------------------------
@@ -636,7 +632,7 @@ def quick_check(
         except Exception as exc:
             return (
                 f"detector {name!r} failed the quick check (api): get_params() raised "
-                f"{_one_line(exc)}; store every constructor keyword under its own name"
+                f"{one_line(exc)}; store every constructor keyword under its own name"
             )
     else:
         cls = _resolve(detector)
