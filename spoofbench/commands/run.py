@@ -8,6 +8,7 @@ defaults, or from a recorded run with ``--config``, which given options override
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -310,8 +311,6 @@ def metric_differences(recorded: dict[str, Any], new: dict[str, Any]) -> list[st
 
 
 def _load_json(path: Path) -> dict[str, Any] | None:
-    import json
-
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -319,15 +318,15 @@ def _load_json(path: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
-def _comparison(recorded_config: Path, folder: Path) -> list[str]:
-    """The lines that report a rerun against the recorded metrics."""
+def _comparison(recorded_config: Path, new: dict[str, Any]) -> list[str]:
+    """The lines that report a rerun (``new``: its metrics as metrics.json holds them)
+    against the recorded metrics."""
     recorded = _load_json(recorded_config.parent / "metrics.json")
     if recorded is None:
         return [
             f"rerun of {recorded_config}: no readable metrics.json beside it; nothing to "
             "compare with"
         ]
-    new = _load_json(folder / "metrics.json") or {}
     diffs = metric_differences(recorded, new)
     if not diffs:
         n = len(new.get("detectors", []))
@@ -345,7 +344,9 @@ def run(args: argparse.Namespace) -> int:
     result = run_job(
         config, progress=progress, log=None if args.json else lambda m: print(m, file=sys.stderr)
     )
-    comparison = _comparison(recorded, Path(result.folder)) if recorded is not None else []
+    # Compared as written to metrics.json (NaN as null), without reading it back.
+    new = json.loads(dumps_json(result.to_json()))
+    comparison = _comparison(recorded, new) if recorded is not None else []
     if args.json:
         data = result.to_json()
         if recorded is not None:
