@@ -52,6 +52,9 @@ TRUTH_COLUMNS: tuple[str, ...] = (
     "offset_n",
     "true_heading",
     "true_speed",
+    "lane_lateral",
+    "lane_width",
+    "lane_heading",
 )
 
 #: Columns stored as integers (every other column is float).

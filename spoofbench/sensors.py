@@ -16,6 +16,9 @@ frame (the models and every figure: docs/sensors.md, 'Sensors'):
   white noise of a density N has standard deviation N·√gnss_hz.
 - **Wheel speed**: mean true speed over the interval times a per-episode scale factor,
   plus white noise, quantised. **Steering**: truth plus small white noise.
+- **Truth** rides along: the true position, heading and speed, and the true car's lane
+  (``lane_lateral``, ``lane_width``, ``lane_heading``; NaN for a trajectory without them),
+  all copied from the frame's last truth row.
 - **Onboard heading**: a filterpy :class:`~filterpy.kalman.KalmanFilter` on
   ``[ψ, gyro bias]`` integrates the gyro and is corrected by a magnetometer (compass)
   heading. The compass is independent of GNSS on purpose: a heading from a GNSS/INS
@@ -74,6 +77,9 @@ TRUTH_INPUTS: tuple[str, ...] = (
     "accel_lat",
     "steering",
 )
+#: Trajectory columns of the true car's lane, copied to the frame as truth when present
+#: (NaN otherwise: a trajectory made by hand may have no lanes); see :mod:`spoofbench.harm`.
+LANE_INPUTS: tuple[str, ...] = ("lane_lateral", "lane_width", "lane_heading")
 #: Frame columns in the order :meth:`SensorSuite.step` returns them: every observation and
 #: truth column of the Episode schema.
 FRAME_COLUMNS: tuple[str, ...] = (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS, *TRUTH_COLUMNS)
@@ -501,7 +507,7 @@ def _measure(
     Also returns the raw ``compass`` reading the heading filter needs. Only elementwise
     array operations, so one frame at a time gives the same bits as all at once.
     """
-    last = {c: rows[c][:, -1] for c in TRUTH_INPUTS}
+    last = {c: rows[c][:, -1] for c in (*TRUTH_INPUTS, *LANE_INPUTS)}
     psi = wrap_angle(last["true_heading"])
     v = last["true_speed"]
     valid = noise["valid"] > 0
@@ -533,6 +539,9 @@ def _measure(
         "label": zeros.astype(np.int64),
         "offset_e": zeros,
         "offset_n": zeros,
+        "lane_lateral": last["lane_lateral"],
+        "lane_width": last["lane_width"],
+        "lane_heading": last["lane_heading"],
         "compass": psi + noise["compass"],
     }
 
@@ -540,7 +549,8 @@ def _measure(
 def _columns_of(
     truth_rows: pd.DataFrame | Sequence[Mapping[str, Any]], where: str
 ) -> dict[str, np.ndarray]:
-    """Truth inputs as float arrays from a DataFrame or a sequence of row dicts."""
+    """Truth inputs (and the lane columns, NaN when absent) as float arrays from a
+    DataFrame or a sequence of row dicts."""
     table = isinstance(truth_rows, pd.DataFrame)
     present = truth_rows.columns if table else (truth_rows[0] if truth_rows else TRUTH_INPUTS)
     missing = [c for c in TRUTH_INPUTS if c not in present]
@@ -562,6 +572,14 @@ def _columns_of(
                 f"{where}: column {c!r}, row {int(bad[0])}: non-finite truth "
                 "value; regenerate the trajectory"
             )
+    n = len(cols["t"])
+    for c in LANE_INPUTS:
+        if c not in present:
+            cols[c] = np.full(n, np.nan)
+        elif table:
+            cols[c] = truth_rows[c].to_numpy(dtype=float)
+        else:
+            cols[c] = np.array([row[c] for row in truth_rows], dtype=float)
     return cols
 
 

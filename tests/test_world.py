@@ -533,3 +533,70 @@ def test_rover_is_slow_with_1_hz_gnss(catalog_runs):
         assert f["true_speed"].max() <= 4.0 + 1e-9
         assert 1.0 < f["true_speed"].mean() < 4.0
         assert f["true_speed"].iloc[50:].min() >= 1.0
+
+
+# --------------------------------------------------------------------------- lane truth
+
+
+def test_lane_truth_is_the_ego_lanes_own_geometry_row_by_row(tiny):
+    """Each row's lane columns are highway-env's coordinates of the car in ``ego.lane``."""
+    drive = Drive(tiny, 2)
+    rows = [drive.reset()]
+    for _ in range(10):
+        rows.append(drive.step())
+        ego, row = drive.vehicle, rows[-1]
+        s, r = ego.lane.local_coordinates(ego.position)
+        assert row["lane_lateral"] == r
+        assert row["lane_width"] == ego.lane.width_at(s) == LANE_WIDTH
+        assert row["lane_heading"] == _wrap_angle(ego.lane.heading_at(s))
+        # on a straight east-bound highway lane the left normal is north: lateral = y − y_c
+        centre = ego.lane.position(s, 0.0)
+        assert row["lane_lateral"] == pytest.approx(row["true_n"] - centre[1], abs=1e-9)
+
+
+@pytest.mark.parametrize("name", ["highway", "merge", "roundabout", "racetrack"])
+def test_lane_lateral_runs_along_the_attacks_left_normal_on_every_lane_kind(name):
+    """Moving a point by δ along u = (−sin θ, cos θ), the direction of an attack's
+    ``lateral`` offset (docs/attacks.md), raises highway-env's lateral coordinate by δ on
+    every lane of every scenario road (straight and circular lanes), so harm may add an
+    offset's projection to ``lane_lateral``. A sine lane (the merge ramp) measures lateral
+    along its straight base's normal, so there δ reads as δ / cos α, α the angle between
+    the curve and its base (docs/sensors.md, 'Truth rows')."""
+    drive = Drive(load_scenario(name), 0)
+    drive.reset()
+    kinds = set()
+    for lane in drive.env.road.network.lanes_list():
+        kinds.add(type(lane).__name__)
+        for s in np.linspace(0.1, 0.9, 5) * lane.length:
+            theta = lane.heading_at(s)
+            normal = np.array([-math.sin(theta), math.cos(theta)])
+            for delta in (-1.5, 0.7):
+                s2, r2 = lane.local_coordinates(lane.position(s, 0.0) + delta * normal)
+                expected, tol = delta, 1e-6
+                if type(lane).__name__ == "SineLane":
+                    alpha = theta - math.atan2(lane.direction[1], lane.direction[0])
+                    expected, tol = delta / math.cos(alpha), 0.02 * abs(delta)
+                assert r2 == pytest.approx(expected, abs=tol), (type(lane).__name__, s, delta)
+    drive.close()
+    assert kinds  # every lane kind met is checked; racetrack and roundabout have arcs
+    if name in ("roundabout", "racetrack"):
+        assert "CircularLane" in kinds
+
+
+def test_lane_truth_of_the_catalog_is_plausible_and_jumps_at_lane_changes(catalog_runs):
+    for name, frames in catalog_runs.items():
+        for f in frames:
+            lat, width = f["lane_lateral"].to_numpy(), f["lane_width"].to_numpy()
+            assert np.isfinite(lat).all() and (width > 2.5).all(), name
+            assert (np.abs(lat) <= width / 2 + 0.5).all(), name  # on the road (see above)
+            off = np.abs(_wrap_angle_array(f["true_heading"] - f["lane_heading"]))
+            assert np.quantile(off, 0.99) < 0.7, name  # the car follows its lane
+            # a lane change: the car crosses a lane line, lateral jumps by about a width
+            jumps = np.flatnonzero(np.abs(np.diff(lat)) > 1.0)
+            np.testing.assert_allclose(np.abs(np.diff(lat)[jumps]), width[jumps], atol=0.5)
+    highway = catalog_runs["highway"]
+    assert sum(len(np.flatnonzero(np.abs(np.diff(f["lane_lateral"])) > 1.0)) > 0 for f in highway)
+
+
+def _wrap_angle_array(angle: Any) -> np.ndarray:
+    return np.angle(np.exp(1j * np.asarray(angle, dtype=float)))

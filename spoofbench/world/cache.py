@@ -32,8 +32,9 @@ from spoofbench.errors import ConfigError
 from spoofbench.world.drive import TRAJ_COLUMNS, _check_seed, simulate
 from spoofbench.world.scenario import Scenario, _positive_int
 
-#: Version of the ``.npz`` trajectory layout; bump it when the layout changes.
-CACHE_FORMAT = 1
+#: Version of the ``.npz`` trajectory layout; bump it when the layout changes
+#: (2: the lane truth columns ``lane_lateral``, ``lane_width``, ``lane_heading``).
+CACHE_FORMAT = 2
 
 
 def trajectory_cache_dir(cache_dir: str | Path | None = None) -> Path:

@@ -50,6 +50,9 @@ TRAJ_COLUMNS: tuple[str, ...] = (
     "accel_long",
     "accel_lat",
     "steering",
+    "lane_lateral",
+    "lane_width",
+    "lane_heading",
     "crashed",
 )
 #: Salt that separates the ego's speed-plan random stream from any other stream of `seed`.
@@ -212,8 +215,29 @@ class Drive:
             "accel_long": float(ego.action["acceleration"]),
             "accel_lat": speed * yaw_rate,
             "steering": steering,
+            **_lane_truth(ego),
             "crashed": float(ego.crashed),
         }
+
+
+def _lane_truth(ego: EgoVehicle) -> dict[str, float]:
+    """Where the true car is in the lane highway-env assigns it now (``ego.lane``, its
+    closest lane, updated after every simulation step): highway-env's own lateral
+    coordinate, width and heading at the car's longitudinal position.
+
+    highway-env measures ``lateral`` along the lane's left normal (−sin θ, cos θ) in
+    (x, y) = (east, north), the direction of an attack's ``lateral`` offset (checked in
+    tests/test_world.py), so harm can add the two (see :mod:`spoofbench.harm`).
+    """
+    from spoofbench.world.ego import _wrap_angle
+
+    lane = ego.lane
+    longitudinal, lateral = lane.local_coordinates(ego.position)
+    return {
+        "lane_lateral": float(lateral),
+        "lane_width": float(lane.width_at(longitudinal)),
+        "lane_heading": _wrap_angle(float(lane.heading_at(longitudinal))),
+    }
 
 
 def simulate(scenario: Scenario, seed: int) -> pd.DataFrame:
