@@ -18,8 +18,17 @@ east/north), ``longitudinal`` (along it), ``bearing`` (``bearing_deg`` clockwise
 north) or ``random`` (an angle drawn from ``seed``). ``cap`` bounds |d|. ``quality``
 ``loss-of-lock`` makes the receiver report no fix (``gnss_valid`` 0), HDOP 100 and 0
 satellites while active, its position still reported and offset, as the AV-GPS attacks
-do (Satellite Locks 1, HDOP 100, Satellite Count 0); ``consistent_velocity`` also shifts
-the GNSS velocity by ḋ(t), so the fake track's Doppler agrees with its positions.
+do (Satellite Locks 1, HDOP 100, Satellite Count 0). ``velocity`` is ``consistent`` by
+default: a signal-level spoofer's Doppler follows its fake track, so ``gnss_speed`` and
+``gnss_course`` are shifted by ḋ(t) (where the data has both; data with neither has no
+Doppler to fake). ``truthful`` leaves them as the receiver measured them: the naive spoofer
+a position-vs-Doppler check catches (docs/attacks.md, 'Threat model').
+
+The onset (``onset_s`` or ``onset_fraction``) is a number, or a ``[low, high]`` pair: the
+onset is then drawn per episode, uniformly in the range, from a generator seeded by the
+attack's ``seed`` and the episode's seeds (:func:`episode_seed`), so a detector cannot
+learn "late means attack", and the live environment and :meth:`Attack.apply` draw the
+same onset for the same recipe.
 
 Streaming (:meth:`Attack.step`, one frame at a time, for the live environment) and batch
 (:meth:`Attack.apply`, vectorised over an episode) share one elementwise kernel, so they
@@ -38,7 +47,7 @@ from __future__ import annotations
 import abc
 import inspect
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -52,6 +61,17 @@ from spoofbench.sensors import wrap_angle
 
 DIRECTIONS: tuple[str, ...] = ("lateral", "longitudinal", "bearing", "random")
 QUALITIES: tuple[str, ...] = ("nominal", "loss-of-lock")
+#: What the spoofed receiver reports as its velocity (docs/attacks.md, 'Threat model').
+VELOCITIES: tuple[str, ...] = ("consistent", "truthful")
+#: The GNSS velocity columns a consistent attack shifts.
+VELOCITY_COLUMNS: tuple[str, ...] = ("gnss_speed", "gnss_course")
+#: Options that were replaced, and by what (an old preset or config gets one line).
+RETIRED_OPTIONS: dict[str, str] = {
+    "consistent_velocity": 'velocity = "consistent"|"truthful" ("consistent", the default, '
+    "fakes the GNSS velocity along the fake track; true meant consistent, false truthful)",
+}
+#: Salt of the onset draw's seed sequence, so it never replays the random direction's.
+_ONSET_SALT = 0x0A5E7
 #: What a receiver that lost lock reports (AV-GPS attack rows).
 LOSS_OF_LOCK_HDOP = 100.0
 LOSS_OF_LOCK_SATS = 0
@@ -67,6 +87,58 @@ def _number(name: str, value: Any, *, optional: bool = False) -> float | None:
     return float(value)
 
 
+#: An onset option: a number, or a ``(low, high)`` range to draw from per episode.
+Onset = float | tuple[float, float]
+
+
+def _onset(name: str, value: Any, rule: str, ok: Any) -> Onset | None:
+    """A fixed onset (a number) or a range ``[low, high]`` with ``low <= high``; every
+    number must satisfy ``ok`` (``rule`` says how, for the one-line error)."""
+    if value is None:
+        return None
+    if isinstance(value, list | tuple):
+        if len(value) != 2:
+            raise ConfigError(
+                f"attack option {name} = {list(value)!r}: give one number or a range "
+                f"[low, high] of two, e.g. {name} = [0.2, 0.5]"
+                if name == "onset_fraction"
+                else f"attack option {name} = {list(value)!r}: give one number or a range "
+                "[low, high] of two, e.g. onset_s = [20, 40]"
+            )
+        low, high = (_number(name, v) for v in value)
+        if not (ok(low) and ok(high)):
+            raise ConfigError(f"attack {name} range {[low, high]!r}: both ends must be {rule}")
+        if low > high:
+            raise ConfigError(
+                f"attack {name} range {[low, high]!r}: low must be <= high, e.g. {[high, low]!r}"
+            )
+        return (low, high)
+    number = _number(name, value)
+    if not ok(number):
+        raise ConfigError(f"attack {name} must be {rule}, got {value!r}")
+    return number
+
+
+def _jsonable(value: Any) -> Any:
+    """A range as a JSON list (describe() is episode metadata)."""
+    return list(value) if isinstance(value, tuple) else value
+
+
+def episode_seed(meta: Mapping[str, Any]) -> tuple[int, ...]:
+    """The seeds that pick one episode's onset draw: its traffic and sensor seeds.
+
+    :meth:`Attack.apply` reads them from the clean episode's metadata and the live
+    environment passes the recipe's, so both draw the same onset. Data without them
+    (AV-GPS replays) draw from the attack's ``seed`` alone.
+    """
+    seeds = []
+    for key in ("seed", "sensor_seed"):
+        value = meta.get(key)
+        if isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 0:
+            seeds.append(int(value))
+    return tuple(seeds)
+
+
 class Attack(abc.ABC):
     """Base class: subclasses give :meth:`magnitude` (and ideally :meth:`magnitude_rate`).
 
@@ -75,10 +147,11 @@ class Attack(abc.ABC):
     rate:
         Growth rate of the offset, in the family's :attr:`rate_unit`; must be > 0.
     onset_s, onset_fraction:
-        Exactly one: onset in seconds, or as a fraction in [0, 1) of the episode duration.
+        Exactly one: onset in seconds, or as a fraction in [0, 1) of the episode duration;
+        either a number or a ``[low, high]`` range the onset is drawn from per episode.
     direction, bearing_deg, seed:
         Offset direction (see the module doc); ``bearing_deg`` only with ``bearing``,
-        ``seed`` draws the ``random`` angle.
+        ``seed`` draws the ``random`` angle and, with the episode's seeds, a ranged onset.
     cap:
         Largest offset magnitude in metres (≥ 0), or None.
     duration_s:
@@ -86,8 +159,9 @@ class Attack(abc.ABC):
     quality:
         ``nominal`` keeps the fix flag, HDOP and satellites; ``loss-of-lock`` reports no
         fix, HDOP 100 and 0 satellites (the position is still reported, offset).
-    consistent_velocity:
-        Also shift ``gnss_speed``/``gnss_course`` by the offset's rate of change.
+    velocity:
+        ``consistent`` (default) shifts ``gnss_speed``/``gnss_course`` by the offset's rate
+        of change, as a signal-level spoofer's Doppler does; ``truthful`` leaves them.
     """
 
     family: ClassVar[str] = ""
@@ -97,14 +171,14 @@ class Attack(abc.ABC):
         self,
         rate: float,
         *,
-        onset_s: float | None = None,
-        onset_fraction: float | None = None,
+        onset_s: Onset | None = None,
+        onset_fraction: Onset | None = None,
         direction: str = "lateral",
         bearing_deg: float | None = None,
         cap: float | None = None,
         duration_s: float | None = None,
         quality: str = "nominal",
-        consistent_velocity: bool = False,
+        velocity: str = "consistent",
         seed: int = 0,
     ) -> None:
         self.name = self.family
@@ -119,12 +193,10 @@ class Attack(abc.ABC):
                 "give exactly one attack onset: onset_s (seconds, --onset) or "
                 "onset_fraction (of the episode duration, --onset-fraction)"
             )
-        self.onset_s = _number("onset_s", onset_s, optional=True)
-        self.onset_fraction = _number("onset_fraction", onset_fraction, optional=True)
-        if self.onset_s is not None and self.onset_s < 0:
-            raise ConfigError(f"attack onset_s must be >= 0 s, got {onset_s!r}")
-        if self.onset_fraction is not None and not 0 <= self.onset_fraction < 1:
-            raise ConfigError(f"attack onset_fraction must be in [0, 1), got {onset_fraction!r}")
+        self.onset_s = _onset("onset_s", onset_s, ">= 0 s", lambda v: v >= 0)
+        self.onset_fraction = _onset(
+            "onset_fraction", onset_fraction, "in [0, 1)", lambda v: 0 <= v < 1
+        )
         if direction not in DIRECTIONS:
             raise ConfigError(
                 f"unknown attack direction {direction!r}; known: {', '.join(DIRECTIONS)}"
@@ -148,16 +220,17 @@ class Attack(abc.ABC):
         if quality not in QUALITIES:
             raise ConfigError(f"unknown attack quality {quality!r}; known: {', '.join(QUALITIES)}")
         self.quality = quality
-        if not isinstance(consistent_velocity, bool):
+        if velocity not in VELOCITIES:
             raise ConfigError(
-                "attack option consistent_velocity must be true or false, got "
-                f"{consistent_velocity!r}"
+                f"unknown attack velocity {velocity!r}; known: {', '.join(VELOCITIES)} "
+                "(consistent: the Doppler follows the fake track; truthful: it does not)"
             )
-        self.consistent_velocity = consistent_velocity
+        self.velocity = velocity
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise ConfigError(f"attack seed must be a whole number >= 0, got {seed!r}")
         self.seed = seed
         self.onset_s_: float | None = None
+        self._duration_: float | None = None
         self.unit_: tuple[float, float] | None = None
 
     # -- the family's shape ------------------------------------------------------------
@@ -175,7 +248,7 @@ class Attack(abc.ABC):
         m = np.asarray(self.magnitude(tau), dtype=float)
         dm = (
             np.asarray(self.magnitude_rate(tau), dtype=float)
-            if self.consistent_velocity
+            if self.consistent
             else np.zeros_like(m)
         )
         if self.cap is not None:
@@ -184,20 +257,50 @@ class Attack(abc.ABC):
             dm = np.where(held, 0.0, dm)
         return m, dm
 
+    @property
+    def consistent(self) -> bool:
+        """Whether the spoofer fakes the GNSS velocity along its track."""
+        return self.velocity == "consistent"
+
     # -- lifecycle -----------------------------------------------------------------------
-    def reset(self, duration_s: float) -> Attack:
-        """Start an episode of ``duration_s`` seconds: resolve the onset, forget the direction."""
+    def onset_range(self, duration_s: float) -> tuple[float, float]:
+        """``(low, high)`` of the onset in seconds for an episode of ``duration_s``
+        (equal ends for a fixed onset)."""
+        if self.onset_s is not None:
+            value, scale = self.onset_s, 1.0
+        else:
+            value, scale = self.onset_fraction, duration_s
+        low, high = value if isinstance(value, tuple) else (value, value)
+        return low * scale, high * scale
+
+    def reset(
+        self, duration_s: float, *, episode_seed: int | Sequence[int] | None = None
+    ) -> Attack:
+        """Start an episode of ``duration_s`` seconds: resolve the onset, forget the direction.
+
+        A ranged onset is drawn uniformly in its range from ``SeedSequence([seed,
+        *episode_seed])`` (see :func:`episode_seed`); the whole range must lie before the
+        episode end, whatever the draw.
+        """
         duration = _number("duration_s", duration_s)
         if duration <= 0:
             raise ConfigError(f"episode duration must be > 0 s, got {duration_s!r}")
-        onset = self.onset_s if self.onset_s is not None else self.onset_fraction * duration
-        if onset >= duration:
+        low, high = self.onset_range(duration)
+        if high >= duration:
+            shown = f"{high:g} s" if low == high else f"range ends at {high:g} s, which"
             raise ConfigError(
-                f"attack onset {onset:g} s is past the episode end "
+                f"attack onset {shown} is past the episode end "
                 f"({duration:g} s); give an onset below {duration:g} s or an "
                 "onset_fraction < 1"
             )
+        if low == high:
+            onset = low
+        else:
+            keys = [episode_seed] if isinstance(episode_seed, int) else list(episode_seed or ())
+            rng = np.random.default_rng(np.random.SeedSequence([self.seed, *keys, _ONSET_SALT]))
+            onset = float(rng.uniform(low, high))
         self.onset_s_ = onset
+        self._duration_ = duration
         self.unit_ = self._fixed_unit()
         return self
 
@@ -252,7 +355,7 @@ class Attack(abc.ABC):
             out["gnss_valid"] = np.where(active, 0, cols["gnss_valid"])
             out["gnss_hdop"] = np.where(active, LOSS_OF_LOCK_HDOP, cols["gnss_hdop"])
             out["gnss_sats"] = np.where(active, LOSS_OF_LOCK_SATS, cols["gnss_sats"])
-        if self.consistent_velocity:
+        if self.consistent and "gnss_speed" in cols:
             s, c = cols["gnss_speed"], cols["gnss_course"]
             ve = s * np.cos(c) + dm * ue
             vn = s * np.sin(c) + dm * un
@@ -260,16 +363,27 @@ class Attack(abc.ABC):
             out["gnss_course"] = np.where(hit, wrap_angle(np.arctan2(vn, ve)), c)
         return out
 
-    def _inputs(self) -> tuple[str, ...]:
+    def _inputs(self, present: Any) -> tuple[str, ...]:
+        """The columns the kernel reads: the GNSS fix, and its velocity when the attack is
+        consistent and the data has it (data without Doppler has none to fake)."""
         cols = ("t", "gnss_e", "gnss_n", "gnss_valid", "gnss_hdop", "gnss_sats")
-        return cols + (("gnss_speed", "gnss_course") if self.consistent_velocity else ())
+        doppler = self.consistent and all(c in present for c in VELOCITY_COLUMNS)
+        return cols + (VELOCITY_COLUMNS if doppler else ())
 
     def _missing(self, present: Any, where: str) -> None:
-        missing = [c for c in self._inputs() if c not in present]
+        needed = self._inputs(present)
+        missing = [c for c in needed if c not in present]
         if missing:
             raise DataError(
                 f"{where}: column(s) {', '.join(missing)} missing; the attack "
-                f"needs {', '.join(self._inputs())}"
+                f"needs {', '.join(needed)}"
+            )
+        half = [c for c in VELOCITY_COLUMNS if c in present]
+        if self.consistent and len(half) == 1:
+            other = next(c for c in VELOCITY_COLUMNS if c not in present)
+            raise DataError(
+                f"{where}: has {half[0]} but not {other}; a consistent-velocity attack "
+                f"shifts both, so give both or velocity='truthful' (--velocity truthful)"
             )
 
     # -- streaming and batch ---------------------------------------------------------------
@@ -279,7 +393,7 @@ class Attack(abc.ABC):
         self._missing(frame, "attack.step frame")
         if self.unit_ is None and float(frame["t"]) >= onset:
             self.unit_ = self._unit_at_onset(frame.get("true_heading"), "attack.step frame")
-        cols = {c: np.array([frame[c]], dtype=float) for c in self._inputs()}
+        cols = {c: np.array([frame[c]], dtype=float) for c in self._inputs(frame)}
         return {**frame, **frame_scalars(self._corrupt(cols))}
 
     def apply(self, episode: Episode) -> Episode:
@@ -293,12 +407,15 @@ class Attack(abc.ABC):
         frame = episode.frame.copy()
         self._missing(frame.columns, episode.source)
         t = frame["t"].to_numpy(dtype=float)
-        self.reset(episode.meta.get("duration_s", float(t.max())))
+        self.reset(
+            episode.meta.get("duration_s", float(t.max())),
+            episode_seed=episode_seed(episode.meta),
+        )
         first = np.flatnonzero(t >= self.onset_s_)
         if self.unit_ is None and len(first):
             heading = frame["true_heading"].iloc[first[0]] if "true_heading" in frame else None
             self.unit_ = self._unit_at_onset(heading, episode.source)
-        cols = {c: frame[c].to_numpy(dtype=float) for c in self._inputs()}
+        cols = {c: frame[c].to_numpy(dtype=float) for c in self._inputs(frame.columns)}
         for c, v in self._corrupt(cols).items():
             frame[c] = v
         meta = {**episode.meta, "attack": self.describe()}
@@ -325,22 +442,35 @@ class Attack(abc.ABC):
 
     def describe(self) -> dict[str, Any]:
         """The attack as episode metadata (JSON-ready): the fixed keys below, then any
-        option of a plugin family's own (from :meth:`get_params`)."""
+        option of a plugin family's own (from :meth:`get_params`).
+
+        After :meth:`reset` (an attacked episode's meta), ``onset_s`` is the onset this
+        episode drew, in seconds (truth), and ``onset_range_s`` the range it was drawn
+        from (None for a fixed onset); ``onset_fraction`` is the option as given.
+        """
         out = self._describe_fixed()
         for key, value in self.get_params().items():
             if out.get(key) is None:  # absent, or a slot only some families fill (period_s)
-                out[key] = value
+                out[key] = _jsonable(value)
         return out
 
     def _describe_fixed(self) -> dict[str, Any]:
         unit = self.unit_
+        ranged = isinstance(self.onset_s, tuple) or isinstance(self.onset_fraction, tuple)
+        span = None
+        duration = getattr(self, "_duration_", None)
+        if ranged and duration is not None:
+            span = list(self.onset_range(duration))
+        elif isinstance(self.onset_s, tuple):
+            span = list(self.onset_s)
         return {
             "name": self.name,
             "family": self.family,
             "rate": self.rate,
             "rate_unit": self.rate_unit,
-            "onset_s": self.onset_s_ if self.onset_s_ is not None else self.onset_s,
-            "onset_fraction": self.onset_fraction,
+            "onset_s": self.onset_s_ if self.onset_s_ is not None else _jsonable(self.onset_s),
+            "onset_fraction": _jsonable(self.onset_fraction),
+            "onset_range_s": span,
             "direction": self.direction,
             "direction_e": None if unit is None else unit[0],
             "direction_n": None if unit is None else unit[1],
@@ -350,7 +480,7 @@ class Attack(abc.ABC):
             "cap": self.cap,
             "duration_s": self.duration_s,
             "quality": self.quality,
-            "consistent_velocity": self.consistent_velocity,
+            "velocity": self.velocity,
             "seed": self.seed,
             "period_s": None,
         }
@@ -525,6 +655,12 @@ def _build(
     where: str,
 ) -> Attack:
     allowed, required = attack_options(cls)
+    for keys, prefix in ((defaults, where), (overrides, f"attack {name!r}")):
+        retired = [k for k in keys if k in RETIRED_OPTIONS and k not in allowed]
+        if retired:
+            raise ConfigError(
+                f"{prefix}: option {retired[0]!r} was replaced by {RETIRED_OPTIONS[retired[0]]}"
+            )
     checks = (
         (defaults, where, "key", (*_PRESET_ONLY, *allowed)),
         (overrides, f"attack {name!r}", "option", allowed),

@@ -277,7 +277,9 @@ class SpoofEnv(gym.Env):
         self._n = round(sc.duration_s * sc.gnss_hz) + 1
         self._suite.reset()
         if rec.attack is not None:
-            rec.attack.reset(sc.duration_s)
+            # The recipe's seeds, as Attack.apply reads them from the episode's meta: a
+            # ranged onset draws the same onset live as in replay.
+            rec.attack.reset(sc.duration_s, episode_seed=(rec.seed, rec.sensor_seed))
         return self._attacked(self._suite.step([self._source.reset()]))
 
     def _live_step(self) -> dict[str, float]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import textwrap
 import types
 
@@ -80,8 +81,8 @@ def clean() -> Episode:
     return ep
 
 
-def stream(attack: Attack, episode: Episode) -> pd.DataFrame:
-    attack.reset(episode.meta["duration_s"])
+def stream(attack: Attack, episode: Episode, episode_seed=None) -> pd.DataFrame:
+    attack.reset(episode.meta["duration_s"], episode_seed=episode_seed)
     return pd.DataFrame([attack.step(r) for r in episode.frame.to_dict("records")])
 
 
@@ -251,9 +252,7 @@ def test_loss_of_lock_reports_no_fix_and_no_satellites_while_active(clean):
 )
 def test_consistent_velocity_follows_the_fake_track(clean, family, rate_of):
     rate, onset = 0.4, 50.0
-    attacked = (
-        make_attack(family, rate=rate, onset_s=onset, consistent_velocity=True).apply(clean).frame
-    )
+    attacked = make_attack(family, rate=rate, onset_s=onset).apply(clean).frame  # the default
     c = clean.frame
     hit = (attacked["label"] == 1).to_numpy() & (c["gnss_valid"] == 1).to_numpy()
 
@@ -268,7 +267,8 @@ def test_consistent_velocity_follows_the_fake_track(clean, family, rate_of):
     expected = rate_of(rate, (c["t"].to_numpy() - onset)[hit])
     assert np.allclose(dv, np.outer(u, expected), atol=1e-9)
     assert same(attacked.loc[~hit, "gnss_speed"], c.loc[~hit, "gnss_speed"])
-    plain = make_attack(family, rate=rate, onset_s=onset).apply(clean).frame
+    plain = make_attack(family, rate=rate, onset_s=onset, velocity="truthful").apply(clean).frame
+    assert same(plain["gnss_e"], attacked["gnss_e"])
     assert same(plain["gnss_speed"], c["gnss_speed"]) and same(
         plain["gnss_course"], c["gnss_course"]
     )
@@ -276,7 +276,7 @@ def test_consistent_velocity_follows_the_fake_track(clean, family, rate_of):
 
 def test_consistent_velocity_stops_when_the_cap_holds(clean):
     attacked = (
-        make_attack("ramp", rate=1.0, onset_s=50.0, cap=5.0, consistent_velocity=True)
+        make_attack("ramp", rate=1.0, onset_s=50.0, cap=5.0, velocity="consistent")
         .apply(clean)
         .frame
     )
@@ -302,7 +302,7 @@ def test_consistent_velocity_stops_when_the_cap_holds(clean):
             "rate": 0.05,
             "onset_fraction": 0.4,
             "cap": 20.0,
-            "consistent_velocity": True,
+            "velocity": "consistent",
         },
         {
             "family": "meander",
@@ -311,8 +311,8 @@ def test_consistent_velocity_stops_when_the_cap_holds(clean):
             "period_s": 12.0,
             "direction": "longitudinal",
             "duration_s": 70.0,
-            "consistent_velocity": True,
         },
+        {"family": "ramp", "rate": 0.5, "onset_fraction": [0.1, 0.6], "velocity": "truthful"},
         {"family": "step", "rate": 8.0, "onset_s": 90.05, "quality": "loss-of-lock"},
         {"family": "ramp", "rate": 0.1, "onset_s": 5.0, "direction": "random", "seed": 7},
         {
@@ -328,7 +328,7 @@ def test_streaming_equals_batch_to_the_bit(clean, options):
     options = dict(options)
     attack = make_attack(options.pop("family"), **options)
     batch = attack.apply(clean).frame
-    live = stream(attack, clean)
+    live = stream(attack, clean, episode_seed=(clean.meta["seed"], clean.meta["sensor_seed"]))
     assert list(live.columns) == list(batch.columns)
     for col in batch.columns:
         assert same(live[col], batch[col]), col
@@ -341,7 +341,7 @@ def test_live_pipeline_equals_replay(preset):
     attack = make_attack(preset)
     replay = attack.apply(emulate(tr, sc, profile=GAPPY, seed=5)).frame
     suite = SensorSuite(GAPPY, 10, 10, 5)
-    attack.reset(60.0)
+    attack.reset(60.0, episode_seed=(5, 5))  # the recipe's seeds, as SpoofEnv passes them
     rows = tr.to_dict("records")
     live = pd.DataFrame([attack.step(suite.step(rows[i : i + 1])) for i in range(len(rows))])
     for col in replay.columns:
@@ -369,9 +369,16 @@ def test_step_needs_reset_and_apply_refuses_an_attacked_episode(clean):
     with pytest.raises(DataError, match="true_heading"):
         make_attack("ramp").apply(no_heading)
     assert make_attack("ramp", direction="bearing", bearing_deg=10.0).apply(no_heading)
+    # Data without Doppler have none to fake: a consistent attack moves the position only.
     no_velocity = Episode(clean.frame.drop(columns=["gnss_speed", "gnss_course"]), dict(clean.meta))
-    with pytest.raises(DataError, match="gnss_speed"):
-        make_attack("stealthy-ramp").apply(no_velocity)
+    moved = make_attack("ramp", onset_s=30.0).apply(no_velocity).frame
+    assert same(moved["gnss_e"], make_attack("ramp", onset_s=30.0).apply(clean).frame["gnss_e"])
+    assert "gnss_speed" not in moved
+    course_only = Episode(clean.frame.drop(columns=["gnss_speed"]), dict(clean.meta))
+    with pytest.raises(DataError, match="has gnss_course but not gnss_speed.*truthful") as info:
+        make_attack("stealthy-ramp").apply(course_only)
+    assert "\n" not in str(info.value)
+    assert make_attack("stealthy-ramp", velocity="truthful").apply(course_only)
 
 
 def test_meta_records_the_attack(clean):
@@ -390,7 +397,7 @@ def test_meta_records_the_attack(clean):
         "nominal",
         30.0,
     )
-    assert meta["consistent_velocity"] is False
+    assert meta["velocity"] == "consistent" and meta["onset_range_s"] is None
 
 
 # -- validation ----------------------------------------------------------------------------
@@ -410,7 +417,12 @@ def test_meta_records_the_attack(clean):
         ({"duration_s": 0.0}, "duration_s must be > 0"),
         ({"onset_fraction": 1.0, "onset_s": None}, "onset_fraction must be in"),
         ({"onset_s": -3.0}, "onset_s must be >= 0"),
-        ({"consistent_velocity": "yes"}, "true or false"),
+        ({"velocity": "yes"}, "unknown attack velocity 'yes'; known: consistent, truthful"),
+        ({"onset_s": [10.0, 5.0]}, r"onset_s range \[10.0, 5.0\]: low must be <= high"),
+        ({"onset_s": [1.0, 2.0, 3.0]}, "one number or a range"),
+        ({"onset_s": [-1.0, 2.0]}, "both ends must be >= 0 s"),
+        ({"onset_fraction": [0.2, 1.0], "onset_s": None}, "both ends must be in"),
+        ({"onset_fraction": [0.2, "x"], "onset_s": None}, "finite number"),
         ({"seed": -1}, "seed must be"),
     ],
 )
@@ -485,7 +497,8 @@ def test_every_preset_builds_and_its_family_matches(preset):
 def test_preset_values_and_overrides():
     fr = make_attack("fusionripper")
     assert isinstance(fr, Ramp) and fr.rate == 0.2 and fr.direction == "lateral"
-    assert make_attack("stealthy-ramp").consistent_velocity is True
+    assert make_attack("stealthy-ramp").velocity == "consistent"
+    assert make_attack("ramp").onset_fraction == (0.2, 0.5)
     assert make_attack("loss-of-lock").quality == "loss-of-lock"
     assert isinstance(make_attack("step"), Step) and isinstance(make_attack("drift"), Drift)
     assert make_attack("meander").period_s == 30.0
@@ -555,7 +568,7 @@ class Zigzag(Attack):
 def test_a_registered_user_attack_works_by_name(clean, monkeypatch):
     monkeypatch.setattr(ATTACKS, "_items", dict(ATTACKS._items))
     register_attack("zigzag", Zigzag)
-    attack = make_attack("zigzag", rate=0.3, onset_s=20.0, consistent_velocity=True)
+    attack = make_attack("zigzag", rate=0.3, onset_s=20.0)  # consistent velocity by default
     assert isinstance(attack, Zigzag)
     attacked = attack.apply(clean)
     tau = np.clip(attacked.frame["t"].to_numpy() - 20.0, 0, None)
@@ -620,3 +633,94 @@ def test_get_params_rebuild_every_family_and_describe_carries_a_plugins_options(
     assert wobble.describe()["wobble_hz"] == 2.0 and wobble.describe()["period_s"] is None
     with pytest.raises(ConfigError, match="unknown attack 'nope'.*--plugin FILE.py"):
         attack_class("nope")
+
+
+# -- onsets drawn per episode ------------------------------------------------------------
+def test_a_ranged_onset_is_drawn_per_episode_and_recorded_as_truth(clean):
+    attack = make_attack("ramp", rate=0.3, onset_fraction=[0.2, 0.5])
+    onsets = []
+    for sensor_seed in range(12):
+        ep = Episode(clean.frame, {**clean.meta, "sensor_seed": sensor_seed}, source="x")
+        attacked = attack.apply(ep)
+        meta = attacked.meta["attack"]
+        t = attacked.frame["t"].to_numpy()
+        first = int(np.flatnonzero(attacked.frame["label"])[0])
+        assert t[first] >= meta["onset_s"] > t[first - 1]  # the label starts at the draw
+        assert meta["onset_range_s"] == [0.2 * DURATION, 0.5 * DURATION]
+        assert meta["onset_fraction"] == [0.2, 0.5]
+        onsets.append(meta["onset_s"])
+        again = make_attack("ramp", rate=0.3, onset_fraction=[0.2, 0.5]).apply(ep)
+        assert again.meta["attack"]["onset_s"] == meta["onset_s"]  # same seeds, same onset
+    assert min(onsets) >= 24.0 and max(onsets) < 60.0
+    assert len(set(onsets)) == len(onsets) and np.ptp(onsets) > 15.0  # spread, not fixed
+    other = make_attack("ramp", rate=0.3, onset_fraction=[0.2, 0.5], seed=1).apply(clean)
+    assert other.meta["attack"]["onset_s"] != attack.apply(clean).meta["attack"]["onset_s"]
+    fixed = make_attack("ramp", rate=0.3, onset_s=33.0).apply(clean).meta["attack"]
+    assert (fixed["onset_s"], fixed["onset_range_s"]) == (33.0, None)
+
+
+def test_a_ranged_onset_past_the_end_fails_whatever_the_draw(clean):
+    with pytest.raises(ConfigError, match="range ends at 130 s, which is past the episode end"):
+        make_attack("ramp", onset_s=[10.0, 130.0]).apply(clean)
+    attack = make_attack("ramp", onset_s=[10.0, 10.0]).reset(DURATION)
+    assert attack.onset_s_ == 10.0
+
+
+def test_live_env_draws_the_same_onset_as_replay(highway_short, cache_dir):
+    from spoofbench.env import SpoofEnv
+
+    onsets = []
+    for seed in (0, 1):
+        kw = dict(scenario=highway_short, seed=seed, cache_dir=cache_dir)
+        labels = {}
+        for mode in ("replay", "live"):
+            options = {"rate": 0.5, "onset_fraction": [0.2, 0.8]}
+            env = SpoofEnv(attack="ramp", attack_options=options, mode=mode, **kw)
+            _, info = env.reset()
+            rows, done = [info["truth"]["label"]], False
+            while not done:
+                _, _, done, _, info = env.step(0)
+                rows.append(info["truth"]["label"])
+            labels[mode] = rows
+        assert labels["live"] == labels["replay"] and 0 < sum(labels["live"]) < len(rows)
+        onsets.append(labels["live"].index(1))
+    assert onsets[0] != onsets[1]  # each episode draws its own onset
+
+
+def test_a_retired_option_names_its_replacement(tmp_path):
+    path = tmp_path / "old.toml"
+    path.write_text('family = "ramp"\nrate = 0.3\nonset_s = 4.0\nconsistent_velocity = true\n')
+    for call in (lambda: make_attack(path), lambda: make_attack("ramp", consistent_velocity=1)):
+        with pytest.raises(ConfigError, match='consistent_velocity.*replaced by velocity = "c'):
+            call()
+
+
+def test_cli_onset_ranges_and_velocity_parse_or_fail_in_one_line(capsys):
+    import argparse
+
+    from spoofbench.commands.common import add_attack_options, attack_from_args
+
+    parser = argparse.ArgumentParser()
+    add_attack_options(parser, default="ramp")
+    args = parser.parse_args(["--onset", "20,40", "--velocity", "truthful"])
+    attack = attack_from_args(args)
+    assert (attack.onset_s, attack.onset_fraction, attack.velocity) == (
+        (20.0, 40.0),
+        None,
+        "truthful",
+    )
+    args = parser.parse_args(["--onset-fraction", "0.2, 0.5"])
+    assert attack_from_args(args).onset_fraction == (0.2, 0.5)
+    assert attack_from_args(parser.parse_args(["--onset", "7"])).onset_s == 7.0
+    for bad, message in (
+        (["--onset", "40,20"], "LOW must be <= HIGH"),
+        (["--onset", "1,2,3"], "not one number or a range LOW,HIGH"),
+        (["--onset-fraction", "0.2,1.5"], "must be in \\[0, 1\\)"),
+        (["--onset=-1,3"], "must be >= 0"),
+        (["--consistent-velocity"], "replaced by --velocity consistent|truthful"),
+        (["--velocity", "fake"], "invalid choice"),
+    ):
+        with pytest.raises(SystemExit):
+            parser.parse_args(bad)
+        err = capsys.readouterr().err.strip().splitlines()
+        assert re.search(message, err[-1]), err

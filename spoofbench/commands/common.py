@@ -43,6 +43,48 @@ def fraction(text: str) -> float:
     return value
 
 
+def _range_of(parse: Any, text: str, example: str) -> float | list[float]:
+    """One number, or ``LOW,HIGH`` (an onset drawn per episode in that range)."""
+    parts = text.split(",")
+    if len(parts) == 1:
+        return parse(text)
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not one number or a range LOW,HIGH (e.g. {example})"
+        )
+    low, high = (parse(p.strip()) for p in parts)
+    if low > high:
+        raise argparse.ArgumentTypeError(f"{text!r}: LOW must be <= HIGH (e.g. {example})")
+    return [low, high]
+
+
+def onset_seconds(text: str) -> float | list[float]:
+    """``--onset``: seconds >= 0, or a range ``LOW,HIGH`` drawn from per episode."""
+    return _range_of(nonnegative_float, text, "--onset 20,40")
+
+
+def onset_fraction(text: str) -> float | list[float]:
+    """``--onset-fraction``: a fraction in [0, 1), or a range ``LOW,HIGH``."""
+    return _range_of(fraction, text, "--onset-fraction 0.2,0.5")
+
+
+class _RetiredFlag(argparse.Action):
+    """A replaced option: one line saying what replaced it."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        self.replacement = kwargs.pop("replacement")
+        super().__init__(option_strings, dest, nargs=0, help=argparse.SUPPRESS)
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        parser.error(f"{option_string} was replaced by {self.replacement}")
+
+
 def positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -119,17 +161,19 @@ def add_attack_options(parser: argparse.ArgumentParser, *, default: str | None) 
     onset = group.add_mutually_exclusive_group()
     onset.add_argument(
         "--onset",
-        type=nonnegative_float,
+        type=onset_seconds,
         default=None,
         metavar="SECONDS",
-        help="attack onset in seconds from the episode start",
+        help="attack onset in seconds from the episode start, or a range LOW,HIGH "
+        "(e.g. 20,40) drawn from per episode",
     )
     onset.add_argument(
         "--onset-fraction",
-        type=fraction,
+        type=onset_fraction,
         default=None,
         metavar="F",
-        help="attack onset as a fraction of the episode duration",
+        help="attack onset as a fraction of the episode duration, or a range LOW,HIGH "
+        "(e.g. 0.2,0.5) drawn from per episode",
     )
     group.add_argument(
         "--direction", default=None, help="lateral (default), longitudinal, bearing, random"
@@ -162,10 +206,16 @@ def add_attack_options(parser: argparse.ArgumentParser, *, default: str | None) 
         help="what the spoofed receiver reports as HDOP/satellites",
     )
     group.add_argument(
-        "--consistent-velocity",
-        action="store_true",
+        "--velocity",
         default=None,
-        help="the spoofer also fakes GNSS velocity/course to match its track",
+        choices=("consistent", "truthful"),
+        help="the spoofed GNSS velocity/course: consistent (default: follows the fake "
+        "track, as a signal-level spoofer's Doppler does) or truthful (the naive spoofer)",
+    )
+    group.add_argument(
+        "--consistent-velocity",
+        action=_RetiredFlag,
+        replacement="--velocity consistent|truthful (consistent is now the default)",
     )
 
 
@@ -180,7 +230,7 @@ def attack_options(args: argparse.Namespace) -> dict[str, Any]:
         "cap": args.cap,
         "duration_s": args.duration,
         "quality": args.quality,
-        "consistent_velocity": args.consistent_velocity,
+        "velocity": args.velocity,
     }
 
 

@@ -96,6 +96,9 @@ def draw_attack(rng: np.random.Generator) -> Attack:
         "onset_fraction": float(rng.uniform(*ONSET_FRACTION)),
         "direction": str(rng.choice(DIRECTIONS)),
         "seed": int(rng.integers(2**31)),
+        # The shipped checkpoints were trained on the naive spoofer (truthful Doppler, the
+        # old default); pinned so their recorded recipe still rebuilds their data.
+        "velocity": "truthful",
     }
     if rng.random() < LOSS_OF_LOCK_SHARE:
         options["quality"] = "loss-of-lock"
