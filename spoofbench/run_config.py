@@ -20,7 +20,8 @@ from typing import Any
 
 from spoofbench.errors import ConfigError, one_line
 
-#: Calibration sensor seeds start here, far from any test seed.
+#: Calibration traffic seeds start here, sensor seeds at twice this; any that a run's test
+#: seeds use is skipped (:func:`calibration_seeds`).
 CALIBRATION_SEED_BASE = 1_000_000
 
 #: Names of the run's threshold rules (see :attr:`RunConfig.threshold_rule`).
@@ -89,6 +90,41 @@ class RunConfig:
         rate = self.attack_options.get("rate")
         rate_txt = f"-r{rate:g}" if isinstance(rate, int | float) else ""
         return f"{Path(self.env).stem}-{Path(self.attack).stem}{rate_txt}-seed{self.seed}"
+
+
+def calibration_seeds(
+    seed: int, episodes: int, calibration_hours: float, duration_s: float
+) -> list[tuple[int, int]]:
+    """The ``(traffic seed, sensor seed)`` of every clean calibration episode of a run
+    whose test episodes use seeds ``seed .. seed + episodes - 1`` (as traffic and as
+    sensor seeds).
+
+    Neither kind of seed is ever a test seed, whatever ``seed`` is, so calibration never
+    replays the test traffic and the held-out clean twins are never calibration data.
+    ``episodes`` distinct trajectories (traffic seeds from :data:`CALIBRATION_SEED_BASE`
+    on: the same for every ``--seed``, so they are simulated once and then cached) each
+    replayed with as many fresh sensor seeds (from twice the base on) as ``calibration_hours``
+    of driving need: sensor noise costs no simulation, a new trajectory about a second.
+    See docs/evaluation.md, 'Calibration and test data'.
+    """
+    passes = max(1, math.ceil(calibration_hours * 3600 / (duration_s * episodes)))
+    test = range(seed, seed + episodes)
+    traffic = _seeds_outside(CALIBRATION_SEED_BASE, episodes, test)
+    sensor = iter(_seeds_outside(2 * CALIBRATION_SEED_BASE, passes * episodes, test))
+    return [(t, next(sensor)) for _ in range(passes) for t in traffic]
+
+
+def _seeds_outside(start: int, count: int, avoid: range) -> list[int]:
+    """``count`` consecutive seeds from ``start`` on, skipping those in ``avoid``."""
+    out: list[int] = []
+    candidate = start
+    while len(out) < count:
+        if candidate in avoid:
+            candidate = avoid.stop
+            continue
+        out.append(candidate)
+        candidate += 1
+    return out
 
 
 # -- field types -------------------------------------------------------------------------------

@@ -4,18 +4,22 @@ One run is:
 
 1. **episodes** — ``episodes`` test seeds of one scenario, each built twice (paired):
    attacked and clean, from the same cached traffic and the same sensor noise;
-2. **calibration** — clean episodes on the *same cached traffic* with *fresh sensor
-   seeds* (disjoint from the test's), repeated until ``calibration_hours`` of driving:
-   sensor noise costs no simulation. Each detector is fitted (reference statistics such
-   as Σ) and thresholded there by the run's threshold rule (``threshold_rule``: "far",
-   the default, calibrates every detector to ``target_far_per_hour``; "gamma" leaves
-   probabilities at γ = 0.5). Labels are never used;
+2. **calibration** — clean episodes on their own traffic: ``episodes`` trajectories whose
+   traffic seeds are never test seeds, each replayed with fresh sensor seeds (never test
+   seeds either) until ``calibration_hours`` of driving
+   (:func:`~spoofbench.run_config.calibration_seeds`): sensor noise costs no simulation,
+   and the held-out clean twins are never calibration data. Each detector is fitted
+   (reference statistics such as Σ) and thresholded there by the run's threshold rule
+   (``threshold_rule``: "far", the default, calibrates every detector to
+   ``target_far_per_hour``; "gamma" leaves probabilities at γ = 0.5). Labels are never
+   used;
 3. **scoring** — every detector scores the same frames of each test episode: by default
    through its batch path (equal to streaming, which :func:`~spoofbench.check_detector`
    proves for every built-in), or with ``stream=True`` stacked as gymnasium wrappers on
    a :class:`~spoofbench.env.SpoofEnv` replaying the episode, one frame per step;
-4. **metrics** — per step, per attack event, and false alarms per hour on the paired
-   clean episodes (held out from calibration), written to a run folder.
+4. **metrics** — per step (AUCs time-matched against the clean twins), per attack event
+   (with 95 % intervals and the share alarmed before harm), and false alarms per hour on
+   the paired clean episodes (held out from calibration), written to a run folder.
 
 Steps 2–4 are the evaluation core (:mod:`spoofbench.evaluation`, docs/evaluation.md):
 each detector is judged on its own copies of the frames, and one that fails is reported
@@ -49,14 +53,17 @@ from spoofbench.evaluation import (
     run_rule,
     score_stack,
 )
+from spoofbench.harm import OFF_ROAD_M
 from spoofbench.provenance import plugin_versions, provenance
 from spoofbench.recipes import EpisodeRecipe, as_attack, build_many, recipe
 from spoofbench.run_config import (
     CALIBRATION_SEED_BASE,
     RUN_OWNED_PARAMS,
     RunConfig,
+    calibration_seeds,
     run_detectors,
 )
+from spoofbench.scoring import CONFIDENCE, resolves
 from spoofbench.world import load_scenario
 
 __all__ = [
@@ -76,6 +83,52 @@ class RunResult:
     detectors: list[DetectorResult]
     calibration_hours: float
     timings: dict[str, float]
+    #: Clean calibration episodes behind ``calibration_hours``.
+    calibration_episodes: int = 0
+
+    @property
+    def calibration_resolved(self) -> bool:
+        """Whether the calibration hours can resolve the target false-alarm rate
+        (:func:`~spoofbench.scoring.resolves`); if not, every calibrated threshold was set
+        from zero observed alarms."""
+        return resolves(self.config.target_far_per_hour, self.calibration_hours)
+
+    def calibration_summary(self) -> dict[str, Any]:
+        """The calibration behind every threshold, for the table's note and the JSON."""
+        target = self.config.target_far_per_hour
+        return {
+            "hours": self.calibration_hours,
+            "episodes": self.calibration_episodes,
+            "target_per_hour": target,
+            "hours_needed": 1.0 / target,
+            "resolved": self.calibration_resolved,
+        }
+
+    def notes(self) -> list[str]:
+        """The lines printed and written under the table (one place: add a note here)."""
+        cal = self.calibration_summary()
+        lines = [
+            f"calibration: {cal['hours']:.2f} h of clean driving ({cal['episodes']} episodes, "
+            f"traffic and sensor seeds disjoint from the test's), thresholds to "
+            f"{cal['target_per_hour']:g} false alarm/h"
+        ]
+        if not cal["resolved"]:
+            lines.append(
+                f"warning: {cal['hours']:.2f} h cannot resolve {cal['target_per_hour']:g} "
+                f"false alarm/h (needs >= {cal['hours_needed']:.3g} h): calibrated thresholds "
+                "are set from zero observed alarms; give more --calibration-hours"
+            )
+        bases = {d.auc_basis for d in self.detectors if d.auc_basis}
+        basis = (
+            "; roc_auc time-matched against the clean twins" if bases == {"time-matched"} else ""
+        )
+        lines.append(
+            f"[low,high]: {CONFIDENCE:.0%} intervals (Wilson for rates, bootstrap over episodes "
+            f"for the median delay); before_off_road / before_lane_exit: share of attacked "
+            f"episodes alarmed before the offset reaches {OFF_ROAD_M:g} m / the spoofed fix "
+            f"leaves the lane{basis}"
+        )
+        return lines
 
     def table(self) -> pd.DataFrame:
         """One row per detector, ranked: within the false-alarm budget first (detection
@@ -102,10 +155,12 @@ class RunResult:
         return 2.0 * self.config.target_far_per_hour
 
     def to_json(self) -> dict[str, Any]:
+        """``metrics.json`` (one place: add a field here)."""
         return {
             "config": asdict(self.config),
             "folder": str(self.folder),
             "calibration_hours": self.calibration_hours,
+            "calibration": self.calibration_summary(),
             "detectors": [d.to_dict() for d in self.detectors],
             "timings_s": self.timings,
         }
@@ -163,18 +218,11 @@ def run(
 
     test = [recipe(scenario, s, profile=config.profile, attack=attack) for s in seeds]
     clean = [recipe(scenario, s, profile=config.profile) for s in seeds]
-    passes = max(
-        1, math.ceil(config.calibration_hours * 3600 / (scenario.duration_s * config.episodes))
-    )
     calib = [
-        recipe(
-            scenario,
-            s,
-            sensor_seed=CALIBRATION_SEED_BASE + k * config.episodes + i,
-            profile=config.profile,
+        recipe(scenario, traffic, sensor_seed=sensor, profile=config.profile)
+        for traffic, sensor in calibration_seeds(
+            config.seed, config.episodes, config.calibration_hours, scenario.duration_s
         )
-        for k in range(passes)
-        for i, s in enumerate(seeds)
     ]
     say(
         f"building {len(test)} attacked + {len(clean)} clean test episodes and "
@@ -209,9 +257,9 @@ def run(
     )
     timings["detectors"] = time.perf_counter() - clock  # fit, threshold, score, measure
 
-    result = RunResult(config, folder, results, calibration.hours(), timings)
+    result = RunResult(config, folder, results, calibration.hours(), timings, len(calib))
     plugins = plugin_versions([type(d) for d in detectors] + ([type(attack)] if attack else []))
-    _write_folder(result, test, test_eps, clean_eps, plugins)
+    _write_folder(result, test, calib, test_eps, clean_eps, plugins)
     return result
 
 
@@ -251,6 +299,7 @@ def _context_params(name: str, attack: Any, scenario: Any) -> dict[str, Any]:
 def _write_folder(
     result: RunResult,
     recipes: Sequence[EpisodeRecipe],
+    calibration: Sequence[EpisodeRecipe],
     test_eps: Sequence[Episode],
     clean_eps: Sequence[Episode],
     plugins: dict[str, str],
@@ -262,7 +311,8 @@ def _write_folder(
         "seeds": {
             "traffic": [r.seed for r in recipes],
             "sensor": [r.sensor_seed for r in recipes],
-            "calibration_sensor_seed_base": CALIBRATION_SEED_BASE,
+            "calibration_traffic": [r.seed for r in calibration],
+            "calibration_sensor": [r.sensor_seed for r in calibration],
         },
         "attack": test_eps[0].meta.get("attack"),
         "detectors": {
@@ -298,24 +348,50 @@ def _write_folder(
     scores_table = pd.concat(frames, ignore_index=True)
     atomic.write_csv_gz(folder / "scores.csv.gz", scores_table)
     atomic.write_json(folder / "metrics.json", result.to_json())
-    atomic.write_text(folder / "table.txt", format_table(result.table()) + "\n")
+    atomic.write_text(folder / "table.txt", format_report(result) + "\n")
+
+
+#: How the table shows each numeric column; a column with ``COL_low``/``COL_high`` beside
+#: it in :meth:`DetectorResult.row` is shown as ``value [low,high]``.
+TABLE_FORMATS: dict[str, str] = {
+    "detection_rate": "{:.2f}",
+    "median_delay_s": "{:.1f}",
+    "median_offset_m": "{:.2f}",
+    "before_off_road": "{:.2f}",
+    "before_lane_exit": "{:.2f}",
+    "false_alarms_per_h": "{:.2f}",
+    "f1": "{:.3f}",
+    "roc_auc": "{:.3f}",
+}
+
+
+def _cell(value: Any, fmt: str) -> str:
+    return (
+        "-"
+        if value is None or (isinstance(value, float) and math.isnan(value))
+        else fmt.format(value)
+    )
 
 
 def format_table(table: pd.DataFrame) -> str:
-    """A fixed-width table a person can read (NaN shown as '-')."""
+    """A fixed-width table a person can read (NaN shown as '-', intervals compact)."""
     shown = table.copy()
     if not shown["error"].astype(bool).any():
         shown = shown.drop(columns="error")
-    formats = {
-        "detection_rate": "{:.2f}",
-        "median_delay_s": "{:.1f}",
-        "median_offset_m": "{:.2f}",
-        "false_alarms_per_h": "{:.2f}",
-        "f1": "{:.3f}",
-        "roc_auc": "{:.3f}",
-    }
-    for col, fmt in formats.items():
-        shown[col] = [
-            ("-" if (isinstance(v, float) and math.isnan(v)) else fmt.format(v)) for v in shown[col]
-        ]
+    for col, fmt in TABLE_FORMATS.items():
+        cells = [_cell(v, fmt) for v in shown[col]]
+        low, high = f"{col}_low", f"{col}_high"
+        if low in shown and high in shown:
+            cells = [
+                c if c == "-" or math.isnan(lo) else f"{c} [{_cell(lo, fmt)},{_cell(hi, fmt)}]"
+                for c, lo, hi in zip(cells, shown[low], shown[high], strict=True)
+            ]
+            shown = shown.drop(columns=[low, high])
+        shown[col] = cells
     return shown.to_string(index=False)
+
+
+def format_report(result: RunResult) -> str:
+    """The table and the notes under it: what ``spoofbench run`` prints and ``table.txt``
+    holds."""
+    return "\n".join([format_table(result.table()), *result.notes()])

@@ -27,8 +27,16 @@ Per-step metrics (:func:`step_metrics`)
       equals the harmonic mean of precision and recall wherever both are defined, and is 0
       for a detector that never alarms on attacked frames; it is NaN only when
       TP + FP + FN = 0;
-    - ROC-AUC and PR-AUC (scikit-learn ``roc_auc_score`` and ``average_precision_score``)
-      need both classes: NaN when the labels are all 0 or all 1, or no scores are given.
+    - ROC-AUC and PR-AUC (scikit-learn ``roc_auc_score`` and ``average_precision_score``,
+      :func:`ranking_metrics`) need both classes: NaN when the labels are all 0 or all 1,
+      or no scores are given.
+
+Time-matched ROC-AUC and PR-AUC (:func:`time_matched_auc`)
+    Per-row AUCs over attacked episodes compare late (attacked) frames with early (normal)
+    ones, so any score that grows with time looks good. With clean twins (same traffic and
+    sensor noise, no attack) the positives are the attacked frames of each attacked
+    episode and the negatives the *same time steps* of its twin: a score that depends on
+    time alone gets 0.5. See docs/scoring.md, 'Time-matched ROC-AUC and PR-AUC'.
 
 Attack events (:func:`attack_events`, :func:`event_metrics`, :func:`summarize_events`)
     An event is a maximal run of label 1 inside one segment; a run that spans a segment
@@ -55,6 +63,14 @@ Alarm onsets and false alarms per hour (:func:`alarm_onsets`, :func:`false_alarm
     frame of a stretch counts as one. Clean data are passed as a list of arrays, one per
     stretch (:func:`stretch_slices`). False alarms per hour = total onsets / clean hours.
 
+Intervals (:func:`wilson_interval`, :func:`bootstrap_median_interval`)
+    Rates come with a Wilson score interval (95 % by default): it stays inside [0, 1] and
+    is honest at 0 of n and n of n, where the normal approximation collapses to a point.
+    Medians (delay, offset at detection) come with a percentile bootstrap interval that
+    resamples *episodes* (``cluster``), 2000 times from a fixed seed, so one run gives the
+    same interval bit for bit. :func:`summarize_events` reports both as ``*_low`` and
+    ``*_high`` fields.
+
 Calibration (:func:`calibrate_threshold`)
     Thresholds are fitted on clean data only (the function takes no labels). The onset
     count is not monotone in the threshold (lowering it can merge two alarms into one),
@@ -73,6 +89,7 @@ import math
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -91,13 +108,18 @@ __all__ = [
     "alarm_onsets",
     "alarms_from_scores",
     "attack_events",
+    "bootstrap_median_interval",
     "calibrate_threshold",
     "clean_hours",
     "event_metrics",
     "false_alarms_per_hour",
+    "ranking_metrics",
+    "resolves",
     "step_metrics",
     "stretch_slices",
     "summarize_events",
+    "time_matched_auc",
+    "wilson_interval",
 ]
 
 #: Keys of :func:`step_metrics`'s result, in order.
@@ -131,6 +153,11 @@ EVENT_COLUMNS: tuple[str, ...] = (
     "alarms_before_onset",
 )
 _SECONDS_PER_HOUR = 3600.0
+#: Confidence level of every interval spoofbench reports.
+CONFIDENCE = 0.95
+#: Bootstrap resamples and seed: fixed, so that a run's intervals are bit-reproducible.
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 0
 
 
 class CalibrationWarning(UserWarning):
@@ -267,15 +294,7 @@ def step_metrics(
     fp = int(np.sum(~y & a))
     fn = int(np.sum(y & ~a))
     tn = int(np.sum(~y & ~a))
-    both_classes = 0 < tp + fn < len(y)
-    roc = pr = math.nan
-    if s is not None and both_classes:
-        # scikit-learn loads here, on first use: importing scoring stays light (~1 s less
-        # start-up for every command).
-        from sklearn.metrics import average_precision_score, roc_auc_score
-
-        roc = float(roc_auc_score(y, s))
-        pr = float(average_precision_score(y, s))
+    roc, pr = (math.nan, math.nan) if s is None else _ranking(y, s)
     return {
         "n": len(y),
         "tp": tp,
@@ -291,6 +310,131 @@ def step_metrics(
         "roc_auc": roc,
         "pr_auc": pr,
     }
+
+
+def _ranking(y: np.ndarray, s: np.ndarray) -> tuple[float, float]:
+    """ROC-AUC and PR-AUC of checked arrays; NaN unless both classes are present."""
+    if not 0 < int(y.sum()) < len(y):
+        return math.nan, math.nan
+    # scikit-learn loads here, on first use: importing scoring stays light (~1 s less
+    # start-up for every command).
+    from sklearn.metrics import average_precision_score, roc_auc_score
+
+    return float(roc_auc_score(y, s)), float(average_precision_score(y, s))
+
+
+def ranking_metrics(labels: ArrayLike, scores: ArrayLike) -> dict[str, float]:
+    """``roc_auc`` and ``pr_auc`` of ``scores`` against ``labels`` (NaN without both
+    classes): the one place the AUCs are computed."""
+    y = _binary(labels, "labels")
+    roc, pr = _ranking(y, _finite(scores, "scores", len(y)))
+    return {"roc_auc": roc, "pr_auc": pr}
+
+
+def time_matched_auc(
+    labels_list: Sequence[ArrayLike],
+    attacked_list: Sequence[ArrayLike],
+    clean_list: Sequence[ArrayLike],
+) -> dict[str, float]:
+    """ROC-AUC and PR-AUC of attacked frames against the same frames of the clean twins.
+
+    One item per pair: the attacked episode's labels and scores, and its twin's scores on
+    the same rows (the caller checks that the rows are the same time steps). Positives
+    are the attacked scores where the label is 1, negatives the twin's scores on those
+    rows, so a score that depends on time alone gets 0.5. NaN without attacked frames.
+    """
+    pos, neg = [], []
+    n = len(labels_list)
+    if len(attacked_list) != n or len(clean_list) != n:
+        raise DataError(
+            f"time_matched_auc: {n} label arrays, {len(attacked_list)} attacked and "
+            f"{len(clean_list)} clean score arrays; pass one of each per pair"
+        )
+    for i, (labels, attacked, clean) in enumerate(
+        zip(labels_list, attacked_list, clean_list, strict=True)
+    ):
+        y = _binary(labels, f"labels_list[{i}]", len(np.asarray(labels)))
+        pos.append(_finite(attacked, f"attacked_list[{i}]", len(y))[y])
+        neg.append(_finite(clean, f"clean_list[{i}]", len(y))[y])
+    k = sum(len(p) for p in pos)
+    if not k:
+        return {"roc_auc": math.nan, "pr_auc": math.nan}
+    scores = np.concatenate([*pos, *neg])
+    return ranking_metrics(np.r_[np.ones(k), np.zeros(k)], scores)
+
+
+# -- intervals -----------------------------------------------------------------------------
+
+
+def wilson_interval(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """Wilson score interval of the rate ``k / n`` (NaN, NaN when ``n`` is 0).
+
+    Unlike the normal approximation it is not a point at 0 of n or n of n ("0.00" from
+    20 episodes still allows a rate up to 0.16).
+    """
+    if not (0 <= k <= n):
+        raise DataError(f"wilson_interval: k={k} must lie in 0..n={n}")
+    if n == 0:
+        return math.nan, math.nan
+    z = NormalDist().inv_cdf(0.5 + confidence / 2)
+    p, z2 = k / n, z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    low = 0.0 if k == 0 else max(0.0, centre - half)
+    high = 1.0 if k == n else min(1.0, centre + half)
+    return low, high
+
+
+def _expanded_median(sorted_values: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Per row of ``counts`` (copies of each sorted value), the median of the expanded
+    sample, NaN where it is empty: equal to ``np.median`` of the repeated values."""
+    cum = np.cumsum(counts, axis=1)
+    total = cum[:, -1]
+    lo_rank, hi_rank = (total - 1) // 2, total // 2
+    lo = (cum <= lo_rank[:, None]).sum(axis=1)
+    hi = (cum <= hi_rank[:, None]).sum(axis=1)
+    last = len(sorted_values) - 1
+    med = 0.5 * (sorted_values[np.minimum(lo, last)] + sorted_values[np.minimum(hi, last)])
+    return np.where(total > 0, med, np.nan)
+
+
+def bootstrap_median_interval(
+    values: ArrayLike,
+    cluster: ArrayLike | None = None,
+    *,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+    confidence: float = CONFIDENCE,
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of the median of ``values``, resampling clusters.
+
+    ``values`` has one entry per event, NaN where the event has no value (missed): the
+    median of a resample is over its non-NaN values, as the reported median is. The
+    *clusters* (``cluster``: an id per event, e.g. the episode; default: each event its
+    own) are drawn with replacement ``resamples`` times from ``seed``, so events of one
+    episode stay together and the interval is the same bit for bit on every run.
+    Resamples without a value are left out; NaN, NaN when no value is known.
+    """
+    v = _vector(values, "values")
+    ids = np.arange(len(v)) if cluster is None else _vector(cluster, "cluster", len(v))
+    known = ~np.isnan(v)
+    if not known.any():
+        return math.nan, math.nan
+    _, group = np.unique(ids, return_inverse=True)
+    n_groups = int(group.max()) + 1
+    rng = np.random.default_rng(seed)
+    draws = rng.integers(0, n_groups, size=(resamples, n_groups))
+    rows = np.repeat(np.arange(resamples), n_groups)
+    times_drawn = np.bincount(
+        rows * n_groups + draws.ravel(), minlength=resamples * n_groups
+    ).reshape(resamples, n_groups)
+    order = np.argsort(v[known], kind="stable")
+    counts = times_drawn[:, group[known][order]]
+    medians = _expanded_median(v[known][order], counts)
+    medians = medians[~np.isnan(medians)]
+    tail = 100 * (1 - confidence) / 2
+    low, high = np.percentile(medians, [tail, 100 - tail])
+    return float(low), float(high)
 
 
 # -- stretches and clean hours ----------------------------------------------------------
@@ -459,27 +603,45 @@ def _median(values: pd.Series) -> float:
     return float(values.median()) if len(values) else math.nan
 
 
-def summarize_events(events: pd.DataFrame) -> dict[str, float]:
-    """Detection rate, missed events, median delay and offset over an events table.
+def summarize_events(events: pd.DataFrame, cluster: ArrayLike | None = None) -> dict[str, float]:
+    """Detection rate, missed events, median delay and offset over an events table, each
+    with its 95 % interval (``*_low``, ``*_high``).
 
-    Concatenate several episodes' :func:`event_metrics` tables to pool them. Medians are
-    over detected events (offsets: those with a known offset); NaN when there are none.
+    Concatenate several episodes' :func:`event_metrics` tables to pool them, and pass
+    ``cluster`` (the episode of each row) so that the bootstrap resamples episodes.
+    Medians are over detected events (offsets: those with a known offset); NaN when there
+    are none. The detection rate's interval is Wilson's (:func:`wilson_interval`), the
+    medians' a bootstrap (:func:`bootstrap_median_interval`).
     """
     missing = [c for c in EVENT_COLUMNS if c not in events]
     if missing:
         raise DataError(
             f"events table lacks column(s) {', '.join(missing)}; pass the output of event_metrics"
         )
-    detected = events[events["detected"].astype(bool)]
+    hit = events["detected"].to_numpy(dtype=bool)
+    detected = events[hit]
     n = len(events)
+    rate_low, rate_high = wilson_interval(len(detected), n)
+    delay = np.where(hit, events["delay_s"].to_numpy(dtype=float), np.nan)
+    offset = np.where(hit, events["offset_at_detection_m"].to_numpy(dtype=float), np.nan)
+    delay_low, delay_high = bootstrap_median_interval(delay, cluster) if n else (math.nan, math.nan)
+    offset_low, offset_high = (
+        bootstrap_median_interval(offset, cluster) if n else (math.nan, math.nan)
+    )
     return {
         "n_events": n,
         "n_detected": len(detected),
         "n_missed": n - len(detected),
         "detection_rate": len(detected) / n if n else math.nan,
+        "detection_rate_low": rate_low,
+        "detection_rate_high": rate_high,
         "median_delay_s": _median(detected["delay_s"]),
+        "median_delay_s_low": delay_low,
+        "median_delay_s_high": delay_high,
         "median_delay_steps": _median(detected["delay_steps"]),
         "median_offset_at_detection_m": _median(detected["offset_at_detection_m"]),
+        "median_offset_at_detection_m_low": offset_low,
+        "median_offset_at_detection_m_high": offset_high,
         "alarms_before_onset": int(events["alarms_before_onset"].sum()),
     }
 
@@ -522,6 +684,13 @@ def _onset_counts(scores: np.ndarray, first: np.ndarray) -> tuple[np.ndarray, np
     return ranked[group_end], counts[group_end]
 
 
+def resolves(target_per_hour: float, hours: float) -> bool:
+    """Whether ``hours`` of clean data can resolve ``target_per_hour``: the budget
+    ``target × hours`` allows at least one alarm. Below that the threshold is set from zero
+    observed alarms and only says "no alarm on these data"."""
+    return target_per_hour * hours >= 1.0
+
+
 def calibrate_threshold(
     clean_scores: Sequence[ArrayLike] | np.ndarray,
     clean_t: Sequence[ArrayLike] | np.ndarray,
@@ -555,6 +724,7 @@ def calibrate_threshold(
         firsts.append(first)
     hours = seconds / _SECONDS_PER_HOUR
     budget = target_per_hour * hours
+    resolved = resolves(target_per_hour, hours)
     levels, counts = _onset_counts(np.concatenate(scores), np.concatenate(firsts))
     over = np.flatnonzero(counts > budget * (1 + 1e-12))  # slack for rounding in hours
     if len(over):
@@ -563,7 +733,6 @@ def calibrate_threshold(
         n_false = int(counts[j - 1]) if j else 0
     else:
         threshold, n_false = float(levels[-1]), int(counts[-1])
-    resolved = budget >= 1.0
     if not resolved:
         warnings.warn(
             f"{hours:.3g} h of clean data cannot resolve {target_per_hour:g} false "

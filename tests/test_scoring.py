@@ -20,13 +20,18 @@ from spoofbench.scoring import (
     alarm_onsets,
     alarms_from_scores,
     attack_events,
+    bootstrap_median_interval,
     calibrate_threshold,
     clean_hours,
     event_metrics,
     false_alarms_per_hour,
+    ranking_metrics,
+    resolves,
     step_metrics,
     stretch_slices,
     summarize_events,
+    time_matched_auc,
+    wilson_interval,
 )
 
 NAN = math.nan
@@ -42,6 +47,79 @@ def assert_metrics(got: dict, want: dict) -> None:
 
 
 # -- per step ------------------------------------------------------------------------------
+
+
+def test_time_matched_auc_is_half_for_a_score_that_only_grows_with_time():
+    t = np.arange(100.0)
+    labels = (t >= 40).astype(int)
+    # Per row, "score = t" separates late (attacked) from early frames perfectly …
+    assert ranking_metrics(labels, t)["roc_auc"] == 1.0
+    # … but against the same time steps of the clean twin it is a coin toss.
+    got = time_matched_auc([labels, labels], [t, t], [t, t])
+    assert got == pytest.approx({"roc_auc": 0.5, "pr_auc": 0.5}, abs=1e-12)
+
+
+def test_time_matched_auc_hand_computed():
+    labels = [np.array([0, 1, 1]), np.array([1, 1])]
+    attacked = [np.array([9.0, 2.0, 5.0]), np.array([4.0, 1.0])]
+    clean = [np.array([0.0, 3.0, 1.0]), np.array([0.0, 1.0])]
+    # Positives 2, 5, 4, 1; negatives (twin, same rows) 3, 1, 0, 1; row 0 (label 0, score
+    # 9) is not used. Pairs won: 2 > {1, 0, 1} = 3; 5 > all = 4; 4 > all = 4; 1 ties two
+    # 1s and beats 0 = 2; of 16.
+    got = time_matched_auc(labels, attacked, clean)
+    assert got["roc_auc"] == pytest.approx(13 / 16)
+    no_attack = time_matched_auc([np.array([0, 0])], [np.ones(2)], [np.zeros(2)])
+    assert math.isnan(no_attack["roc_auc"]) and math.isnan(no_attack["pr_auc"])
+    with pytest.raises(DataError, match=r"clean_list\[0\]: length 1 differs"):
+        time_matched_auc([np.array([0, 1])], [np.ones(2)], [np.zeros(1)])
+
+
+def test_wilson_interval_solves_the_score_equation():
+    z = 1.959963984540054
+    for k, n in [(2, 20), (3, 4), (10, 20), (1, 3)]:
+        low, high = wilson_interval(k, n)
+        assert low < k / n < high
+        for p0 in (low, high):  # |p̂ − p0| = z √(p0 (1 − p0) / n) at both ends
+            assert (k / n - p0) ** 2 == pytest.approx(z * z * p0 * (1 - p0) / n, rel=1e-9)
+    # 0 of 20 is not "0.00 exactly": the upper end is z² / (n + z²).
+    assert wilson_interval(0, 20) == (0.0, pytest.approx(z * z / (20 + z * z)))
+    assert wilson_interval(20, 20) == (pytest.approx(20 / (20 + z * z)), 1.0)
+    assert all(math.isnan(v) for v in wilson_interval(0, 0))
+    with pytest.raises(DataError, match="k=3 must lie in 0..n=2"):
+        wilson_interval(3, 2)
+
+
+def _brute_force_bootstrap(values, cluster, resamples=2000, seed=0):
+    """Resample clusters with the helper's draws, take np.nanmedian of the concatenation."""
+    values, cluster = np.asarray(values, float), np.asarray(cluster)
+    ids = np.unique(cluster)
+    draws = np.random.default_rng(seed).integers(0, len(ids), size=(resamples, len(ids)))
+    medians = []
+    for row in draws:
+        sample = np.concatenate([values[cluster == ids[j]] for j in row])
+        if (~np.isnan(sample)).any():
+            medians.append(np.nanmedian(sample))
+    return tuple(np.percentile(medians, [2.5, 97.5]))
+
+
+def test_bootstrap_median_interval_resamples_episodes():
+    rng = np.random.default_rng(3)
+    values = rng.gamma(2.0, 3.0, size=30)
+    values[[1, 7, 8]] = np.nan  # missed events: no delay
+    cluster = np.repeat(np.arange(15), 2)  # two events per episode stay together
+    got = bootstrap_median_interval(values, cluster)
+    assert got == pytest.approx(_brute_force_bootstrap(values, cluster), rel=1e-12)
+    assert got == bootstrap_median_interval(values, cluster)  # fixed seed: bit-reproducible
+    assert got != bootstrap_median_interval(values)  # per-event resampling differs
+    assert got[0] < np.nanmedian(values) < got[1]
+    # The interval shrinks with more episodes of the same spread.
+    many = rng.gamma(2.0, 3.0, size=600)
+    assert np.diff(bootstrap_median_interval(many))[0] < np.diff(got)[0] / 2
+    assert all(math.isnan(v) for v in bootstrap_median_interval([NAN, NAN]))
+
+
+def test_resolves_is_the_calibration_rule():
+    assert resolves(1.0, 1.0) and not resolves(1.0, 0.5) and resolves(4.0, 0.25)
 
 
 def test_step_metrics_hand_computed():
@@ -273,7 +351,8 @@ def test_event_metrics_hand_computed():
 
 def test_event_summary():
     summary = summarize_events(event_metrics(LABELS, ALARMS, T, SEGMENT, offset_norm=OFFSET))
-    assert summary == pytest.approx(
+    points = {k: v for k, v in summary.items() if not k.endswith(("_low", "_high"))}
+    assert points == pytest.approx(
         {
             "n_events": 4,
             "n_detected": 3,
@@ -285,6 +364,17 @@ def test_event_summary():
             "alarms_before_onset": 3,
         }
     )
+    # Every interval is there, and is the one helper's on the detected events.
+    assert (summary["detection_rate_low"], summary["detection_rate_high"]) == wilson_interval(3, 4)
+    delays, offsets = [0.5, NAN, 0.0, 0.2], [1.0, NAN, 3.0, 4.5]
+    assert (summary["median_delay_s_low"], summary["median_delay_s_high"]) == (
+        bootstrap_median_interval(delays)
+    )
+    assert (
+        summary["median_offset_at_detection_m_low"],
+        summary["median_offset_at_detection_m_high"],
+    ) == bootstrap_median_interval(offsets)
+    assert 0.0 <= summary["median_delay_s_low"] <= 0.2 <= summary["median_delay_s_high"] <= 0.5
 
 
 def test_alarm_raised_before_onset_detects_at_onset():

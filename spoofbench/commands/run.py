@@ -336,7 +336,7 @@ def _comparison(recorded_config: Path, new: dict[str, Any]) -> list[str]:
 
 # -- the command -----------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
-    from spoofbench.runner import format_table
+    from spoofbench.runner import format_report
     from spoofbench.runner import run as run_job
 
     config, recorded = config_from_args(args)
@@ -360,10 +360,9 @@ def run(args: argparse.Namespace) -> int:
     )
     print(
         f"spoofbench run: {config.run_name} — {config.episodes} episodes, {rule} "
-        f"calibrated on {result.calibration_hours:.1f} h of clean driving to "
-        f"{config.target_far_per_hour:g} false alarm/h"
+        f"calibrated to {config.target_far_per_hour:g} false alarm/h on clean driving"
     )
-    print(format_table(result.table()))
+    print(format_report(result))
     over = [
         d.name
         for d in result.detectors

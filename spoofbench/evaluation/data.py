@@ -20,7 +20,15 @@ from spoofbench.episode import Episode
 from spoofbench.errors import DataError
 from spoofbench.scoring import clean_hours, stretch_slices
 
-__all__ = ["CalibrationSet", "RowSelector", "TestSet", "frame_period", "scored_rows", "stretches"]
+__all__ = [
+    "CalibrationSet",
+    "RowSelector",
+    "TestSet",
+    "check_twins",
+    "frame_period",
+    "scored_rows",
+    "stretches",
+]
 
 #: Rows that count, per episode: ``scored(episode)`` is a boolean array of its length.
 RowSelector = Callable[[Episode], np.ndarray]
@@ -43,6 +51,23 @@ def stretches(episode: Episode, rows: np.ndarray) -> list[slice]:
     """The stretches of ``episode`` among ``rows`` (a boolean mask): maximal runs of
     consecutive rows inside one segment (:func:`spoofbench.scoring.stretch_slices`)."""
     return stretch_slices(rows, episode.frame["segment"].to_numpy())
+
+
+def check_twins(episodes: Sequence[Episode], clean: Sequence[Episode]) -> None:
+    """Raise a one-line :class:`DataError` unless ``clean[i]`` can be the twin of
+    ``episodes[i]`` for every i: as many, each with the same number of rows and times."""
+    fix = "pass the clean twins in the order of the attacked episodes (the same seeds)"
+    if len(episodes) != len(clean):
+        raise DataError(f"TestSet: {len(episodes)} episodes but {len(clean)} clean twins; {fix}")
+    for i, (ep, twin) in enumerate(zip(episodes, clean, strict=True)):
+        where = f"TestSet: clean[{i}] ({twin.source}) vs episodes[{i}] ({ep.source})"
+        if len(ep) != len(twin):
+            raise DataError(f"{where}: {len(twin)} rows vs {len(ep)}; {fix}")
+        t, t_twin = ep.frame["t"].to_numpy(), twin.frame["t"].to_numpy()
+        differ = np.flatnonzero(t != t_twin)
+        if len(differ):
+            r = int(differ[0])
+            raise DataError(f"{where}: times differ at row {r} ({t_twin[r]:g} vs {t[r]:g}); {fix}")
 
 
 def frame_period(episodes: Sequence[Episode], what: str) -> float:
@@ -93,11 +118,13 @@ class CalibrationSet:
 
 @dataclass(frozen=True)
 class TestSet:
-    """Test episodes (metrics and events on their scored rows), and optionally held-out
-    clean episodes for false alarms per hour.
+    """Test episodes (metrics and events on their scored rows), and optionally their clean
+    twins, for false alarms per hour and time-matched AUCs.
 
-    Without ``clean``, false alarms per hour are counted on the normal (label 0) scored
-    rows of ``episodes`` themselves.
+    ``clean[i]`` is the twin of ``episodes[i]`` (same traffic and sensor noise, no attack;
+    same rows and times, checked here; with no ``episodes``, ``clean`` is just held-out
+    clean data). Without ``clean``, false alarms per hour and the
+    per-row AUCs are counted on ``episodes`` themselves (docs/evaluation.md, 'Metrics').
     """
 
     __test__ = False  # not a pytest class
@@ -109,6 +136,8 @@ class TestSet:
     def __post_init__(self) -> None:
         object.__setattr__(self, "episodes", tuple(self.episodes))
         object.__setattr__(self, "clean", tuple(self.clean))
+        if self.clean and self.episodes:  # clean data alone: false alarms per hour only
+            check_twins(self.episodes, self.clean)
 
     @property
     def all_episodes(self) -> tuple[Episode, ...]:

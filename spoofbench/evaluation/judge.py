@@ -41,6 +41,7 @@ from spoofbench.evaluation.rules import (
     Threshold,
     ThresholdRule,
 )
+from spoofbench.harm import LANE_COLUMNS, OFF_ROAD_M, harm_times
 from spoofbench.parallel import fork_map
 from spoofbench.scoring import (
     alarms_from_scores,
@@ -49,9 +50,13 @@ from spoofbench.scoring import (
     false_alarms_per_hour,
     step_metrics,
     summarize_events,
+    time_matched_auc,
+    wilson_interval,
 )
 
 __all__ = [
+    "AUC_BASES",
+    "HARMS",
     "DetectorLike",
     "DetectorResult",
     "Measurement",
@@ -86,6 +91,16 @@ class DetectorLike(Protocol):
 #: A pre-flight check run on each detector before fitting: a message refuses it.
 Preflight = Callable[[Any], "str | None"]
 
+#: What ``step["roc_auc"]`` and ``step["pr_auc"]`` compare (``DetectorResult.auc_basis``):
+#: attacked frames against the same time steps of the clean twins, or, without twins,
+#: every scored row of the test episodes (docs/scoring.md, 'Time-matched ROC-AUC and
+#: PR-AUC').
+AUC_BASES: tuple[str, ...] = ("time-matched", "per-row")
+
+#: The harms an alarm is timed against (docs/scoring.md, 'Harm'): the key in
+#: ``DetectorResult.harm`` and the :class:`~spoofbench.harm.HarmTimes` field.
+HARMS: dict[str, str] = {"off_road": "off_road_s", "lane_exit": "lane_exit_s"}
+
 
 @dataclass
 class DetectorResult:
@@ -95,9 +110,11 @@ class DetectorResult:
     ``events`` the :func:`~spoofbench.scoring.summarize_events` summary and
     ``event_records`` one dict per attack event (rows are rows of the episode
     ``episode``), ``false_alarms_per_hour`` is counted on ``clean_hours`` of held-out
-    clean data. ``scores`` holds the raw scores of every test episode, then of every
-    held-out clean episode (NaN when the detector failed); it is left out of
-    :meth:`to_dict`.
+    clean data. ``auc_basis`` (:data:`AUC_BASES`) says what the step AUCs compare;
+    ``harm`` holds, per harm of :data:`HARMS`, the share of events alarmed before it
+    (``before_off_road`` with ``_low``/``_high`` Wilson bounds, …). ``scores`` holds the
+    raw scores of every test episode, then of every held-out clean episode (NaN when the
+    detector failed); it is left out of :meth:`to_dict`.
     """
 
     name: str
@@ -113,6 +130,8 @@ class DetectorResult:
     event_records: list[dict[str, Any]] = field(default_factory=list)
     false_alarms_per_hour: float = math.nan
     clean_hours: float = math.nan
+    auc_basis: str = ""
+    harm: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
     scores: list[np.ndarray] = field(default_factory=list, repr=False, compare=False)
 
@@ -121,12 +140,21 @@ class DetectorResult:
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "scores"}
 
     def row(self) -> dict[str, Any]:
-        """The leaderboard row (``spoofbench run``'s table)."""
+        """The leaderboard row (``spoofbench run``'s table): the columns of
+        docs/scoring.md, 'Run tables', and the ``_low``/``_high`` bounds the table shows
+        beside detection rate and delay."""
+        ev, harm = self.events, self.harm
         return {
             "detector": self.name + (" (bound)" if self.is_bound else ""),
-            "detection_rate": self.events.get("detection_rate", math.nan),
-            "median_delay_s": self.events.get("median_delay_s", math.nan),
-            "median_offset_m": self.events.get("median_offset_at_detection_m", math.nan),
+            "detection_rate": ev.get("detection_rate", math.nan),
+            "detection_rate_low": ev.get("detection_rate_low", math.nan),
+            "detection_rate_high": ev.get("detection_rate_high", math.nan),
+            "median_delay_s": ev.get("median_delay_s", math.nan),
+            "median_delay_s_low": ev.get("median_delay_s_low", math.nan),
+            "median_delay_s_high": ev.get("median_delay_s_high", math.nan),
+            "median_offset_m": ev.get("median_offset_at_detection_m", math.nan),
+            "before_off_road": harm.get("before_off_road", math.nan),
+            "before_lane_exit": harm.get("before_lane_exit", math.nan),
             "false_alarms_per_h": self.false_alarms_per_hour,
             "f1": self.step.get("f1", math.nan),
             "roc_auc": self.step.get("roc_auc", math.nan),
@@ -302,6 +330,8 @@ class Measurement:
     event_records: list[dict[str, Any]]
     false_alarms_per_hour: float
     clean_hours: float
+    auc_basis: str = ""
+    harm: dict[str, Any] = field(default_factory=dict)
 
 
 def offset_norm(ep: Episode) -> np.ndarray:
@@ -335,12 +365,14 @@ def _records(
     out = []
     for ev in table.itertuples(index=False):
         k = int(ev.detection_row) if ev.detected else None
+        start, stop = int(index[ev.onset_row]), int(index[ev.stop_row - 1]) + 1
+        harm = _harm_fields(ep, start, stop, None if k is None else float(ev.detection_s))
         out.append(
             {
                 "episode": i,
                 "segment": int(seg[index[ev.onset_row]]),
-                "onset_row": int(index[ev.onset_row]),
-                "stop_row": int(index[ev.stop_row - 1]) + 1,
+                "onset_row": start,
+                "stop_row": stop,
                 "onset_s": float(ev.onset_s),
                 # The attack starts inside the scored rows, not at a stretch's first row,
                 # so its delay means something.
@@ -353,19 +385,59 @@ def _records(
                 "offset_at_detection_m": _none_if_nan(ev.offset_at_detection_m),
                 "score_at_detection": None if k is None else float(s[k]),
                 "alarms_before_onset": int(ev.alarms_before_onset),
+                **harm,
             }
         )
     return out
 
 
+def _harm_known(ep: Episode, harm: str) -> bool:
+    """Whether ``ep`` has the truth a harm time is computed from (AV-GPS has neither)."""
+    columns = ("offset_e", "offset_n") + (LANE_COLUMNS if harm == "lane_exit" else ())
+    return all(c in ep.frame for c in columns)
+
+
+def _harm_fields(ep: Episode, start: int, stop: int, detection_s: float | None) -> dict[str, Any]:
+    """Per harm of :data:`HARMS`: its first time within the event's rows (``off_road_s``;
+    None when it does not happen) and whether the event was alarmed before it
+    (``before_off_road``: detected, and strictly before the harm or with no harm during
+    the event; None when the episode lacks the truth to tell)."""
+    times = harm_times(ep.frame.iloc[start:stop])
+    out: dict[str, Any] = {}
+    for harm, attr in HARMS.items():
+        known = _harm_known(ep, harm)
+        when = getattr(times, attr)
+        out[f"{harm}_s"] = _none_if_nan(when) if known else None
+        before = detection_s is not None and (math.isnan(when) or detection_s < when)
+        out[f"before_{harm}"] = before if known else None
+    return out
+
+
+def _harm_summary(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Share of events alarmed before each harm, with its Wilson 95 % interval, over the
+    events whose episode can tell (NaN when none can)."""
+    out: dict[str, Any] = {"off_road_m": OFF_ROAD_M}
+    for harm in HARMS:
+        known = [r[f"before_{harm}"] for r in records if r[f"before_{harm}"] is not None]
+        k, n = sum(known), len(known)
+        low, high = wilson_interval(k, n)
+        out[f"before_{harm}"] = k / n if n else math.nan
+        out[f"before_{harm}_low"], out[f"before_{harm}_high"] = low, high
+        out[f"n_before_{harm}"], out[f"n_{harm}_known"] = k, n
+        out[f"n_{harm}"] = sum(r[f"{harm}_s"] is not None for r in records)
+    return out
+
+
 def measure(scores: Sequence[np.ndarray], test: TestSet, threshold: float) -> Measurement:
     """Metrics of ``scores`` (one array per episode of ``test.all_episodes``) at
-    ``threshold``: per step and per event on the scored rows of the test episodes, false
-    alarms per hour on the held-out clean data (docs/evaluation.md, 'Metrics')."""
+    ``threshold``: per step and per event on the scored rows of the test episodes, AUCs
+    time-matched against the clean twins when there are twins, false alarms per hour on
+    the held-out clean data, and the share alarmed before harm (docs/evaluation.md,
+    'Metrics')."""
     episodes = test.all_episodes
     if len(scores) != len(episodes):
         raise ConfigError(f"measure: {len(scores)} score arrays for {len(episodes)} episodes")
-    labels, values, alarms, tables, records = [], [], [], [], []
+    labels, values, alarms, tables, records, cluster = [], [], [], [], [], []
     for i, ep in enumerate(test.episodes):
         index, stretch_id, first = _compress(ep, scored_rows(ep, test.scored))
         if not len(index):
@@ -379,12 +451,17 @@ def measure(scores: Sequence[np.ndarray], test: TestSet, threshold: float) -> Me
         values.append(s)
         alarms.append(a)
         tables.append(table)
+        cluster.append(np.full(len(table), i))
         records += _records(i, ep, table, index, first, s)
     step: dict[str, float] = {}
     events: dict[str, Any] = {}
     if tables:
         step = step_metrics(np.concatenate(labels), np.concatenate(alarms), np.concatenate(values))
-        events = summarize_events(pd.concat(tables, ignore_index=True))
+        events = summarize_events(pd.concat(tables, ignore_index=True), np.concatenate(cluster))
+    basis = "per-row"
+    if test.clean and step:
+        step.update(_time_matched(scores, test))
+        basis = "time-matched"
     fa_alarms, fa_times = [], []
     for i, rows in test.false_alarm_rows():
         ep = episodes[i]
@@ -398,7 +475,20 @@ def measure(scores: Sequence[np.ndarray], test: TestSet, threshold: float) -> Me
         dt = frame_period(episodes, "test data")
         far = false_alarms_per_hour(fa_alarms, fa_times, dt=dt)
         hours = clean_hours(fa_times, dt)
-    return Measurement(step, events, records, far, hours)
+    return Measurement(step, events, records, far, hours, basis, _harm_summary(records))
+
+
+def _time_matched(scores: Sequence[np.ndarray], test: TestSet) -> dict[str, float]:
+    """ROC-AUC and PR-AUC of each attacked episode's attacked scored rows against the same
+    rows of its clean twin (:func:`~spoofbench.scoring.time_matched_auc`)."""
+    n = len(test.episodes)
+    labels, attacked, clean = [], [], []
+    for i, (ep, twin) in enumerate(zip(test.episodes, test.clean, strict=True)):
+        rows = scored_rows(ep, test.scored) & scored_rows(twin, test.scored)
+        labels.append(ep.labels[rows])
+        attacked.append(np.asarray(scores[i], dtype=float)[rows])
+        clean.append(np.asarray(scores[n + i], dtype=float)[rows])
+    return time_matched_auc(labels, attacked, clean)
 
 
 # -- one detector ------------------------------------------------------------------------
@@ -441,6 +531,7 @@ def _fill(result: DetectorResult, scores: list[np.ndarray], test: TestSet) -> De
     m = measure(scores, test, result.threshold)
     result.step, result.events, result.event_records = m.step, m.events, m.event_records
     result.false_alarms_per_hour, result.clean_hours = m.false_alarms_per_hour, m.clean_hours
+    result.auc_basis, result.harm = m.auc_basis, m.harm
     result.scores = scores
     return result
 
