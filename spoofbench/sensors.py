@@ -7,9 +7,12 @@ frame (the models and every figure: docs/sensors.md, 'Sensors'):
   scaled by HDOP relative to its mean; HDOP is a slowly varying log-normal process and the
   satellite count follows it (fewer satellites, higher HDOP). Optional outages (Poisson
   starts, exponential lengths) report no fix: ``gnss_valid = 0``, NaN position and
-  velocity, HDOP 99.99, few satellites. GNSS velocity is the true velocity plus white
-  noise, reported as ``gnss_speed`` and ``gnss_course`` (same angle convention as
-  ``heading``), as a receiver computes them from Doppler.
+  velocity, HDOP 99.99, few satellites. GNSS velocity is the true velocity vector plus
+  white noise, reported as ``gnss_speed`` and ``gnss_course`` (same angle convention as
+  ``heading``), as a receiver computes them from Doppler. The true velocity points along
+  the course ψ + β, β = atan(½ tan δ) the kinematic bicycle's slip at the frame's
+  steering δ, as highway-env moves the car: along the heading alone, every lane change
+  would show a lateral velocity v·sin β that the positions do not have.
 - **IMU**: gyro = true yaw rate + turn-on bias + Gauss–Markov bias instability + white
   noise; accelerometers = truth + turn-on bias + white noise (gravity and tilt are not
   modelled). Both are averaged over the GNSS interval, as a real IMU integrates, so the
@@ -511,8 +514,11 @@ def _measure(
     psi = wrap_angle(last["true_heading"])
     v = last["true_speed"]
     valid = noise["valid"] > 0
-    ve = v * np.cos(psi) + noise["vel_e"]
-    vn = v * np.sin(psi) + noise["vel_n"]
+    # Doppler sees the velocity vector, which the kinematic bicycle points along the
+    # course ψ + β (slip β = atan(½ tan δ)), not along the heading ψ.
+    course = psi + np.arctan(0.5 * np.tan(last["steering"]))
+    ve = v * np.cos(course) + noise["vel_e"]
+    vn = v * np.sin(course) + noise["vel_n"]
     wheel = wheel_scale * _interval_mean(rows["true_speed"]) + noise["wheel"]
     if profile.wheel_quant_mps > 0:
         wheel = np.rint(wheel / profile.wheel_quant_mps) * profile.wheel_quant_mps

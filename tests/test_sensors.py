@@ -8,6 +8,7 @@ import types
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import short_spec
 
 from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError, DataError
@@ -22,6 +23,7 @@ from spoofbench.sensors import (
     get_profile,
     wrap_angle,
 )
+from spoofbench.world import load_scenario, load_trajectory
 
 TRAJ_COLUMNS = (
     "t",
@@ -296,7 +298,10 @@ def test_frames_average_the_interval_and_sample_its_last_row():
     # the gyro integrates interval means (not the exact integral): a small model error
     assert np.abs(wrap_angle(f["heading"] - f["true_heading"])).max() < 0.01
     assert np.allclose(f["gnss_speed"], f["true_speed"], atol=1e-12)
-    assert np.allclose(np.cos(f["gnss_course"] - f["true_heading"]), 1.0, atol=1e-12)
+    # Doppler's course is the heading plus the bicycle's slip at the frame's steering
+    slip = np.arctan(0.5 * np.tan(last["steering"].to_numpy()))
+    assert np.abs(slip).max() > 0.005  # the s-curve steers, so the slip is tested
+    assert np.abs(wrap_angle(f["gnss_course"] - f["true_heading"] - slip)).max() < 1e-12
 
 
 # -- noise statistics ----------------------------------------------------------------------
@@ -459,3 +464,47 @@ def test_bad_trajectories_and_rows_are_data_errors():
     suite.step(tr.iloc[:1])
     with pytest.raises(DataError, match="expected 5"):
         suite.step(tr.iloc[1:3].to_dict("records"))
+
+
+# -- Doppler against highway-env's motion ---------------------------------------------------
+
+
+def _lateral_misfit(frame: pd.DataFrame, ve: np.ndarray, vn: np.ndarray, dt: float) -> float:
+    """rms (m) across the heading of Δp − Δt·(v_k + v_{k−1})/2 per frame.
+
+    Δp is the GNSS position increment minus the GNSS error increment, i.e. the true
+    increment (measured on truth: the error is gnss − true), so what is left is how well
+    the velocity the receiver reports describes how the car really moved.
+    """
+    err_e = frame["gnss_e"].to_numpy() - frame["true_e"].to_numpy()
+    err_n = frame["gnss_n"].to_numpy() - frame["true_n"].to_numpy()
+    de = np.diff(frame["gnss_e"].to_numpy()) - np.diff(err_e)
+    dn = np.diff(frame["gnss_n"].to_numpy()) - np.diff(err_n)
+    re = de - dt * (ve[1:] + ve[:-1]) / 2
+    rn = dn - dt * (vn[1:] + vn[:-1]) / 2
+    psi = frame["true_heading"].to_numpy()[1:]
+    return float(np.sqrt(np.nanmean((-re * np.sin(psi) + rn * np.cos(psi)) ** 2)))
+
+
+@pytest.mark.parametrize(("name", "seed", "gain"), [("highway", 1, 0.85), ("racetrack", 0, 0.3)])
+def test_doppler_follows_the_course_so_integrated_velocity_matches_positions(
+    tmp_path_factory, cache_dir, name, seed, gain
+):
+    """highway-env moves the car along ψ + β; a Doppler along ψ alone (the old model,
+    rebuilt here from truth) shows a lateral velocity v·sin β the positions do not have,
+    in every lane change (highway seed 1 changes lanes in its first 20 s) and bend."""
+    spec = load_scenario(short_spec(tmp_path_factory.mktemp(f"doppler-{name}"), name, 20))
+    traj = load_trajectory(spec, seed, cache_dir=cache_dir)
+    if name == "highway":  # a lane change is in the data
+        assert (np.abs(np.diff(traj["lane_lateral"].to_numpy())) > 1.0).any()
+    quiet = get_profile(spec.profile).replace(gnss_vel_white_mps=0.0)
+    f = emulate(traj, spec, profile=quiet, seed=seed).frame
+    dt = 1.0 / spec.gnss_hz
+    speed, course = f["gnss_speed"].to_numpy(), f["gnss_course"].to_numpy()
+    now = _lateral_misfit(f, speed * np.cos(course), speed * np.sin(course), dt)
+    v, psi = f["true_speed"].to_numpy(), f["true_heading"].to_numpy()
+    before = _lateral_misfit(f, v * np.cos(psi), v * np.sin(psi), dt)
+    print(f"{name}: lateral misfit {now:.5f} m per frame, {before:.5f} m along the heading")
+    assert now < gain * before, (now, before)
+    if name == "highway":
+        assert now < 0.003  # below 3 cm/s of lateral velocity error per 0.1 s frame

@@ -379,7 +379,7 @@ def test_cache_key_is_sha256_of_spec_seed_versions_and_format(tiny, tmp_path):
         "seed": 3,
         "spoofbench": spoofbench.__version__,
         "highway_env": highway_env.__version__,
-        "format": 1,
+        "format": 2,
     }
     expected = hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()
     assert world_cache.highway_env_version() == highway_env.__version__
