@@ -18,6 +18,7 @@ import pytest
 
 from spoofbench.detectors import Detector, register_detector
 from spoofbench.detectors.curvy_road import handmade_episode
+from spoofbench.episode import Episode
 from spoofbench.errors import DataError
 from spoofbench.evaluation import TestSet, judge_scores
 from spoofbench.harm import OFF_ROAD_M, harm_times
@@ -233,3 +234,21 @@ def test_docs_list_every_run_table_column():
     row = DetectorResult(name="x").row()
     shown = [c for c in row if not c.endswith(("_low", "_high"))]
     assert _documented_columns() == shown
+
+
+def test_one_episode_with_several_events_resamples_its_events():
+    # An AV-GPS file is one episode: resampling episodes would give a zero-width interval.
+    ep = handmade_episode(0, duration_s=60.0)
+    frame = ep.frame.copy()
+    label = np.zeros(len(frame), dtype=np.int8)
+    starts = [50, 150, 250, 350, 450]
+    for a in starts:
+        label[a : a + 50] = 1
+    frame["label"] = label
+    one = Episode(frame, dict(ep.meta), source="five-events")
+    scores = np.zeros(len(frame))
+    for a, delay in zip(starts, (2, 5, 9, 14, 20), strict=True):
+        scores[a + delay] = 1.0  # each event detected after `delay` frames
+    events = judge_scores("timed", [scores], TestSet([one]), 0.5).events
+    assert events["median_delay_s"] == pytest.approx(0.9)
+    assert events["median_delay_s_low"] < 0.9 < events["median_delay_s_high"]

@@ -457,7 +457,10 @@ def measure(scores: Sequence[np.ndarray], test: TestSet, threshold: float) -> Me
     events: dict[str, Any] = {}
     if tables:
         step = step_metrics(np.concatenate(labels), np.concatenate(alarms), np.concatenate(values))
-        events = summarize_events(pd.concat(tables, ignore_index=True), np.concatenate(cluster))
+        # The bootstrap resamples episodes; one episode (an AV-GPS file) resamples events.
+        episode_of = np.concatenate(cluster)
+        by = episode_of if len(np.unique(episode_of)) > 1 else None
+        events = summarize_events(pd.concat(tables, ignore_index=True), by)
     basis = "per-row"
     if test.clean and step:
         step.update(_time_matched(scores, test))
