@@ -73,8 +73,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "run",
         help="score detectors on attacked synthetic episodes (the main job)",
         description="Build paired attacked/clean episodes, calibrate every detector's "
-        "threshold on clean episodes with fresh sensor seeds, score all "
-        "detectors on identical frames, print a table and write a run folder "
+        "threshold on clean episodes whose traffic and sensor seeds are never test seeds, "
+        "score all detectors on identical frames, print a table and write a run folder "
         "under results/runs/.",
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
