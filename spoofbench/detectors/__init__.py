@@ -14,6 +14,7 @@ from spoofbench.detectors.base import (
     register_detector,
 )
 from spoofbench.detectors.baselines import Null, Quality, Random
+from spoofbench.detectors.doppler import Doppler
 from spoofbench.detectors.kalman import EkfGate, Nis, NisWindow
 from spoofbench.detectors.learned import LEARNED_DETECTORS, LiquidHODetector
 from spoofbench.detectors.oracle import Oracle
@@ -30,6 +31,7 @@ BUILTIN_DETECTORS: tuple[type[Detector], ...] = (
     Nis,
     NisWindow,
     EkfGate,
+    Doppler,
     LiquidHODetector,
     Oracle,
 )
@@ -51,6 +53,7 @@ __all__ = [
     "SCORE_KEY",
     "Cusum",
     "Detector",
+    "Doppler",
     "EkfGate",
     "LiquidHODetector",
     "Nis",

@@ -1,0 +1,337 @@
+"""``doppler``: does the GNSS position move the way the GNSS's own Doppler velocity says?
+
+Why: a spoofer that moves only the position (``velocity = "truthful"``, docs/attacks.md,
+'Threat model') leaves the receiver's Doppler velocity on the true track, and the two
+GNSS channels then disagree by exactly the offset's growth, whatever the car's own motion
+sensors say. A signal-level spoofer moves code and carrier together (``"consistent"``, the
+default), and this check is blind to it by construction: that is the point of shipping
+it, so the naive spoofer is a track of its own and the default one is not mistaken for it.
+
+Per axis (east, north), the residual of frame k against frame k−1 is
+
+    r_k = (g_k − g_{k−1}) − Δt·(v_k + v_{k−1})/2,    v = gnss_speed·(cos, sin)(gnss_course),
+
+and its running sum y_k over a gap-free run of fixes (anchored at 0 on the run's first
+fix) is the change of the GNSS position error since the anchor, plus the offset's change
+d(t) − d(anchor) against truthful Doppler (~0 against consistent Doppler). Nothing crosses
+a missing fix, a missing Doppler or a segment boundary.
+
+**Noise model** (per axis, both alike), fitted in :meth:`Doppler.fit` on clean tables only:
+a white part (the fix's white noise, σ_w²) on a slowly varying level (the GNSS
+Gauss–Markov bias, and the integrated Doppler noise, as a random walk of ``q`` m²/s over
+the window's time scale),
+
+    y_k = a_k + w_k,  w ~ N(0, σ_w²);    a_k = a_{k−1} + ξ_k,  ξ ~ N(0, q·Δt),
+
+fitted by weighted non-negative least squares of its structure function
+E[(y_{k+L} − y_k)²] = 2σ_w² + q·LΔt to the clean tables' one, for lags up to the window.
+
+**Test.** A scalar Kalman filter for this model (the same gains on both axes; a run starts
+with the level a = 0 ± σ_w, the anchor's own white noise) turns y into innovations ν_k
+with variance F_k. An offset growing at an unknown constant velocity c ∈ R² from an unknown
+onset t₀ adds c·(t − t₀) to y, whose trace in the innovations is c·ρ_k, with ρ from the
+same filter run on the unit ramp (Willsky & Jones 1976): ρ_k = (t_k − t₀) − μ_{k−1},
+μ_k = μ_{k−1} + K_k ρ_k. Maximised over c, the log-likelihood ratio is
+
+    Λ(t₀) = (V_e² + V_n²) / (2Q),   V = Σ ρ_k ν_k / F_k  (per axis),   Q = Σ ρ_k² / F_k,
+
+and the score is the window-limited GLR ``max(0, max Λ(t₀))`` over candidate onsets at
+every fix of the run within the last ``window_s`` seconds. It is causal (past and present
+frames of the segment only), reads no truth, and its threshold is calibrated on clean
+data like every statistic's. The batch path runs the filter once, then every candidate
+onset at once, one lag at a time; streaming keeps the live candidates in arrays. The two
+agree to rounding (the conformance check holds them equal).
+
+Data without ``gnss_speed``/``gnss_course`` (AV-GPS has no Doppler speed) have no
+residual: the score is 0 there.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar, NamedTuple
+
+import numpy as np
+import pandas as pd
+
+from spoofbench.detectors.base import Detector
+from spoofbench.detectors.options import number_option
+from spoofbench.detectors.residual import finish_batch
+from spoofbench.episode import segment_starts
+from spoofbench.errors import DataError, DetectorError
+
+#: Observation columns the position-vs-Doppler residual is computed from.
+DOPPLER_INPUTS: tuple[str, ...] = (
+    "t",
+    "segment",
+    "gnss_e",
+    "gnss_n",
+    "gnss_valid",
+    "gnss_speed",
+    "gnss_course",
+)
+#: The structure function is sampled at about this many log-spaced lags.
+N_LAGS = 24
+
+
+class DopplerNoise(NamedTuple):
+    """The fitted noise of the accumulated residual y (per axis): σ_w² (m²) and q (m²/s)."""
+
+    white: float
+    level: float
+
+
+def doppler_residuals(obs: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(r, available, fix)`` of a table: r is ``(n, 2)`` (zero where unavailable),
+    ``available`` marks frames with a residual against the previous frame, ``fix`` frames
+    with a valid fix and a finite Doppler velocity (a run's anchor is a fix that is not
+    available)."""
+    n = len(obs)
+    if not all(c in obs for c in ("gnss_speed", "gnss_course")):
+        return np.zeros((n, 2)), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    t = obs["t"].to_numpy(float)
+    e, north = obs["gnss_e"].to_numpy(float), obs["gnss_n"].to_numpy(float)
+    s, c = obs["gnss_speed"].to_numpy(float), obs["gnss_course"].to_numpy(float)
+    with np.errstate(invalid="ignore"):
+        fix = (obs["gnss_valid"].to_numpy() > 0) & np.isfinite(e + north + s + c)
+    first = segment_starts(obs["segment"].to_numpy())
+    avail = np.zeros(n, dtype=bool)
+    avail[1:] = ~first[1:] & fix[1:] & fix[:-1]
+    r = np.zeros((n, 2))
+    if n > 1:
+        ve, vn = s * np.cos(c), s * np.sin(c)
+        dt = np.diff(t)
+        ok = avail[1:]
+        with np.errstate(invalid="ignore"):
+            r[1:, 0] = np.where(ok, (e[1:] - e[:-1]) - dt * (ve[1:] + ve[:-1]) / 2, 0.0)
+            r[1:, 1] = np.where(ok, (north[1:] - north[:-1]) - dt * (vn[1:] + vn[:-1]) / 2, 0.0)
+    return r, avail, fix
+
+
+def _runs(avail: np.ndarray) -> list[tuple[int, int]]:
+    """``(anchor, end)`` of every run: the anchor frame, then available frames to ``end``."""
+    edges = np.flatnonzero(np.diff(np.r_[0, avail.astype(np.int8), 0]))
+    return [(int(lo) - 1, int(hi)) for lo, hi in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def fit_doppler_noise(clean: Sequence[pd.DataFrame], window_s: float) -> DopplerNoise | None:
+    """The noise model of y fitted on clean tables (None when none has a Doppler run)."""
+    from scipy.optimize import nnls
+
+    runs, steps = [], [np.zeros(0)]
+    for obs in clean:
+        r, avail, _ = doppler_residuals(obs)
+        steps.append(np.diff(obs["t"].to_numpy(float))[avail[1:]])
+        for anchor, end in _runs(avail):
+            runs.append(np.vstack([np.zeros(2), np.cumsum(r[anchor + 1 : end], axis=0)]))
+    intervals = np.concatenate(steps)
+    if not len(intervals):
+        return None
+    dt = float(np.median(intervals))
+    longest = max(len(y) for y in runs)
+    max_lag = min(longest // 2, int(round(window_s / dt)))
+    if max_lag < 4:
+        raise DataError(
+            "doppler: cannot fit the noise model: the clean tables have no gap-free run of "
+            f"8 or more fixes with Doppler (longest {longest}); give longer clean episodes"
+        )
+    lags = np.unique(np.round(np.geomspace(1, max_lag, N_LAGS)).astype(int))
+    emp = np.array(
+        [
+            np.mean(np.concatenate([((y[k:] - y[:-k]) ** 2).ravel() for y in runs if len(y) > k]))
+            for k in lags
+        ]
+    )
+    if not np.all(emp > 0):
+        raise DataError(
+            "doppler: the clean tables' position-vs-Doppler residual does not vary; give "
+            "clean episodes with real sensor noise"
+        )
+    basis = np.column_stack([np.full(len(lags), 2.0), lags * dt]) / emp[:, None]
+    (white, level), _ = nnls(basis, np.ones(len(lags)))
+    # The filter divides by σ_w²: keep it a sliver above zero even for a perfect fit.
+    return DopplerNoise(max(float(white), 1e-6 * float(emp[0])), float(level))
+
+
+class Doppler(Detector):
+    """Window-limited GLR of a ramp in GNSS position minus integrated GNSS Doppler velocity.
+
+    Catches a spoofer whose Doppler stays truthful; blind, by construction, to one whose
+    Doppler follows its fake track (see the module docstring for the model and the test).
+    """
+
+    name: ClassVar[str] = "doppler"
+    description: ClassVar[str] = (
+        "GLR of a ramp in GNSS position minus integrated GNSS Doppler (naive spoofer)"
+    )
+    score_kind = "statistic"
+    #: ≈ ln(36 000) plus the price of the onset search: a prior, the run calibrates it.
+    default_threshold = 12.0
+    uses: ClassVar[tuple[str, ...]] = DOPPLER_INPUTS
+
+    def __init__(
+        self,
+        env=None,
+        *,
+        window_s: float = 60.0,
+        white_m: float | None = None,
+        level_psd: float | None = None,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(env, **kwargs)
+        fit = "fit on clean data"
+        number_option("doppler", "window_s", window_s)
+        number_option("doppler", "white_m", white_m, none_means=fit)
+        number_option("doppler", "level_psd", level_psd, low=0.0, inclusive=True, none_means=fit)
+        self.window_s = window_s
+        self.white_m = white_m
+        self.level_psd = level_psd
+        if white_m is not None and level_psd is not None:
+            self.noise_: DopplerNoise | None = DopplerNoise(float(white_m) ** 2, float(level_psd))
+
+    def fit(self, clean: Sequence[pd.DataFrame]) -> Doppler:
+        fitted = fit_doppler_noise(clean, float(self.window_s))
+        if fitted is None:
+            self.noise_ = (
+                None
+                if self.white_m is None or self.level_psd is None
+                else DopplerNoise(float(self.white_m) ** 2, float(self.level_psd))
+            )
+            return self
+        white = fitted.white if self.white_m is None else float(self.white_m) ** 2
+        level = fitted.level if self.level_psd is None else float(self.level_psd)
+        self.noise_ = DopplerNoise(white, level)
+        return self
+
+    def _noise(self) -> DopplerNoise:
+        """The noise model, or a one-line error when there is none to score with."""
+        if not hasattr(self, "noise_"):
+            raise DetectorError(
+                f"detector {self.info_key!r} is not fitted; call "
+                "fit(clean_observation_tables) or give white_m and level_psd"
+            )
+        if self.noise_ is None:
+            raise DetectorError(
+                f"detector {self.info_key!r} was fitted on clean tables without GNSS Doppler "
+                "(gnss_speed, gnss_course) and cannot score frames that have it; fit it on "
+                "clean data with Doppler, or give white_m and level_psd"
+            )
+        return self.noise_
+
+    # -- streaming -----------------------------------------------------------------------
+    def reset_state(self) -> None:
+        self._prev: tuple[float, float, float, float, float] | None = None  # t, e, n, ve, vn
+        self._clear_candidates()
+
+    def _clear_candidates(self) -> None:
+        self._y = np.zeros(2)
+        self._a = np.zeros(2)
+        self._p: float | None = None
+        self._t0 = np.zeros(0)
+        self._mu = np.zeros(0)
+        self._v = np.zeros((0, 2))
+        self._q = np.zeros(0)
+
+    def update(self, frame: Mapping[str, float]) -> float:
+        speed, course = frame.get("gnss_speed"), frame.get("gnss_course")
+        fix = (
+            speed is not None
+            and course is not None
+            and frame["gnss_valid"] > 0
+            and math.isfinite(frame["gnss_e"] + frame["gnss_n"] + speed + course)
+        )
+        if not fix:
+            self._prev = None
+            return 0.0
+        t = float(frame["t"])
+        now = (
+            t,
+            float(frame["gnss_e"]),
+            float(frame["gnss_n"]),
+            float(speed * np.cos(course)),
+            float(speed * np.sin(course)),
+        )
+        prev, self._prev = self._prev, now
+        if prev is None:  # a run's anchor: y = 0, the level a = 0 ± σ_w (set at its first use)
+            self._clear_candidates()
+            self._t0, self._mu = np.array([t]), np.zeros(1)
+            self._v, self._q = np.zeros((1, 2)), np.zeros(1)
+            return 0.0
+        noise = self._noise()
+        dt = t - prev[0]
+        r = np.array(
+            [
+                (now[1] - prev[1]) - dt * (now[3] + prev[3]) / 2,
+                (now[2] - prev[2]) - dt * (now[4] + prev[4]) / 2,
+            ]
+        )
+        self._y = self._y + r
+        prior = (noise.white if self._p is None else self._p) + noise.level * dt
+        f = prior + noise.white
+        k = prior / f
+        nu = self._y - self._a
+        self._a = self._a + k * nu
+        self._p = (1.0 - k) * prior
+        keep = t - self._t0 <= self.window_s
+        t0, mu, v, q = self._t0[keep], self._mu[keep], self._v[keep], self._q[keep]
+        rho = (t - t0) - mu
+        mu = mu + k * rho
+        v = v + (rho / f)[:, None] * nu[None, :]
+        q = q + rho * rho / f
+        score = float(np.max(glr(v, q), initial=0.0))
+        self._t0, self._mu = np.append(t0, t), np.append(mu, 0.0)
+        self._v, self._q = np.vstack([v, np.zeros((1, 2))]), np.append(q, 0.0)
+        return score
+
+    # -- batch ---------------------------------------------------------------------------
+    def score_batch(self, obs: pd.DataFrame) -> np.ndarray:
+        """The filter over the whole table, then every candidate onset at once, lag by lag."""
+        self.begin_episode()
+        r, avail, _ = doppler_residuals(obs)
+        n = len(obs)
+        scores = np.zeros(n)
+        if not avail.any():
+            return finish_batch(self, scores)
+        noise = self._noise()
+        t = obs["t"].to_numpy(float)
+        run = np.full(n, -1)  # the run of each frame (-1: none)
+        nu_e, nu_n = np.zeros(n), np.zeros(n)
+        gain, f_var = np.zeros(n), np.ones(n)
+        for index, (anchor, end) in enumerate(_runs(avail)):
+            run[anchor:end] = index
+            y = np.cumsum(r[anchor + 1 : end], axis=0).tolist()
+            dts = np.diff(t[anchor:end]).tolist()
+            a_e = a_n = 0.0
+            p = noise.white
+            for i, ((y_e, y_n), dt) in enumerate(zip(y, dts, strict=True), start=anchor + 1):
+                prior = p + noise.level * dt
+                f = prior + noise.white
+                k = prior / f
+                e, north = y_e - a_e, y_n - a_n
+                a_e, a_n = a_e + k * e, a_n + k * north
+                p = (1.0 - k) * prior
+                nu_e[i], nu_n[i], gain[i], f_var[i] = e, north, k, f
+        mu, q = np.zeros(n), np.zeros(n)
+        v_e, v_n = np.zeros(n), np.zeros(n)
+        for lag in range(1, n):
+            m = n - lag  # candidates j < m, scored at k = j + lag (slices, no gathers)
+            # Streaming's rule: same run, and the onset within the window.
+            ok = (run[:m] >= 0) & (run[lag:] == run[:m]) & (t[lag:] - t[:m] <= self.window_s)
+            if not ok.any():
+                break  # runs are contiguous and time grows: no candidate lives longer
+            rho = np.where(ok, (t[lag:] - t[:m]) - mu[:m], 0.0)  # 0 leaves a dead one as is
+            mu[:m] = mu[:m] + gain[lag:] * rho
+            w = rho / f_var[lag:]
+            v_e[:m] = v_e[:m] + w * nu_e[lag:]
+            v_n[:m] = v_n[:m] + w * nu_n[lag:]
+            q[:m] = q[:m] + rho * rho / f_var[lag:]
+            lam = np.where(ok, glr(np.column_stack([v_e[:m], v_n[:m]]), q[:m]), 0.0)
+            scores[lag:] = np.maximum(scores[lag:], lam)
+        return finish_batch(self, scores)
+
+
+def glr(v: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Λ = ‖V‖² / (2Q) of each candidate onset (0 where Q = 0: no evidence yet)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(q > 0, (v[:, 0] ** 2 + v[:, 1] ** 2) / (2 * q), 0.0)
