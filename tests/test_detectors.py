@@ -76,6 +76,7 @@ def test_every_builtin_is_registered_with_its_attributes():
         "nis",
         "nis-window",
         "ekf-gate",
+        "doppler",
         "liquid-ho",
         "oracle",
     }
