@@ -166,7 +166,10 @@ def test_attacks_page_lists_every_preset_with_its_family_and_rate():
         assert code(row[1]) == preset["family"], path
         assert float(row[2].split()[0]) == preset["rate"], path
         if "onset_fraction" in preset:
-            assert row[3].startswith(f"{preset['onset_fraction'] * 100:g} %"), path
+            onset = preset["onset_fraction"]
+            low, high = onset if isinstance(onset, list) else (onset, onset)
+            shown = f"{low * 100:g} %" if low == high else f"{low * 100:g}–{high * 100:g} %"
+            assert row[3].startswith(shown), path
         assert (preset.get("direction", "lateral") in row[4]) or "lateral" in row[4]
 
 
