@@ -1,0 +1,154 @@
+"""The bound: its model is the generator's, its GLR is the exact likelihood ratio, and it
+says when it is only a reference.
+
+Each claim is checked against something independent of the filter's recursions: the
+innovations of clean episodes from the real sensor emulation are white with unit
+variance on every channel; the log-likelihood ratio of a known onset equals the
+difference of two plain Kalman filter runs (on the attacked episode and on its clean
+twin); streaming equals batch to the bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from spoofbench.attacks import Attack, make_attack, register_attack
+from spoofbench.detectors.bound import MEASUREMENTS, Bound, _Run, keep_candidate
+from spoofbench.errors import ConfigError
+from spoofbench.recipes import build_many, recipe
+from spoofbench.world import load_scenario
+
+
+@pytest.fixture(scope="module")
+def highway():
+    return load_scenario("highway")
+
+
+@pytest.mark.parametrize("profile", ["automotive", "rtk"])
+def test_every_channel_is_white_with_unit_variance_on_clean_driving(highway, profile):
+    eps = build_many([recipe(highway, s, profile=profile) for s in range(3)], progress=False)
+    means = Bound(profile=profile).consistency([e.observations() for e in eps])
+    assert set(means) == set(MEASUREMENTS)
+    for channel, value in means.items():
+        # 3 × ~850 frames: the mean of χ²(1) is 1 ± 0.05; first-order errors stay < 15 %.
+        assert 0.85 < value < 1.15, (channel, value)
+
+
+def _run(bound: Bound, table, upto: int) -> _Run:
+    t = table["t"].to_numpy()
+    bound._set_rate(float(t[1] - t[0]))
+    run = _Run(bound, 1)
+    run.nis = []
+    for k in range(upto + 1):
+        cols = {c: np.array([float(table[c].iloc[k])]) for c in bound.uses}
+        run.step(cols, float(t[k]), float(t[k] - t[k - 1]) if k else bound._dt)
+    return run
+
+
+@pytest.mark.parametrize("velocity", ["consistent", "truthful"])
+def test_glr_of_the_true_onset_is_the_likelihood_ratio_of_two_filter_runs(highway, velocity):
+    onset_frame, last = 256, 300  # 256 = 2⁸ · 1: a candidate that survives the thinning
+    attack = make_attack(
+        "ramp",
+        rate=0.3,
+        onset_s=onset_frame / 10,
+        direction="bearing",
+        bearing_deg=70.0,
+        velocity=velocity,
+    )
+    clean, attacked = build_many(
+        [recipe(highway, 3), recipe(highway, 3, attack=attack)], progress=False
+    )
+    assert keep_candidate(np.array([onset_frame]), last)[0]
+    bound = Bound(**Bound.params_for_attack(attack))
+    on_clean = _run(bound, clean.observations(), last)
+    on_attacked = _run(bound, attacked.observations(), last)
+    (j,) = np.flatnonzero(on_attacked.frame0 == onset_frame)
+    glr = on_attacked.vsum[0, j] - 0.5 * on_attacked.qsum[0, j]
+    # H1 with this onset says: the attacked frames minus the attack are the clean twin's.
+    llr = 0.5 * (np.sum(on_attacked.quad) - np.sum(on_clean.quad))
+    assert glr > 5.0
+    assert glr == pytest.approx(llr, rel=1e-6, abs=1e-6)
+
+
+def test_streaming_equals_batch_bit_for_bit_and_many_equals_one(highway):
+    eps = build_many([recipe(highway, s) for s in (1, 2)], progress=False)
+    tables = [e.observations().iloc[:400] for e in eps]
+    bound = Bound()
+    many = bound.score_many(tables)
+    for table, scores in zip(tables, many, strict=True):
+        one = Bound().score_batch(table)
+        stream = Bound()
+        stream.reset_state()
+        streamed = np.array([stream.update(f) for f in table.to_dict("records")])
+        assert np.array_equal(one, streamed)
+        np.testing.assert_allclose(scores, one, rtol=1e-9, atol=1e-9)
+    assert max(s.max() for s in many) > 0
+
+
+def test_a_consistent_ramp_shows_its_velocity_step_at_onset(highway):
+    """A ramp that fakes a consistent Doppler jumps its velocity by the rate at onset; the
+    accelerometer and gyro say the car did not: the bound sees it within a second."""
+    attack = make_attack("ramp", rate=0.2, onset_s=40.0)
+    clean, attacked = build_many(
+        [recipe(highway, 4), recipe(highway, 4, attack=attack)], progress=False
+    )
+    bound = Bound(**Bound.params_for_attack(attack))
+    before = bound.score_batch(clean.observations())
+    after = bound.score_batch(attacked.observations())
+    t = attacked.frame["t"].to_numpy()
+    assert after[(t >= 40.0) & (t <= 41.0)].max() > 3 * before.max()
+
+
+class Spiral(Attack):
+    """A rotating offset: not m(τ)·u."""
+
+    family = "spiral-test"
+
+    def magnitude(self, tau):
+        return self.rate * tau
+
+    def _corrupt(self, cols):
+        return super()._corrupt(cols)
+
+
+def test_what_the_model_cannot_represent_is_a_reference(highway):
+    assert Bound().status == "bound"
+    lol = make_attack("loss-of-lock")
+    assert Bound(**Bound.params_for_attack(lol)).status.startswith("reference: the loss-of-lock")
+    register_attack("spiral-test", Spiral, overwrite=True)
+    spiral = Bound(attack={"family": "spiral-test", "rate": 0.2})
+    assert spiral.status.startswith("reference: attack 'spiral-test' overrides _corrupt")
+    roundabout = load_scenario("roundabout")  # 10 Hz truth, 5 Hz GNSS
+    context = Bound.params_for_context(roundabout, None)
+    assert context == {"profile": "consumer", "exact_kinematics": False}
+    assert Bound(**context).status.startswith("reference: frames span")
+    assert Bound(**Bound.params_for_context(highway, "rtk")).status == "bound"
+
+
+def test_every_attack_parameter_reaches_the_bound_but_the_onset():
+    attack = make_attack("meander", rate=0.3, period_s=12.0, cap=4.0, onset_fraction=[0.2, 0.4])
+    told = Bound.params_for_attack(attack)["attack"]
+    assert told["family"] == "meander" and told["period_s"] == 12.0 and told["cap"] == 4.0
+    assert not any(k.startswith("onset") for k in told)
+    tau = np.linspace(0.0, 40.0, 401)
+    mag, _ = Bound(**Bound.params_for_attack(attack)).shape(tau)
+    np.testing.assert_allclose(mag, np.clip(0.3 * tau * np.sin(2 * np.pi * tau / 12.0), -4, 4))
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        ({"attack": {"rate": 0.2}}, "bound: option attack must name its family"),
+        ({"attack": {"family": "nope", "rate": 0.2}}, "bound: option attack:"),
+        ({"attack": {"family": "ramp", "rate": -1}}, "bound: option attack:"),
+        ({"profile": "granite"}, "bound: option profile:"),
+        ({"window_s": 0}, "bound: option window_s must be a number > 0"),
+    ],
+)
+def test_bad_options_are_one_line(params, message):
+    with pytest.raises(ConfigError) as info:
+        Bound(**params)
+    assert str(info.value).startswith(message)
+    assert "\n" not in str(info.value)
