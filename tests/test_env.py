@@ -73,7 +73,7 @@ def test_paired_seeds_differ_only_where_the_attack_acts(highway_short, cache_dir
     clean = make_episode(highway_short, 2, cache_dir=cache_dir).frame
     active = attacked["label"].to_numpy() == 1
     off = np.hypot(attacked["offset_e"], attacked["offset_n"]).to_numpy()
-    for col in ("gnss_e", "gnss_n"):
+    for col in ("gnss_e", "gnss_n", "gnss_speed", "gnss_course"):  # velocity: consistent
         moved = attacked[col].to_numpy() - clean[col].to_numpy()
         np.testing.assert_allclose(moved[~active], 0.0, atol=0)
     np.testing.assert_allclose(
@@ -81,7 +81,8 @@ def test_paired_seeds_differ_only_where_the_attack_acts(highway_short, cache_dir
         off,
         atol=1e-9,
     )
-    same = [c for c in clean if c not in ("gnss_e", "gnss_n", "label", "offset_e", "offset_n")]
+    changed = ("gnss_e", "gnss_n", "gnss_speed", "gnss_course", "label", "offset_e", "offset_n")
+    same = [c for c in clean if c not in changed]
     assert attacked[same].equals(clean[same])
 
 
