@@ -413,12 +413,13 @@ def bootstrap_median_interval(
     *clusters* (``cluster``: an id per event, e.g. the episode; default: each event its
     own) are drawn with replacement ``resamples`` times from ``seed``, so events of one
     episode stay together and the interval is the same bit for bit on every run.
-    Resamples without a value are left out; NaN, NaN when no value is known.
+    Resamples without a value are left out; NaN, NaN with fewer than two known values (one
+    value would give a zero-width interval that looks like precision).
     """
     v = _vector(values, "values")
     ids = np.arange(len(v)) if cluster is None else _vector(cluster, "cluster", len(v))
     known = ~np.isnan(v)
-    if not known.any():
+    if known.sum() < 2:
         return math.nan, math.nan
     _, group = np.unique(ids, return_inverse=True)
     n_groups = int(group.max()) + 1

@@ -116,6 +116,8 @@ def test_bootstrap_median_interval_resamples_episodes():
     many = rng.gamma(2.0, 3.0, size=600)
     assert np.diff(bootstrap_median_interval(many))[0] < np.diff(got)[0] / 2
     assert all(math.isnan(v) for v in bootstrap_median_interval([NAN, NAN]))
+    # One detection is no spread: no interval rather than a zero-width one.
+    assert all(math.isnan(v) for v in bootstrap_median_interval([3.0, NAN, NAN]))
 
 
 def test_resolves_is_the_calibration_rule():
