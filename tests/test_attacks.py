@@ -724,3 +724,12 @@ def test_cli_onset_ranges_and_velocity_parse_or_fail_in_one_line(capsys):
             parser.parse_args(bad)
         err = capsys.readouterr().err.strip().splitlines()
         assert re.search(message, err[-1]), err
+
+
+def test_training_attacks_keep_the_naive_spoofer_the_checkpoints_were_trained_on():
+    from spoofbench.learned.training_data import draw_attack
+
+    rng = np.random.default_rng(0)
+    drawn = [draw_attack(rng) for _ in range(20)]
+    assert {a.velocity for a in drawn} == {"truthful"}
+    assert all(isinstance(a.onset_fraction, float) for a in drawn)  # one fixed onset each
