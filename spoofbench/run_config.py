@@ -101,17 +101,18 @@ def calibration_seeds(
 
     Neither kind of seed is ever a test seed, whatever ``seed`` is, so calibration never
     replays the test traffic and the held-out clean twins are never calibration data.
-    ``episodes`` distinct trajectories (traffic seeds from :data:`CALIBRATION_SEED_BASE`
-    on: the same for every ``--seed``, so they are simulated once and then cached) each
-    replayed with as many fresh sensor seeds (from twice the base on) as ``calibration_hours``
-    of driving need: sensor noise costs no simulation, a new trajectory about a second.
-    See docs/evaluation.md, 'Calibration and test data'.
+    Every calibration episode is its own drive: a threshold for one false alarm an hour is
+    an extreme quantile, and it is set by the manoeuvres of the traffic as much as by the
+    sensor noise, so replaying a few drives with fresh noise would calibrate to those
+    drives. Traffic seeds start at :data:`CALIBRATION_SEED_BASE` and are the same for every
+    ``--seed`` (simulated once, then cached); sensor seeds start at twice the base. See
+    docs/evaluation.md, 'Calibration and test data'.
     """
-    passes = max(1, math.ceil(calibration_hours * 3600 / (duration_s * episodes)))
+    count = max(1, math.ceil(calibration_hours * 3600 / duration_s))
     test = range(seed, seed + episodes)
-    traffic = _seeds_outside(CALIBRATION_SEED_BASE, episodes, test)
-    sensor = iter(_seeds_outside(2 * CALIBRATION_SEED_BASE, passes * episodes, test))
-    return [(t, next(sensor)) for _ in range(passes) for t in traffic]
+    traffic = _seeds_outside(CALIBRATION_SEED_BASE, count, test)
+    sensor = _seeds_outside(2 * CALIBRATION_SEED_BASE, count, test)
+    return list(zip(traffic, sensor, strict=True))
 
 
 def _seeds_outside(start: int, count: int, avoid: range) -> list[int]:
@@ -286,7 +287,7 @@ def check_attack_options(attack: str, options: Mapping[str, Any]) -> None:
     when the runner builds the attack)."""
     if not options:
         return
-    from spoofbench.attacks import attack_class, option_parameters
+    from spoofbench.attacks import RETIRED_OPTIONS, attack_class, option_parameters
 
     cls = attack_class(attack)
     signature = option_parameters(cls)
@@ -294,6 +295,8 @@ def check_attack_options(attack: str, options: Mapping[str, Any]) -> None:
     label = Path(str(attack)).stem
     for key, value in options.items():
         where = f"--param {label}.{key}"
+        if key in RETIRED_OPTIONS:
+            raise ConfigError(f"{where}: option {key!r} was replaced by {RETIRED_OPTIONS[key]}")
         if key not in signature:
             raise ConfigError(
                 f"{where}: attack {label!r} has no option {key!r}; its options: "

@@ -53,6 +53,7 @@ from spoofbench.evaluation import (
     run_rule,
     score_stack,
 )
+from spoofbench.evaluation.compare import bound_beaten, span
 from spoofbench.harm import OFF_ROAD_M
 from spoofbench.provenance import plugin_versions, provenance
 from spoofbench.recipes import EpisodeRecipe, as_attack, build_many, recipe
@@ -104,6 +105,41 @@ class RunResult:
             "resolved": self.calibration_resolved,
         }
 
+    def bound_beaten(self) -> list[dict[str, str]]:
+        """Detectors that beat a bound by more than the sampling error
+        (:func:`spoofbench.evaluation.compare.bound_beaten`): any entry means the bound is
+        wrong for this run."""
+        return bound_beaten(self.detectors)
+
+    def bound_note(self) -> str | None:
+        """One line: what the bound says is possible at this attack and rate."""
+        for b in self.detectors:
+            if not b.is_bound:
+                continue
+            if b.error:
+                return f"bound: {b.name} failed: {b.error}"
+            ev, harm = b.events, b.harm
+            said = (
+                f"detects {span(ev, 'detection_rate')} of these attacks"
+                + (
+                    f", median delay {span(ev, 'median_delay_s')} s"
+                    if math.isfinite(ev.get("median_delay_s", math.nan))
+                    else ""
+                )
+                + (
+                    f", {harm['before_off_road']:.2f} before {OFF_ROAD_M:g} m off the truth"
+                    if math.isfinite(harm.get("before_off_road", math.nan) or math.nan)
+                    else ""
+                )
+            )
+            if b.bound_status == "bound":
+                return (
+                    f"bound: the generator's own model of every channel, told the attack but "
+                    f"not its onset, {said}: no detector can do significantly better"
+                )
+            return f"{b.name} is only a reference here ({b.bound_status}); it {said}"
+        return None
+
     def notes(self) -> list[str]:
         """The lines printed and written under the table (one place: add a note here)."""
         cal = self.calibration_summary()
@@ -128,6 +164,15 @@ class RunResult:
             f"episodes alarmed before the offset reaches {OFF_ROAD_M:g} m / the spoofed fix "
             f"leaves the lane{basis}"
         )
+        bound = self.bound_note()
+        if bound:
+            lines.append(bound)
+        for beaten in self.bound_beaten():
+            lines.append(
+                f"BOUND BEATEN: {beaten['detector']} beats {beaten['bound']} ({beaten['why']}): "
+                "the bound's model misses something this detector uses; its numbers cannot "
+                "be trusted as a bound (docs/scoring.md, 'The bound')"
+            )
         return lines
 
     def table(self) -> pd.DataFrame:
@@ -135,6 +180,10 @@ class RunResult:
         rate, then delay, then ROC-AUC), then those over it, then bounds, never ranked,
         then detectors that failed or were refused (their error in the last column)."""
         rows = [d.row() for d in self.detectors]
+        beaten = {b["detector"] for b in self.bound_beaten()}
+        for row, d in zip(rows, self.detectors, strict=True):
+            if d.name in beaten:
+                row["detector"] += " (BEATS THE BOUND)"
         frame = pd.DataFrame(rows)
         frame["_failed"] = [d.error is not None for d in self.detectors]
         frame["_bound"] = [d.is_bound for d in self.detectors]
@@ -162,6 +211,7 @@ class RunResult:
             "calibration_hours": self.calibration_hours,
             "calibration": self.calibration_summary(),
             "detectors": [d.to_dict() for d in self.detectors],
+            "bound_beaten": self.bound_beaten(),
             "timings_s": self.timings,
         }
 
@@ -240,7 +290,10 @@ def run(
 
     clock = time.perf_counter()
     detectors = [
-        make_detector(n, **{**_context_params(n, attack, scenario), **config.params.get(n, {})})
+        make_detector(
+            n,
+            **{**_context_params(n, attack, scenario, config.profile), **config.params.get(n, {})},
+        )
         for n in names
     ]
     # Batch: each detector is judged on its own, in parallel processes. Streaming stacks
@@ -259,7 +312,8 @@ def run(
 
     result = RunResult(config, folder, results, calibration.hours(), timings, len(calib))
     plugins = plugin_versions([type(d) for d in detectors] + ([type(attack)] if attack else []))
-    _write_folder(result, test, calib, test_eps, clean_eps, plugins)
+    described = attack.describe() if attack is not None else None
+    _write_folder(result, test, calib, test_eps, clean_eps, plugins, described)
     return result
 
 
@@ -288,12 +342,17 @@ def _preload() -> None:
     import sklearn.metrics  # noqa: F401
 
 
-def _context_params(name: str, attack: Any, scenario: Any) -> dict[str, Any]:
-    """Bounds (oracles) are told the true attack shape; competitors are told nothing."""
+def _context_params(name: str, attack: Any, scenario: Any, profile: str | None) -> dict[str, Any]:
+    """Bounds are told the true attack and sensor models; competitors are told nothing."""
     cls = DETECTORS.get(name)
-    if cls.is_bound and attack is not None and hasattr(cls, "params_for_attack"):
-        return cls.params_for_attack(attack)
-    return {}
+    if not cls.is_bound:
+        return {}
+    params = {}
+    if attack is not None and hasattr(cls, "params_for_attack"):
+        params.update(cls.params_for_attack(attack))
+    if hasattr(cls, "params_for_context"):
+        params.update(cls.params_for_context(scenario, profile))
+    return params
 
 
 def _write_folder(
@@ -303,7 +362,10 @@ def _write_folder(
     test_eps: Sequence[Episode],
     clean_eps: Sequence[Episode],
     plugins: dict[str, str],
+    attack: dict[str, Any] | None,
 ) -> None:
+    """config.json (``attack`` is the attack's own description: options, onset range),
+    metrics.json, table.txt and scores.csv.gz."""
     folder = result.folder
     config = {
         "options": asdict(result.config),
@@ -314,7 +376,7 @@ def _write_folder(
             "calibration_traffic": [r.seed for r in calibration],
             "calibration_sensor": [r.sensor_seed for r in calibration],
         },
-        "attack": test_eps[0].meta.get("attack"),
+        "attack": attack,
         "detectors": {
             d.name: {
                 "params": d.params,

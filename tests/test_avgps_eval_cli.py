@@ -228,7 +228,7 @@ def test_missing_data_is_one_line(tmp_path: Path, capsys) -> None:
     [
         (["--dataset", "1", "--protocol", "b"], "only in protocol (a)"),
         (["--protocol", "a"], "spoofbench data fetch av-gps --only 1"),
-        (["--detector", "oracle"], "'oracle' is a bound"),
+        (["--detector", "bound"], "'bound' is a bound"),
         (["--detector", "nope"], "unknown detector 'nope'"),
         (["--dataset", "7"], "give 1, 2 or 3"),
         (["--gamma", "1.5"], "gamma=1.5"),

@@ -92,7 +92,7 @@ def test_every_table_has_the_expected_rows(evaluation: AvgpsEvaluation) -> None:
         "ekf-gate",
         "liquid-ho",
     ]
-    assert default_detectors() == names  # the oracle bound is left out
+    assert default_detectors() == names  # the bound is left out
     for result in evaluation.results:
         assert [d.detector for d in result.detectors] == names
         assert all(d.error is None for d in result.detectors)
@@ -335,8 +335,8 @@ def test_bad_requests(sources) -> None:
         evaluate_sources(sources, ["4"])
     with pytest.raises(ConfigError, match="tracks"):
         evaluate_sources(sources, ["3"], tracks=("shiny",))
-    with pytest.raises(ConfigError, match="'oracle' is a bound"):
-        check_detectors(["oracle"])
+    with pytest.raises(ConfigError, match="'bound' is a bound"):
+        check_detectors(["bound"])
     with pytest.raises(ConfigError, match="unknown detector 'nope'"):
         check_detectors(["nope"])
     assert check_detectors(["cusum", RECORDED_EKF, "cusum"]) == [RECORDED_EKF, "cusum"]

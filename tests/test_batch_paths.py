@@ -1,8 +1,8 @@
 """The vectorised batch paths equal the streaming references they replace.
 
 ``score_batch`` of the Kalman detectors runs the filter on plain floats and vectorises
-each statistic; streaming runs filterpy. The oracle's batch path runs its recursion along
-the lag over blocks of candidates; streaming steps the candidates frame by frame.
+each statistic; streaming runs filterpy. The bound's batch path runs its recursion along
+several episodes in lockstep; streaming steps one frame at a time (the same operations).
 liquid-HO's batch path scores each segment's padded run of rows without gathering its
 windows; streaming advances the in-flight windows in numpy. Each pair is held equal here
 on hand-made curvy-road episodes with outages, several segments and attacks, and on a
@@ -154,33 +154,24 @@ def test_chi_square_thresholds_are_scipys_bit_for_bit():
     assert NisWindow(window=7).default_threshold == float(chi2.isf(1 / 36_000, 14))
 
 
-# -- the oracle -------------------------------------------------------------------------------
-ORACLES = [
+# -- the bound --------------------------------------------------------------------------------
+BOUNDS = [
     {},
-    {"direction": None},
-    {"direction": (0.6, -0.8)},
-    {"direction": "longitudinal", "family": "drift", "rate": 0.1},
-    {"family": "meander", "rate": 0.5, "period_s": 20.0, "cap": 3.0},
-    {"family": "step", "rate": 2.0, "window_s": 10.0},
+    {"attack": {"family": "drift", "rate": 0.1, "direction": "longitudinal"}},
+    {"attack": {"family": "meander", "rate": 0.5, "period_s": 20.0, "cap": 3.0}},
+    {"attack": {"family": "step", "rate": 2.0}, "window_s": 10.0},
+    {"attack": {"family": "ramp", "rate": 0.2, "direction": "bearing", "bearing_deg": 45.0}},
 ]
 
 
-@pytest.mark.parametrize("params", ORACLES, ids=lambda p: "-".join(map(str, p.values())) or "ramp")
-def test_oracle_batch_equals_streaming(params, fit_on, highway):
-    det = make_detector("oracle", **params).fit(fit_on)
-    for obs in [*curvy_tables(), *highway]:
-        assert_equal_to_tolerance(det.score_batch(obs), streamed(det, obs))
-
-
-def test_oracle_batch_handles_time_that_does_not_increase(fit_on):
-    """A table whose time stalls inside a segment (not a valid episode, but a table a
-    user may pass) takes the offset with its τ > 0 test, like streaming."""
-    obs = curvy_tables()[0].copy()
-    t = obs["t"].to_numpy().copy()
-    t[200:210] = t[200]
-    obs["t"] = t
-    det = make_detector("oracle").fit(fit_on)
-    assert_equal_to_tolerance(det.score_batch(obs), streamed(det, obs))
+@pytest.mark.parametrize(
+    "params", BOUNDS, ids=lambda p: str(p.get("attack", {}).get("family", "ramp"))
+)
+def test_bound_batch_equals_streaming(params, highway):
+    det = make_detector("bound", **params)
+    for obs in highway:
+        part = obs.iloc[:250]
+        assert_equal_to_tolerance(det.score_batch(part), streamed(det, part))
 
 
 # -- liquid-HO --------------------------------------------------------------------------------

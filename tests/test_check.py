@@ -193,9 +193,7 @@ def test_report_prints_a_table_with_a_verdict():
 def test_user_episodes_parameters_and_seed():
     clean = handmade_episode(11, duration_s=30)
     attacked = handmade_episode(12, duration_s=30, attack="drift", rate=0.05, onset_s=10)
-    report = check_detector(
-        "oracle", episodes=[clean.observations(), attacked], family="drift", rate=0.05
-    )
+    report = check_detector("nis-window", episodes=[clean.observations(), attacked], window=4)
     assert report.passed, str(report)
     assert check_detector("random", seed=3).passed
     eps_a, fit_a = default_episodes(5)

@@ -69,6 +69,8 @@ def test_main_job_table_and_json(tmp_path, highway_short, cache_dir) -> None:
         "detection_rate",
         "median_delay_s",
         "median_offset_m",
+        "before_off_road",
+        "before_lane_exit",
         "false_alarms_per_h",
         "f1",
         "roc_auc",

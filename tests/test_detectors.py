@@ -5,7 +5,7 @@ Data are hand-made (``tests/detector_data.py``): a car at ~25 m/s on a curvy roa
 heading errors, and a lateral ramp. At 10 Hz a 0.5 m/s ramp moves the fix 5 cm per step
 against ~0.28 m of residual noise, so memoryless and short-window tests (residual, NIS,
 the EKF gate) gain only a few points of (paired) AUC and never alarm at one false alarm
-per hour; the accumulating ones (CUSUM, oracle) detect every ramp within seconds.
+per hour; the accumulating one (CUSUM) detects every ramp within seconds.
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ from detector_data import (
     ramp_pairs,
 )
 
-from spoofbench.attacks import make_attack
 from spoofbench.detectors import (
     ALARM_KEY,
     BUILTIN_DETECTORS,
@@ -38,7 +37,6 @@ from spoofbench.detectors import (
     ERROR_KEY,
     SCORE_KEY,
     Detector,
-    Oracle,
     builtin_detectors,
     make_detector,
     register_detector,
@@ -52,7 +50,10 @@ from spoofbench.errors import ConfigError, DetectorError
 from spoofbench.evidence import ResidualNormalizer, compute_evidence
 
 VENV_BIN = Path(sys.executable).parent
-REAL = ("residual", "cusum", "nis", "nis-window", "ekf-gate", "oracle")
+#: The real detectors that hand-made episodes (no Doppler, not the sensor models) can test;
+#: ``doppler`` and ``bound`` are tested on emulated episodes (tests/test_doppler.py,
+#: tests/test_bound.py).
+REAL = ("residual", "cusum", "nis", "nis-window", "ekf-gate")
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +79,7 @@ def test_every_builtin_is_registered_with_its_attributes():
         "ekf-gate",
         "doppler",
         "liquid-ho",
-        "oracle",
+        "bound",
     }
     known = set(OBS_COLUMNS) | set(OPTIONAL_OBS_COLUMNS)
     for cls in BUILTIN_DETECTORS:
@@ -87,22 +88,23 @@ def test_every_builtin_is_registered_with_its_attributes():
         assert cls.score_kind in ("probability", "statistic")
         assert set(cls.uses) <= known
         assert math.isfinite(cls.default_threshold)
-    assert [c.name for c in BUILTIN_DETECTORS if c.is_bound] == ["oracle"]
+    assert [c.name for c in BUILTIN_DETECTORS if c.is_bound] == ["bound"]
     quality_cols = {"gnss_hdop", "gnss_sats"}
     # liquid-HO's full input set takes HDOP as a context cue (the paper's χ); its
-    # quality-blind variant, liquid-ho-blind, is not a default
+    # quality-blind variant, liquid-ho-blind, is not a default; the bound scales the GNSS
+    # noise by the reported HDOP, as the sensors do
     assert [c.name for c in BUILTIN_DETECTORS if quality_cols & set(c.uses)] == [
         "quality",
         "liquid-ho",
+        "bound",
     ]
 
 
 def test_parameters_round_trip_and_bad_values_are_one_line_errors():
-    det = make_detector(
-        "oracle", family="drift", rate=0.05, direction=[0, 2], window_s=30.0, cap=20.0
-    )
+    told = {"family": "drift", "rate": 0.05, "direction": "bearing", "bearing_deg": 30.0}
+    det = make_detector("bound", attack={**told, "cap": 20.0}, window_s=30.0)
     params = det.get_params()
-    assert params["direction"] == (0.0, 2.0) and params["family"] == "drift"
+    assert params["attack"]["bearing_deg"] == 30.0 and params["window_s"] == 30.0
     assert det.clone().get_params() == params
     x = make_detector("nis-window", window=4).alarm_threshold / 2
     sf_chi2_8 = math.exp(-x) * (1 + x + x**2 / 2 + x**3 / 6)  # χ²₈ tail, closed form
@@ -115,11 +117,11 @@ def test_parameters_round_trip_and_bad_values_are_one_line_errors():
         ("nis", {"gnss_sigma": 0}),
         ("nis-window", {"window": 0}),
         ("ekf-gate", {"gate": math.inf}),
-        ("oracle", {"family": "wobble"}),
-        ("oracle", {"rate": 0}),
-        ("oracle", {"window_s": -1}),
-        ("oracle", {"direction": "sideways"}),
-        ("oracle", {"direction": [0, 0]}),
+        ("bound", {"attack": {"family": "wobble", "rate": 1}}),
+        ("bound", {"attack": {"family": "ramp", "rate": 0}}),
+        ("bound", {"window_s": -1}),
+        ("bound", {"attack": {"family": "ramp", "rate": 1, "direction": "sideways"}}),
+        ("bound", {"profile": "granite"}),
     ]
     for name, kw in bad:
         with pytest.raises(ConfigError) as err:
@@ -289,56 +291,11 @@ def test_ekf_gate_alarms_after_one_second_outside_the_gate(fit_on, rate_hz, fail
     assert np.flatnonzero(alarms)[0] == on + failing_frames - 1
 
 
-# -- the oracle -----------------------------------------------------------------------------------
-def test_oracle_expects_the_attack_families_own_offsets():
-    tau = np.array([-1.0, 0.0, 2.0, 5.0])
-    assert Oracle(rate=0.5).offset(tau).tolist() == [0, 0, 1.0, 2.5]
-    assert Oracle(family="drift", rate=0.2).offset(tau).tolist() == pytest.approx([0, 0, 0.4, 2.5])
-    meander = Oracle(family="meander", rate=1.0, period_s=20.0).offset(tau)
-    assert meander.tolist() == pytest.approx([0, 0, 2 * math.sin(math.pi / 5), 5.0])
-    assert Oracle(family="step", rate=3.0).offset(tau).tolist() == [0, 0, 3.0, 3.0]
-    assert Oracle(rate=0.5, cap=2.0).offset(tau).tolist() == [0, 0, 1.0, 2.0]
-    with pytest.raises(ConfigError, match="oracle: .*unknown attack 'zigzag'"):
-        Oracle(family="zigzag")
-
-
-def test_oracle_is_told_an_attacks_shape_but_not_its_onset():
-    lateral = make_attack("meander", rate=0.3, onset_s=12.0, period_s=25.0, cap=4.0)
-    params = Oracle.params_for_attack(lateral)
-    assert params == {
-        "family": "meander",
-        "rate": 0.3,
-        "direction": "lateral",
-        "cap": 4.0,
-        "period_s": 25.0,
-    }
-    bearing = Oracle.params_for_attack(make_attack("ramp", rate=0.2, onset_s=5.0, bearing_deg=90.0))
-    assert bearing["direction"] == pytest.approx((1.0, 0.0))
-    assert Oracle(**bearing).direction == pytest.approx((1.0, 0.0))
-    assert Oracle(**params).offset(np.array([30.0])) == pytest.approx([4.0])
-
-
-def test_oracle_told_the_truth_is_the_fastest_at_matched_false_alarms(fit_on):
-    """At thresholds set on one hour of clean driving, the oracle (rate and lateral
-    direction known, onset unknown) detects no later than any real detector."""
-    clean = clean_tables(12)
-    attacked = [a for a, _ in ramp_pairs(10, rate=0.5)]
-    assert Oracle.is_bound
-    medians = {}
-    for name in REAL:
-        params = {"rate": 0.5, "direction": "lateral"} if name == "oracle" else {}
-        det = fitted(name, fit_on, **params)
-        threshold = max(det.score_batch(o).max() for o in clean)
-        medians[name] = float(np.median(first_alarm_delays(det, attacked, threshold)))
-    assert medians["oracle"] < 10 and medians["cusum"] < 20
-    assert all(medians["oracle"] <= m for m in medians.values()), medians
-
-
 # -- power: every real detector beats null ---------------------------------------------------------
 @pytest.mark.parametrize("name", REAL)
 def test_every_real_detector_beats_null_on_a_half_metre_per_second_ramp(fit_on, name):
     pairs = ramp_pairs(8, rate=0.5)
-    params = {"rate": 0.5} if name == "oracle" else {}
+    params = {}
     auc, se = paired_auc(fitted(name, fit_on, **params), pairs)
     null_auc, null_se = paired_auc(fitted("null", fit_on), pairs)
     assert (null_auc, null_se) == (0.5, 0.0)
@@ -347,9 +304,8 @@ def test_every_real_detector_beats_null_on_a_half_metre_per_second_ramp(fit_on, 
 
 def test_accumulating_detectors_separate_attacked_from_clean_frames(fit_on):
     pairs = ramp_pairs(4, rate=0.5)
-    for name, params in (("cusum", {}), ("oracle", {"rate": 0.5})):
-        auc, _ = pooled_auc(fitted(name, fit_on, **params), pairs)
-        assert auc > 0.9, (name, auc)
+    auc, _ = pooled_auc(fitted("cusum", fit_on), pairs)
+    assert auc > 0.9, auc
 
 
 # -- the wrapper ----------------------------------------------------------------------------------

@@ -93,7 +93,7 @@ def test_calibration_seeds_are_disjoint_from_every_test_seed(seed):
     assert not set(sensors) & test
     assert not set(pairs) & {(s, s) for s in test}
     assert len(set(sensors)) == len(sensors)  # every calibration episode its own noise
-    assert len(traffic) == 20  # modest: one trajectory per test episode, several replays
+    assert len(traffic) == len(pairs)  # every calibration episode its own drive
     assert len(pairs) * 90.0 >= 2.0 * 3600
     assert calibration_seeds(seed, 20, 2.0, 90.0) == pairs  # a function of the options
 

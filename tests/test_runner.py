@@ -14,7 +14,7 @@ from spoofbench.atomic import dumps_json
 from spoofbench.detectors import Detector, make_detector, register_detector
 from spoofbench.runner import DetectorResult, RunConfig, RunResult, run
 
-DETECTORS = ("null", "random", "cusum", "nis", "oracle")
+DETECTORS = ("null", "random", "cusum", "nis", "bound")
 
 # The runs here calibrate on minutes, not hours, of clean driving: the warning is expected.
 pytestmark = pytest.mark.filterwarnings("ignore::spoofbench.scoring.CalibrationWarning")

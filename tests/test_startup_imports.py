@@ -32,8 +32,8 @@ def loaded_after(code: str) -> dict[str, list[str]]:
 def test_the_detector_registry_loads_no_heavy_library():
     loaded = loaded_after(
         "import spoofbench.detectors as d; d.builtin_detectors(); "
-        # (the oracle is left out: it builds its attack shape, and the attacks import scipy)
-        "[d.make_detector(n) for n in d.builtin_detectors() if n != 'oracle']; "
+        # (the bound is left out: it builds its attack shape, and the attacks import scipy)
+        "[d.make_detector(n) for n in d.builtin_detectors() if n != 'bound']; "
         "d.Nis.default_threshold"
     )
     # The χ² threshold read last is scipy.special's, on first use.

@@ -44,7 +44,14 @@ rerunning a run:
   --out), then reports every metric that differs from the recorded metrics.json
   ("identical" when none). Options given beside --config override the recorded ones;
   --detector +NAME adds to the recorded detectors.
+
+exit status:
+  0 done; 3 a detector beat the bound by more than the sampling error (the table, its
+  notes and metrics.json's bound_beaten say which): the bound is wrong for that run.
 """
+
+#: Exit status of a run in which a detector beat the bound (docs/scoring.md, 'The bound').
+BOUND_BEATEN_EXIT = 3
 
 #: Parser destination → RunConfig field, for the options that are RunConfig fields.
 _FIELDS = {
@@ -379,4 +386,12 @@ def run(args: argparse.Namespace) -> int:
     for det in result.detectors:
         if det.error:
             print(f"warning: {det.error}", file=sys.stderr)
+    if result.bound_beaten():
+        beaten = ", ".join(b["detector"] for b in result.bound_beaten())
+        print(
+            f"error: {beaten} beat the bound by more than the sampling error: the bound is "
+            f"wrong for this run (exit status {BOUND_BEATEN_EXIT})",
+            file=sys.stderr,
+        )
+        return BOUND_BEATEN_EXIT
     return 0

@@ -47,6 +47,8 @@ from spoofbench.datasets.shortcuts import blind_episode
 from spoofbench.episode import Episode, segment_slices, segment_starts
 from spoofbench.errors import ConfigError, DataError
 
+#: Observation columns AV-GPS does not record (a detector that needs them is no row).
+NOT_RECORDED: frozenset[str] = frozenset({"gnss_speed"})
 #: The 44 columns of every AV-GPS CSV, in file order.
 AVGPS_COLUMNS: tuple[str, ...] = (
     "Roll (deg)",

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from spoofbench.datasets.avgps import PAPER_WINDOW, endpoint_mask
+from spoofbench.datasets.avgps import NOT_RECORDED, PAPER_WINDOW, endpoint_mask
 from spoofbench.datasets.selection import CalibrationData, file_rows
 from spoofbench.datasets.shortcuts import blind_episode
 from spoofbench.detectors import DETECTORS, Detector, builtin_detectors, make_detector
@@ -59,11 +59,17 @@ def window_index(row: int, window: int = PAPER_WINDOW) -> int:
 
 
 def default_detectors() -> list[str]:
-    """The AV-GPS table rows: the recorded EKF, then every built-in that is not a bound.
+    """The AV-GPS table rows: the recorded EKF, then every built-in that is not a bound and
+    reads no column AV-GPS lacks.
 
-    Bounds (the oracle) are told a synthetic attack's shape; AV-GPS attacks have none.
+    Bounds are told a synthetic attack's shape; AV-GPS attacks have none. ``doppler``
+    needs the GNSS speed, which AV-GPS does not record (its rows would be all zeros).
     """
-    return [RECORDED_EKF] + [n for n in builtin_detectors() if not DETECTORS.get(n).is_bound]
+    return [RECORDED_EKF] + [
+        n
+        for n in builtin_detectors()
+        if not DETECTORS.get(n).is_bound and not set(DETECTORS.get(n).uses) & NOT_RECORDED
+    ]
 
 
 def row_name(spec: DetectorSpec) -> str:

@@ -14,10 +14,10 @@ from spoofbench.detectors.base import (
     register_detector,
 )
 from spoofbench.detectors.baselines import Null, Quality, Random
+from spoofbench.detectors.bound import Bound
 from spoofbench.detectors.doppler import Doppler
 from spoofbench.detectors.kalman import EkfGate, Nis, NisWindow
 from spoofbench.detectors.learned import LEARNED_DETECTORS, LiquidHODetector
-from spoofbench.detectors.oracle import Oracle
 from spoofbench.detectors.residual import Cusum, Residual
 
 #: The detectors ``spoofbench run`` scores by default, in the order tables list them: the
@@ -33,7 +33,7 @@ BUILTIN_DETECTORS: tuple[type[Detector], ...] = (
     EkfGate,
     Doppler,
     LiquidHODetector,
-    Oracle,
+    Bound,
 )
 
 for _cls in (*BUILTIN_DETECTORS, *LEARNED_DETECTORS):
@@ -59,7 +59,7 @@ __all__ = [
     "Nis",
     "NisWindow",
     "Null",
-    "Oracle",
+    "Bound",
     "Quality",
     "Random",
     "Residual",

@@ -91,6 +91,8 @@ COLUMNS: tuple[str, ...] = (
     "steering",
     "heading",
 )
+#: Columns the bound reads where they exist (data without Doppler has no velocity fix).
+OPTIONAL: tuple[str, ...] = ("gnss_speed", "gnss_course")
 #: State indices (module docstring).
 EP, BG, SIG, BA, EPS, EPSI, BTO, GM, BC, ETA_B, ETA_G, BL = 0, 2, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13
 N_STATE = 14
@@ -560,7 +562,7 @@ class Bound(Detector):
 
     def update(self, frame: Mapping[str, float]) -> float:
         t = float(frame["t"])
-        cols = {c: np.array([float(frame[c])]) for c in COLUMNS}
+        cols = {c: np.array([float(frame.get(c, math.nan))]) for c in COLUMNS}
         if self._stream is None:
             if self._first is None:  # the frame rate is known from the second frame on
                 self._first, self._last_t = (t, cols), t
@@ -582,7 +584,7 @@ class Bound(Detector):
         groups: dict[bytes, list[int]] = {}
         pieces = []
         for i, table in enumerate(tables):
-            missing = [c for c in COLUMNS if c not in table]
+            missing = [c for c in COLUMNS if c not in table and c not in OPTIONAL]
             if missing:
                 raise DataError(
                     f"bound: column(s) {', '.join(missing)} missing; the bound reads every "
@@ -601,10 +603,7 @@ class Bound(Detector):
             t = tables[i0]["t"].to_numpy(dtype=float)[a0:b0]
             cols = {
                 c: np.stack(
-                    [
-                        tables[i][c].to_numpy(dtype=float)[a:b]
-                        for i, a, b in (pieces[j] for j in members)
-                    ],
+                    [_column(tables[i], c)[a:b] for i, a, b in (pieces[j] for j in members)],
                     axis=1,
                 )
                 for c in COLUMNS
@@ -632,9 +631,7 @@ class Bound(Detector):
 
     def _block(self, tables: Sequence[pd.DataFrame]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         t = tables[0]["t"].to_numpy(dtype=float)
-        cols = {
-            c: np.stack([tb[c].to_numpy(dtype=float) for tb in tables], axis=1) for c in COLUMNS
-        }
+        cols = {c: np.stack([_column(tb, c) for tb in tables], axis=1) for c in COLUMNS}
         return t, cols
 
     def _run_block(
@@ -660,6 +657,13 @@ class Bound(Detector):
             return [np.asarray(run.nis)[keep][:, e] for e in range(n_eps)]
         scores[0] = 0.0  # as streaming: the first frame of a segment cannot know the rate
         return scores
+
+
+def _column(table: pd.DataFrame, name: str) -> np.ndarray:
+    """A column as floats; an absent optional one (:data:`OPTIONAL`) is all NaN."""
+    if name in table:
+        return table[name].to_numpy(dtype=float)
+    return np.full(len(table), np.nan)
 
 
 def _plain(params: Mapping[str, Any]) -> dict[str, Any]:

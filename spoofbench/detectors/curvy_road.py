@@ -18,6 +18,7 @@ import pandas as pd
 from spoofbench.attacks import ATTACKS
 from spoofbench.episode import Episode
 from spoofbench.errors import ConfigError
+from spoofbench.harm import LANE_COLUMNS
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
@@ -146,6 +147,7 @@ def handmade_episode(
             "offset_n": 0.0,
             "true_heading": _wrap(psi),
             "true_speed": v,
+            **dict.fromkeys(LANE_COLUMNS, np.nan),  # no road geometry behind it
         }
     )
     meta = {

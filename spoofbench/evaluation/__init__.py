@@ -16,6 +16,7 @@ count clean hours and one failure isolation. docs/evaluation.md is the reference
 It imports no detector: anything with the :class:`DetectorLike` attributes can be judged.
 """
 
+from spoofbench.evaluation.compare import beats_bound, bound_beaten
 from spoofbench.evaluation.data import CalibrationSet, RowSelector, TestSet, scored_rows, stretches
 from spoofbench.evaluation.judge import (
     DetectorLike,
@@ -43,6 +44,8 @@ from spoofbench.evaluation.rules import (
 )
 
 __all__ = [
+    "beats_bound",
+    "bound_beaten",
     "PAPER_GAMMA",
     "RUN_RULES",
     "ByScoreKind",

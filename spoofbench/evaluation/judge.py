@@ -121,6 +121,8 @@ class DetectorResult:
     description: str = ""
     score_kind: str = "statistic"
     is_bound: bool = False
+    #: For a bound: ``"bound"``, or ``"reference: why"`` where its model is not exact.
+    bound_status: str | None = None
     params: dict[str, Any] = field(default_factory=dict)
     threshold: float = math.nan
     threshold_rule: str = ""
@@ -139,13 +141,21 @@ class DetectorResult:
         """The JSON-ready fields (everything but the raw scores)."""
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "scores"}
 
+    @property
+    def label(self) -> str:
+        """What the table adds to a bound's name: ``(bound)``, or ``(reference)`` where the
+        bound's model cannot represent the run (docs/scoring.md, 'The bound')."""
+        if not self.is_bound:
+            return ""
+        return " (bound)" if (self.bound_status or "bound") == "bound" else " (reference)"
+
     def row(self) -> dict[str, Any]:
         """The leaderboard row (``spoofbench run``'s table): the columns of
         docs/scoring.md, 'Run tables', and the ``_low``/``_high`` bounds the table shows
         beside detection rate and delay."""
         ev, harm = self.events, self.harm
         return {
-            "detector": self.name + (" (bound)" if self.is_bound else ""),
+            "detector": self.name + self.label,
             "detection_rate": ev.get("detection_rate", math.nan),
             "detection_rate_low": ev.get("detection_rate_low", math.nan),
             "detection_rate_high": ev.get("detection_rate_high", math.nan),
@@ -271,6 +281,38 @@ def _score(det: Any, name: str, table: pd.DataFrame, step: str) -> np.ndarray:
     return scores
 
 
+def score_all(det: Any, name: str, tables: Sequence[pd.DataFrame], step: str) -> list[np.ndarray]:
+    """:func:`_score` of every table; a detector with ``score_many(tables)`` (many
+    episodes at once, e.g. stepped in lockstep: docs/evaluation.md, 'Scoring many
+    episodes at once') is handed copies of them all in one call, and checked table by
+    table just the same."""
+    many = getattr(det, "score_many", None)
+    if many is None:
+        return [_score(det, name, t, step) for t in tables]
+    mine = [t.copy() for t in tables]
+    try:
+        values = many(mine)
+    except Exception as exc:
+        raise _Failed(f"detector {name!r} failed to score: {exc} ({step})") from None
+    if not isinstance(values, Sequence) or len(values) != len(tables):
+        raise _Failed(
+            f"detector {name!r}: score_many returned {type(values).__name__} for "
+            f"{len(tables)} tables ({step}); return one score array per table"
+        )
+    error = getattr(det, "error_", None)
+    out = [
+        _checked(v, f"detector {name!r}", len(t), step, error)
+        for v, t in zip(values, tables, strict=True)
+    ]
+    for i, (copy, table) in enumerate(zip(mine, tables, strict=True)):
+        if not copy.equals(table):
+            raise _Failed(
+                f"detector {name!r} modified its input table {i + 1} in score_many ({step}); "
+                "a detector must not change its inputs (work on a copy)"
+            )
+    return out
+
+
 # -- thresholds ----------------------------------------------------------------------------
 
 
@@ -297,7 +339,7 @@ def _threshold(det: Any, name: str, rule: ThresholdRule, frames: _Frames) -> Thr
                 f"threshold rule {leaf.describe()!r} needs clean calibration data; give "
                 "calibration episodes"
             )
-        scores = [_score(det, name, t, "calibration") for t in frames.threshold]
+        scores = score_all(det, name, frames.threshold, "calibration")
         clean = clean_scores(cal.threshold_episodes, scores, cal.scored)
     try:
         found = leaf.find(clean)
@@ -394,7 +436,7 @@ def _records(
 def _harm_known(ep: Episode, harm: str) -> bool:
     """Whether ``ep`` has the truth a harm time is computed from (AV-GPS has neither)."""
     columns = ("offset_e", "offset_n") + (LANE_COLUMNS if harm == "lane_exit" else ())
-    return all(c in ep.frame for c in columns)
+    return all(c in ep.frame and ep.frame[c].notna().any() for c in columns)
 
 
 def _harm_fields(ep: Episode, start: int, stop: int, detection_s: float | None) -> dict[str, Any]:
@@ -525,6 +567,9 @@ def _blank(det: Any, test: TestSet) -> DetectorResult:
         description=getattr(cls, "description", ""),
         score_kind=getattr(det, "score_kind", "statistic"),
         is_bound=bool(getattr(det, "is_bound", False)),
+        bound_status=str(getattr(det, "status", "bound"))
+        if getattr(det, "is_bound", False)
+        else None,
         params=_params(det),
         scores=[np.full(len(ep), np.nan) for ep in test.all_episodes],
     )
@@ -574,7 +619,7 @@ def _judge(
     if result.error is not None:
         return result
     try:
-        scores = [_score(det, result.name, t, "scoring") for t in frames.scoring]
+        scores = score_all(det, result.name, frames.scoring, "scoring")
     except _Failed as failure:
         result.error = str(failure)
         return result

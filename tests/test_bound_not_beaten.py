@@ -1,0 +1,146 @@
+"""No detector beats the bound; one that reads the truth does, and is flagged.
+
+Issue 10's yardstick test: on every attack family, on the ``automotive`` and ``rtk``
+profiles, at 0.1, 0.5 and 2 (m/s, m/s² or m) — the realistic consistent-velocity spoofer,
+plus the naive truthful ramp that a position-versus-Doppler check catches — no built-in
+detector beats the bound by more than the sampling error, at thresholds set on the same
+clean calibration driving (traffic the test never sees). A detector that cheats (it
+rebuilds each episode's clean twin through a side channel and fires where the frames
+differ) must be flagged: in the table, in metrics.json and by the exit status.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from spoofbench.attacks import make_attack
+from spoofbench.detectors import builtin_detectors, make_detector
+from spoofbench.evaluation import (
+    CalibrationSet,
+    FixedThreshold,
+    TargetFalseAlarmRate,
+    TestSet,
+    bound_beaten,
+    judge,
+)
+from spoofbench.recipes import build_many, recipe
+from spoofbench.run_config import calibration_seeds
+from spoofbench.world import load_scenario
+
+FAMILIES = ("ramp", "drift", "meander", "step")
+RATES = (0.1, 0.5, 2.0)
+EPISODES = 6
+#: 0.4 h of calibration resolves a target of 5 false alarms per hour.
+CALIBRATION_HOURS, TARGET = 0.4, 5.0
+
+
+@pytest.fixture(scope="module", params=["automotive", "rtk"])
+def world(request):
+    profile = request.param
+    sc = load_scenario("highway")
+    cal = [
+        recipe(sc, traffic, sensor_seed=sensor, profile=profile)
+        for traffic, sensor in calibration_seeds(0, EPISODES, CALIBRATION_HOURS, sc.duration_s)
+    ]
+    clean = [recipe(sc, s, profile=profile) for s in range(EPISODES)]
+    built = build_many([*clean, *cal], progress=False)
+    calibration = CalibrationSet(fit=built[EPISODES:])
+    rule = TargetFalseAlarmRate(TARGET)
+    competitors = []
+    for name in builtin_detectors():
+        det = make_detector(name)
+        if det.is_bound:
+            continue
+        judge(det, calibration, TestSet((), clean=built[:EPISODES]), rule)
+        competitors.append(det)
+    return sc, profile, calibration, built[:EPISODES], competitors
+
+
+def _cells():
+    for family in FAMILIES:
+        for rate in RATES:
+            yield family, rate, "consistent"
+    for rate in RATES:
+        yield "ramp", rate, "truthful"
+
+
+@pytest.mark.parametrize(("family", "rate", "velocity"), list(_cells()))
+def test_no_builtin_detector_beats_the_bound(world, family, rate, velocity):
+    sc, profile, calibration, twins, competitors = world
+    attack = make_attack(family, rate=rate, velocity=velocity, onset_s=[20.0, 45.0])
+    attacked = build_many(
+        [recipe(sc, s, profile=profile, attack=attack) for s in range(EPISODES)], progress=False
+    )
+    test = TestSet(attacked, clean=twins)
+    bound = make_detector(
+        "bound", profile=profile, **type(make_detector("bound")).params_for_attack(attack)
+    )
+    results = [judge(bound, calibration, test, TargetFalseAlarmRate(TARGET))]
+    assert results[0].error is None and results[0].bound_status == "bound"
+    for det in competitors:
+        results.append(judge(det, None, test, FixedThreshold(det.threshold)))
+    assert all(r.error is None for r in results), [r.error for r in results if r.error]
+    assert bound_beaten(results) == []
+    if rate >= 0.5 and family != "step":
+        assert results[0].events["detection_rate"] == 1.0  # the bound sees what is there
+
+
+CHEAT = '''
+    """Reads the truth through a side channel: it rebuilds the clean twins and fires where
+    the frames differ from them (a cheat the run must flag)."""
+    import numpy as np
+
+    import spoofbench
+    from spoofbench.recipes import build_many, recipe
+    from spoofbench.world import load_scenario
+
+    class Cheat(spoofbench.Detector):
+        """Fires where the GNSS differs from the clean twin (it knows the truth)."""
+
+        uses = ("gnss_e",)
+
+        def __init__(self, env=None, **kwargs):
+            super().__init__(env, **kwargs)
+            sc = load_scenario("highway")
+            eps = build_many([recipe(sc, s) for s in range(6)], workers=1, progress=False)
+            self.twins = [e.frame["gnss_e"].to_numpy() for e in eps]
+
+        def update(self, frame):
+            return 0.0
+
+        def score_batch(self, obs):
+            g = obs["gnss_e"].to_numpy()
+            for twin in self.twins:
+                if len(twin) == len(g) and np.array_equal(twin[:50], g[:50], equal_nan=True):
+                    moved = ~((twin == g) | (np.isnan(twin) & np.isnan(g)))
+                    return 100.0 * np.maximum.accumulate(moved).astype(float)
+            return np.zeros(len(g))
+
+    spoofbench.register_detector("cheat", Cheat)
+'''
+
+
+def test_a_detector_that_reads_the_truth_is_flagged(tmp_path):
+    plugin = tmp_path / "cheat.py"
+    plugin.write_text(textwrap.dedent(CHEAT))
+    out = tmp_path / "run"
+    command = [
+        str(Path(sys.executable).parent / "spoofbench"), "run", "--attack", "ramp",
+        "--rate", "0.05", "--velocity", "truthful", "--episodes", "6", "--calibration-hours", "0.3",
+        "--plugin", str(plugin), "--detector", "bound", "--detector", "cheat", "--out",
+        str(out), "--no-progress",
+    ]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 3, done.stderr
+    assert "cheat beat the bound" in done.stderr
+    table = (out / "table.txt").read_text()
+    assert "cheat (BEATS THE BOUND)" in table and "BOUND BEATEN: cheat beats bound" in table
+    beaten = json.loads((out / "metrics.json").read_text())["bound_beaten"]
+    assert [b["detector"] for b in beaten] == ["cheat"]
+    assert "median delay" in beaten[0]["why"] or "detection rate" in beaten[0]["why"]
