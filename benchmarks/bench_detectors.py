@@ -56,11 +56,40 @@ def batch_seconds(detectors: dict, obs, rounds: int) -> dict[str, float]:
     return best
 
 
+def bound_lockstep(n: int, rounds: int) -> str:
+    """The bound as the runner uses it: ``score_many`` of ``n`` emulated highway episodes
+    (clean, automotive; traffic from the cache), stepped in lockstep."""
+    from spoofbench.recipes import build_many, recipe
+    from spoofbench.world import load_scenario
+
+    scenario = load_scenario("highway")
+    tables = [
+        e.observations()
+        for e in build_many([recipe(scenario, s) for s in range(n)], progress=False)
+    ]
+    bound = make_detector("bound")
+    best = min(_timed(bound.score_many, tables) for _ in range(max(1, rounds // 3)))
+    frames = sum(len(t) for t in tables)
+    return f"bound, {n} highway episodes in lockstep: {frames / best:,.0f} frames/s ({best:.2f} s)"
+
+
+def _timed(fn, *args) -> float:
+    t0 = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0, help="episode length")
     parser.add_argument("--rounds", type=int, default=7, help="timed batch rounds")
     parser.add_argument("--no-stream", action="store_true", help="skip streaming latency")
+    parser.add_argument(
+        "--bound-episodes",
+        type=int,
+        default=40,
+        help="emulated highway episodes the bound scores in lockstep (0: skip)",
+    )
     args = parser.parse_args()
     print(f"cores: {os.cpu_count()}; {reference_line()}")
     episode = handmade_episode(1, duration_s=60 * args.minutes, attack="ramp", rate=0.5)
@@ -75,6 +104,8 @@ def main() -> None:
         fps = len(obs) / s
         mark = "ok" if fps >= GOAL_RATIO * cusum else "BELOW"
         print(f"{name:<12} {fps:>15,.0f} {fps / cusum:>8.2f}  {mark}")
+    if args.bound_episodes:
+        print(bound_lockstep(args.bound_episodes, args.rounds))
     if args.no_stream:
         return
     print(f"{'detector':<12} {'stream µs/step':>15} {'stream frames/s':>16}")

@@ -4,11 +4,10 @@ One run is:
 
 1. **episodes** — ``episodes`` test seeds of one scenario, each built twice (paired):
    attacked and clean, from the same cached traffic and the same sensor noise;
-2. **calibration** — clean episodes on their own traffic: ``episodes`` trajectories whose
-   traffic seeds are never test seeds, each replayed with fresh sensor seeds (never test
-   seeds either) until ``calibration_hours`` of driving
-   (:func:`~spoofbench.run_config.calibration_seeds`): sensor noise costs no simulation,
-   and the held-out clean twins are never calibration data. Each detector is fitted
+2. **calibration** — ``calibration_hours`` of clean driving, every episode its own drive,
+   whose traffic and sensor seeds are never test seeds
+   (:func:`~spoofbench.run_config.calibration_seeds`), so the held-out clean twins are
+   never calibration data. Each detector is fitted
    (reference statistics such as Σ) and thresholded there by the run's threshold rule
    (``threshold_rule``: "far", the default, calibrates every detector to
    ``target_far_per_hour``; "gamma" leaves probabilities at γ = 0.5). Labels are never

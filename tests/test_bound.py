@@ -127,6 +127,31 @@ def test_what_the_model_cannot_represent_is_a_reference(highway):
     assert Bound(**Bound.params_for_context(highway, "rtk")).status == "bound"
 
 
+class Wobble(Attack):
+    """A plugin family with a parameter of its own."""
+
+    family = "wobble-test"
+
+    def __init__(self, rate, *, wobble: float = 1.0, **options):
+        super().__init__(rate, **options)
+        self.wobble = wobble
+
+    def magnitude(self, tau):
+        return self.rate * tau * (1.0 + 0.1 * self.wobble * np.sin(tau))
+
+
+def test_a_plugin_attacks_own_parameters_reach_the_bound():
+    register_attack("wobble-test", Wobble, overwrite=True)
+    attack = make_attack("wobble-test", rate=0.2, wobble=3.0, onset_s=10.0)
+    bound = Bound(**Bound.params_for_attack(attack))
+    assert bound.status == "bound" and bound.attack["wobble"] == 3.0
+    tau = np.linspace(0.0, 20.0, 201)
+    np.testing.assert_allclose(bound.shape(tau)[0], 0.2 * tau * (1 + 0.3 * np.sin(tau)))
+    with pytest.raises(ConfigError) as info:
+        Bound(attack={"family": "wobble-test", "rate": 0.2, "wiggle": 1.0})
+    assert str(info.value).startswith("bound: option attack:") and "wiggle" in str(info.value)
+
+
 def test_every_attack_parameter_reaches_the_bound_but_the_onset():
     attack = make_attack("meander", rate=0.3, period_s=12.0, cap=4.0, onset_fraction=[0.2, 0.4])
     told = Bound.params_for_attack(attack)["attack"]

@@ -101,7 +101,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=[],
         metavar="NAME",
         help="detector to score (repeatable; default: every built-in except the "
-        "oracle bound); the recorded EKF row is always included",
+        "bound); the recorded EKF row is always included",
     )
     track = av.add_mutually_exclusive_group()
     track.add_argument(
@@ -494,7 +494,7 @@ def format_markdown(report: dict[str, Any]) -> str:
         "- **Tracks**: *normal* shows every column; *quality-blind* hides the shortcut "
         "columns (HDOP, satellites, fix flag, clock, EKF flag; `docs/avgps.md`).",
         "- **Rows**: `ekf-recorded` is the autopilot's recorded EKF Detector (D3 only, "
-        "the same on both tracks). The `oracle` is not evaluated: it is a bound told a "
+        "the same on both tracks). The `bound` is not evaluated: it is told a "
         "synthetic attack's shape, and AV-GPS attacks have none.",
         "- Metrics: F1, FAR = FP/(FP+TN), FNR = FN/(FN+TP), accuracy and precision at the "
         "threshold; ROC-AUC and PR-AUC of the raw score. – = undefined.",

@@ -124,7 +124,7 @@ class Detector(gym.Wrapper, gym.utils.RecordConstructorArgs, metaclass=_Detector
     description: ClassVar[str] = ""
     score_kind: ClassVar[ScoreKind] = "statistic"
     default_threshold: ClassVar[float] = 0.5
-    #: A bound (e.g. an oracle told the truth attack shape) is reported, never ranked.
+    #: A bound (told the true attack and sensor models) is reported, never ranked.
     is_bound: ClassVar[bool] = False
     #: A scheduling hint: judging starts detectors with a higher cost first, so the
     #: slowest one is not started last. It never changes a number.

@@ -500,6 +500,17 @@ class Bound(Detector):
     def _status(self) -> str:
         """``"bound"``, or ``"reference: why"`` where the model is not the generator's."""
         attack = self._attack_
+        rebuilt = _plain(attack.get_params())
+        lost = sorted(
+            k
+            for k, v in self.attack.items()
+            if k != "family" and not k.startswith("onset") and rebuilt.get(k, object()) != v
+        )
+        if lost:
+            return (
+                f"reference: attack parameter(s) {', '.join(lost)} did not reach the bound's "
+                f"copy of {attack.family!r} unchanged"
+            )
         overridden = sorted(
             name
             for klass in type(attack).__mro__
