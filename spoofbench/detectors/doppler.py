@@ -287,17 +287,45 @@ class Doppler(Detector):
     # -- batch ---------------------------------------------------------------------------
     def score_batch(self, obs: pd.DataFrame) -> np.ndarray:
         """The filter over the whole table, then every candidate onset at once, lag by lag."""
+        return self.score_many([obs])[0]
+
+    def score_many(self, tables: Sequence[pd.DataFrame]) -> list[np.ndarray]:
+        """:meth:`score_batch` of many tables, their lag loops run once over all of them
+        (runs never span two tables, so the candidates of one never see another's frames;
+        every value is the one the table alone gives)."""
         self.begin_episode()
+        parts = [self._innovations(obs) for obs in tables]
+        sizes = [len(part[0]) for part in parts]
+        offsets = np.cumsum([0, *(int(part[1].max(initial=-1)) + 1 for part in parts)])
+        run = np.concatenate(
+            [
+                np.where(part[1] >= 0, part[1] + off, -1)
+                for part, off in zip(parts, offsets, strict=False)
+            ]
+            or [np.zeros(0, dtype=np.int64)]
+        )
+        t, nu_e, nu_n, gain, f_var = (
+            np.concatenate([part[i] for part in parts] or [np.zeros(0)]) for i in (0, 2, 3, 4, 5)
+        )
+        scores = self._lags(t, run, nu_e, nu_n, gain, f_var)
+        bounds = np.cumsum([0, *sizes])
+        return [
+            finish_batch(self, scores[lo:hi].copy())
+            for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
+        ]
+
+    def _innovations(self, obs: pd.DataFrame) -> tuple[np.ndarray, ...]:
+        """Times, run of each frame (-1: none), the filter's innovations, gains and
+        innovation variances of one table."""
         r, avail, _ = doppler_residuals(obs)
         n = len(obs)
-        scores = np.zeros(n)
-        if not avail.any():
-            return finish_batch(self, scores)
-        noise = self._noise()
         t = obs["t"].to_numpy(float)
-        run = np.full(n, -1)  # the run of each frame (-1: none)
+        run = np.full(n, -1)
         nu_e, nu_n = np.zeros(n), np.zeros(n)
         gain, f_var = np.zeros(n), np.ones(n)
+        if not avail.any():  # no Doppler run: nothing to score (and nothing to fit on)
+            return t, run, nu_e, nu_n, gain, f_var
+        noise = self._noise()
         for index, (anchor, end) in enumerate(_runs(avail)):
             run[anchor:end] = index
             y = np.cumsum(r[anchor + 1 : end], axis=0).tolist()
@@ -312,10 +340,24 @@ class Doppler(Detector):
                 a_e, a_n = a_e + k * e, a_n + k * north
                 p = (1.0 - k) * prior
                 nu_e[i], nu_n[i], gain[i], f_var[i] = e, north, k, f
+        return t, run, nu_e, nu_n, gain, f_var
+
+    def _lags(
+        self,
+        t: np.ndarray,
+        run: np.ndarray,
+        nu_e: np.ndarray,
+        nu_n: np.ndarray,
+        gain: np.ndarray,
+        f_var: np.ndarray,
+    ) -> np.ndarray:
+        """Every candidate onset's GLR, lag by lag (slices, no gathers)."""
+        n = len(t)
+        scores = np.zeros(n)
         mu, q = np.zeros(n), np.zeros(n)
         v_e, v_n = np.zeros(n), np.zeros(n)
         for lag in range(1, n):
-            m = n - lag  # candidates j < m, scored at k = j + lag (slices, no gathers)
+            m = n - lag  # candidates j < m, scored at k = j + lag
             # Streaming's rule: same run, and the onset within the window.
             ok = (run[:m] >= 0) & (run[lag:] == run[:m]) & (t[lag:] - t[:m] <= self.window_s)
             if not ok.any():
@@ -328,7 +370,7 @@ class Doppler(Detector):
             q[:m] = q[:m] + rho * rho / f_var[lag:]
             lam = np.where(ok, glr(np.column_stack([v_e[:m], v_n[:m]]), q[:m]), 0.0)
             scores[lag:] = np.maximum(scores[lag:], lam)
-        return finish_batch(self, scores)
+        return scores
 
 
 def glr(v: np.ndarray, q: np.ndarray) -> np.ndarray:
