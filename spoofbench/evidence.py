@@ -114,6 +114,14 @@ class ResidualNormalizer:
 
     def set_sigma(self, sigma: np.ndarray) -> ResidualNormalizer:
         sigma = np.asarray(sigma, dtype=float)
+        if sigma.shape != (2, 2) or not np.isfinite(sigma).all():
+            # eigh would return NaNs (or raise LinAlgError) and every score would be NaN
+            raise DataError(
+                f"residual covariance Σ must be a finite 2×2 matrix, got "
+                f"{' '.join(np.array2string(sigma, precision=3).split())}; the normal "
+                "reference data hold positions or times too large for float64 (give "
+                "metres in a local east/north frame and seconds)"
+            )
         w, v = np.linalg.eigh(sigma + self.eps * np.eye(2))
         if np.any(w <= 0):
             raise DataError("residual covariance Σ is not positive definite")
@@ -127,10 +135,24 @@ class ResidualNormalizer:
         return r @ self.whitener_.T
 
 
+def _overflow(rows: np.ndarray) -> DataError:
+    """The one-line error for evidence that float64 cannot hold (never a silent inf)."""
+    shown = ", ".join(str(int(r)) for r in rows[:5])
+    more = f" (+{len(rows) - 5} more)" if len(rows) > 5 else ""
+    return DataError(
+        f"evidence overflows float64 at row {shown}{more}: columns gnss_e/gnss_n or t hold "
+        "values too large to difference (e.g. 1e300); give positions in metres in a "
+        "local east/north frame and times in seconds"
+    )
+
+
 def compute_evidence(
     obs: pd.DataFrame, normalizer: ResidualNormalizer, leak: float = 0.95
 ) -> np.ndarray:
-    """The ``(n, len(FEATURES))`` evidence matrix of one observation table (batch path)."""
+    """The ``(n, len(FEATURES))`` evidence matrix of one observation table (batch path).
+
+    Finite on every valid episode of physical size; positions or times so large that
+    their differences overflow raise :class:`DataError` instead of scoring an inf."""
     r, a0, gd, md = raw_residuals(obs)
     eta0 = normalizer.transform(r)
     first = segment_starts(obs["segment"].to_numpy())
@@ -148,7 +170,7 @@ def compute_evidence(
         run = eta0[i] if first[i] else leak * run + eta0[i]
         acc[i] = run
     norm = np.linalg.norm
-    return np.column_stack(
+    matrix = np.column_stack(
         [
             eta0,
             norm(eta0, axis=1),
@@ -165,6 +187,10 @@ def compute_evidence(
             a2,
         ]
     )
+    bad = np.flatnonzero(~np.isfinite(matrix).all(axis=1))
+    if len(bad):
+        raise _overflow(bad)
+    return matrix
 
 
 class EvidenceStream:
@@ -178,6 +204,7 @@ class EvidenceStream:
         self.reset()
 
     def reset(self) -> None:
+        self._row = 0  # frames since reset, for the overflow error
         self._prev: Mapping[str, float] | None = None
         self._eta0 = np.zeros(2)
         self._eta1 = np.zeros(2)
@@ -210,7 +237,7 @@ class EvidenceStream:
         self._acc = eta0 if new_segment else self.leak * self._acc + eta0
         self._prev, self._eta0, self._eta1, self._a0, self._a1 = dict(frame), eta0, eta1, a0, a1
         norm = np.linalg.norm
-        return np.array(
+        row = np.array(
             [
                 *eta0,
                 norm(eta0),
@@ -227,3 +254,7 @@ class EvidenceStream:
                 float(a2),
             ]
         )
+        if not np.isfinite(row).all():  # the batch path's error, at this frame
+            raise _overflow(np.array([self._row]))
+        self._row += 1
+        return row
