@@ -2,7 +2,10 @@
 
 Each subcommand lives in :mod:`spoofbench.commands` as a module with
 ``add_parser(subparsers)``; the parser it adds sets ``func``. Errors a user can fix are
-printed as one line (``spoofbench: error: …``) with exit status 2, never a traceback.
+printed as one line (``spoofbench: error: …``) with exit status 2, never a traceback;
+Ctrl-C at any point of a command (its imports included) is one line and exit status 130.
+``SPOOFBENCH_DEBUG=1`` shows the full traceback instead, for developers
+(docs/ARCHITECTURE.md, 'Errors').
 
 A command line that names its command imports that command's module only (``spoofbench
 detectors`` never loads the simulator, torch or the training code); ``spoofbench --help``
@@ -12,7 +15,9 @@ and a bad command name import them all, to list them.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import traceback
 from collections.abc import Sequence
 from importlib import import_module
 
@@ -20,6 +25,8 @@ from spoofbench.errors import SpoofbenchError
 
 #: Subcommand modules, in the order ``spoofbench --help`` lists them.
 COMMANDS = ("run", "episode", "detectors", "check", "data", "eval", "train", "ablate")
+#: Set to 1 to see the full traceback of a one-line error or an interrupt.
+DEBUG_ENV = "SPOOFBENCH_DEBUG"
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -55,7 +62,29 @@ def named_command(argv: Sequence[str]) -> str | None:
     return argv[0] if argv and argv[0] in COMMANDS else None
 
 
+def debug() -> bool:
+    """Whether ``$SPOOFBENCH_DEBUG`` asks for tracebacks (any value but empty, 0, false, no)."""
+    return os.environ.get(DEBUG_ENV, "").strip().lower() not in ("", "0", "false", "no")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command line; every way out is an exit status and at most one line."""
+    try:
+        return _main(argv)
+    except SpoofbenchError as exc:
+        _show_traceback()
+        print(f"spoofbench: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # e.g. `spoofbench detectors | head`
+        sys.stderr.close()
+        return 0
+    except KeyboardInterrupt as exc:
+        _show_traceback()
+        print(f"spoofbench: {interrupted(exc)}", file=sys.stderr)
+        return 130
+
+
+def _main(argv: Sequence[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     command = named_command(argv)
     parser = build_parser([command] if command else COMMANDS)
@@ -63,17 +92,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not hasattr(args, "func"):
         parser.print_help()
         return 2
-    try:
-        return int(args.func(args) or 0)
-    except SpoofbenchError as exc:
-        print(f"spoofbench: error: {exc}", file=sys.stderr)
-        return 2
-    except BrokenPipeError:  # e.g. `spoofbench detectors | head`
-        sys.stderr.close()
-        return 0
-    except KeyboardInterrupt:
-        print("spoofbench: interrupted; finished work is kept", file=sys.stderr)
-        return 130
+    return int(args.func(args) or 0)
+
+
+def interrupted(exc: KeyboardInterrupt) -> str:
+    """The line for Ctrl-C: a run's interrupt says what its folder holds."""
+    folder, published = getattr(exc, "folder", None), getattr(exc, "published", None)
+    if folder is None or published is None:
+        return "interrupted"
+    if published:
+        return f"interrupted after the run was complete; its result is in {folder}"
+    return f"interrupted; the run was not written and {folder} holds what it held before"
+
+
+def _show_traceback() -> None:
+    if debug():
+        traceback.print_exc()
 
 
 if __name__ == "__main__":

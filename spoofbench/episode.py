@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from spoofbench import atomic
-from spoofbench.errors import DataError
+from spoofbench.errors import ConfigError, DataError
 
 #: Columns every episode has and a detector may see.
 OBS_COLUMNS: tuple[str, ...] = (
@@ -133,21 +133,80 @@ class Episode:
 
     # -- files -------------------------------------------------------------------------
     def to_csv(self, path: str | Path) -> None:
-        """Write the table atomically, with metadata in a ``.json`` file beside it."""
-        path = Path(path)
+        """Write the table atomically, with metadata in a ``.json`` file beside it.
+
+        A folder at either path is refused before anything is written (a rename cannot
+        replace a folder, and half an episode, CSV without metadata, must not appear).
+        """
+        path = check_csv_target(path)
         atomic.write_with(path, lambda tmp: self.frame.to_csv(tmp, index=False))
-        atomic.write_json(path.with_suffix(path.suffix + ".json"), self.meta)
+        atomic.write_json(meta_path(path), self.meta)
 
     @classmethod
     def read_csv(cls, path: str | Path) -> Episode:
+        """Read an episode CSV and its ``.json`` metadata (optional); a metadata file that
+        cannot be read or is not a JSON object is one error naming it."""
         path = Path(path)
         try:
             frame = pd.read_csv(path)
         except (OSError, pd.errors.ParserError, UnicodeDecodeError) as exc:
             raise DataError(f"{path}: cannot read episode CSV: {exc}") from None
-        meta_path = path.with_suffix(path.suffix + ".json")
-        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
-        return cls(frame, meta, source=str(path))
+        except pd.errors.EmptyDataError:
+            raise DataError(f"{path}: the episode CSV is empty; write it again") from None
+        return cls(frame, read_meta(path), source=str(path))
+
+
+def check_csv_target(path: str | Path) -> Path:
+    """``path`` as a Path, once neither it nor its metadata file is a folder (what
+    ``spoofbench episode --out`` checks before it simulates anything)."""
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(
+            f"{path}: is a folder; give a CSV file path for the episode, e.g. "
+            f"{path / 'episode.csv'}"
+        )
+    if meta_path(path).is_dir():
+        raise ConfigError(
+            f"{meta_path(path)}: is a folder where the episode's metadata file goes; "
+            "remove it or write the episode under another name"
+        )
+    return path
+
+
+def meta_path(path: str | Path) -> Path:
+    """The metadata file of an episode CSV: ``<name>.csv.json`` beside it."""
+    path = Path(path)
+    return path.with_suffix(path.suffix + ".json")
+
+
+def read_meta(path: str | Path) -> dict[str, Any]:
+    """The metadata of the episode CSV at ``path`` ({} when it has no ``.json`` file)."""
+    target = meta_path(path)
+    if not target.exists():
+        return {}
+    fix = f"fix it, or delete it to read {Path(path).name} without metadata"
+    try:
+        meta = json.loads(target.read_text(encoding="utf-8"))
+    except IsADirectoryError:
+        raise DataError(f"{target}: is a folder, not the episode's metadata file; {fix}") from None
+    except OSError as exc:
+        raise DataError(f"{target}: cannot read the episode metadata ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise DataError(
+            f"{target}: byte {exc.start} is not UTF-8, so this is not the episode's metadata "
+            f"JSON; {fix}"
+        ) from None
+    except json.JSONDecodeError as exc:
+        raise DataError(
+            f"{target}: broken episode metadata (JSON: {exc.msg} at line {exc.lineno}, "
+            f"column {exc.colno}); {fix}"
+        ) from None
+    if not isinstance(meta, dict):
+        raise DataError(
+            f"{target}: episode metadata must be a JSON object {{...}}, got "
+            f"{type(meta).__name__}; {fix}"
+        )
+    return meta
 
 
 def segment_slices(segment: np.ndarray) -> Iterator[tuple[int, slice]]:

@@ -34,8 +34,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from spoofbench.episode import check_csv_target
     from spoofbench.recipes import make_episode
 
+    check_csv_target(args.out)  # before the simulation, not after
     episode = make_episode(
         args.env,
         args.seed,
