@@ -3,7 +3,8 @@
 Registered on ``import spoofbench`` as ``spoofbench/SpoofEnv-v0`` (``Dict`` observation)
 and ``spoofbench/SpoofEnvFlat-v0`` (flat float32 ``Box``, ``obs_mode="box"``). The
 observation is what a car sees; truth (label, true position, attack offset) is only in
-``info["truth"]``. Detectors are wrappers that read the observation and never ``info``.
+``info["truth"]``, and not even there with ``truth_in_info=False`` (what the streaming
+harness uses). Detectors are wrappers that read the observation and never ``info``.
 docs/environment.md is the reference for the spaces, the seeding and every keyword.
 
 While a frame has no fix (``gnss_valid = 0``) its GNSS fields read 0.0, since a
@@ -106,6 +107,11 @@ class SpoofEnv(gym.Env):
     obs_mode:
         ``"dict"`` (default) or ``"box"``: a float32 vector in :attr:`columns` order,
         the form stable-baselines3 and other RL libraries take as it is.
+    truth_in_info:
+        True (default): ``info["truth"]`` holds the frame's truth. False: ``info`` has no
+        ``truth`` key, so a wrapper stacked on the env cannot read it; the streaming
+        harness scores from its own copy of the episodes (docs/environment.md,
+        'Truth in info').
     """
 
     metadata = {"render_modes": []}
@@ -123,6 +129,7 @@ class SpoofEnv(gym.Env):
         mode: str = "replay",
         cache_dir: str | Path | None = None,
         obs_mode: str = "dict",
+        truth_in_info: bool = True,
     ) -> None:
         if mode not in MODES:
             raise ConfigError(f"unknown SpoofEnv mode {mode!r}; known: {', '.join(MODES)}")
@@ -140,8 +147,15 @@ class SpoofEnv(gym.Env):
                 "SpoofEnv: sensor_seed needs seed too (the sensor seed follows the traffic "
                 "seed at the offset sensor_seed - seed); pass seed= as well"
             )
+        if not isinstance(truth_in_info, bool):
+            raise ConfigError(
+                f"SpoofEnv: truth_in_info must be True or False, got {truth_in_info!r}"
+            )
+        seed = _seed_value(seed, "SpoofEnv(seed=...)")
+        sensor_seed = _seed_value(sensor_seed, "SpoofEnv(sensor_seed=...)")
         self.mode = mode
         self.obs_mode = obs_mode
+        self.truth_in_info = truth_in_info
         self.cache_dir = cache_dir
         self._fixed = episode
         self._first_seed = None if seed is None else int(seed)
@@ -169,9 +183,16 @@ class SpoofEnv(gym.Env):
         self.episode: Episode | None = None
         self._index = 0
         self._n = 0
+        self._started = False
 
     # -- gymnasium API -------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        seed = _seed_value(seed, "SpoofEnv.reset(seed=...)")
+        if options is not None and not isinstance(options, dict):
+            raise ConfigError(
+                f"SpoofEnv.reset(options=...) takes a dict, got {type(options).__name__}; "
+                "e.g. options={'episode': episode}"
+            )
         if seed is None and self._first_seed is not None:
             seed = self._first_seed
         self._first_seed = None
@@ -197,9 +218,12 @@ class SpoofEnv(gym.Env):
             frame = None
         obs, info = self._emit(frame)
         info.update(seeds)
+        self._started = True
         return obs, info
 
     def step(self, action: Any):
+        if not self._started:
+            raise gym.error.ResetNeeded("SpoofEnv.step() before reset(); call reset() first")
         if self._index >= self._n - 1:
             raise gym.error.ResetNeeded("the episode has ended; call reset()")
         self._index += 1
@@ -228,8 +252,9 @@ class SpoofEnv(gym.Env):
             )
         if not isinstance(episode, Episode):
             raise ConfigError(
-                f"reset(options={{'episode': ...}}) needs a spoofbench Episode, "
-                f"got {type(episode).__name__}"
+                f"reset(options={{'episode': ...}}) needs a spoofbench Episode, got "
+                f"{type(episode).__name__} {_short(episode)}; pass an Episode (e.g. from "
+                "spoofbench.make_episode or Episode.read_csv)"
             )
         if tuple(observation_space(episode.obs_columns).spaces) != self.columns:
             raise ConfigError(
@@ -264,6 +289,8 @@ class SpoofEnv(gym.Env):
             obs: Any = np.array(row, dtype=np.float32)
         else:
             obs = {c: np.array(row[j], dtype=np.float64) for j, c in enumerate(self.columns)}
+        if not self.truth_in_info:
+            return obs, {"step": i, "t": t}
         return obs, {TRUTH_KEY: truth, "step": i, "t": t}
 
     def _start_live(self) -> dict[str, float]:
@@ -289,3 +316,21 @@ class SpoofEnv(gym.Env):
     def _attacked(self, frame: dict[str, float]) -> dict[str, float]:
         attack = self._recipe.attack
         return attack.step(frame) if attack is not None else frame
+
+
+def _seed_value(seed: Any, where: str) -> int | None:
+    """``seed`` as an int (None stays None), or a one-line error: a bool is not a seed
+    (``True`` would silently be seed 1), nor is a negative number or a float."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ConfigError(
+            f"{where}: a seed is a non-negative integer or None, got {_short(seed)} "
+            f"({type(seed).__name__})"
+        )
+    return int(seed)
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."

@@ -16,8 +16,13 @@ metrics — and every other detector's numbers stay exactly what they are withou
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Callable, Mapping, Sequence
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from functools import cached_property
 from typing import Any, Protocol
@@ -27,7 +32,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from spoofbench.episode import Episode
-from spoofbench.errors import ConfigError
+from spoofbench.errors import ConfigError, one_line
 from spoofbench.evaluation.data import (
     CalibrationSet,
     TestSet,
@@ -176,19 +181,83 @@ class _Failed(Exception):
     """A detector broke the contract at one step (the message names it and the step)."""
 
 
-# -- the tables each detector is handed a copy of ------------------------------------------
+# -- the tables each detector is handed a view of -------------------------------------------
 
 
 def _table(ep: Episode) -> pd.DataFrame:
-    """``ep.observations()`` built as one block per dtype: the per-detector copies and the
-    comparisons after each call are then a few times cheaper (same values, same dtypes)."""
+    """``ep.observations()`` built as one block per dtype, its arrays made read-only: the
+    shared original every detector gets a view of (same values, same dtypes)."""
     obs = ep.observations()
-    return pd.DataFrame({c: obs[c].to_numpy() for c in obs.columns}, index=obs.index)
+    table = pd.DataFrame({c: obs[c].to_numpy() for c in obs.columns}, index=obs.index)
+    return _freeze(table)
+
+
+def _blocks(table: pd.DataFrame) -> list[Any]:
+    return list(table._mgr.blocks)  # pandas' block arrays: what a view shares
+
+
+def _freeze(table: pd.DataFrame) -> pd.DataFrame:
+    """Turn the write flag off on ``table``'s arrays, so that no view of it can write
+    them (a pandas write to a view copies first; a numpy write raises). Where pandas'
+    blocks cannot be reached, the table is marked and every detector gets a deep copy."""
+    try:
+        for block in _blocks(table):
+            block.values.flags.writeable = False
+    except Exception:  # another pandas layout: fall back to copies
+        table.attrs["spoofbench_copies"] = True
+    return table
+
+
+def _hand(table: pd.DataFrame) -> pd.DataFrame:
+    """What a detector is given: a new DataFrame on the same read-only arrays (a copy
+    where they could not be frozen)."""
+    return table.copy(deep=bool(table.attrs.get("spoofbench_copies")))
+
+
+def _signature(table: pd.DataFrame) -> list[tuple[Any, ...]]:
+    return [
+        (
+            b.mgr_locs.as_array.tobytes(),
+            b.values.__array_interface__["data"][0],
+            b.values.shape,
+            b.values.strides,
+        )
+        for b in _blocks(table)
+    ]
+
+
+def _untouched(mine: pd.DataFrame, ref: pd.DataFrame) -> bool:
+    """Whether the view ``mine`` still shows exactly ``ref``: in the usual case it still
+    holds the same read-only memory (a cheap comparison); otherwise its values are
+    compared (a column replaced by equal values is no change)."""
+    try:
+        if (
+            mine.columns.equals(ref.columns)
+            and mine.index.equals(ref.index)
+            and _signature(mine) == _signature(ref)
+        ):
+            return True
+    except Exception:
+        pass
+    return mine.equals(ref)
+
+
+def _read_only_write(exc: BaseException) -> bool:
+    """Whether ``exc`` is numpy refusing a write to a read-only (shared) array."""
+    return isinstance(exc, ValueError) and "read-only" in str(exc)
+
+
+def _modified(name: str, which: str) -> _Failed:
+    """``which``: what follows "its input table", e.g. ``" in fit (table 1 of 4)"``."""
+    return _Failed(
+        f"detector {name!r} modified its input table{which}; a detector must not change "
+        "its inputs (work on a copy)"
+    )
 
 
 class _Frames:
-    """The observation tables of one evaluation, built once and never handed out: each
-    detector gets copies, and its copy is compared with these afterwards."""
+    """The observation tables of one evaluation, built once, read-only, and never handed
+    out: each detector gets its own views, compared with these afterwards."""
 
     def __init__(self, calibration: CalibrationSet | None, test: TestSet) -> None:
         self.calibration = calibration
@@ -219,11 +288,13 @@ class _Frames:
 
 
 def _fit(det: Any, name: str, tables: Sequence[pd.DataFrame]) -> None:
-    given = [t.copy() for t in tables]
+    given = [_hand(t) for t in tables]
     handed = list(given)
     try:
         det.fit(handed)
     except Exception as exc:
+        if _read_only_write(exc):
+            raise _modified(name, f" in fit (it is read-only: {exc})") from None
         raise _Failed(f"detector {name!r} failed to fit: {exc}") from None
     if len(handed) != len(given) or any(a is not b for a, b in zip(handed, given, strict=False)):
         raise _Failed(
@@ -231,11 +302,8 @@ def _fit(det: Any, name: str, tables: Sequence[pd.DataFrame]) -> None:
             "a detector must not change its inputs"
         )
     for i, (mine, ref) in enumerate(zip(given, tables, strict=True)):
-        if not mine.equals(ref):
-            raise _Failed(
-                f"detector {name!r} modified its input table in fit (table {i + 1} of "
-                f"{len(tables)}); a detector must not change its inputs (work on a copy)"
-            )
+        if not _untouched(mine, ref):
+            raise _modified(name, f" in fit (table {i + 1} of {len(tables)})")
 
 
 def _checked(values: Any, who: str, n: int, step: str, error: Any = None) -> np.ndarray:
@@ -244,11 +312,17 @@ def _checked(values: Any, who: str, n: int, step: str, error: Any = None) -> np.
     if error is not None:
         raise _Failed(f"{error} ({step})")
     try:
-        scores = np.array(values, dtype=float)
+        raw = np.asarray(values)
     except (TypeError, ValueError):
         raise _Failed(
             f"{who} returned a {type(values).__name__} instead of one score per frame ({step})"
         ) from None
+    if raw.dtype.kind not in "biuf":  # strings are not coerced: "0.75" is not a score
+        raise _Failed(
+            f"{who} returned non-numeric scores ({type(values).__name__} of dtype "
+            f"{raw.dtype}) for {n} frames ({step}); return numbers"
+        )
+    scores = raw.astype(float)
     if scores.ndim == 0:
         raise _Failed(f"{who} returned a scalar for {n} frames ({step})")
     if scores.ndim != 1:
@@ -266,34 +340,37 @@ def _checked(values: Any, who: str, n: int, step: str, error: Any = None) -> np.
     return scores
 
 
+def _scoring_failed(name: str, exc: Exception, where: str, step: str) -> _Failed:
+    if _read_only_write(exc):
+        return _modified(name, f" in {where} ({step}; it is read-only: {exc})")
+    return _Failed(f"detector {name!r} failed to score: {exc} ({step})")
+
+
 def _score(det: Any, name: str, table: pd.DataFrame, step: str) -> np.ndarray:
-    mine = table.copy()
+    mine = _hand(table)
     try:
         values = det.score_batch(mine)
     except Exception as exc:
-        raise _Failed(f"detector {name!r} failed to score: {exc} ({step})") from None
+        raise _scoring_failed(name, exc, "score_batch", step) from None
     scores = _checked(values, f"detector {name!r}", len(table), step, getattr(det, "error_", None))
-    if not mine.equals(table):
-        raise _Failed(
-            f"detector {name!r} modified its input table in score_batch ({step}); a "
-            "detector must not change its inputs (work on a copy)"
-        )
+    if not _untouched(mine, table):
+        raise _modified(name, f" in score_batch ({step})")
     return scores
 
 
 def score_all(det: Any, name: str, tables: Sequence[pd.DataFrame], step: str) -> list[np.ndarray]:
     """:func:`_score` of every table; a detector with ``score_many(tables)`` (many
     episodes at once, e.g. stepped in lockstep: docs/evaluation.md, 'Scoring many
-    episodes at once') is handed copies of them all in one call, and checked table by
+    episodes at once') is handed views of them all in one call, and checked table by
     table just the same."""
     many = getattr(det, "score_many", None)
     if many is None:
         return [_score(det, name, t, step) for t in tables]
-    mine = [t.copy() for t in tables]
+    mine = [_hand(t) for t in tables]
     try:
         values = many(mine)
     except Exception as exc:
-        raise _Failed(f"detector {name!r} failed to score: {exc} ({step})") from None
+        raise _scoring_failed(name, exc, "score_many", step) from None
     if not isinstance(values, Sequence) or len(values) != len(tables):
         raise _Failed(
             f"detector {name!r}: score_many returned {type(values).__name__} for "
@@ -305,11 +382,8 @@ def score_all(det: Any, name: str, tables: Sequence[pd.DataFrame], step: str) ->
         for v, t in zip(values, tables, strict=True)
     ]
     for i, (copy, table) in enumerate(zip(mine, tables, strict=True)):
-        if not copy.equals(table):
-            raise _Failed(
-                f"detector {name!r} modified its input table {i + 1} in score_many ({step}); "
-                "a detector must not change its inputs (work on a copy)"
-            )
+        if not _untouched(copy, table):
+            raise _modified(name, f" {i + 1} in score_many ({step})")
     return out
 
 
@@ -649,6 +723,53 @@ def _judge_task(shared: tuple[Any, ...], index: int) -> DetectorResult:
     return _judge(detectors[index], frames, rule, preflight)
 
 
+#: The default per-detector time limit (docs/evaluation.md, 'Time limits'): this many
+#: seconds per frame a detector is given (fit, calibration and test frames together),
+#: and never less than :data:`MIN_TIMEOUT_S`. A real detector needs a few µs to a few
+#: hundred µs per frame; the main job's slowest takes a few seconds in all.
+TIMEOUT_S_PER_FRAME = 0.002
+MIN_TIMEOUT_S = 60.0
+
+
+def default_timeout(frames: int) -> float:
+    """The limit ``timeout_s=None`` gives a detector that handles ``frames`` frames."""
+    return max(MIN_TIMEOUT_S, TIMEOUT_S_PER_FRAME * frames)
+
+
+def _frame_count(frames: _Frames, threshold: bool, stream: bool) -> int:
+    cal = frames.calibration
+    n = 0
+    if cal is not None:
+        n += sum(len(ep) for ep in cal.fit)
+        if threshold:
+            n += sum(len(ep) for ep in cal.threshold_episodes)
+    return n + sum(len(ep) for ep in frames.test.all_episodes)
+
+
+def _limit(timeout_s: float | None, frames: int) -> float:
+    if timeout_s is None:
+        return default_timeout(frames)
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, int | float) or timeout_s <= 0:
+        raise ConfigError(
+            f"timeout_s must be a positive number of seconds (or None for the default), "
+            f"got {timeout_s!r}"
+        )
+    return float(timeout_s)
+
+
+def _stopped(det: Any, test: TestSet, reason: str) -> DetectorResult:
+    """The row of a detector whose worker was stopped (``reason`` from fork_map)."""
+    result = _blank(det, test)
+    if reason.startswith("timed out"):
+        result.error = (
+            f"detector {result.name!r} {reason} (its limit for fit, calibration and scoring "
+            "together; raise it with timeout_s / --detector-timeout)"
+        )
+    else:
+        result.error = f"detector {result.name!r} crashed: {reason}"
+    return result
+
+
 def judge_all(
     detectors: Sequence[DetectorLike],
     calibration: CalibrationSet | None,
@@ -659,14 +780,22 @@ def judge_all(
     stream: bool = False,
     preflight: Preflight | None = None,
     progress: bool = False,
+    timeout_s: float | None = None,
 ) -> list[DetectorResult]:
     """:func:`judge` every detector on its own, in order.
 
     Batch (default): over ``workers`` forked processes; each detector is judged alone on
-    its own copies of the same frames, so the numbers do not depend on ``workers`` (the
-    detectors are fitted in the workers, not here). ``stream=True``: every detector is
-    fitted and thresholded here, then all are stacked as wrappers on one
-    :class:`~spoofbench.env.SpoofEnv` per episode and scored one frame per step.
+    its own read-only views of the same frames, so the numbers do not depend on
+    ``workers`` (with ``workers >= 2`` the detectors are fitted in the workers, not
+    here). ``stream=True``: every detector is fitted and thresholded here, then all are
+    stacked as wrappers on one truth-free :class:`~spoofbench.env.SpoofEnv` per episode
+    and scored one frame per step.
+
+    ``timeout_s`` limits each detector (pre-flight, fit, calibration and scoring
+    together); None gives :func:`default_timeout` of the frames it handles. A detector
+    past it is stopped and its row reads ``timed out after N s``; one whose worker dies
+    (``os._exit``, a segfault) reads ``crashed: …``; every other row is as without it.
+    What each path can stop: docs/evaluation.md, 'Time limits'.
     """
     rule = rule or TargetFalseAlarmRate()
     names = [d.info_key for d in detectors]
@@ -677,11 +806,11 @@ def judge_all(
             "detector its own key="
         )
     frames = _Frames(calibration, test)
-    frames.build(
-        threshold=any(rule.rule_for(d).needs_scores for d in detectors), scoring=not stream
-    )
+    needs_scores = any(rule.rule_for(d).needs_scores for d in detectors)
+    limit = _limit(timeout_s, _frame_count(frames, needs_scores, stream))
+    frames.build(threshold=needs_scores, scoring=not stream)
     if stream:
-        return _judge_stream(detectors, frames, rule, preflight, progress)
+        return _judge_stream(detectors, frames, rule, preflight, progress, limit)
     return fork_map(
         _judge_task,
         (detectors, frames, rule, preflight),
@@ -692,6 +821,8 @@ def judge_all(
         progress=progress,
         # The costliest first, so that no worker starts the longest detector last.
         order=sorted(range(len(detectors)), key=lambda i: -_relative_cost(detectors[i])),
+        timeout_s=limit,
+        on_failure=lambda i, reason: _stopped(detectors[i], test, reason),
     )
 
 
@@ -703,31 +834,193 @@ def _relative_cost(det: DetectorLike) -> float:
 # -- streaming ---------------------------------------------------------------------------
 
 
-def score_stack(
-    episode: Episode, detectors: Sequence[Any]
-) -> tuple[dict[str, np.ndarray], dict[str, str]]:
-    """Stream one episode through a stack of detector wrappers.
+def blind_episode(episode: Episode) -> Episode:
+    """``episode`` with nothing but its observations (labels 0, no truth columns, no
+    metadata but the rate): what the streaming harness gives the env its detectors
+    wrap, so that not even ``env.unwrapped.episode`` holds the truth."""
+    frame = episode.observations().assign(label=0)
+    return Episode(frame, {"rate_hz": episode.rate_hz}, source=episode.source)
 
-    Returns the scores per detector key, and the failure message of every detector that
-    raised or returned a non-finite score (its later scores are NaN; the others go on).
+
+class _StackStop(BaseException):  # noqa: N818
+    """A stacked detector broke off the stream (it raised, or ran past its limit)."""
+
+    def __init__(self, index: int, message: str) -> None:
+        super().__init__(message)
+        self.index = index
+
+
+class _Clock:
+    """Who in a wrapper stack is running now, and each detector's own time so far.
+
+    ``current`` is a detector's index, -1 for the env, None outside a call. The
+    ``SIGALRM`` handler stops the running detector once its own time passes its budget,
+    so a stacked detector that hangs is stopped without losing the others.
     """
+
+    def __init__(self, budgets: Sequence[float]) -> None:
+        self.budgets = list(budgets)
+        self.used = [0.0] * len(budgets)
+        self.current: int | None = None
+        self.since = time.perf_counter()
+        #: The detectors still streaming (the alarm is set for them alone).
+        self.active: set[int] = set(range(len(budgets)))
+
+    def switch(self, to: int | None) -> None:
+        now = time.perf_counter()
+        if self.current is not None and self.current >= 0:
+            self.used[self.current] += now - self.since
+        self.current, self.since = to, now
+
+    def left(self, i: int) -> float:
+        extra = time.perf_counter() - self.since if self.current == i else 0.0
+        return self.budgets[i] - self.used[i] - extra
+
+    def arm(self) -> None:
+        """Set the alarm to the soonest any detector can run out (each detector's own
+        time is at most the time that passes)."""
+        soonest = min((self.left(i) for i in self.active), default=math.inf)
+        if math.isfinite(soonest):
+            signal.setitimer(signal.ITIMER_REAL, max(soonest, 0.01))
+
+    def ring(self, signum: int, frame: Any) -> None:
+        i = self.current
+        if i is not None and i >= 0 and self.left(i) <= 0:
+            raise _StackStop(i, f"timed out after {self.budgets[i]:g} s")
+        self.arm()
+
+
+@functools.cache
+def _probe_class() -> type:
+    """The probe wrapper (made on first use: gymnasium is imported only for streaming)."""
+    import gymnasium as gym
+
+    class Probe(gym.Wrapper):
+        """Sits on the env or on a stacked detector (``below``: its index, -1 for the
+        env) and tells the clock who runs: ``below`` while the inner call runs, then
+        ``above``, the detector that wraps this probe (-1: none, the top)."""
+
+        def __init__(self, env: Any, clock: _Clock, below: int, above: int) -> None:
+            super().__init__(env)
+            self.clock, self.below, self.above = clock, below, above
+
+        def reset(self, **kwargs: Any):
+            self.clock.switch(self.below)
+            out = self.env.reset(**kwargs)
+            self.clock.switch(self.above)
+            return out
+
+        def step(self, action: Any):
+            self.clock.switch(self.below)
+            out = self.env.step(action)
+            self.clock.switch(self.above)
+            return out
+
+    return Probe
+
+
+def score_stack(
+    episode: Episode,
+    detectors: Sequence[Any],
+    *,
+    budgets: Sequence[float] | None = None,
+    clock: _Clock | None = None,
+) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Stream one episode through a stack of detector wrappers on a truth-free env.
+
+    The env replays :func:`blind_episode` with ``truth_in_info=False``: a wrapper that
+    reads ``info["truth"]`` finds none. Returns the scores per detector key, and the
+    failure message of every detector that raised, returned a non-finite score or ran
+    past its budget (``budgets``: seconds of its own time, None: unlimited). Its later
+    scores are NaN; a detector that broke off the stream (raised in its own ``step``, or
+    timed out) has the episode streamed again without it, so the others' scores are
+    those of a stack without it.
+    """
+    live = list(range(len(detectors)))
+    clock = clock or _Clock(
+        [math.inf] * len(detectors) if budgets is None else [float(b) for b in budgets]
+    )
+    stopped: dict[str, str] = {}
+    blind = blind_episode(episode)
+    while True:
+        before = list(clock.used)
+        try:
+            scores = _stream_once(blind, detectors, live, clock)
+        except _StackStop as stop:
+            det = detectors[stop.index]
+            stopped[det.info_key] = f"detector {det.info_key!r} {stop}"
+            live.remove(stop.index)
+            # The others stream the episode again, and that pass is what they are charged.
+            clock.used = [u if i == stop.index else before[i] for i, u in enumerate(clock.used)]
+            continue
+        break
+    errors = {detectors[i].info_key: str(detectors[i].error_) for i in live}
+    errors = {k: v for k, v in errors.items() if v != "None"}
+    errors.update(stopped)
+    for key in stopped:
+        scores[key] = np.full(len(episode), np.nan)
+    return scores, errors
+
+
+def _stream_once(
+    episode: Episode, detectors: Sequence[Any], live: Sequence[int], clock: _Clock
+) -> dict[str, np.ndarray]:
+    """One pass of ``episode`` through the detectors ``live`` (indices of ``detectors``
+    and of ``clock``), stacked in that order on one env."""
     from spoofbench.env import SpoofEnv
 
-    env: Any = SpoofEnv(episode)
-    for det in detectors:
-        env = det.wrap(env)
+    probe = _probe_class()
+    env: Any = SpoofEnv(episode, truth_in_info=False)
+    below = -1
+    for i in live:
+        env = detectors[i].wrap(probe(env, clock, below, i))
+        below = i
+    top = probe(env, clock, below, -1)
+    clock.current, clock.active = None, set(live)
+    scores: dict[str, list[float]] = {detectors[i].info_key: [] for i in live}
     scores: dict[str, list[float]] = {d.info_key: [] for d in detectors}
-    _, info = env.reset()
-    done = False
-    while True:
-        for key, value in info.get("spoof_score", {}).items():
-            scores[key].append(value)
-        if done:
-            break
-        _, _, terminated, truncated, info = env.step(0)
-        done = terminated or truncated
-    errors = {d.info_key: str(d.error_) for d in detectors if d.error_ is not None}
-    return {k: np.asarray(v, dtype=float) for k, v in scores.items()}, errors
+    with _alarm_clock(clock):
+        try:
+            _, info = top.reset()
+            done = False
+            while True:
+                for key, value in info.get("spoof_score", {}).items():
+                    if key in scores:
+                        scores[key].append(value)
+                if done:
+                    break
+                _, _, terminated, truncated, info = top.step(0)
+                done = terminated or truncated
+        except _StackStop:
+            raise
+        except Exception as exc:
+            culprit = clock.current
+            if culprit is None or culprit < 0:
+                raise
+            raise _StackStop(culprit, f"failed while streaming: {one_line(exc)}") from None
+        finally:
+            clock.switch(None)
+    for i in live:
+        if clock.used[i] > clock.budgets[i]:  # where no alarm could run
+            raise _StackStop(i, f"timed out after {clock.budgets[i]:g} s")
+    return {k: np.asarray(v, dtype=float) for k, v in scores.items()}
+
+
+@contextmanager
+def _alarm_clock(clock: _Clock) -> Iterator[None]:
+    """Let ``clock`` ring while the block runs (main thread, POSIX; else it is checked
+    after each episode)."""
+    usable = hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread()
+    if not usable or not any(math.isfinite(b) for b in clock.budgets):
+        yield
+        return
+    previous = signal.signal(signal.SIGALRM, clock.ring)
+    clock.arm()
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 def _judge_stream(
@@ -736,10 +1029,26 @@ def _judge_stream(
     rule: ThresholdRule,
     preflight: Preflight | None,
     progress: bool,
+    limit: float,
 ) -> list[DetectorResult]:
-    results = [_prepare(det, frames, rule, preflight) for det in detectors]
-    live = [(det, r) for det, r in zip(detectors, results, strict=True) if r.error is None]
-    streamed: dict[str, list[np.ndarray]] = {r.name: [] for _, r in live}
+    """Fit and threshold each detector here (each within its limit), then stream every
+    test episode through the stack of those that are left; each detector's own streaming
+    time counts against what is left of its limit."""
+    results, left = [], []
+    for det in detectors:
+        start = time.perf_counter()
+        result = fork_map(
+            lambda d, _: _prepare(d, frames, rule, preflight),
+            det,
+            1,
+            workers=1,
+            timeout_s=limit,
+            on_failure=lambda _, reason, d=det: _stopped(d, frames.test, reason),
+        )[0]
+        results.append(result)
+        left.append(limit - (time.perf_counter() - start))
+    live = [i for i, r in enumerate(results) if r.error is None]
+    streamed: dict[str, list[np.ndarray]] = {results[i].name: [] for i in live}
     for ep in tqdm(
         frames.test.all_episodes,
         desc="streaming",
@@ -747,9 +1056,13 @@ def _judge_stream(
         disable=not progress,
         leave=False,
     ):
-        on = [(det, r) for det, r in live if r.error is None]
-        scores, errors = score_stack(ep, [det for det, _ in on])
-        for _, r in on:
+        on = [i for i in live if results[i].error is None]
+        clock = _Clock([left[i] for i in on])
+        scores, errors = score_stack(ep, [detectors[i] for i in on], clock=clock)
+        for j, i in enumerate(on):
+            left[i] -= clock.used[j]
+        for i in on:
+            r = results[i]
             try:
                 streamed[r.name].append(
                     _checked(
@@ -762,9 +1075,12 @@ def _judge_stream(
                 )
             except _Failed as failure:
                 r.error = str(failure)
-    for _, r in live:
+    for i in live:
+        r = results[i]
         if r.error is None:
             _fill(r, streamed[r.name], frames.test)
+        elif "timed out after" in r.error:
+            r.error = _stopped(detectors[i], frames.test, f"timed out after {limit:g} s").error
     return results
 
 
