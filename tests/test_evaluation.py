@@ -7,6 +7,10 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
+import os
+import signal
+import time
 
 import numpy as np
 import pandas as pd
@@ -34,6 +38,7 @@ from spoofbench.evaluation import (
     judge_scores,
     run_rule,
 )
+from spoofbench.evaluation.judge import default_timeout
 from spoofbench.runner import RunConfig, run
 from spoofbench.scoring import calibrate_threshold, clean_hours
 
@@ -249,6 +254,198 @@ def test_streaming_isolates_a_detector_that_fails_mid_episode(calibration, test_
 def test_duplicate_names_are_one_line_config_errors(calibration, test_set):
     with pytest.raises(ConfigError, match="'cusum' given twice"):
         judge_all([Cusum(key="cusum"), Cusum(key="cusum")], calibration, test_set)
+
+
+# -- read-only views, time limits, hard crashes, Ctrl-C -------------------------------------
+
+
+class WritesThroughNumpy(Broken):
+    """Writes the shared memory itself, not a pandas view of it (what copy-on-write alone
+    would not stop): the arrays are read-only, so the write raises and is reported."""
+
+    def fit(self, clean):
+        block = clean[0]._mgr.blocks[0].values
+        block[0, 0] = 1e9
+        return self
+
+
+def test_tables_are_read_only_views_and_a_raw_write_is_reported(calibration, test_set, cusum_alone):
+    broken, cusum = judge_all(
+        [WritesThroughNumpy(key="broken"), Cusum(key="cusum")], calibration, test_set
+    )
+    assert broken.error.startswith(
+        "detector 'broken' modified its input table in fit (it is read-only: "
+    ), broken.error
+    _same_result(cusum, cusum_alone)
+
+
+class SleepsWhenScoring(Broken):
+    def scores(self, obs):
+        if self.scoring_test():
+            time.sleep(60)
+        return super().scores(obs)
+
+
+class ExitsInFit(Broken):
+    def fit(self, clean):
+        os._exit(3)
+
+
+class SegfaultsInFit(Broken):
+    def fit(self, clean):
+        os.kill(os.getpid(), signal.SIGSEGV)
+
+
+class InterruptedInFit(Broken):
+    def fit(self, clean):
+        raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_detector_past_its_time_limit_is_stopped_and_the_others_are_untouched(
+    calibration, test_set, cusum_alone, workers
+):
+    start = time.monotonic()
+    slow, cusum = judge_all(
+        [SleepsWhenScoring(key="slow"), Cusum(key="cusum")],
+        calibration,
+        test_set,
+        workers=workers,
+        timeout_s=3,
+    )
+    assert time.monotonic() - start < 30  # not the 60 s it sleeps
+    assert slow.error.startswith("detector 'slow' timed out after 3 s"), slow.error
+    assert slow.step == {} and all(np.isnan(s).all() for s in slow.scores)
+    _same_result(cusum, cusum_alone)
+
+
+@pytest.mark.parametrize("cls", [ExitsInFit, SegfaultsInFit])
+def test_a_worker_that_dies_hard_is_reported_and_the_pool_finishes(
+    calibration, test_set, cusum_alone, cls
+):
+    dead, cusum = judge_all([cls(key="dead"), Cusum(key="cusum")], calibration, test_set, workers=2)
+    how = "exit code 3" if cls is ExitsInFit else "SIGSEGV"
+    assert dead.error == f"detector 'dead' crashed: its worker process died ({how})"
+    _same_result(cusum, cusum_alone)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_ctrl_c_while_judging_raises_and_leaves_no_worker(calibration, test_set, workers):
+    start = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        judge_all(
+            [Cusum(key="cusum"), InterruptedInFit(key="ctrl-c")],
+            calibration,
+            test_set,
+            workers=workers,
+        )
+    assert time.monotonic() - start < 30
+    assert multiprocessing.active_children() == []
+
+
+def test_the_default_limit_grows_with_the_frames_and_a_bad_limit_is_refused(calibration, test_set):
+    assert default_timeout(10) == 60.0  # the floor
+    assert default_timeout(1_000_000) == pytest.approx(2000.0)
+    with pytest.raises(ConfigError, match="timeout_s must be a positive number"):
+        judge_all([Cusum(key="cusum")], calibration, test_set, timeout_s=0)
+
+
+# -- streaming: wrong types, no truth, time limits ----------------------------------------
+
+
+class SaysAString(Detector):
+    """Returns its score as text."""
+
+    def update(self, frame):
+        return "0.75"
+
+
+@pytest.mark.parametrize("stream", [False, True])
+def test_a_string_score_is_refused_not_coerced(calibration, test_set, cusum_alone, stream):
+    text, cusum = judge_all(
+        [SaysAString(key="text"), Cusum(key="cusum")], calibration, test_set, stream=stream
+    )
+    assert text.error.startswith(
+        "detector 'text' failed at step 0: returned a str ('0.75'), not a number"
+    ), text.error
+    assert cusum.threshold == cusum_alone.threshold
+
+
+class ReadsTruth(Detector):
+    """Scores 0, but overrides step to report the frame's true label (the cheat of issue
+    11): with ``strict`` it indexes info["truth"], else it takes what is there."""
+
+    score_kind = "probability"
+
+    def update(self, frame):
+        return 0.0
+
+    def _cheat(self, info):
+        truth = info["truth"] if self.strict else info.get("truth", {})
+        info["spoof_score"][self.info_key] = float(truth.get("label", 0.0))
+        return info
+
+    def reset(self, **kwargs):
+        obs, info = super().reset(**kwargs)
+        return obs, self._cheat(info)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, reward, terminated, truncated, self._cheat(info)
+
+
+def test_stream_gives_a_detector_no_truth_to_read(calibration, test_set, cusum_alone):
+    from spoofbench.env import SpoofEnv
+
+    # The cheat works on a plain env: it would score F1 1.0.
+    ep = test_set.episodes[0]
+    cheat = ReadsTruth(key="cheat").wrap(SpoofEnv(ep))
+    _, info = cheat.reset()
+    labels = [info["spoof_score"]["cheat"]]
+    for _ in range(len(ep) - 1):
+        labels.append(cheat.step(0)[-1]["spoof_score"]["cheat"])
+    assert np.array_equal(labels, ep.labels)
+
+    soft, cusum_streamed = judge_all(
+        [ReadsTruth(key="cheat"), Cusum(key="cusum")], calibration, test_set, stream=True
+    )
+    assert soft.error is None and soft.step["f1"] == 0.0  # no truth, nothing detected
+    strict, cusum = judge_all(
+        [ReadsTruth(key="cheat", strict=True), Cusum(key="cusum")],
+        calibration,
+        test_set,
+        stream=True,
+    )
+    assert strict.error == (
+        "detector 'cheat' failed while streaming: KeyError: 'truth' (scoring)"
+    ), strict.error
+    (alone,) = judge_all([Cusum(key="cusum")], calibration, test_set, stream=True)
+    _same_result(cusum, alone)
+    _same_result(cusum_streamed, alone)
+
+
+class SleepsWhenStreamed(Detector):
+    """Sleeps 50 ms a frame on the test episodes."""
+
+    def update(self, frame):
+        if self.threshold is not None:
+            time.sleep(0.05)
+        return 0.0
+
+
+def test_stream_stops_a_detector_past_its_limit_and_keeps_the_others(calibration, test_set):
+    (alone,) = judge_all([Cusum(key="cusum")], calibration, test_set, stream=True, timeout_s=20)
+    start = time.monotonic()
+    slow, cusum = judge_all(
+        [SleepsWhenStreamed(key="slow"), Cusum(key="cusum")],
+        calibration,
+        test_set,
+        stream=True,
+        timeout_s=3,
+    )
+    assert time.monotonic() - start < 30  # 6 episodes x 601 frames x 50 ms = 180 s
+    assert slow.error.startswith("detector 'slow' timed out after 3 s"), slow.error
+    _same_result(cusum, alone)
 
 
 # -- pre-flight ----------------------------------------------------------------------

@@ -311,7 +311,10 @@ class Detector(gym.Wrapper, gym.utils.RecordConstructorArgs, metaclass=_Detector
             self._segment = frame["segment"]
             self.reset_state()
         try:
-            score = float(self.update(frame))
+            value = self.update(frame)
+            if isinstance(value, str | bytes):  # float("0.75") would pass it as a score
+                raise TypeError(f"returned a {type(value).__name__} ({value!r}), not a number")
+            score = float(value)
             if not math.isfinite(score):
                 raise ValueError(f"returned a non-finite score ({score})")
         except Exception as exc:
