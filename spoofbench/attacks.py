@@ -55,7 +55,7 @@ import numpy as np
 
 from spoofbench.catalog import catalog_names, resolve
 from spoofbench.episode import Episode, frame_scalars
-from spoofbench.errors import ConfigError, DataError
+from spoofbench.errors import ConfigError, DataError, SpoofbenchError, one_line
 from spoofbench.registry import Registry
 from spoofbench.sensors import wrap_angle
 
@@ -75,6 +75,10 @@ _ONSET_SALT = 0x0A5E7
 #: What a receiver that lost lock reports (AV-GPS attack rows).
 LOSS_OF_LOCK_HDOP = 100.0
 LOSS_OF_LOCK_SATS = 0
+#: The largest offset an attack may add, in metres (docs/attacks.md, 'Plausibility limits'):
+#: 1,000 km, far beyond any spoof a road vehicle's receiver would follow, and below where
+#: observations leave the environment's declared space.
+MAX_OFFSET_M = 1e6
 #: Preset keys that are not constructor options.
 _PRESET_ONLY = ("family", "description")
 
@@ -244,18 +248,73 @@ class Attack(abc.ABC):
         return (self.magnitude(tau + h) - self.magnitude(tau - h)) / (2 * h)
 
     def _shape(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Capped magnitude and its rate (zero while the cap holds)."""
-        m = np.asarray(self.magnitude(tau), dtype=float)
-        dm = (
-            np.asarray(self.magnitude_rate(tau), dtype=float)
-            if self.consistent
-            else np.zeros_like(m)
-        )
+        """Capped magnitude and its rate (zero while the cap holds).
+
+        A family's :meth:`magnitude` / :meth:`magnitude_rate` that raises or returns
+        anything but one number per τ is a one-line error naming the attack and its class.
+        """
+        m = self._elementwise("magnitude", tau)
+        dm = self._elementwise("magnitude_rate", tau) if self.consistent else np.zeros_like(m)
         if self.cap is not None:
             held = np.abs(m) > self.cap
             m = np.clip(m, -self.cap, self.cap)
             dm = np.where(held, 0.0, dm)
         return m, dm
+
+    def _elementwise(self, method: str, tau: np.ndarray) -> np.ndarray:
+        """``self.<method>(tau)`` as floats of τ's shape, or a one-line ConfigError."""
+        try:
+            values = getattr(self, method)(tau)
+        except SpoofbenchError:
+            raise
+        except Exception as exc:
+            raise ConfigError(
+                f"{self.who}: {method}(tau) raised {one_line(exc)}; fix the attack family"
+            ) from exc
+        try:
+            out = np.asarray(values, dtype=float)
+        except (TypeError, ValueError):
+            raise ConfigError(
+                f"{self.who}: {method}(tau) returned {type(values).__name__}, not numbers; "
+                "return a float array of tau's shape"
+            ) from None
+        if out.shape != np.shape(tau):
+            raise ConfigError(
+                f"{self.who}: {method}(tau) returned shape {out.shape} for tau of shape "
+                f"{np.shape(tau)}; return one value per tau (elementwise, e.g. self.rate * tau)"
+            )
+        return out
+
+    @property
+    def who(self) -> str:
+        """The attack as an error names it: its name, and the class of a plugin family."""
+        cls = type(self)
+        builtin = cls.__module__ == __name__
+        return f"attack {self.name!r}" + (
+            "" if builtin else f" ({cls.__module__}.{cls.__qualname__})"
+        )
+
+    def _check_offsets(
+        self, t: np.ndarray, active: np.ndarray, m: np.ndarray, dm: np.ndarray
+    ) -> None:
+        """Refuse offsets (and their rates) that are not finite or beyond
+        :data:`MAX_OFFSET_M` on the attacked frames (docs/attacks.md, 'Plausibility
+        limits'); the error names the attack, not the data."""
+        for values, what in ((m, "offset"), (dm, "offset rate")):
+            bad = np.flatnonzero(active & ~np.isfinite(values))
+            if len(bad):
+                raise ConfigError(
+                    f"{self.who}: {what} is {values[bad[0]]} at t = {t[bad[0]]:g} s "
+                    f"({len(bad)} attacked frame(s)); an attack's {what} must be finite, so "
+                    "fix the family's magnitude/magnitude_rate or its options"
+                )
+        big = np.flatnonzero(active & (np.abs(m) > MAX_OFFSET_M))
+        if len(big):
+            raise ConfigError(
+                f"{self.who}: offset reaches {abs(m[big[0]]):.3g} m at t = {t[big[0]]:g} s, "
+                f"beyond the plausibility limit of {MAX_OFFSET_M:g} m; lower the rate "
+                f"(now {self.rate:g} {self.rate_unit}) or set a cap (--cap)"
+            )
 
     @property
     def consistent(self) -> bool:
@@ -340,6 +399,7 @@ class Attack(abc.ABC):
         if self.duration_s is not None:
             active &= (t - onset) < self.duration_s
         m, dm = self._shape(np.where(active, t - onset, 0.0))
+        self._check_offsets(t, active, m, dm)
         m, dm = np.where(active, m, 0.0), np.where(active, dm, 0.0)
         ue, un = self.unit_ if self.unit_ is not None else (0.0, 0.0)
         d_e, d_n = m * ue, m * un
@@ -416,10 +476,25 @@ class Attack(abc.ABC):
             heading = frame["true_heading"].iloc[first[0]] if "true_heading" in frame else None
             self.unit_ = self._unit_at_onset(heading, episode.source)
         cols = {c: frame[c].to_numpy(dtype=float) for c in self._inputs(frame.columns)}
-        for c, v in self._corrupt(cols).items():
+        attacked = self._corrupt(cols)
+        if not attacked["label"].any():
+            raise ConfigError(self._empty_window(t, episode.source))
+        for c, v in attacked.items():
             frame[c] = v
         meta = {**episode.meta, "attack": self.describe()}
         return Episode(frame, meta, source=episode.source)
+
+    def _empty_window(self, t: np.ndarray, source: str) -> str:
+        """The line for an attack whose window holds no frame (nothing would be attacked,
+        and a run would score detectors on an 'attacked' episode with no attack)."""
+        end = "the end" if self.duration_s is None else f"{self.onset_s_ + self.duration_s:g} s"
+        steps = np.diff(t)
+        period = float(np.median(steps[steps > 0])) if (steps > 0).any() else float("nan")
+        return (
+            f"{self.who}: its window [{self.onset_s_:g} s, {end}) holds no frame of {source} "
+            f"(frames {t.min():g}..{t.max():g} s, every {period:g} s); give duration_s >= "
+            "one frame period (--duration) or an onset before the last frame"
+        )
 
     def get_params(self) -> dict[str, Any]:
         """Every constructor option and its value, a plugin family's own ones included.

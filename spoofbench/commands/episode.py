@@ -7,6 +7,7 @@ from pathlib import Path
 
 from spoofbench.commands.common import (
     add_attack_options,
+    add_plugin_option,
     add_scenario_options,
     attack_from_args,
     nonnegative_int,
@@ -29,6 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="sensor-noise seed (default: --seed)",
     )
     add_attack_options(parser, default=None)
+    add_plugin_option(parser)
     parser.add_argument("--out", required=True, type=Path, help="CSV file to write")
     parser.set_defaults(func=run)
 
