@@ -189,6 +189,15 @@ def resolve_dataset(
                 f"unknown AV-GPS dataset {dataset!r}; known: {known} (or 1, 2, 3, or a CSV path)"
             )
         path = avgps_dir(data_dir) / spec.name if spec is not None else Path(text)
+    if path.is_dir():
+        raise DataError(
+            f"{path}: is a folder, not an AV-GPS CSV; give the CSV file"
+            + (
+                f" (remove the folder and run 'spoofbench data fetch av-gps --only {spec.key}')"
+                if spec is not None
+                else ""
+            )
+        )
     if not path.is_file():
         if spec is not None:
             raise DataError(

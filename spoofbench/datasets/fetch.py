@@ -245,6 +245,18 @@ def fetch_avgps(
         target = folder / spec.name
         url = base + urllib.parse.quote(spec.name)
         note = ""
+        if target.is_dir():
+            results.append(
+                FetchResult(
+                    spec,
+                    target,
+                    "failed",
+                    f"FAILED: {target} is a folder where the file goes; remove it (spoofbench "
+                    "deletes no folder) or fetch into another folder (--dest or --data-dir)",
+                )
+            )
+            _say(echo, results[-1])
+            continue
         if target.is_file():
             if _verified(target, spec):
                 results.append(

@@ -144,8 +144,15 @@ def _build(scenario: Scenario, seed: int, cache_dir: str | Path | None) -> pd.Da
 def _read_cached(
     scenario: Scenario, seed: int, cache_dir: str | Path | None
 ) -> pd.DataFrame | None:
-    """The cached frame, or None when absent; a damaged file is warned about and ignored."""
+    """The cached frame, or None when absent; a damaged file is warned about and ignored.
+    A folder at the file's path is an error, raised before any simulation."""
     path = trajectory_path(scenario, seed, cache_dir)
+    if path.is_dir():
+        raise ConfigError(
+            f"{path}: a folder sits where this trajectory cache file goes; remove it "
+            "(spoofbench deletes no folder) or choose another cache (--cache-dir or "
+            "$SPOOFBENCH_CACHE)"
+        )
     if not path.is_file():
         return None
     try:
