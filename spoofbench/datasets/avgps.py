@@ -26,6 +26,7 @@ import csv
 import io
 import math
 import re
+import warnings
 from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -124,6 +125,16 @@ MIN_FIX_TYPE = 2
 #: The paper's protocol: causal windows of this many rows, endpoint threshold γ.
 PAPER_WINDOW = 10
 PAPER_GAMMA = 0.5
+
+#: A fix farther from the last plausible fix than this speed (times the time between them)
+#: plus :data:`FIX_SLACK_M` is no fix (docs/avgps.md, 'Implausible fixes'): ten times any
+#: road vehicle's speed, fifteen times the fastest step of a recorded spoof (67 m/s).
+MAX_FIX_SPEED_MPS = 1000.0
+FIX_SLACK_M = 100.0
+#: After this many rejected fixes in a row that agree with each other, the receiver is taken
+#: to be where they say (the last one becomes the anchor).
+REANCHOR_FIXES = 3
+_EARTH_RADIUS_M = 6371008.8
 
 _HMS = re.compile(r"^(\d+):([0-5]\d):([0-5]\d)$")
 _DATE_FORMAT = "%m/%d/%Y"
@@ -561,6 +572,51 @@ def _segments_meta(segment: np.ndarray, label: np.ndarray, clock: np.ndarray) ->
     return out
 
 
+def _distance_m(lat0: float, lon0: float, lat1: float, lon1: float) -> float:
+    """Great-circle distance in metres (haversine; a sphere is plenty for a plausibility
+    bound)."""
+    p0, p1 = math.radians(lat0), math.radians(lat1)
+    dp, dl = p1 - p0, math.radians(lon1 - lon0)
+    h = math.sin(dp / 2) ** 2 + math.cos(p0) * math.cos(p1) * math.sin(dl / 2) ** 2
+    return 2 * _EARTH_RADIUS_M * math.asin(min(1.0, math.sqrt(h)))
+
+
+def implausible_fixes(
+    lat: np.ndarray, lon: np.ndarray, t: np.ndarray, segment: np.ndarray, fix: np.ndarray
+) -> np.ndarray:
+    """True on fix rows no vehicle's receiver reports (docs/avgps.md, 'Implausible fixes').
+
+    Causal, one pass in row order: a fix at latitude or longitude exactly 0 (the logger's
+    placeholder for no position) or farther from the segment's last plausible fix than
+    ``MAX_FIX_SPEED_MPS · Δt + FIX_SLACK_M``. :data:`REANCHOR_FIXES` rejected fixes in a
+    row that agree with each other by the same bound make the last of them the anchor, so
+    one bad anchor cannot reject the rest of a segment.
+    """
+    bad = np.zeros(len(fix), dtype=bool)
+    anchor: int | None = None
+    run: list[int] = []
+
+    def near(a: int, b: int) -> bool:
+        allowed = MAX_FIX_SPEED_MPS * abs(t[b] - t[a]) + FIX_SLACK_M
+        return _distance_m(lat[a], lon[a], lat[b], lon[b]) <= allowed
+
+    for k in np.flatnonzero(fix):
+        if anchor is not None and segment[anchor] != segment[k]:
+            anchor, run = None, []
+        if lat[k] == 0.0 or lon[k] == 0.0:
+            bad[k] = True
+            continue
+        if anchor is None or near(anchor, k):
+            anchor, run = k, []
+            continue
+        run = [*run, k] if run and near(run[-1], k) else [k]
+        if len(run) >= REANCHOR_FIXES:
+            anchor, run = k, []
+        else:
+            bad[k] = True
+    return bad
+
+
 def avgps_frame(
     raw: pd.DataFrame, source: str | Path, rules: SegmentRules | None = None
 ) -> tuple[pd.DataFrame, dict]:
@@ -579,9 +635,21 @@ def avgps_frame(
     t = stamps - seg_start
 
     fix = raw["Satellite Locks"].to_numpy() >= MIN_FIX_TYPE
-    ref = int(np.argmax(fix)) if fix.any() else 0
     lat, lon = raw["GPS Latitude"].to_numpy(), raw["GPS Longitude"].to_numpy()
+    implausible = np.flatnonzero(implausible_fixes(lat, lon, stamps, segment, fix))
+    if len(implausible):
+        fix[implausible] = False
+        warnings.warn(
+            f"{source}: {len(implausible)} fix(es) jump farther than a vehicle can move or "
+            f"sit at 0° at {_rows_text(implausible)}; they are read as rows without a "
+            "position (gnss_valid 0, gnss_e/gnss_n NaN, meta['implausible_fix_rows']); "
+            "see docs/avgps.md, 'Implausible fixes'",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    ref = int(np.argmax(fix)) if fix.any() else 0
     east, north, _ = pymap3d.geodetic2enu(lat, lon, 0.0, lat[ref], lon[ref], 0.0)
+    east[implausible] = north[implausible] = np.nan
 
     speed = raw["Velocity (m/s)"].to_numpy()
     yaw_rate = -_wrap(np.radians(raw["Yaw Rate (deg/s)"].to_numpy()))
@@ -623,6 +691,7 @@ def avgps_frame(
             "lon_deg": float(lon[ref]),
             "alt_m": 0.0,
         },
+        "implausible_fix_rows": implausible.tolist(),
         "time_filled_rows": filled.tolist(),
         "time_tie_rows": ties.tolist(),
     }
