@@ -18,6 +18,7 @@ import argparse
 import os
 import sys
 import traceback
+import warnings
 from collections.abc import Sequence
 from importlib import import_module
 
@@ -69,6 +70,8 @@ def debug() -> bool:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command line; every way out is an exit status and at most one line."""
+    if not debug():
+        warnings.formatwarning = _one_line_warning
     try:
         return _main(argv)
     except SpoofbenchError as exc:
@@ -103,6 +106,12 @@ def interrupted(exc: KeyboardInterrupt) -> str:
     if published:
         return f"interrupted after the run was complete; its result is in {folder}"
     return f"interrupted; the run was not written and {folder} holds what it held before"
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:  # noqa: ANN001
+    """A warning as the CLI prints it: one line, no source location (that is for
+    ``SPOOFBENCH_DEBUG=1``)."""
+    return f"spoofbench: warning: {' '.join(str(message).split())}\n"
 
 
 def _show_traceback() -> None:

@@ -733,3 +733,90 @@ def test_training_attacks_keep_the_naive_spoofer_the_checkpoints_were_trained_on
     drawn = [draw_attack(rng) for _ in range(20)]
     assert {a.velocity for a in drawn} == {"truthful"}
     assert all(isinstance(a.onset_fraction, float) for a in drawn)  # one fixed onset each
+
+
+# -- plugin families that misbehave, and the plausibility limits (docs/attacks.md) -------------
+class _Raises(Ramp):
+    family = "raises"
+
+    def magnitude(self, tau):
+        raise ZeroDivisionError("plugin bug")
+
+
+class _Scalar(Ramp):
+    family = "scalar"
+
+    def magnitude(self, tau):
+        return 3.0
+
+
+class _Short(Ramp):
+    family = "short"
+
+    def magnitude(self, tau):
+        return np.asarray(tau)[:-1]
+
+
+class _NotNumbers(Ramp):
+    family = "words"
+
+    def magnitude(self, tau):
+        return ["far"] * len(tau)
+
+
+class _NaN(Ramp):
+    family = "nan"
+
+    def magnitude(self, tau):
+        return np.where(tau > 2.0, np.nan, self.rate * tau)
+
+
+@pytest.mark.parametrize(
+    ("cls", "needle"),
+    [
+        (_Raises, r"magnitude\(tau\) raised ZeroDivisionError: plugin bug; fix the attack family"),
+        (_Scalar, r"magnitude\(tau\) returned shape \(\) for tau of shape \(1201,\)"),
+        (_Short, r"magnitude\(tau\) returned shape \(1200,\) for tau of shape \(1201,\)"),
+        (_NotNumbers, r"magnitude\(tau\) returned list, not numbers"),
+        (_NaN, r"offset is nan at t = 12\.1 s \(\d+ attacked frame\(s\)\)"),
+    ],
+)
+def test_a_misbehaving_family_is_one_line_naming_it(clean, cls, needle) -> None:
+    attack = cls(0.5, onset_s=10.0)
+    with pytest.raises(ConfigError, match=needle) as info:
+        attack.apply(clean)
+    text = str(info.value)
+    assert text.startswith(f"attack '{cls.family}' (test_attacks.{cls.__qualname__}): ")
+    assert "\n" not in text and "data" not in text.split(":")[0]
+
+
+def test_a_misbehaving_family_fails_the_same_way_streaming(clean) -> None:
+    attack = _Short(0.5, onset_s=0.0).reset(DURATION)
+    frame = clean.frame.iloc[5].to_dict()
+    with pytest.raises(ConfigError, match=r"returned shape \(0,\) for tau of shape \(1,\)"):
+        attack.step(frame)
+
+
+def test_offsets_beyond_the_limit_are_refused_naming_the_attack(clean) -> None:
+    from spoofbench.attacks import MAX_OFFSET_M
+
+    # 1e6 m after 10 s of ramp at 1e5 m/s: the first frame past the limit is t = 20.1 s
+    rate = MAX_OFFSET_M / 10.0
+    with pytest.raises(
+        ConfigError, match=r"attack 'ramp': offset reaches 1\.01e\+06 m at t = 20\.1 s"
+    ):
+        Ramp(rate, onset_s=10.0).apply(clean)
+    with pytest.raises(ConfigError, match=r"offset reaches .* lower the rate \(now 1e\+300 m/s\)"):
+        make_attack("ramp", rate=1e300, onset_s=10.0).apply(clean)
+    # a cap keeps it in bounds, and the limit itself is allowed
+    capped = Ramp(rate, onset_s=10.0, cap=MAX_OFFSET_M).apply(clean)
+    assert np.abs(capped.frame["offset_e"]).max() <= MAX_OFFSET_M
+
+
+def test_an_attack_window_with_no_frame_is_refused(clean) -> None:
+    # frames every 0.1 s: [10.01, 10.06) holds none, [10.01, 10.11) holds t = 10.1
+    with pytest.raises(ConfigError, match=r"window \[10\.01 s, 10\.06 s\) holds no frame"):
+        Ramp(0.5, onset_s=10.01, duration_s=0.05).apply(clean)
+    hit = Ramp(0.5, onset_s=10.01, duration_s=0.1).apply(clean)
+    assert hit.frame["label"].sum() == 1
+    assert hit.frame.loc[hit.frame["label"] == 1, "t"].item() == pytest.approx(10.1)

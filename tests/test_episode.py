@@ -107,3 +107,42 @@ def test_csv_round_trip(tmp_path) -> None:
     pd.testing.assert_frame_equal(back.frame, ep.frame)
     assert back.meta == ep.meta
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ep.csv", "ep.csv.json"]
+
+
+@pytest.mark.parametrize(
+    ("content", "needle"),
+    [
+        (b'{"scenario": "x",', r"broken episode metadata \(JSON: .* at line 1, column \d+\)"),
+        (b"\xff\xfe{}", r"byte 0 is not UTF-8"),
+        (b"[1, 2]", r"episode metadata must be a JSON object \{\.\.\.\}, got list"),
+    ],
+)
+def test_broken_metadata_sidecar_is_one_line_naming_it(tmp_path, content, needle) -> None:
+    Episode(frame(), {"scenario": "x"}).to_csv(tmp_path / "ep.csv")
+    sidecar = tmp_path / "ep.csv.json"
+    sidecar.write_bytes(content)
+    with pytest.raises(DataError, match=needle) as info:
+        Episode.read_csv(tmp_path / "ep.csv")
+    text = str(info.value)
+    assert text.startswith(f"{sidecar}: ") and "\n" not in text
+    assert text.endswith("fix it, or delete it to read ep.csv without metadata")
+    sidecar.unlink()  # as the message says: without it the table reads, with no metadata
+    assert Episode.read_csv(tmp_path / "ep.csv").meta == {}
+
+
+def test_writing_onto_a_folder_is_refused_and_writes_nothing(tmp_path) -> None:
+    from spoofbench.errors import ConfigError
+
+    ep = Episode(frame(), {"scenario": "x"})
+    (tmp_path / "out").mkdir()
+    with pytest.raises(
+        ConfigError, match=r"out: is a folder; give a CSV file path .*out/episode\.csv"
+    ):
+        ep.to_csv(tmp_path / "out")
+    (tmp_path / "ep.csv.json").mkdir()  # a folder where the metadata goes: no CSV either
+    with pytest.raises(
+        ConfigError, match=r"ep\.csv\.json: is a folder where the episode's metadata"
+    ):
+        ep.to_csv(tmp_path / "ep.csv")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ep.csv.json", "out"]
+    assert list((tmp_path / "out").iterdir()) == []

@@ -600,3 +600,31 @@ def test_lane_truth_of_the_catalog_is_plausible_and_jumps_at_lane_changes(catalo
 
 def _wrap_angle_array(angle: Any) -> np.ndarray:
     return np.angle(np.exp(1j * np.asarray(angle, dtype=float)))
+
+
+def test_a_folder_at_the_cache_file_path_is_one_line_before_simulating(tiny, tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    path = world.trajectory_path(tiny, 4, cache)
+    (path / "inside").mkdir(parents=True)  # a user's folder, with something in it
+    calls = []
+    monkeypatch.setattr(world_cache, "simulate", lambda *a: calls.append(a) or simulate(*a))
+    with pytest.raises(
+        ConfigError, match="a folder sits where this trajectory cache file goes"
+    ) as info:
+        world.load_trajectory(tiny, 4, cache_dir=cache)
+    assert str(info.value).startswith(f"{path}: ") and "--cache-dir" in str(info.value)
+    with pytest.raises(ConfigError, match="a folder sits where"):
+        world.load_trajectories(tiny, [3, 4], cache_dir=cache, workers=1)
+    assert calls == [] and (path / "inside").is_dir()  # nothing simulated, nothing deleted
+
+
+def test_toml_that_is_not_utf8_names_file_and_line(tmp_path):
+    path = write_spec(tmp_path)
+    data = path.read_bytes()
+    path.write_bytes(data + b"# caf\xe9\n")
+    line = data.count(b"\n") + 1
+    with pytest.raises(
+        ConfigError, match=rf"tiny\.toml: line {line}: not UTF-8 \(byte 0xe9\)"
+    ) as info:
+        load_scenario(path)
+    assert "re-save the file as UTF-8" in str(info.value) and "\n" not in str(info.value)
