@@ -46,19 +46,27 @@ OnFailure = Callable[[int, str], Any]
 
 class TimeLimitExceeded(BaseException):  # noqa: N818 (reads as what happened)
     """A task ran past its limit in-process. A ``BaseException``, so that a task's own
-    ``except Exception`` (a detector trapping its errors) does not swallow it."""
+    ``except Exception`` (a detector trapping its errors) does not swallow it. ``limit``
+    is the :class:`Limit` that ran out (an outer one may end inside an inner block)."""
+
+    def __init__(self, limit: Limit) -> None:
+        super().__init__(f"timed out after {limit.seconds:g} s")
+        self.limit = limit
+
+
+class Limit:
+    """What :func:`time_limit` yields: compare ``exc.limit is limit`` to tell whose it was."""
+
+    def __init__(self, seconds: float | None) -> None:
+        self.seconds = math.inf if seconds is None else float(seconds)
 
 
 class WorkerDied(RuntimeError):
     """A task's worker process died or ran past its limit and no ``on_failure`` was given."""
 
 
-def _alarm(signum: int, frame: Any) -> None:
-    raise TimeLimitExceeded
-
-
 @contextmanager
-def time_limit(seconds: float | None) -> Iterator[None]:
+def time_limit(seconds: float | None) -> Iterator[Limit]:
     """Raise :class:`TimeLimitExceeded` in this block once ``seconds`` have passed.
 
     A ``SIGALRM`` timer, so only in the main thread of a POSIX process (elsewhere the
@@ -66,24 +74,28 @@ def time_limit(seconds: float | None) -> Iterator[None]:
     limit that ends sooner still applies, and it is re-armed, less the time spent here,
     when the block ends.
     """
+    limit = Limit(seconds)
     usable = (
-        seconds is not None
-        and math.isfinite(seconds)
+        math.isfinite(limit.seconds)
         and hasattr(signal, "setitimer")
         and threading.current_thread() is threading.main_thread()
     )
     if not usable:
-        yield
+        yield limit
         return
     outer_left, _ = signal.getitimer(signal.ITIMER_REAL)
-    if outer_left and outer_left <= seconds:
-        yield  # the outer limit ends first and is still armed
+    if outer_left and outer_left <= limit.seconds:
+        yield limit  # the outer limit ends first and is still armed
         return
+
+    def alarm(signum: int, frame: Any) -> None:
+        raise TimeLimitExceeded(limit)
+
     started = time.monotonic()
-    previous = signal.signal(signal.SIGALRM, _alarm)
-    signal.setitimer(signal.ITIMER_REAL, max(float(seconds), 1e-6))
+    previous = signal.signal(signal.SIGALRM, alarm)
+    signal.setitimer(signal.ITIMER_REAL, max(limit.seconds, 1e-6))
     try:
-        yield
+        yield limit
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0.0)
         signal.signal(signal.SIGALRM, previous)
@@ -164,9 +176,11 @@ def _here(
     no timer can run)."""
     start = time.monotonic()
     try:
-        with time_limit(limit):
+        with time_limit(limit) as mine:
             result = func(shared, index)
-    except TimeLimitExceeded:
+    except TimeLimitExceeded as exc:
+        if exc.limit is not mine:
+            raise
         return _timed_out(index, limit or 0.0, on_failure)
     if limit is not None and time.monotonic() - start > limit:
         return _timed_out(index, limit, on_failure)

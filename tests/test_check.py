@@ -22,7 +22,9 @@ from spoofbench.errors import ConfigError
 CLI = str(Path(sys.executable).parent / "spoofbench")
 CHECKS = [
     "api",
+    "latency",
     "finite",
+    "inputs",
     "determinism",
     "causality",
     "episode-reset",
@@ -135,6 +137,51 @@ class NoDescription(Base):
     description = ""
 
 
+class SaysAString(Base):
+    """The hostile case of issue 11: a score that only reads as a number."""
+
+    name = "says-a-string"
+
+    def update(self, frame):
+        return "0.75"
+
+
+class ShiftsFitTables(Base):
+    name = "shifts-fit-tables"
+
+    def fit(self, clean):
+        for table in clean:
+            table["gnss_e"] += 50.0
+        return self
+
+
+class ZeroesBatchInput(Base):
+    name = "zeroes-batch-input"
+
+    def score_batch(self, obs):
+        out = super().score_batch(obs)
+        obs["gnss_e"] = 0.0
+        return out
+
+
+class EditsItsFrame(Base):
+    name = "edits-its-frame"
+
+    def update(self, frame):
+        frame["speed"] = 0.0
+        return 0.0
+
+
+class SleepsPerStep(Base):
+    """Sleeps a second every step: without a latency budget the check took hours."""
+
+    name = "sleeps-per-step"
+
+    def update(self, frame):
+        time.sleep(1.0)
+        return frame["speed"]
+
+
 @pytest.mark.parametrize(
     "cls, failing",
     [
@@ -147,6 +194,11 @@ class NoDescription(Base):
         (UndeclaredColumn, {"uses"}),
         (NanAtStep, {"finite"}),
         (NoDescription, {"api"}),
+        (SaysAString, {"finite"}),
+        (ShiftsFitTables, {"inputs"}),
+        (ZeroesBatchInput, {"inputs"}),
+        (EditsItsFrame, {"inputs"}),
+        (SleepsPerStep, {"latency"}),
     ],
     ids=lambda x: x.__name__ if isinstance(x, type) else "",
 )
@@ -167,6 +219,8 @@ def test_the_right_check_catches_each_broken_detector(cls, failing):
         assert all(status[name] == "skip" for name in needs_determinism)
     if "api" in failing:
         assert all(s == "skip" for name, s in status.items() if name != "api")
+    if "latency" in failing:  # a slow detector is not run through the long checks
+        assert all(s == "skip" for name, s in status.items() if name not in ("api", "latency"))
     assert all(s == "pass" for name, s in status.items() if name not in failing and s != "skip")
 
 
@@ -179,6 +233,30 @@ def test_failure_reasons_are_specific():
     finite = check_detector(NanAtStep)["finite"].reason
     assert "'nan-at-step' failed at step 21" in finite
     assert "gnss_hdop" in check_detector(UndeclaredColumn)["uses"].reason
+
+
+def test_inputs_non_numeric_scores_and_latency_reasons_name_the_fault():
+    assert check_detector(SaysAString)["finite"].reason == (
+        "batch: detector 'says-a-string' failed at step 0: returned a str ('0.75'), not a number"
+    )
+    assert "fit modified its input table 1 of 1" in check_detector(ShiftsFitTables)["inputs"].reason
+    assert (
+        "score_batch modified its input table" in check_detector(ZeroesBatchInput)["inputs"].reason
+    )
+    frame = check_detector(EditsItsFrame)["inputs"].reason
+    assert frame.startswith("update modified the frame it was given at step 0 (speed)"), frame
+    start = time.monotonic()
+    slow = check_detector(SleepsPerStep)
+    assert time.monotonic() - start < 10  # one step is timed, then everything else skips
+    assert (
+        slow["latency"].status == "fail" and "over the budget of 2000 µs" in slow["latency"].reason
+    )
+    assert slow.latency_us > 900_000
+    # The budget is the caller's: a generous one passes the same detector's latency.
+    assert check_detector("null", max_step_us=1e7)["latency"].status == "pass"
+    assert check_detector("bound", max_step_us=0.001)["latency"].status == "fail"
+    with pytest.raises(ConfigError, match="max_step_us must be a positive number"):
+        check_detector("null", max_step_us=0)
 
 
 # -- the report and the options --------------------------------------------------------------

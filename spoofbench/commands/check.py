@@ -5,7 +5,12 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from spoofbench.commands.common import add_plugin_option, nonnegative_int, parse_value
+from spoofbench.commands.common import (
+    add_plugin_option,
+    nonnegative_int,
+    parse_value,
+    positive_float,
+)
 
 
 def detector_param(text: str) -> tuple[str, Any]:
@@ -23,7 +28,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Run the conformance check on a registered detector: causality, "
         "determinism under a seed, reset between episodes and segments, "
         "blindness to info['truth'], batch equal to streaming, declared "
-        "columns, and per-step latency. Exits 1 when a check fails.",
+        "columns, inputs left unchanged, numeric scores, and a per-step latency "
+        "budget. Exits 1 when a check fails.",
     )
     parser.add_argument(
         "name",
@@ -45,13 +51,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="detector parameter, repeatable (e.g. -p rate=0.5)",
     )
+    parser.add_argument(
+        "--max-step-us",
+        type=positive_float,
+        default=None,
+        metavar="US",
+        help="latency budget: the most the median step may take, in µs (default 2000); "
+        "a slower detector fails the check",
+    )
     add_plugin_option(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from spoofbench.detectors.check import check_detector
+    from spoofbench.detectors.check import DEFAULT_MAX_STEP_US, check_detector
 
-    report = check_detector(args.name, seed=args.seed, **dict(args.param))
+    budget = DEFAULT_MAX_STEP_US if args.max_step_us is None else args.max_step_us
+    report = check_detector(args.name, seed=args.seed, max_step_us=budget, **dict(args.param))
     print(report)
     return 0 if report.passed else 1

@@ -6,7 +6,13 @@ detector must have and reports each as pass/fail with a one-line reason:
 
 =============  ==========================================================================
 api            class attributes are valid; parameters round-trip through ``clone``
-finite         every score is finite and the detector never errors
+latency        the median time of one step (``observe``) is within ``max_step_us``
+               (default 2000 µs); measured first and briefly, so a slow detector fails
+               in about a second and every other check is skipped
+finite         every score is a finite number (a string such as ``"0.75"`` is not) and
+               the detector never errors
+inputs         ``fit``, ``score_batch`` (and ``score_many``) leave their tables, and
+               ``update`` the frame it is given, exactly as they were
 determinism    two fresh instances give bit-identical scores on the same data
 causality      perturbing frames after t never changes a score up to t (batch and stream)
 episode-reset  scoring A then B equals scoring B fresh (batch, and through stacked wrappers
@@ -19,9 +25,10 @@ uses           columns outside ``uses`` (and ``segment``) do not change the scor
                ``uses = ()`` (undeclared) it finds and lists the columns that do
 =============  ==========================================================================
 
-and reports the median per-step latency of :meth:`Detector.observe`. A check that needs
-a property that already failed (most need determinism) is skipped, so a report names the
-property that is broken rather than everything downstream of it.
+A check that needs a property that already failed (most need determinism) is skipped,
+so a report names the property that is broken rather than everything downstream of it.
+Each check runs within :data:`CHECK_TIMEOUT_S`; one past it fails, and the checks after
+it are skipped, so a check never takes more than a few minutes whatever the detector.
 
 ``uses`` is a declaration, not a requirement: ``uses = ()`` means *undeclared* (the
 detector may read any observation column). Fairness does not rest on it — truth-blindness
@@ -54,11 +61,20 @@ from spoofbench.detectors.base import DETECTORS, SCORE_KEY, Detector
 from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError, one_line
+from spoofbench.parallel import TimeLimitExceeded, time_limit
 
 Status = Literal["pass", "fail", "skip"]
 #: Batch and streaming may differ by float rounding (vectorised vs per-frame arithmetic).
 BATCH_TOLERANCE = 1e-9
 _KINDS = ("probability", "statistic")
+#: The latency budget: the most a detector's median step (``observe``) may take, in µs
+#: (``spoofbench check --max-step-us``). The built-ins take 1-500 µs.
+DEFAULT_MAX_STEP_US = 2000.0
+#: Steps the latency check times at most; it stops sooner once that many steps at the
+#: budget (or 1 s, if longer) have passed, so a detector that sleeps fails in a second.
+LATENCY_STEPS = 200
+#: The longest one check may run (seconds); past it the check fails, the rest are skipped.
+CHECK_TIMEOUT_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -94,10 +110,6 @@ class CheckReport:
         for r in self.results:
             shown = "FAIL" if r.status == "fail" else r.status
             lines.append(f"  {r.name:<{width}}  {shown:<6}  {r.reason}")
-        if self.latency_us is not None:
-            lines.append(
-                f"  {'latency':<{width}}  {self.latency_us:.1f} µs per step (median of observe())"
-            )
         failed = [r.name for r in self.results if r.status == "fail"]
         verdict = "PASSED" if self.passed else f"FAILED ({', '.join(failed) or 'incomplete'})"
         lines.append(f"  {verdict}")
@@ -259,7 +271,10 @@ class _Checker:
         episodes: list[Episode],
         fit_on: list[pd.DataFrame],
         seed: int,
+        max_step_us: float = DEFAULT_MAX_STEP_US,
     ) -> None:
+        self.max_step_us = max_step_us
+        self.latency_us: float | None = None
         self.cls = cls
         self.params = params
         self.episodes = episodes
@@ -271,13 +286,28 @@ class _Checker:
         det = self.cls(**self.params)
         if key is not None:
             det.key = key
-        fitted = det.fit(self.fit_on)
+        fitted = det.fit([t.copy() for t in self.fit_on])  # what it changes stays its own
         if fitted is not det:
             raise _CheckFailed(f"fit() returned {type(fitted).__name__}, not the detector itself")
         return det
 
-    def batch(self, det: Detector, obs: pd.DataFrame) -> np.ndarray:
-        return np.asarray(det.score_batch(obs), dtype=float)
+    def batch(self, det: Detector, obs: pd.DataFrame, *, copy: bool = True) -> np.ndarray:
+        """``score_batch`` of a copy of ``obs`` (of ``obs`` itself with ``copy=False``),
+        refused unless it is one number per frame (a string is not a number, even one that
+        reads as one)."""
+        values = det.score_batch(obs.copy() if copy else obs)
+        raw = np.asarray(values)
+        if raw.dtype.kind not in "biuf":
+            raise _CheckFailed(
+                f"score_batch returned non-numeric scores ({type(values).__name__} of dtype "
+                f"{raw.dtype}); return one number per frame"
+            )
+        if raw.shape != (len(obs),):
+            raise _CheckFailed(
+                f"score_batch returned shape {raw.shape} for {len(obs)} frames; return one "
+                "score per frame"
+            )
+        return raw.astype(float)
 
     def rng(self, salt: int) -> np.random.Generator:
         return np.random.default_rng([self.seed, salt])
@@ -487,23 +517,76 @@ class _Checker:
             f"{', '.join(read)}: declare uses = {tuple(read)!r}"
         )
 
-    def latency(self) -> float:
+    def latency(self) -> str:
+        """The median time of one ``observe`` over at most :data:`LATENCY_STEPS` steps,
+        stopped once they have taken as long as that many steps at the budget (or 1 s):
+        a detector that sleeps a second a step is measured on one step."""
         det = self.fresh()
-        frames = self.obs[0].to_dict("records")
+        frames = self.obs[0].to_dict("records")[:LATENCY_STEPS]
         det.begin_episode()
-        times = []
+        allowed_ns = max(1e9, self.max_step_us * 1e3 * len(frames))
+        times: list[int] = []
         for f in frames:
             t0 = time.perf_counter_ns()
             det.observe(f)
             times.append(time.perf_counter_ns() - t0)
-        return float(np.median(times)) / 1000.0
+            if sum(times) > allowed_ns:
+                break
+        self.latency_us = float(np.median(times)) / 1000.0
+        if self.latency_us > self.max_step_us:
+            raise _CheckFailed(
+                f"{self.latency_us:.1f} µs per step (median of {len(times)} steps of "
+                f"observe()), over the budget of {self.max_step_us:g} µs (--max-step-us)"
+            )
+        return (
+            f"{self.latency_us:.1f} µs per step (median of observe()), budget "
+            f"{self.max_step_us:g} µs"
+        )
+
+    def inputs(self) -> str:
+        """Tables given to ``fit``/``score_batch``/``score_many`` and frames given to
+        ``update`` must come back unchanged: in a run they are shared with the other
+        detectors (docs/evaluation.md, 'Failure isolation')."""
+        det = self.cls(**self.params)
+        given = [t.copy() for t in self.fit_on]
+        det.fit(given)
+        for i, (mine, ref) in enumerate(zip(given, self.fit_on, strict=True)):
+            if not mine.equals(ref):
+                raise _CheckFailed(
+                    f"fit modified its input table {i + 1} of {len(given)}; work on a copy"
+                )
+        for obs in self.obs:
+            mine = obs.copy()
+            self.batch(det, mine, copy=False)
+            if not mine.equals(obs):
+                raise _CheckFailed("score_batch modified its input table; work on a copy")
+        many = getattr(det, "score_many", None)
+        if many is not None:
+            mine_all = [obs.copy() for obs in self.obs]
+            many(mine_all)
+            if not all(m.equals(o) for m, o in zip(mine_all, self.obs, strict=True)):
+                raise _CheckFailed("score_many modified its input tables; work on a copy")
+        det.begin_episode()
+        for step, frame in enumerate(self.obs[0].to_dict("records")):
+            mine_frame = dict(frame)
+            det.observe(mine_frame)  # hands update this very dict
+            if mine_frame != frame:
+                changed = sorted(k for k in frame if mine_frame.get(k) != frame[k])
+                changed += sorted(set(mine_frame) - set(frame))
+                raise _CheckFailed(
+                    f"update modified the frame it was given at step {step} "
+                    f"({', '.join(changed)}); work on a copy"
+                )
+        return "fit, score_batch and update leave their inputs unchanged"
 
 
 #: Each check (a ``_Checker`` method of the same name) and the checks it needs to pass.
 _CHECKS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("api", ()),
-    ("finite", ("api",)),
-    ("determinism", ("api",)),
+    ("latency", ("api",)),
+    ("finite", ("latency",)),
+    ("inputs", ("finite",)),
+    ("determinism", ("latency",)),
     ("causality", ("determinism",)),
     ("episode-reset", ("determinism",)),
     ("segment-reset", ("determinism",)),
@@ -530,6 +613,7 @@ def check_detector(
     episodes: Sequence[Episode | pd.DataFrame] | None = None,
     fit_on: Sequence[pd.DataFrame] | None = None,
     seed: int = 0,
+    max_step_us: float = DEFAULT_MAX_STEP_US,
     **params: Any,
 ) -> CheckReport:
     """Check a detector (a registered name or a class) built with ``params``.
@@ -559,11 +643,18 @@ def check_detector(
     if "seed" in names and "seed" not in params:
         params = {**params, "seed": seed}
     cls(**params)  # a bad parameter value is the user's error, raised before checking
-    checker = _Checker(cls, params, eps, fit_tables, seed)
+    if (
+        isinstance(max_step_us, bool)
+        or not isinstance(max_step_us, int | float)
+        or not max_step_us > 0
+    ):
+        raise ConfigError(
+            f"check_detector: max_step_us must be a positive number of µs, got {max_step_us!r}"
+        )
+    checker = _Checker(cls, params, eps, fit_tables, seed, float(max_step_us))
     report = CheckReport(detector=cls.name or cls.__name__)
     report.results = _run_checks(checker, _CHECKS)
-    if any(r.name == "finite" and r.status == "pass" for r in report.results):
-        report.latency_us = checker.latency()
+    report.latency_us = checker.latency_us
     return report
 
 
@@ -573,15 +664,27 @@ def _run_checks(
     """Run ``checks`` in order, skipping each whose prerequisites did not pass."""
     results = []
     status: dict[str, Status] = {}
+    out_of_time = False
     for name, needs in checks:
         missing = [n for n in needs if status.get(n) != "pass"]
-        if missing:
+        if out_of_time:
+            result = CheckResult(name, "skip", "an earlier check ran out of time")
+        elif missing:
             result = CheckResult(name, "skip", f"needs {', '.join(missing)}")
         else:
             try:
-                result = CheckResult(name, "pass", getattr(checker, name.replace("-", "_"))())
+                with time_limit(CHECK_TIMEOUT_S) as limit:
+                    reason = getattr(checker, name.replace("-", "_"))()
+                result = CheckResult(name, "pass", reason)
             except _CheckFailed as exc:
                 result = CheckResult(name, "fail", str(exc))
+            except TimeLimitExceeded as exc:
+                if exc.limit is not limit:
+                    raise
+                out_of_time = True
+                result = CheckResult(
+                    name, "fail", f"timed out after {CHECK_TIMEOUT_S:g} s (a check's limit)"
+                )
             except Exception as exc:
                 result = CheckResult(name, "fail", f"raised {one_line(exc)}")
         status[name] = result.status
