@@ -289,3 +289,131 @@ def test_rerun_from_config_reports_identical_then_differences(
     old = next(d for d in recorded if d["name"] == "cusum")["threshold"]
     new = next(d for d in data["detectors"] if d["name"] == "cusum")["threshold"]
     assert old != new and f"cusum threshold: {old!r} -> {new!r}" in report
+
+
+# -- one line instead of a traceback (issue 11) ---------------------------------------------
+def _one_line(proc: subprocess.CompletedProcess, status: int = 2) -> str:
+    err = proc.stderr.strip()
+    assert proc.returncode == status, err
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    return err
+
+
+def test_attack_toml_that_is_not_utf8_is_one_line(tmp_path, cache_dir) -> None:
+    preset = tmp_path / "latin1.toml"
+    preset.write_bytes(b'family = "ramp"\ndescription = "caf\xe9"\nrate = 0.2\nonset_s = 5\n')
+    args = ("episode", "--attack", str(preset), "--out", str(tmp_path / "ep.csv"))
+    err = _one_line(cli(*args, cache=cache_dir, check=False))
+    assert f"{preset}: line 2: not UTF-8 (byte 0xe9)" in err and "re-save the file as UTF-8" in err
+    # SPOOFBENCH_DEBUG=1 shows the developer the traceback, then the same line
+    env = {**os.environ, "SPOOFBENCH_CACHE": str(cache_dir), "SPOOFBENCH_DEBUG": "1"}
+    debug = subprocess.run([*SPOOFBENCH, *args], capture_output=True, text=True, env=env)
+    assert debug.returncode == 2
+    assert "Traceback (most recent call last)" in debug.stderr
+    assert debug.stderr.strip().splitlines()[-1] == err
+
+
+def test_episode_out_at_a_folder_is_one_line_before_simulating(tmp_path) -> None:
+    folder = tmp_path / "out"
+    folder.mkdir()
+    cache = tmp_path / "cold-cache"
+    err = _one_line(cli("episode", "--out", str(folder), cache=cache, check=False))
+    assert err == (
+        f"spoofbench: error: {folder}: is a folder; give a CSV file path for the episode, "
+        f"e.g. {folder / 'episode.csv'}"
+    )
+    assert list(folder.iterdir()) == [] and not cache.exists()  # nothing simulated or written
+
+
+PLUGIN = """
+import numpy as np
+from spoofbench.attacks import Ramp, register_attack
+
+class Boom(Ramp):
+    def magnitude(self, tau):
+        raise KeyError("tau")
+
+class Halves(Ramp):
+    def magnitude(self, tau):
+        return np.asarray(tau)[::2]
+
+class Blank(Ramp):
+    def magnitude(self, tau):
+        return np.full_like(tau, np.nan)
+
+register_attack("boom", Boom)
+register_attack("halves", Halves)
+register_attack("blank", Blank)
+"""
+
+
+@pytest.mark.parametrize(
+    ("attack", "needle"),
+    [
+        ("boom", "attack 'boom' (myattacks.Boom): magnitude(tau) raised KeyError: 'tau'"),
+        (
+            "halves",
+            "attack 'halves' (myattacks.Halves): magnitude(tau) returned shape (101,) for tau "
+            "of shape (201,)",
+        ),
+        ("blank", "attack 'blank' (myattacks.Blank): offset is nan at t = 5 s"),
+    ],
+)
+def test_a_broken_attack_plugin_is_one_line_naming_it(
+    attack, needle, tmp_path, highway_short, cache_dir
+) -> None:
+    plugin = tmp_path / "myattacks.py"
+    plugin.write_text(PLUGIN)
+    proc = cli(
+        "episode",
+        *("--env", str(highway_short), "--plugin", str(plugin), "--attack", attack),
+        *("--rate", "0.2", "--onset", "5", "--out", str(tmp_path / "ep.csv")),
+        cache=cache_dir,
+        check=False,
+    )
+    err = _one_line(proc)
+    assert needle in err and "row" not in err  # the attack is blamed, not the data
+    assert not (tmp_path / "ep.csv").exists()
+
+
+def test_ctrl_c_while_the_command_line_is_read_is_one_line_and_130(tmp_path) -> None:
+    """A real SIGINT while a --plugin imports (parse time, before the command runs)."""
+    started = tmp_path / "started"
+    plugin = tmp_path / "slow.py"
+    plugin.write_text(
+        f"import pathlib, time\npathlib.Path({str(started)!r}).touch()\ntime.sleep(60)\n"
+    )
+    import signal
+    import time
+
+    proc = subprocess.Popen(
+        [*SPOOFBENCH, "detectors", "--plugin", str(plugin)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while not started.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert started.exists(), proc.communicate()[1]
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip() == "spoofbench: interrupted"
+
+
+def test_a_folder_at_the_cache_file_path_is_one_line(tmp_path, highway_short) -> None:
+    from spoofbench.world import load_scenario, trajectory_path
+
+    cache = tmp_path / "cache"
+    path = trajectory_path(load_scenario(highway_short), 3, cache)
+    path.mkdir(parents=True)
+    proc = cli(
+        "episode",
+        *("--env", str(highway_short), "--seed", "3", "--out", str(tmp_path / "ep.csv")),
+        cache=cache,
+        check=False,
+    )
+    err = _one_line(proc)
+    assert f"{path}: a folder sits where this trajectory cache file goes; remove it" in err
+    assert path.is_dir()
