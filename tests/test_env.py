@@ -133,3 +133,44 @@ def test_reset_options_episode_switches_the_replayed_episode(highway_short, cach
         env.reset(options={"episode": short})
     with pytest.raises(ConfigError, match="needs a spoofbench Episode, got DataFrame"):
         env.reset(options={"episode": ep.frame})
+
+
+# -- hostile calls: one line each (issue 11) ---------------------------------------------
+
+
+def _small_episode() -> Episode:
+    from spoofbench.detectors.curvy_road import handmade_episode
+
+    return handmade_episode(0, duration_s=5.0, attack="ramp", rate=1.0, onset_s=1.0)
+
+
+def test_hostile_calls_are_one_line_errors() -> None:
+    env = SpoofEnv(_small_episode())
+    with pytest.raises(gym.error.ResetNeeded, match=r"before reset\(\); call reset\(\) first"):
+        env.step(0)
+    with pytest.raises(ConfigError, match="needs a spoofbench Episode, got str 'x'") as bad:
+        env.reset(options={"episode": "x"})
+    assert "\n" not in str(bad.value)
+    with pytest.raises(ConfigError, match=r"a seed is a non-negative integer or None, got True"):
+        env.reset(seed=True)
+    with pytest.raises(ConfigError, match="non-negative integer"):
+        env.reset(seed=-1)
+    with pytest.raises(ConfigError, match=r"options=\.\.\.\) takes a dict, got str"):
+        env.reset(options="episode")
+    with pytest.raises(ConfigError, match=r"SpoofEnv\(seed=\.\.\.\)"):
+        SpoofEnv(seed=1.5)
+    env.reset(seed=3)  # still usable after the refusals
+    env.step(0)
+
+
+def test_truth_can_be_kept_out_of_info() -> None:
+    ep = _small_episode()
+    _, with_truth = rollout(SpoofEnv(ep))
+    frames, infos = rollout(SpoofEnv(ep, truth_in_info=False))
+    assert all(TRUTH_KEY not in info for info in infos)
+    assert [i["step"] for i in infos] == [i["step"] for i in with_truth]
+    plain = stack(rollout(SpoofEnv(ep))[0])
+    assert all(np.array_equal(v, plain[k]) for k, v in stack(frames).items())
+    assert any(i[TRUTH_KEY]["label"] == 1 for i in with_truth)
+    with pytest.raises(ConfigError, match="truth_in_info must be True or False"):
+        SpoofEnv(ep, truth_in_info="no")
