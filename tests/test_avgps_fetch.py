@@ -175,3 +175,21 @@ def test_bad_only_keys(tmp_path: Path, capsys) -> None:
     assert "unknown AV-GPS dataset '9'" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="--only"):
         fetch_avgps(tmp_path, only=[])
+
+
+def test_a_folder_at_a_data_file_path_fails_that_file_only(mirror: str, tmp_path: Path) -> None:
+    blocked = tmp_path / AVGPS_FILES["3"].name
+    (blocked / "mine").mkdir(parents=True)  # a user's folder, with something in it
+    lines: list[str] = []
+    with pytest.raises(DataError, match=r"1 of 2 AV-GPS file\(s\) failed") as info:
+        fetch_avgps(tmp_path, only=["2", "3"], base_url=mirror, echo=lines.append)
+    assert f"{blocked} is a folder where the file goes; remove it" in str(info.value)
+    assert "\n" not in str(info.value)
+    assert blob_id(tmp_path / AVGPS_FILES["2"].name) == BLOB["2"]  # the other file arrived
+    assert (blocked / "mine").is_dir()  # nothing deleted
+    assert lines[1].startswith(f"{AVGPS_FILES['3'].name}: FAILED: {blocked} is a folder")
+    # loading it names the folder too, not 'not downloaded'
+    from spoofbench.datasets.avgps import resolve_dataset
+
+    with pytest.raises(DataError, match=r"is a folder, not an AV-GPS CSV; give the CSV file"):
+        resolve_dataset(blocked)
