@@ -5,7 +5,7 @@ Each subcommand lives in :mod:`spoofbench.commands` as a module with
 printed as one line (``spoofbench: error: …``) with exit status 2, never a traceback;
 Ctrl-C at any point of a command (its imports included) is one line and exit status 130.
 ``SPOOFBENCH_DEBUG=1`` shows the full traceback instead, for developers
-(docs/ARCHITECTURE.md, 'Errors').
+(README.md, 'Folders and environment variables').
 
 A command line that names its command imports that command's module only (``spoofbench
 detectors`` never loads the simulator, torch or the training code); ``spoofbench --help``
