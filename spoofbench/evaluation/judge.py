@@ -9,9 +9,10 @@ stacked on one streaming environment; :func:`judge_scores` measures precomputed 
 (a recorded flag, a model scored outside a Detector).
 
 Failure isolation (docs/evaluation.md, 'Failure isolation'): every detector gets its own
-copy of every table; a detector that raises, returns NaN or the wrong shape, or modifies
-a table it was given, gets a one-line error naming it and the step, NaN scores and no
-metrics — and every other detector's numbers stay exactly what they are without it.
+read-only view of every table; a detector that raises, returns NaN, non-numbers or the
+wrong shape, modifies a table it was given, runs past its time limit or kills its
+worker, gets a one-line error naming it and the step, NaN scores and no metrics — and
+every other detector's numbers stay exactly what they are without it.
 """
 
 from __future__ import annotations
