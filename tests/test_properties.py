@@ -165,12 +165,7 @@ def test_integer_columns_are_kept_exactly_or_refused(n: int, seed: int, value: A
         assert result["segment"].iloc[-1] == number, (value, result["segment"].iloc[-1])
 
 
-@pytest.mark.xfail(
-    reason="issue 11: Episode.read_csv lets json.JSONDecodeError/UnicodeDecodeError out of "
-    "a broken .json sidecar and accepts a sidecar that is not an object (H6 fixes it)",
-    strict=False,
-)
-@KNOWN_BUG
+@PROPERTY
 @given(
     garbage=st.one_of(
         st.binary(max_size=40),
