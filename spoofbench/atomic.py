@@ -82,16 +82,19 @@ def write_with(target: str | Path, writer: Callable[[Path], None], suffix: str =
         writer(tmp)
 
 
-def write_csv_gz(target: str | Path, frame: pd.DataFrame) -> None:
+def write_csv_gz(target: str | Path, frame: pd.DataFrame, *, header_name: str = "") -> None:
     """``frame`` as gzip-compressed CSV, atomically and reproducibly: the gzip header
-    holds no file name (the temporary one would leak in) and no timestamp, so the same
-    table always gives the same bytes. Level 1: a third of the default level's time for
-    nearly the same size."""
+    holds no timestamp and no file name but ``header_name`` (never the temporary one), so
+    the same table and name always give the same bytes. A run folder's scores.csv.gz
+    names its run there (:mod:`spoofbench.run_folder`), leaving the CSV itself as it was.
+    Level 1: a third of the default level's time for nearly the same size."""
 
     def write(tmp: Path) -> None:
         with (
             open(tmp, "wb") as raw,
-            gzip.GzipFile(filename="", mode="wb", fileobj=raw, compresslevel=1, mtime=0) as gz,
+            gzip.GzipFile(
+                filename=header_name, mode="wb", fileobj=raw, compresslevel=1, mtime=0
+            ) as gz,
             io.TextIOWrapper(gz, encoding="utf-8", newline="") as text,
         ):
             frame.to_csv(text, index=False)

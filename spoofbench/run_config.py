@@ -9,6 +9,7 @@ read off the class's constructor (its default, else its annotation).
 
 from __future__ import annotations
 
+import hashlib
 import inspect
 import json
 import math
@@ -61,6 +62,11 @@ class RunConfig:
     #: Modules or script paths imported first for the detectors/attacks they register
     #: (``--plugin``); script paths are stored absolute, so a rerun finds them.
     plugins: tuple[str, ...] = ()
+    #: Seconds a detector may take to be judged before its row is marked timed out
+    #: (``--detector-timeout``); None: the evaluation core's default.
+    detector_timeout_s: float | None = None
+    #: Run despite an implausible rate or cost (``--force``; :func:`check_plausible`).
+    force: bool = False
 
     def __post_init__(self) -> None:
         _check_types(self)
@@ -80,6 +86,9 @@ class RunConfig:
             )
         if not (isinstance(self.workers, int) and self.workers >= 1):
             raise ConfigError(f"--workers must be a positive integer, got {self.workers!r}")
+        timeout = self.detector_timeout_s
+        if timeout is not None and not (timeout > 0 and math.isfinite(timeout)):
+            raise ConfigError(f"--detector-timeout must be a number of seconds > 0, got {timeout}")
         object.__setattr__(self, "detectors", expand_detectors(self.detectors))
         object.__setattr__(self, "attack_options", dict(self.attack_options))
         check_attack_options(self.attack, self.attack_options)
@@ -87,9 +96,32 @@ class RunConfig:
 
     @property
     def run_name(self) -> str:
+        """The default run folder's name: readable (env, attack, rate, seed) and ended by
+        :attr:`config_hash`, so runs of different configs never share a folder and a rerun
+        of the same config replaces its own (docs/ARCHITECTURE.md, 'Run folders')."""
         rate = self.attack_options.get("rate")
         rate_txt = f"-r{rate:g}" if isinstance(rate, int | float) else ""
-        return f"{Path(self.env).stem}-{Path(self.attack).stem}{rate_txt}-seed{self.seed}"
+        return (
+            f"{Path(self.env).stem}-{Path(self.attack).stem}{rate_txt}-seed{self.seed}"
+            f"-{self.config_hash}"
+        )
+
+    @property
+    def config_hash(self) -> str:
+        """8 hex digits of a hash of every option that can change a result (all but
+        :data:`NOT_RESULT_FIELDS`)."""
+        from dataclasses import asdict
+
+        from spoofbench.atomic import dumps_json
+
+        options = {k: v for k, v in asdict(self).items() if k not in NOT_RESULT_FIELDS}
+        return hashlib.sha256(dumps_json(options).encode()).hexdigest()[:8]
+
+
+#: Options that never change a result, left out of :attr:`RunConfig.config_hash`: where it
+#: is written and cached, how many processes, batch or streamed scoring (the same numbers,
+#: tests/test_runner.py), and whether implausible options were forced.
+NOT_RESULT_FIELDS: tuple[str, ...] = ("out", "cache_dir", "workers", "stream", "force")
 
 
 def calibration_seeds(
@@ -108,11 +140,98 @@ def calibration_seeds(
     ``--seed`` (simulated once, then cached); sensor seeds start at twice the base. See
     docs/evaluation.md, 'Calibration and test data'.
     """
-    count = max(1, math.ceil(calibration_hours * 3600 / duration_s))
+    count = calibration_count(calibration_hours, duration_s)
     test = range(seed, seed + episodes)
     traffic = _seeds_outside(CALIBRATION_SEED_BASE, count, test)
     sensor = _seeds_outside(2 * CALIBRATION_SEED_BASE, count, test)
     return list(zip(traffic, sensor, strict=True))
+
+
+def calibration_count(calibration_hours: float, duration_s: float) -> int:
+    """Clean calibration episodes of ``duration_s`` seconds behind ``calibration_hours``."""
+    return max(1, math.ceil(calibration_hours * 3600 / duration_s))
+
+
+# -- plausibility ------------------------------------------------------------------------------
+#: Largest plausible attack rate per rate unit (:attr:`spoofbench.attacks.Attack.rate_unit`):
+#: beyond these the offsets leave any road (100 m/s is 6 km a minute) and soon what the
+#: observations can represent (from about 1e7 m they leave the declared space).
+RATE_LIMITS: dict[str, float] = {"m/s": 100.0, "m/s²": 10.0, "m": 10_000.0}
+
+#: Rough seconds of work per frame on two cores (measured on the main job): simulating a
+#: drive's traffic (a cold cache), building an episode from a cached drive (sensors, the
+#: attack), and one detector's fit or scoring.
+SIMULATE_S_PER_FRAME = 5e-3
+BUILD_S_PER_FRAME = 4e-4
+DETECTOR_S_PER_FRAME = 5e-5
+
+#: Estimated seconds of work above which a run is refused without ``--force``.
+COST_LIMIT_S = 6 * 3600.0
+
+
+@dataclass(frozen=True)
+class Cost:
+    """What a run will do, for the refusal of a huge one and the first line of its log."""
+
+    test_frames: float
+    calibration_frames: float
+    seconds: float
+
+    @property
+    def frames(self) -> float:
+        return self.test_frames + self.calibration_frames
+
+
+def estimate_cost(config: RunConfig, n_rows: int, duration_s: float, detectors: int) -> Cost:
+    """Frames a run builds and scores, and the seconds they take with a cold cache
+    (``n_rows`` frames per episode of ``duration_s``; computed without listing the
+    calibration seeds, so an absurd ``calibration_hours`` costs nothing to refuse)."""
+    drives_test = float(config.episodes)
+    drives_cal = float(calibration_count(config.calibration_hours, duration_s))
+    test_frames = 2.0 * drives_test * n_rows  # attacked and clean twins: one drive
+    cal_frames = drives_cal * n_rows
+    per_built = BUILD_S_PER_FRAME + max(1, detectors) * DETECTOR_S_PER_FRAME
+    seconds = (drives_test + drives_cal) * n_rows * SIMULATE_S_PER_FRAME + (
+        test_frames + cal_frames
+    ) * per_built
+    return Cost(test_frames, cal_frames, seconds)
+
+
+def say_seconds(seconds: float) -> str:
+    """``40 s``, ``12 min``, ``3.5 h``, ``4.2e+07 h``."""
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    hours = seconds / 3600
+    return f"{hours:.1f} h" if hours < 1000 else f"{hours:.2g} h"
+
+
+def check_plausible(config: RunConfig, *, rate: float | None, rate_unit: str, cost: Cost) -> None:
+    """Refuse, unless ``config.force``, an attack rate beyond :data:`RATE_LIMITS` or a run
+    whose estimated cost exceeds :data:`COST_LIMIT_S`; one line naming the option and the
+    estimate."""
+    if config.force:
+        return
+    limit = RATE_LIMITS.get(rate_unit)
+    if rate is not None and limit is not None and rate > limit:
+        raise ConfigError(
+            f"--rate {rate:g}: beyond the plausible {limit:g} {rate_unit} for this attack "
+            f"(its offsets would leave any road, and soon what the observations can "
+            f"represent); "
+            "give a smaller rate, or --force to run it anyway"
+        )
+    if cost.seconds > COST_LIMIT_S:
+        option = (
+            f"--calibration-hours {config.calibration_hours:g}"
+            if cost.calibration_frames >= cost.test_frames
+            else f"--episodes {config.episodes}"
+        )
+        raise ConfigError(
+            f"{option}: about {cost.frames:.2g} frames to build and score, an estimated "
+            f"{say_seconds(cost.seconds)} of work with a cold cache (refused above "
+            f"{say_seconds(COST_LIMIT_S)}); give less, or --force to run it anyway"
+        )
 
 
 def _seeds_outside(start: int, count: int, avoid: range) -> list[int]:
@@ -146,6 +265,8 @@ _OPTION_OF = {
     "threshold_rule": "--threshold",
     "params": "--param",
     "plugins": "--plugin",
+    "detector_timeout_s": "--detector-timeout",
+    "force": "--force",
 }
 _NUMBER = (int, float)
 _TYPES: dict[str, tuple[tuple[type, ...], str, bool]] = {
@@ -166,6 +287,8 @@ _TYPES: dict[str, tuple[tuple[type, ...], str, bool]] = {
     "threshold_rule": ((str,), f"one of {', '.join(THRESHOLD_RULES)}", False),
     "params": ((dict,), "a table {detector: {key: value}}", False),
     "plugins": ((tuple, list), "a list of modules or .py paths", False),
+    "detector_timeout_s": (_NUMBER, "a number of seconds", True),
+    "force": ((bool,), "true or false", False),
 }
 
 

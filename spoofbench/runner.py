@@ -20,6 +20,11 @@ One run is:
    (with 95 % intervals and the share alarmed before harm), and false alarms per hour on
    the paired clean episodes (held out from calibration), written to a run folder.
 
+The run folder is locked from the start, written whole into a temporary folder beside it
+and renamed into place only when complete (:mod:`spoofbench.run_folder`;
+docs/ARCHITECTURE.md, 'Run folders'): it holds either the previous result or the new one,
+never a mix, and a failed run leaves nothing that looks like a result.
+
 Steps 2–4 are the evaluation core (:mod:`spoofbench.evaluation`, docs/evaluation.md):
 each detector is judged on its own copies of the frames, and one that fails is reported
 by name and step without touching the others' numbers.
@@ -61,7 +66,16 @@ from spoofbench.run_config import (
     RUN_OWNED_PARAMS,
     RunConfig,
     calibration_seeds,
+    check_plausible,
+    estimate_cost,
     run_detectors,
+    say_seconds,
+)
+from spoofbench.run_folder import (
+    TABLE_ID_PREFIX,
+    RunFolderWriter,
+    RunInterrupted,
+    scores_header_name,
 )
 from spoofbench.scoring import CONFIDENCE, resolves
 from spoofbench.world import load_scenario
@@ -85,6 +99,8 @@ class RunResult:
     timings: dict[str, float]
     #: Clean calibration episodes behind ``calibration_hours``.
     calibration_episodes: int = 0
+    #: This execution's id, recorded in every file of its run folder.
+    run_id: str = ""
 
     @property
     def calibration_resolved(self) -> bool:
@@ -205,6 +221,7 @@ class RunResult:
     def to_json(self) -> dict[str, Any]:
         """``metrics.json`` (one place: add a field here)."""
         return {
+            "run_id": self.run_id,
             "config": asdict(self.config),
             "folder": str(self.folder),
             "calibration_hours": self.calibration_hours,
@@ -225,7 +242,9 @@ def resolve_detectors(names: Iterable[str]) -> list[str]:
 
 
 def check_writable(folder: Path) -> None:
-    """Fail early, before any work, if the run folder cannot be written."""
+    """Fail early, before any work, if an output folder cannot be written (creates it; a
+    run's own folder is checked and locked by :class:`~spoofbench.run_folder.RunFolderWriter`
+    instead)."""
     probe = folder / ".spoofbench-write-test"
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -250,19 +269,64 @@ def run(
     the detector, which is then reported with that error and not ranked. The default,
     ``"quick"``, is :func:`quick_check_uncertified` at the scenario's
     sensor rate (truth-blind, reset, batch = streaming on short episodes); ``None`` skips it.
+
+    Every option is checked before any work (an implausible rate or cost is refused unless
+    ``config.force``), then the run folder is locked. Ctrl-C raises
+    :class:`~spoofbench.run_folder.RunInterrupted`, which says whether the new folder was
+    already complete.
     """
     say = log or (lambda _msg: None)
-    timings: dict[str, float] = {}
-    clock = time.perf_counter()
-    _preload()
-    folder = Path(config.out) if config.out else Path("results") / "runs" / config.run_name
-    check_writable(folder)
     scenario = load_scenario(config.env)
     attack = as_attack(config.attack, **config.attack_options)
     rule = run_rule(config.threshold_rule, config.target_far_per_hour)
+    names = resolve_detectors(config.detectors)
+    cost = estimate_cost(config, scenario.n_rows, scenario.duration_s, len(names))
+    check_plausible(
+        config,
+        rate=getattr(attack, "rate", None),
+        rate_unit=getattr(attack, "rate_unit", ""),
+        cost=cost,
+    )
+    folder = Path(config.out) if config.out else Path("results") / "runs" / config.run_name
+    writer = RunFolderWriter(folder)
+    try:
+        with writer:
+            return _run_locked(
+                config,
+                folder,
+                writer,
+                scenario,
+                attack,
+                rule,
+                names,
+                cost,
+                say,
+                progress,
+                preflight,
+            )
+    except KeyboardInterrupt:
+        raise RunInterrupted(folder, writer.published) from None
+
+
+def _run_locked(
+    config: RunConfig,
+    folder: Path,
+    writer: RunFolderWriter,
+    scenario: Any,
+    attack: Any,
+    rule: Any,
+    names: list[str],
+    cost: Any,
+    say: Callable[[str], None],
+    progress: bool,
+    preflight: Preflight | None | str,
+) -> RunResult:
+    """The run itself, holding the run folder's lock (:func:`run`)."""
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+    _preload()
     if preflight == "quick":
         preflight = functools.partial(quick_check_uncertified, rate_hz=float(scenario.gnss_hz))
-    names = resolve_detectors(config.detectors)
     seeds = list(range(config.seed, config.seed + config.episodes))
 
     test = [recipe(scenario, s, profile=config.profile, attack=attack) for s in seeds]
@@ -275,7 +339,8 @@ def run(
     ]
     say(
         f"building {len(test)} attacked + {len(clean)} clean test episodes and "
-        f"{len(calib)} clean calibration episodes ({scenario.name})"
+        f"{len(calib)} clean calibration episodes ({scenario.name}; {cost.frames:.3g} frames, "
+        f"at most about {say_seconds(cost.seconds)} with a cold cache)"
     )
     built = build_many(
         [*test, *clean, *calib],
@@ -309,10 +374,14 @@ def run(
     )
     timings["detectors"] = time.perf_counter() - clock  # fit, threshold, score, measure
 
-    result = RunResult(config, folder, results, calibration.hours(), timings, len(calib))
+    result = RunResult(
+        config, folder, results, calibration.hours(), timings, len(calib), writer.run_id
+    )
     plugins = plugin_versions([type(d) for d in detectors] + ([type(attack)] if attack else []))
     described = attack.describe() if attack is not None else None
-    _write_folder(result, test, calib, test_eps, clean_eps, plugins, described)
+    say(f"writing the run folder {folder}")
+    with writer.publish() as tmp:
+        _write_folder(result, tmp, test, calib, test_eps, clean_eps, plugins, described)
     return result
 
 
@@ -356,6 +425,7 @@ def _context_params(name: str, attack: Any, scenario: Any, profile: str | None) 
 
 def _write_folder(
     result: RunResult,
+    folder: Path,
     recipes: Sequence[EpisodeRecipe],
     calibration: Sequence[EpisodeRecipe],
     test_eps: Sequence[Episode],
@@ -364,9 +434,10 @@ def _write_folder(
     attack: dict[str, Any] | None,
 ) -> None:
     """config.json (``attack`` is the attack's own description: options, onset range),
-    metrics.json, table.txt and scores.csv.gz."""
-    folder = result.folder
+    metrics.json, table.txt and scores.csv.gz, into ``folder`` (the temporary one), each
+    recording the run id."""
     config = {
+        "run_id": result.run_id,
         "options": asdict(result.config),
         "scenario": {"name": recipes[0].scenario.name, "spec_hash": recipes[0].scenario.spec_hash},
         "seeds": {
@@ -407,9 +478,13 @@ def _write_folder(
                 table[det.name] = det.scores[first + i]
             frames.append(table)
     scores_table = pd.concat(frames, ignore_index=True)
-    atomic.write_csv_gz(folder / "scores.csv.gz", scores_table)
+    atomic.write_csv_gz(
+        folder / "scores.csv.gz", scores_table, header_name=scores_header_name(result.run_id)
+    )
     atomic.write_json(folder / "metrics.json", result.to_json())
-    atomic.write_text(folder / "table.txt", format_report(result) + "\n")
+    atomic.write_text(
+        folder / "table.txt", f"{format_report(result)}\n{TABLE_ID_PREFIX}{result.run_id}\n"
+    )
 
 
 #: How the table shows each numeric column; a column with ``COL_low``/``COL_high`` beside

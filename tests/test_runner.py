@@ -3,6 +3,7 @@ itself."""
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 
@@ -12,6 +13,7 @@ from detector_data import TruthPeeker
 
 from spoofbench.atomic import dumps_json
 from spoofbench.detectors import Detector, make_detector, register_detector
+from spoofbench.run_folder import run_ids
 from spoofbench.runner import DetectorResult, RunConfig, RunResult, run
 
 DETECTORS = ("null", "random", "cusum", "nis", "bound")
@@ -76,9 +78,14 @@ def test_batch_on_any_number_of_workers_equals_the_streamed_wrapper_stack(
     assert _without_raw_scores(serial) == _without_raw_scores(stream)
     assert _raw_scores(serial) == pytest.approx(_raw_scores(stream), rel=1e-9)
     pd.testing.assert_frame_equal(serial_scores, forked_scores)
-    # the same run writes the same bytes (no temporary name or time in the gzip header)
-    written = [(tmp_path / n / "scores.csv.gz").read_bytes() for n in ("serial", "forked")]
-    assert written[0] == written[1]
+    # the same run writes the same bytes (no temporary name or time in the gzip header),
+    # except the header's name, which carries each execution's own run id
+    written = [tmp_path / n / "scores.csv.gz" for n in ("serial", "forked")]
+    ids = [run_ids(p.parent)["scores.csv.gz"] for p in written]
+    assert ids[0] != ids[1] and all(len(i) == 16 for i in ids)
+    stripped = [p.read_bytes().replace(i.encode(), b"") for p, i in zip(written, ids, strict=True)]
+    assert stripped[0] == stripped[1]
+    assert gzip.decompress(written[0].read_bytes()) == gzip.decompress(written[1].read_bytes())
     pd.testing.assert_frame_equal(serial_scores, stream_scores)
     assert {d["name"] for d in serial} == set(DETECTORS)
     assert all(d["error"] is None for d in serial)

@@ -45,9 +45,17 @@ rerunning a run:
   ("identical" when none). Options given beside --config override the recorded ones;
   --detector +NAME adds to the recorded detectors.
 
+run folders:
+  a run is written whole beside its folder and renamed into place when complete: the
+  folder holds the previous result or the new one, never a mix, and a run that fails or
+  is interrupted leaves nothing behind. The default name ends in a hash of every option
+  that changes a result, so another config never replaces it. A second run writing the
+  same folder at the same time is refused, as is a folder holding other files.
+
 exit status:
   0 done; 3 a detector beat the bound by more than the sampling error (the table, its
-  notes and metrics.json's bound_beaten say which): the bound is wrong for that run.
+  notes and metrics.json's bound_beaten say which): the bound is wrong for that run;
+  130 interrupted (Ctrl-C).
 """
 
 #: Exit status of a run in which a detector beat the bound (docs/scoring.md, 'The bound').
@@ -67,6 +75,8 @@ _FIELDS = {
     "stream": "stream",
     "workers": "workers",
     "threshold": "threshold_rule",
+    "detector_timeout": "detector_timeout_s",
+    "force": "force",
 }
 #: Fields that may name a file or folder: recorded absolute, so a rerun from another
 #: working directory finds them.
@@ -148,8 +158,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--out",
         default=None,
         metavar="DIR",
-        help="run folder to write (default: results/runs/<name>; with --config: "
+        help="run folder to write, replaced whole when the run completes (default: "
+        "results/runs/<env>-<attack>-r<rate>-seed<seed>-<config hash>; with --config: "
         "<recorded folder>-rerun)",
+    )
+    parser.add_argument(
+        "--detector-timeout",
+        type=positive_float,
+        default=None,
+        metavar="SECONDS",
+        help="seconds a detector may take to be calibrated and scored before its row is "
+        "marked timed out, the others kept (default: the evaluation core's, which no real "
+        "detector reaches)",
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        default=None,
+        help="run even with an implausible --rate or an estimated cost of hours "
+        "(--episodes, --calibration-hours), which are refused otherwise",
     )
     parser.add_argument(
         "--stream",
@@ -343,6 +370,31 @@ def _comparison(recorded_config: Path, new: dict[str, Any]) -> list[str]:
 
 # -- the command -----------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
+    """The command, saying truthfully what a Ctrl-C left (exit status 130)."""
+    from spoofbench.run_folder import RunInterrupted
+
+    state: dict[str, Any] = {}
+    try:
+        return _run(args, state)
+    except RunInterrupted as stop:
+        if stop.published:
+            said = f"the run folder {stop.folder} was already complete"
+        else:
+            said = f"nothing was written ({stop.folder} is as it was before this run)"
+        print(f"spoofbench run: interrupted; {said}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:  # before the run started, or while its report is printed
+        folder = state.get("folder")
+        said = (
+            f"the run folder {folder} is complete"
+            if folder is not None
+            else "the run had not started; nothing was written"
+        )
+        print(f"spoofbench run: interrupted; {said}", file=sys.stderr)
+        return 130
+
+
+def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     from spoofbench.runner import format_report
     from spoofbench.runner import run as run_job
 
@@ -351,6 +403,7 @@ def run(args: argparse.Namespace) -> int:
     result = run_job(
         config, progress=progress, log=None if args.json else lambda m: print(m, file=sys.stderr)
     )
+    state["folder"] = result.folder
     # Compared as written to metrics.json (NaN as null), without reading it back.
     new = json.loads(dumps_json(result.to_json()))
     comparison = _comparison(recorded, new) if recorded is not None else []
