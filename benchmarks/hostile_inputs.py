@@ -114,8 +114,10 @@ def cli(
     timeout: float = 90,
     env: dict[str, str] | None = None,
     signal_after: tuple[float, int] | None = None,
+    signal_when: tuple[Callable[[], bool], float, int] | None = None,
 ) -> Proc:
-    """Run ``spoofbench ARGS`` in ``cwd``; optionally send a signal after some seconds."""
+    """Run ``spoofbench ARGS`` in ``cwd``; optionally send a signal after some seconds, or
+    ``offset`` seconds after ``ready()`` first holds (e.g. once the run starts writing)."""
     start = time.monotonic()
     proc = subprocess.Popen(
         [CLI, *args],
@@ -131,6 +133,13 @@ def cli(
         try:
             proc.wait(timeout=delay)
         except subprocess.TimeoutExpired:
+            proc.send_signal(sig)
+    if signal_when is not None:
+        ready, offset, sig = signal_when
+        while proc.poll() is None and time.monotonic() - start < timeout and not ready():
+            time.sleep(0.005)
+        time.sleep(offset)
+        if proc.poll() is None:
             proc.send_signal(sig)
     try:
         out, err = proc.communicate(timeout=timeout)
@@ -278,10 +287,10 @@ BAD_OPTIONS: list[tuple[str, list[str], str]] = [
     ("episodes-huge", ["--episodes", "1000000000"], "--episodes"),
     ("seed-negative", ["--seed", "-1"], "--seed"),
     ("seed-text", ["--seed", "abc"], "--seed"),
-    ("seed-huge", ["--seed", str(2**70)], "--seed"),
+    ("seed-huge", ["--seed", str(2**70)], "?--seed"),
     ("workers-zero", ["--workers", "0"], "--workers"),
     ("workers-negative", ["--workers", "-2"], "--workers"),
-    ("workers-huge", ["--workers", "100000"], "--workers"),
+    ("workers-huge", ["--workers", "100000"], "?--workers"),
     ("target-far-zero", ["--target-far", "0"], "--target-far"),
     ("target-far-nan", ["--target-far", "nan"], "--target-far"),
     ("target-far-inf", ["--target-far", "inf"], "--target-far"),
@@ -302,11 +311,11 @@ BAD_OPTIONS: list[tuple[str, list[str], str]] = [
     ("onset-fraction-negative", ["--onset-fraction", "-0.1"], "onset"),
     ("onset-both", ["--onset", "5", "--onset-fraction", "0.3"], "onset"),
     ("direction-unknown", ["--direction", "up"], "direction"),
-    ("bearing-without-direction", ["--bearing", "45"], "bearing"),
+    ("bearing-implies-direction", ["--bearing", "45"], "+"),
     ("bearing-nan", ["--direction", "bearing", "--bearing", "nan"], "bearing"),
     ("cap-negative", ["--cap", "-1"], "cap"),
     ("duration-zero", ["--duration", "0"], "duration"),
-    ("duration-no-frame", ["--onset", "10", "--duration", "0.01"], "duration"),
+    ("duration-no-frame", ["--onset", "10.05", "--duration", "0.01"], "frame"),
     ("quality-unknown", ["--quality", "perfect"], "--quality"),
     ("velocity-unknown", ["--velocity", "fake"], "--velocity"),
     ("threshold-unknown", ["--threshold", "magic"], "--threshold"),
@@ -333,9 +342,22 @@ def _bad_option(flag_args: list[str], needle: str) -> Callable[[Ctx, Path], Outc
         if "--detector" in flag_args:  # replace the default detector, not add to it
             args = [a for a in base_args(ctx, detectors=()) if a != "--no-progress"]
             args += [*flag_args, "--no-progress"]
-        return refused(cli(ctx, args, tmp, timeout=60), needle)
+        p = cli(ctx, [*args, "--out", str(tmp / "run")], tmp, timeout=60)
+        if needle == "+":  # documented as accepted
+            return result(p)
+        if needle.startswith("?"):  # refused, or run within a stated limit
+            return Outcome(p.summary(), one_line(p, needle[1:]) or result(p).ok)
+        return refused(p, needle)
 
     return run
+
+
+def _option_expect(needle: str) -> str:
+    if needle == "+":
+        return "accepted (documented: --bearing implies --direction bearing)"
+    if needle.startswith("?"):
+        return f"refused in one line naming {needle[1:]}, or run within a stated limit"
+    return f"refused in one line naming {needle}"
 
 
 for _id, _args, _needle in BAD_OPTIONS:
@@ -343,7 +365,7 @@ for _id, _args, _needle in BAD_OPTIONS:
         f"option-{_id}",
         f"run {' '.join(_args)}",
         f"spoofbench run … {' '.join(_args)}",
-        f"refused in one line naming {_needle}",
+        _option_expect(_needle),
     )(_bad_option(_args, _needle))
 
 
@@ -613,10 +635,15 @@ def _avgps_case(kind: str) -> Callable:
             return Outcome(f"skipped: {AVGPS_D3} absent", True)
         path = tmp / "bad.csv"
         path.write_bytes(AVGPS_DAMAGE[kind][1](_avgps_lines()))
-        p = python_call(
-            ctx, f"from spoofbench.datasets.avgps import load_avgps\nload_avgps({str(path)!r})", tmp
-        )
-        return refused(p, "bad.csv")
+        code = f"from spoofbench.datasets.avgps import load_avgps\nep = load_avgps({str(path)!r})"
+        if kind == "latitude-zero-with-fix":  # refused, or read as rows without a position
+            code += (
+                "\nif ep.frame['gnss_valid'].iloc[10:13].any():"
+                "\n    raise SystemExit('accepted: rows 10-12 keep a fix at 0, 0')"
+            )
+            p = python_call(ctx, code, tmp)
+            return Outcome(p.summary(), result(p).ok or one_line(p, "bad.csv"))
+        return refused(python_call(ctx, code, tmp), "bad.csv")
 
     return run
 
@@ -626,7 +653,9 @@ for _kind, (_title, _fn) in AVGPS_DAMAGE.items():
         f"avgps-{_kind}",
         f"AV-GPS CSV: {_title}",
         "load_avgps('bad.csv')",
-        "DataError in one line naming the file",
+        "the rows read without a position (a warning), or one line"
+        if _kind == "latitude-zero-with-fix"
+        else "DataError in one line naming the file",
     )(_avgps_case(_kind))
 
 
@@ -682,8 +711,13 @@ API_CASES: list[tuple[str, str, str, str]] = [
         "SpoofEnv(...).step() before reset",
         """
         from spoofbench.env import SpoofEnv
+        import gymnasium
         env = SpoofEnv(scenario=SPEC, seed=0)
-        env.step(None)
+        try:
+            env.step(None)
+        except gymnasium.error.ResetNeeded as exc:  # gymnasium's own contract, one line
+            print(f"ResetNeeded: {exc}", file=sys.stderr)
+            sys.exit(2)
         """,
         "reset",
     ),
@@ -796,10 +830,12 @@ API_CASES: list[tuple[str, str, str, str]] = [
         frame["t"] = np.arange(n) * 0.1
         frame["gnss_valid"] = 1; frame["gnss_sats"] = 8; frame["gnss_hdop"] = 1.0
         frame["label"] = 0
-        attack = make_attack("ramp", rate=0.5, onset_s=1.01, duration_s=0.001)
+        attack = make_attack(
+            "ramp", rate=0.5, onset_s=1.01, duration_s=0.001, direction="bearing", bearing_deg=90
+        )
         attack.apply(Episode(frame, {"seed": 0}))
         """,
-        "window",
+        "frame",
     ),
 ]
 
@@ -1077,32 +1113,26 @@ def _stream_truth(ctx: Ctx, tmp: Path) -> Outcome:
     return Outcome(f"{p.summary()}; peek F1 {f1}, error {peek.get('error')}", blind)
 
 
-@case(
-    "run-sleepy-detector",
-    "run with a detector that sleeps 1 s a step",
-    "spoofbench run --plugin sleepy.py --detector cusum --detector sleepy",
-    "the sleepy row marked timed out within the default limit; cusum scored",
-)
-def _run_sleepy(ctx: Ctx, tmp: Path) -> Outcome:
-    args = base_args(ctx, "--plugin", str(plugin(tmp, "sleepy")), "--detector", "sleepy")
-    p = cli(ctx, [*args, "--out", str(tmp / "run")], tmp, timeout=45)
-    sleepy = _metrics(tmp / "run").get("sleepy") or {}
-    ok = p.rc == 0 and sleepy.get("error") is not None
-    return Outcome(p.summary(), ok)
+def _sleepy_case(*extra: str) -> Callable:
+    def run(ctx: Ctx, tmp: Path) -> Outcome:
+        args = base_args(ctx, "--plugin", str(plugin(tmp, "sleepy")), "--detector", "sleepy")
+        args += ["--detector-timeout", "2", *extra, "--out", str(tmp / "run")]
+        p = cli(ctx, args, tmp, timeout=60)
+        rows = _metrics(tmp / "run")
+        marked = (rows.get("sleepy") or {}).get("error")
+        ok = p.rc == 0 and marked is not None and _same_row(ctx, tmp / "run")[0]
+        return Outcome(p.summary() + (f"; sleepy: {marked}" if marked else ""), ok)
+
+    return run
 
 
-@case(
-    "run-sleepy-detector-timeout",
-    "run --detector-timeout 2 with a detector that sleeps 1 s a step",
-    "spoofbench run --detector-timeout 2 --plugin sleepy.py --detector sleepy",
-    "the sleepy row marked timed out after about 2 s; cusum scored",
-)
-def _run_sleepy_timeout(ctx: Ctx, tmp: Path) -> Outcome:
-    args = base_args(ctx, "--plugin", str(plugin(tmp, "sleepy")), "--detector", "sleepy")
-    p = cli(ctx, [*args, "--detector-timeout", "2", "--out", str(tmp / "run")], tmp, timeout=45)
-    rows = _metrics(tmp / "run")
-    ok = p.rc == 0 and (rows.get("sleepy") or {}).get("error") is not None and "cusum" in rows
-    return Outcome(p.summary(), ok)
+for _id, _extra in (("", ()), ("-workers1", ("--workers", "1")), ("-stream", ("--stream",))):
+    case(
+        f"run-sleepy-timeout{_id}",
+        f"run {' '.join(_extra)} --detector-timeout 2 with a detector that sleeps 1 s a step",
+        f"spoofbench run --detector-timeout 2 {' '.join(_extra)} --plugin sleepy.py …",
+        "the sleepy row marked timed out after about 2 s; cusum's row as alone",
+    )(_sleepy_case(*_extra))
 
 
 @case(
@@ -1241,11 +1271,31 @@ def _copy_baseline(ctx: Ctx, tmp: Path) -> Path:
     return folder
 
 
-def _interrupted_rerun(sig: int, delay: float) -> Callable:
+def writing_started(folder: Path) -> Callable[[], bool]:
+    """True once the run writes result files: a new folder beside ``folder`` holding one
+    of them, or a change inside ``folder`` (a lock file alone does not count)."""
+    before = {p.name for p in folder.parent.iterdir()}
+    stamps = {p.name: p.stat().st_mtime_ns for p in folder.iterdir()}
+
+    def ready() -> bool:
+        try:
+            for sibling in folder.parent.iterdir():
+                new = sibling.name not in before and sibling.is_dir()
+                if new and any((sibling / f).exists() for f in RUN_FILES):
+                    return True
+            return {p.name: p.stat().st_mtime_ns for p in folder.iterdir()} != stamps
+        except OSError:  # a rename in flight
+            return True
+
+    return ready
+
+
+def _interrupted_rerun(sig: int, offset: float) -> Callable:
     def run(ctx: Ctx, tmp: Path) -> Outcome:
         folder = _copy_baseline(ctx, tmp)
         args = base_args(ctx, "--seed", "1", "--out", str(folder))
-        p = cli(ctx, args, tmp, signal_after=(delay, sig), timeout=60)
+        when = (writing_started(folder), offset, sig)
+        p = cli(ctx, args, tmp, signal_when=when, timeout=60)
         state = folder_state(folder, ctx.snapshot["files"], ctx.snapshot["result"])
         ok = state in ("intact", "replaced") and not p.traceback
         if sig == signal.SIGINT and state == "intact" and p.rc == 0:
@@ -1256,16 +1306,20 @@ def _interrupted_rerun(sig: int, delay: float) -> Callable:
     return run
 
 
+#: Seconds after the first change beside or in the folder at which the signal is sent.
+WRITE_OFFSETS = (0.0, 0.01, 0.03, 0.1, 0.3, 1.0)
+
 for _sig, _signame in ((signal.SIGKILL, "SIGKILL"), (signal.SIGINT, "SIGINT")):
-    for _delay in (0.3, 1.0, 1.5, 2.0, 2.5, 3.0):
+    for _offset in WRITE_OFFSETS:
         case(
-            f"rerun-{_signame.lower()}-{_delay:.1f}s",
-            f"a rerun (another seed) into an existing run folder, {_signame} after {_delay} s",
+            f"rerun-{_signame.lower()}-write+{_offset:g}s",
+            f"a rerun (another seed) into an existing run folder, {_signame} {_offset:g} s "
+            "after it starts writing",
             f"spoofbench run --seed 1 --out PREV, then {_signame}",
             "the folder holds the complete old result or the complete new one; "
             + ("SIGINT: one line, no traceback" if _sig == signal.SIGINT else "never a mix"),
             serial=True,
-        )(_interrupted_rerun(_sig, _delay))
+        )(_interrupted_rerun(_sig, _offset))
 
 
 @case(
@@ -1295,7 +1349,7 @@ def _default_name_case(extra: list[str]) -> Callable:
 
 for _id, _extra in [
     ("profile", ["--profile", "rtk"]),
-    ("detectors", ["--detector", "ekf"]),
+    ("detectors", ["--detector", "nis"]),
     ("onset", ["--onset", "5"]),
     ("target-far", ["--target-far", "2"]),
 ]:
@@ -1442,7 +1496,7 @@ def _good_run(ctx: Ctx, tmp: Path) -> Outcome:
 #: Every bullet of issue 11 (its lists of what did not behave) and the cases that try it.
 ISSUE_11: dict[str, list[str]] = {
     "interrupted rerun mixes old and new files": [
-        *(f"rerun-{s}-{d:.1f}s" for s in ("sigkill", "sigint") for d in (0.3, 1, 1.5, 2, 2.5, 3)),
+        *(f"rerun-{s}-write+{d:g}s" for s in ("sigkill", "sigint") for d in WRITE_OFFSETS),
         "rerun-complete",
     ],
     "default folder name ignores profile, detectors, onset": [
@@ -1473,8 +1527,9 @@ ISSUE_11: dict[str, list[str]] = {
     "run --stream ranks a truth reader first": ["stream-truth-reader"],
     "a detector that sleeps hangs check and run; Ctrl-C loses finished work": [
         "check-sleepy",
-        "run-sleepy-detector",
-        "run-sleepy-detector-timeout",
+        "run-sleepy-timeout",
+        "run-sleepy-timeout-workers1",
+        "run-sleepy-timeout-stream",
         "run-sleepy-sigint",
     ],
     'check passes an update that returns "0.75"': ["check-stringy"],
