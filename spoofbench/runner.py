@@ -371,6 +371,7 @@ def _run_locked(
         stream=config.stream,
         preflight=preflight,
         progress=progress,
+        timeout_s=config.detector_timeout_s,
     )
     timings["detectors"] = time.perf_counter() - clock  # fit, threshold, score, measure
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import gzip
 import json
 import math
+import time
 
 import pandas as pd
 import pytest
@@ -225,3 +226,41 @@ def test_the_quick_check_is_skipped_only_for_builtins_with_default_parameters(mo
     runner.quick_check_uncertified(make_detector("cusum", k=0.3), rate_hz=10.0)
     runner.quick_check_uncertified(TruthPeeker(key="mine"), rate_hz=10.0)
     assert checked == ["cusum", "mine"]
+
+
+class Sleepy(Detector):
+    """Takes 20 ms a frame: a run's detectors take milliseconds in all."""
+
+    name = "sleepy"
+    description = "test detector that sleeps every step"
+
+    def update(self, frame) -> float:
+        time.sleep(0.02)
+        return 0.0
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_detector_timeout_marks_the_slow_detector_and_keeps_the_others(
+    tmp_path, highway_short, cache_dir, workers
+):
+    register_detector(Sleepy.name, Sleepy, overwrite=True)
+    config = RunConfig(
+        env=str(highway_short),
+        attack="ramp",
+        attack_options={"rate": 0.5, "onset_s": 5},
+        episodes=2,
+        detectors=("cusum", "sleepy"),
+        calibration_hours=0.05,
+        out=str(tmp_path / "slow"),
+        cache_dir=str(cache_dir),
+        workers=workers,
+        detector_timeout_s=1.0,
+    )
+    start = time.perf_counter()
+    result = {d.name: d for d in run(config, progress=False, preflight=None).detectors}
+    assert time.perf_counter() - start < 30  # unlimited, sleepy alone takes ~40 s
+    assert "timed out" in result["sleepy"].error and "1 s" in result["sleepy"].error
+    alone, _ = _run(
+        tmp_path, highway_short, cache_dir, f"alone{workers}", workers=workers, detectors=("cusum",)
+    )
+    assert _plain(result["cusum"].to_dict()) == alone[0]
