@@ -306,6 +306,19 @@ def validate_frame(frame: pd.DataFrame, source: str = "<episode>") -> pd.DataFra
             "sort by time or start a new segment there",
         )
     for col in INT_COLUMNS:
+        if col not in frame:
+            continue
+        v = frame[col].to_numpy()
+        # Whole numbers that int64 holds exactly; 0.5 would become 0 and 9.3e18 wrap.
+        bad = np.flatnonzero(np.isfinite(v) & ((v != np.round(v)) | (np.abs(v) > 2.0**53)))
+        if len(bad):
+            raise _fail(
+                source,
+                col,
+                bad,
+                f"value {v[bad[0]]!r} is not a whole number below 2**53",
+                "give whole numbers",
+            )
         frame[col] = frame[col].astype(np.int64)
     return frame
 

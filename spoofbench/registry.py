@@ -110,7 +110,7 @@ class Registry(Generic[T]):
         )
         try:
             obj = ep.load()
-        except Exception as exc:  # a broken plugin must not break spoofbench
+        except (Exception, SystemExit) as exc:  # a broken plugin must not break spoofbench
             return (
                 f"{where} does not import ({one_line(exc)}); reinstall or fix {package}, "
                 f"or uninstall it (pip uninstall {package})"
@@ -192,7 +192,7 @@ def load_plugin(spec: str) -> ModuleType:
                     "path to a .py file or an importable module name"
                 ) from None
             raise ConfigError(f"--plugin {text}: importing it raised {one_line(exc)}") from None
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:
             raise ConfigError(f"--plugin {text}: importing it raised {one_line(exc)}") from None
     path = Path(text).expanduser().resolve()
     if not path.is_file():
@@ -221,7 +221,7 @@ def load_plugin(spec: str) -> ModuleType:
     except SpoofbenchError as exc:
         del sys.modules[name]
         raise ConfigError(f"--plugin {text}: {exc}") from None
-    except Exception as exc:
+    except (Exception, SystemExit) as exc:  # a plugin's sys.exit() is its failure, not ours
         del sys.modules[name]
         raise ConfigError(f"--plugin {text}: importing it raised {one_line(exc)}") from None
     PLUGIN_FILES[name] = str(path)

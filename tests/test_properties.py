@@ -148,12 +148,7 @@ def test_episode_validator_gives_schema_or_one_line(
         assert "hostile.csv" in str(err)
 
 
-@pytest.mark.xfail(
-    reason="issue 11: spoofbench.episode.validate_frame casts integer columns with "
-    "astype(int64): 0.5 becomes 0 and 9.3e18 wraps to -2**63 (not this file's module)",
-    strict=False,
-)
-@KNOWN_BUG
+@PROPERTY
 @given(n=st.integers(1, 12), seed=st.integers(0, 2**16), value=hostile_cells)
 def test_integer_columns_are_kept_exactly_or_refused(n: int, seed: int, value: Any) -> None:
     """A value in an integer column is kept as given or refused, never truncated."""
