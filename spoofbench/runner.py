@@ -21,7 +21,7 @@ One run is:
    the paired clean episodes (held out from calibration), written to a run folder.
 
 The run folder is locked from the start, written whole into a temporary folder beside it
-and renamed into place only when complete (:mod:`spoofbench.run_folder`;
+and renamed into place only when complete (:class:`~spoofbench.atomic.RunFolderWriter`;
 docs/ARCHITECTURE.md, 'Run folders'): it holds either the previous result or the new one,
 never a mix, and a failed run leaves nothing that looks like a result.
 
@@ -43,6 +43,12 @@ from typing import Any
 import pandas as pd
 
 from spoofbench import atomic
+from spoofbench.atomic import (
+    TABLE_ID_PREFIX,
+    RunFolderWriter,
+    RunInterrupted,
+    scores_header_name,
+)
 from spoofbench.detectors import DETECTORS, Detector, make_detector
 from spoofbench.detectors.check import quick_check
 from spoofbench.episode import Episode
@@ -70,12 +76,6 @@ from spoofbench.run_config import (
     estimate_cost,
     run_detectors,
     say_seconds,
-)
-from spoofbench.run_folder import (
-    TABLE_ID_PREFIX,
-    RunFolderWriter,
-    RunInterrupted,
-    scores_header_name,
 )
 from spoofbench.scoring import CONFIDENCE, resolves
 from spoofbench.world import load_scenario
@@ -243,7 +243,7 @@ def resolve_detectors(names: Iterable[str]) -> list[str]:
 
 def check_writable(folder: Path) -> None:
     """Fail early, before any work, if an output folder cannot be written (creates it; a
-    run's own folder is checked and locked by :class:`~spoofbench.run_folder.RunFolderWriter`
+    run's own folder is checked and locked by :class:`~spoofbench.atomic.RunFolderWriter`
     instead)."""
     probe = folder / ".spoofbench-write-test"
     try:
@@ -272,7 +272,7 @@ def run(
 
     Every option is checked before any work (an implausible rate or cost is refused unless
     ``config.force``), then the run folder is locked. Ctrl-C raises
-    :class:`~spoofbench.run_folder.RunInterrupted`, which says whether the new folder was
+    :class:`~spoofbench.atomic.RunInterrupted`, which says whether the new folder was
     already complete.
     """
     say = log or (lambda _msg: None)

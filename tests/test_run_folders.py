@@ -14,14 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from spoofbench.errors import ConfigError
-from spoofbench.run_config import (
-    COST_LIMIT_S,
-    RunConfig,
-    check_plausible,
-    estimate_cost,
-)
-from spoofbench.run_folder import (
+from spoofbench.atomic import (
     RUN_FILES,
     RunFolderWriter,
     RunInterrupted,
@@ -30,6 +23,13 @@ from spoofbench.run_folder import (
     lock_path,
     recover,
     run_ids,
+)
+from spoofbench.errors import ConfigError
+from spoofbench.run_config import (
+    COST_LIMIT_S,
+    RunConfig,
+    check_plausible,
+    estimate_cost,
 )
 from spoofbench.runner import run
 

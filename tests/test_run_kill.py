@@ -17,8 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from spoofbench.atomic import dumps_json
-from spoofbench.run_folder import RUN_FILES, leftovers, lock_path, run_ids
+from spoofbench.atomic import RUN_FILES, dumps_json, leftovers, lock_path, run_ids
 
 #: Fields of metrics.json that differ between two executions of one config by design.
 PER_EXECUTION = ("run_id", "timings_s")

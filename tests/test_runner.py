@@ -12,9 +12,8 @@ import pandas as pd
 import pytest
 from detector_data import TruthPeeker
 
-from spoofbench.atomic import dumps_json
+from spoofbench.atomic import dumps_json, run_ids
 from spoofbench.detectors import Detector, make_detector, register_detector
-from spoofbench.run_folder import run_ids
 from spoofbench.runner import DetectorResult, RunConfig, RunResult, run
 
 DETECTORS = ("null", "random", "cusum", "nis", "bound")

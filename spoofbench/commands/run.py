@@ -371,7 +371,7 @@ def _comparison(recorded_config: Path, new: dict[str, Any]) -> list[str]:
 # -- the command -----------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
     """The command, saying truthfully what a Ctrl-C left (exit status 130)."""
-    from spoofbench.run_folder import RunInterrupted
+    from spoofbench.atomic import RunInterrupted
 
     state: dict[str, Any] = {}
     try:
