@@ -187,7 +187,9 @@ def compute_evidence(
             a2,
         ]
     )
-    bad = np.flatnonzero(~np.isfinite(matrix).all(axis=1))
+    # An inf is an overflow of finite inputs (NaN inputs stay NaN: the detectors trap those
+    # per frame, as streaming does).
+    bad = np.flatnonzero(np.isinf(matrix).any(axis=1))
     if len(bad):
         raise _overflow(bad)
     return matrix
@@ -254,7 +256,7 @@ class EvidenceStream:
                 float(a2),
             ]
         )
-        if not np.isfinite(row).all():  # the batch path's error, at this frame
+        if np.isinf(row).any():  # the batch path's error, at this frame
             raise _overflow(np.array([self._row]))
         self._row += 1
         return row

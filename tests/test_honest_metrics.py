@@ -192,7 +192,8 @@ def test_table_and_json_carry_intervals_harm_and_the_calibration_note(
     config = _config(tmp_path, highway_short, cache_dir, "table", detectors=("cusum", "null"))
     result = run(config, progress=False)
     written = (tmp_path / "table" / "table.txt").read_text()
-    assert written == format_report(result) + "\n"
+    *report, run_id = written.splitlines()  # the run folder's id closes every file
+    assert report == format_report(result).splitlines() and run_id.startswith("run id: ")
     lines = written.splitlines()
     header = lines[0].split()
     assert header == [c for c in _documented_columns() if c != "error"]
