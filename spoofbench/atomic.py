@@ -418,10 +418,12 @@ class RunFolderWriter:
     On entry (before any work): the target is checked (:func:`check_target`), locked, and
     left-overs of dead writers are tidied (:func:`recover`). On any exception nothing that
     looks like a result is left: the temporary folder is deleted and the previous result
-    (if any) is untouched.
+    (if any) is untouched. A Ctrl-C in the block leaves as :class:`RunInterrupted`, which
+    says whether the new folder was already in place.
     """
 
     def __init__(self, target: str | Path, option: str = "--out") -> None:
+        self.shown = Path(target)
         self.target = Path(target).expanduser().resolve()
         self.option = option
         self.lock = RunLock(self.target, option)
@@ -453,6 +455,8 @@ class RunFolderWriter:
         tb: TracebackType | None,
     ) -> None:
         self.lock.release()
+        if isinstance(exc, KeyboardInterrupt) and not isinstance(exc, RunInterrupted):
+            raise RunInterrupted(self.shown, self.published) from None
 
     @contextmanager
     def publish(self) -> Iterator[Path]:

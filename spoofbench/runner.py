@@ -43,12 +43,7 @@ from typing import Any
 import pandas as pd
 
 from spoofbench import atomic
-from spoofbench.atomic import (
-    TABLE_ID_PREFIX,
-    RunFolderWriter,
-    RunInterrupted,
-    scores_header_name,
-)
+from spoofbench.atomic import TABLE_ID_PREFIX, RunFolderWriter, scores_header_name
 from spoofbench.detectors import DETECTORS, Detector, make_detector
 from spoofbench.detectors.check import quick_check
 from spoofbench.episode import Episode
@@ -288,102 +283,72 @@ def run(
         cost=cost,
     )
     folder = Path(config.out) if config.out else Path("results") / "runs" / config.run_name
-    writer = RunFolderWriter(folder)
-    try:
-        with writer:
-            return _run_locked(
-                config,
-                folder,
-                writer,
-                scenario,
-                attack,
-                rule,
-                names,
-                cost,
-                say,
-                progress,
-                preflight,
+    with RunFolderWriter(folder) as writer:  # checked and locked; Ctrl-C: RunInterrupted
+        timings: dict[str, float] = {}
+        clock = time.perf_counter()
+        _preload()
+        if preflight == "quick":
+            preflight = functools.partial(quick_check_uncertified, rate_hz=float(scenario.gnss_hz))
+        seeds = list(range(config.seed, config.seed + config.episodes))
+
+        test = [recipe(scenario, s, profile=config.profile, attack=attack) for s in seeds]
+        clean = [recipe(scenario, s, profile=config.profile) for s in seeds]
+        calib = [
+            recipe(scenario, traffic, sensor_seed=sensor, profile=config.profile)
+            for traffic, sensor in calibration_seeds(
+                config.seed, config.episodes, config.calibration_hours, scenario.duration_s
             )
-    except KeyboardInterrupt:
-        raise RunInterrupted(folder, writer.published) from None
-
-
-def _run_locked(
-    config: RunConfig,
-    folder: Path,
-    writer: RunFolderWriter,
-    scenario: Any,
-    attack: Any,
-    rule: Any,
-    names: list[str],
-    cost: Any,
-    say: Callable[[str], None],
-    progress: bool,
-    preflight: Preflight | None | str,
-) -> RunResult:
-    """The run itself, holding the run folder's lock (:func:`run`)."""
-    timings: dict[str, float] = {}
-    clock = time.perf_counter()
-    _preload()
-    if preflight == "quick":
-        preflight = functools.partial(quick_check_uncertified, rate_hz=float(scenario.gnss_hz))
-    seeds = list(range(config.seed, config.seed + config.episodes))
-
-    test = [recipe(scenario, s, profile=config.profile, attack=attack) for s in seeds]
-    clean = [recipe(scenario, s, profile=config.profile) for s in seeds]
-    calib = [
-        recipe(scenario, traffic, sensor_seed=sensor, profile=config.profile)
-        for traffic, sensor in calibration_seeds(
-            config.seed, config.episodes, config.calibration_hours, scenario.duration_s
+        ]
+        say(
+            f"building {len(test)} attacked + {len(clean)} clean test episodes and "
+            f"{len(calib)} clean calibration episodes ({scenario.name}; {cost.frames:.3g} frames, "
+            f"at most about {say_seconds(cost.seconds)} with a cold cache)"
         )
-    ]
-    say(
-        f"building {len(test)} attacked + {len(clean)} clean test episodes and "
-        f"{len(calib)} clean calibration episodes ({scenario.name}; {cost.frames:.3g} frames, "
-        f"at most about {say_seconds(cost.seconds)} with a cold cache)"
-    )
-    built = build_many(
-        [*test, *clean, *calib],
-        cache_dir=config.cache_dir,
-        workers=config.workers,
-        progress=progress,
-    )
-    test_eps, clean_eps = built[: len(test)], built[len(test) : 2 * len(test)]
-    calibration = CalibrationSet(fit=built[2 * len(test) :])
-    timings["episodes"] = time.perf_counter() - clock
-
-    clock = time.perf_counter()
-    detectors = [
-        make_detector(
-            n,
-            **{**_context_params(n, attack, scenario, config.profile), **config.params.get(n, {})},
+        built = build_many(
+            [*test, *clean, *calib],
+            cache_dir=config.cache_dir,
+            workers=config.workers,
+            progress=progress,
         )
-        for n in names
-    ]
-    # Batch: each detector is judged on its own, in parallel processes. Streaming stacks
-    # every fitted detector on one env, so they are fitted here, one after another.
-    results = judge_all(
-        detectors,
-        calibration,
-        TestSet(test_eps, clean=clean_eps),
-        rule,
-        workers=1 if config.stream else config.workers,
-        stream=config.stream,
-        preflight=preflight,
-        progress=progress,
-        timeout_s=config.detector_timeout_s,
-    )
-    timings["detectors"] = time.perf_counter() - clock  # fit, threshold, score, measure
+        test_eps, clean_eps = built[: len(test)], built[len(test) : 2 * len(test)]
+        calibration = CalibrationSet(fit=built[2 * len(test) :])
+        timings["episodes"] = time.perf_counter() - clock
 
-    result = RunResult(
-        config, folder, results, calibration.hours(), timings, len(calib), writer.run_id
-    )
-    plugins = plugin_versions([type(d) for d in detectors] + ([type(attack)] if attack else []))
-    described = attack.describe() if attack is not None else None
-    say(f"writing the run folder {folder}")
-    with writer.publish() as tmp:
-        _write_folder(result, tmp, test, calib, test_eps, clean_eps, plugins, described)
-    return result
+        clock = time.perf_counter()
+        detectors = [
+            make_detector(
+                n,
+                **{
+                    **_context_params(n, attack, scenario, config.profile),
+                    **config.params.get(n, {}),
+                },
+            )
+            for n in names
+        ]
+        # Batch: each detector is judged on its own, in parallel processes. Streaming stacks
+        # every fitted detector on one env, so they are fitted here, one after another.
+        results = judge_all(
+            detectors,
+            calibration,
+            TestSet(test_eps, clean=clean_eps),
+            rule,
+            workers=1 if config.stream else config.workers,
+            stream=config.stream,
+            preflight=preflight,
+            progress=progress,
+            timeout_s=config.detector_timeout_s,
+        )
+        timings["detectors"] = time.perf_counter() - clock  # fit, threshold, score, measure
+
+        result = RunResult(
+            config, folder, results, calibration.hours(), timings, len(calib), writer.run_id
+        )
+        plugins = plugin_versions([type(d) for d in detectors] + ([type(attack)] if attack else []))
+        described = attack.describe() if attack is not None else None
+        say(f"writing the run folder {folder}")
+        with writer.publish() as tmp:
+            _write_folder(result, tmp, test, calib, test_eps, clean_eps, plugins, described)
+        return result
 
 
 def quick_check_uncertified(det: Detector, *, rate_hz: float) -> str | None:

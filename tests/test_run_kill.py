@@ -140,17 +140,20 @@ def test_killed_and_interrupted_runs_leave_one_complete_result(tmp_path, highway
             assert held not in seen_ids, what
             seen_ids.add(held)
             current = held
-        if not sent:
-            assert rc == 0 and held == current, what
+        if not sent or rc == 0:  # ended before the signal, or as it came: complete
+            assert rc == 0 and held != before, what
         elif sig == signal.SIGINT:
             assert rc in (130, -signal.SIGINT), what
             # what the command says it left is what it left
-            if "nothing was written" in run.stderr:
+            if "the run was not written" in run.stderr:
                 assert held == before, what
-            if "was already complete" in run.stderr:
+            if "after the run was complete" in run.stderr:
                 assert held != before, what
-            # Ctrl-C leaves nothing: no temporary or set-aside folder, no lock
-            assert leftovers(out) == [] and not lock_path(out).exists(), what
+            # Ctrl-C leaves nothing of its own: no temporary or set-aside folder, no lock
+            # (what an earlier SIGKILL left stays until a later run gets that far)
+            assert not any(f"-{run.proc.pid}-" in p.name for p in leftovers(out)), what
+            lock = lock_path(out)
+            assert not lock.exists() or json.loads(lock.read_text())["pid"] != run.proc.pid
         else:
             assert rc == -signal.SIGKILL, what
         outcomes.append((sig.name, round(delay, 2), sent, held != before, rc))

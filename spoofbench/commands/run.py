@@ -370,32 +370,9 @@ def _comparison(recorded_config: Path, new: dict[str, Any]) -> list[str]:
 
 # -- the command -----------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
-    """The command, saying truthfully what a Ctrl-C left (exit status 130)."""
+    """The command. Ctrl-C raises :class:`~spoofbench.atomic.RunInterrupted`, which tells
+    the CLI's one line (:func:`spoofbench.cli.interrupted`) what the run folder holds."""
     from spoofbench.atomic import RunInterrupted
-
-    state: dict[str, Any] = {}
-    try:
-        return _run(args, state)
-    except RunInterrupted as stop:
-        if stop.published:
-            said = f"the run folder {stop.folder} was already complete"
-        else:
-            said = f"nothing was written ({stop.folder} is as it was before this run)"
-        print(f"spoofbench run: interrupted; {said}", file=sys.stderr)
-        return 130
-    except KeyboardInterrupt:  # before the run started, or while its report is printed
-        folder = state.get("folder")
-        said = (
-            f"the run folder {folder} is complete"
-            if folder is not None
-            else "the run had not started; nothing was written"
-        )
-        print(f"spoofbench run: interrupted; {said}", file=sys.stderr)
-        return 130
-
-
-def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
-    from spoofbench.runner import format_report
     from spoofbench.runner import run as run_job
 
     config, recorded = config_from_args(args)
@@ -403,7 +380,16 @@ def _run(args: argparse.Namespace, state: dict[str, Any]) -> int:
     result = run_job(
         config, progress=progress, log=None if args.json else lambda m: print(m, file=sys.stderr)
     )
-    state["folder"] = result.folder
+    try:
+        return _report(args, config, recorded, result)
+    except KeyboardInterrupt:
+        raise RunInterrupted(result.folder, published=True) from None
+
+
+def _report(args: argparse.Namespace, config: Any, recorded: Path | None, result: Any) -> int:
+    """Print the finished run's table (or JSON), its rerun comparison and warnings."""
+    from spoofbench.runner import format_report
+
     # Compared as written to metrics.json (NaN as null), without reading it back.
     new = json.loads(dumps_json(result.to_json()))
     comparison = _comparison(recorded, new) if recorded is not None else []
