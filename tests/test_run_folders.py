@@ -252,3 +252,33 @@ def test_ctrl_c_while_the_folder_is_written_keeps_the_previous_run(
     assert run_ids(out) == ids and _beside(out) == []
     second = run(config, progress=False)
     assert set(run_ids(out).values()) == {second.run_id} != {first.run_id}
+
+
+def test_the_cli_refuses_in_one_line_and_takes_force_and_detector_timeout(
+    tmp_path, monkeypatch, capsys
+):
+    from spoofbench.cli import build_parser, main
+    from spoofbench.commands.run import config_from_args
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "config.json").write_text('{"mine": true}')
+    (tmp_path / "table.txt").write_text("my table")
+    for argv, needle in (
+        (["--rate", "1e300"], "--rate 1e+300: beyond the plausible 100 m/s"),
+        (["--calibration-hours", "1e7"], "--calibration-hours 1e+07: about 3.6e+11 frames"),
+        (["--out", "."], "holds config.json, table.txt but no run's config.json"),
+    ):
+        assert main(["run", "--detector", "cusum", *argv]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and err.count("\n") == 1, err
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "--detector-timeout", "0"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and "--detector-timeout: '0' must be > 0" in err
+    assert (tmp_path / "table.txt").read_text() == "my table"
+    args = build_parser(["run"]).parse_args(
+        ["run", "--rate", "1e300", "--force", "--detector-timeout", "30"]
+    )
+    config, _ = config_from_args(args)
+    assert config.force and config.detector_timeout_s == 30.0
+    assert config_from_args(build_parser(["run"]).parse_args(["run"]))[0].force is False
