@@ -254,7 +254,8 @@ def _supervise(
     pool: list[_Worker] = []
     try:
         while pending or any(w.task is not None for w in pool):
-            while pending and sum(w.task is None for w in pool) == 0 and len(pool) < workers:
+            # One worker per pending task, up to ``workers`` (an idle one takes the next).
+            while len(pool) < workers and sum(w.task is None for w in pool) < len(pending):
                 pool.append(_Worker(ctx))
             for w in pool:
                 if w.task is None and pending:
