@@ -86,6 +86,12 @@ class RunConfig:
             )
         if not (isinstance(self.workers, int) and self.workers >= 1):
             raise ConfigError(f"--workers must be a positive integer, got {self.workers!r}")
+        cache = None if self.cache_dir is None else Path(self.cache_dir)
+        if cache is not None and cache.exists() and not cache.is_dir():  # now, not minutes on
+            raise ConfigError(
+                f"--cache-dir {self.cache_dir}: is a file, not a folder; give a folder for the "
+                "trajectory cache"
+            )
         timeout = self.detector_timeout_s
         if timeout is not None and not (timeout > 0 and math.isfinite(timeout)):
             raise ConfigError(f"--detector-timeout must be a number of seconds > 0, got {timeout}")

@@ -282,3 +282,15 @@ def test_the_cli_refuses_in_one_line_and_takes_force_and_detector_timeout(
     config, _ = config_from_args(args)
     assert config.force and config.detector_timeout_s == 30.0
     assert config_from_args(build_parser(["run"]).parse_args(["run"]))[0].force is False
+
+
+def test_a_cache_dir_that_is_a_file_is_refused_before_any_work(tmp_path):
+    from spoofbench.errors import ConfigError
+    from spoofbench.run_config import RunConfig
+
+    not_a_folder = tmp_path / "cache"
+    not_a_folder.write_text("mine")
+    with pytest.raises(ConfigError) as info:
+        RunConfig(cache_dir=str(not_a_folder))
+    assert str(info.value).startswith(f"--cache-dir {not_a_folder}: is a file")
+    assert not_a_folder.read_text() == "mine"
