@@ -452,6 +452,21 @@ class _NoiseBank:
         return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
 
 
+def heading_model(
+    profile: SensorProfile, dt: float
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """F, Q, R and P₀ of the onboard heading filter on ``[ψ, gyro bias]`` (gyro as its input,
+    the compass its measurement): one source for :class:`_HeadingFilter` and for anyone who
+    replays its gains (the bound recovers the compass from them)."""
+    p = profile
+    f = np.array([[1.0, -dt], [0.0, 1.0]])
+    q_bias = 2.0 * p.gyro_bias_sigma_rad_s**2 / p.gyro_bias_tau_s * dt
+    q = np.diag([p.gyro_white_rad_s_rthz**2 * dt, q_bias])
+    r = max(p.compass_white_rad, 1e-6) ** 2
+    p0 = np.diag([r, p.gyro_turn_on_rad_s**2 + p.gyro_bias_sigma_rad_s**2 + 1e-12])
+    return f, q, r, p0
+
+
 class _HeadingFilter:
     """Gyro + compass heading: a filterpy KalmanFilter on ``[ψ, gyro bias]``.
 
@@ -464,20 +479,19 @@ class _HeadingFilter:
         self.kf: KalmanFilter | None = None
 
     def start(self, compass: float) -> float:
-        p, dt = self.profile, self.dt
+        dt = self.dt
         from filterpy.kalman import KalmanFilter  # loaded on first use (it pulls in scipy.stats)
 
+        f, q, r, p0 = heading_model(self.profile, dt)
         kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
-        kf.F = np.array([[1.0, -dt], [0.0, 1.0]])
+        kf.F = f
         kf.B = np.array([[dt], [0.0]])
         kf.H = np.array([[1.0, 0.0]])
-        q_bias = 2.0 * p.gyro_bias_sigma_rad_s**2 / p.gyro_bias_tau_s * dt
-        kf.Q = np.diag([p.gyro_white_rad_s_rthz**2 * dt, q_bias])
-        r = max(p.compass_white_rad, 1e-6) ** 2
+        kf.Q = q
         kf.R = np.array([[r]])
         kf.inv = np.reciprocal  # the innovation covariance is 1×1: no LAPACK call needed
         kf.x = np.array([[wrap_angle(compass)], [0.0]])
-        kf.P = np.diag([r, p.gyro_turn_on_rad_s**2 + p.gyro_bias_sigma_rad_s**2 + 1e-12])
+        kf.P = p0
         self.kf = kf
         return float(kf.x[0, 0])
 

@@ -184,25 +184,14 @@ class _Model:
         return cov
 
 
-def heading_model(
-    profile: SensorProfile, dt: float
-) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-    """F, Q, R and P₀ of the onboard heading filter (spoofbench.sensors._HeadingFilter)."""
-    p = profile
-    f = np.array([[1.0, -dt], [0.0, 1.0]])
-    q_bias = 2.0 * p.gyro_bias_sigma_rad_s**2 / p.gyro_bias_tau_s * dt
-    q = np.diag([p.gyro_white_rad_s_rthz**2 * dt, q_bias])
-    r = max(p.compass_white_rad, 1e-6) ** 2
-    p0 = np.diag([r, p.gyro_turn_on_rad_s**2 + p.gyro_bias_sigma_rad_s**2 + 1e-12])
-    return f, q, r, p0
-
-
 def heading_gains(profile: SensorProfile, dt: float, n: int) -> np.ndarray:
     """Gains (n, 2) of the onboard heading filter at frames 1..n (frame 0 starts it).
 
     The filter's covariance does not depend on the data, so neither do its gains; the
-    model is :class:`spoofbench.sensors.HeadingModel`, the one the sensors run.
+    model is :func:`spoofbench.sensors.heading_model`, the one the sensors run.
     """
+    from spoofbench.sensors import heading_model
+
     f, q, r, p = heading_model(profile, dt)
     gains = np.empty((n, 2))
     for k in range(n):
