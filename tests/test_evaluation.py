@@ -30,11 +30,14 @@ from spoofbench.evaluation import (
     CalibrationSet,
     DetectorDefault,
     FixedThreshold,
+    FrozenThreshold,
     TargetFalseAlarmRate,
     TestSet,
     ThresholdRule,
+    calibrate,
     judge,
     judge_all,
+    judge_grid,
     judge_scores,
     run_rule,
 )
@@ -692,3 +695,66 @@ def test_learned_and_data_selection_do_not_import_the_detectors():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "spoofbench.learned.ablation.cells" in modules
     assert out.stdout.strip() == "[]"
+
+
+# -- one calibration, many test sets (a rate sweep) ---------------------------------------
+
+
+@pytest.fixture(scope="module")
+def rate_tests() -> list[TestSet]:
+    """Three rates on the same drives, sharing one list of clean twins."""
+    clean = [handmade_episode(i, duration_s=60.0) for i in range(3)]
+    return [
+        TestSet(
+            [handmade_episode(i, duration_s=60.0, attack="ramp", rate=r) for i in range(3)],
+            clean=clean,
+        )
+        for r in (0.2, 0.5, 2.0)
+    ]
+
+
+@pytest.mark.parametrize("stream", [False, True])
+def test_judge_grid_equals_judging_each_test_set_alone(calibration, rate_tests, stream):
+    grid = judge_grid(
+        [Cusum(), BreaksOnTest(key="broken")], calibration, rate_tests, stream=stream, workers=2
+    )
+    assert len(grid) == len(rate_tests) and all(len(row) == 2 for row in grid)
+    for test, (cusum, broken) in zip(rate_tests, grid, strict=True):
+        alone = judge_all([Cusum()], calibration, test, stream=stream)[0]
+        assert _plain(cusum.to_dict()) == _plain(alone.to_dict())
+        assert all(np.array_equal(a, b) for a, b in zip(cusum.scores, alone.scores, strict=True))
+        assert broken.error and "broken" in broken.error and math.isnan(broken.threshold) is False
+    # Faster attacks are found sooner: the rates really were scored apart.
+    delays = [row[0].events["median_delay_s"] for row in grid]
+    assert delays[0] > delays[1] > delays[2]
+    # Each test set gets its own score arrays, even for the clean twins they share.
+    assert grid[0][0].scores[-1] is not grid[1][0].scores[-1]
+
+
+def test_calibrate_then_frozen_threshold_equals_judge(calibration, test_set):
+    det = Cusum()
+    prepared = calibrate(det, calibration)
+    assert prepared.error is None and prepared.events == {}
+    assert "1 FA/h" in prepared.threshold_rule and prepared.calibration
+    later = judge(det, None, test_set, FrozenThreshold.of(prepared))
+    alone = judge(Cusum(), calibration, test_set)
+    # Only the recorded params differ: the frozen detector already holds its threshold.
+    assert later.params["threshold"] == alone.threshold
+    later.params, alone.params = {}, {}
+    assert _plain(later.to_dict()) == _plain(alone.to_dict())
+
+
+def test_calibrate_reports_a_failing_fit_without_raising(calibration):
+    class NoFit(Cusum):
+        name = "no-fit"
+
+        def fit(self, clean):
+            raise RuntimeError("boom")
+
+    prepared = calibrate(NoFit(), calibration)
+    assert prepared.error == "detector 'no-fit' failed to fit: boom"
+
+
+def test_judge_grid_needs_a_test_set(calibration):
+    with pytest.raises(ConfigError, match="at least one test set"):
+        judge_grid([Cusum()], calibration, [])

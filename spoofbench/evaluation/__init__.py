@@ -10,8 +10,9 @@ count clean hours and one failure isolation. docs/evaluation.md is the reference
   scored rows, stretches and clean hours;
 - :mod:`~spoofbench.evaluation.rules`: the threshold rules (:class:`ThresholdRule` and
   the built-ins);
-- :mod:`~spoofbench.evaluation.judge`: :func:`judge`, :func:`judge_all`,
-  :func:`judge_scores`, :func:`measure` and :class:`DetectorResult`.
+- :mod:`~spoofbench.evaluation.judge`: :func:`judge`, :func:`judge_all`, :func:`judge_grid`
+  (one calibration, many test sets), :func:`calibrate`, :func:`judge_scores`,
+  :func:`measure` and :class:`DetectorResult`.
 
 It imports no detector: anything with the :class:`DetectorLike` attributes can be judged.
 """
@@ -23,8 +24,10 @@ from spoofbench.evaluation.judge import (
     DetectorResult,
     Measurement,
     Preflight,
+    calibrate,
     judge,
     judge_all,
+    judge_grid,
     judge_scores,
     measure,
     offset_norm,
@@ -37,6 +40,7 @@ from spoofbench.evaluation.rules import (
     CleanScores,
     DetectorDefault,
     FixedThreshold,
+    FrozenThreshold,
     TargetFalseAlarmRate,
     Threshold,
     ThresholdRule,
@@ -55,8 +59,11 @@ __all__ = [
     "DetectorLike",
     "DetectorResult",
     "FixedThreshold",
+    "FrozenThreshold",
     "Measurement",
     "Preflight",
+    "calibrate",
+    "judge_grid",
     "RowSelector",
     "TargetFalseAlarmRate",
     "TestSet",

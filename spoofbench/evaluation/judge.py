@@ -17,6 +17,7 @@ every other detector's numbers stay exactly what they are without it.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import signal
@@ -68,7 +69,9 @@ __all__ = [
     "Measurement",
     "Preflight",
     "judge",
+    "calibrate",
     "judge_all",
+    "judge_grid",
     "judge_scores",
     "measure",
     "offset_norm",
@@ -260,9 +263,12 @@ class _Frames:
     """The observation tables of one evaluation, built once, read-only, and never handed
     out: each detector gets its own views, compared with these afterwards."""
 
-    def __init__(self, calibration: CalibrationSet | None, test: TestSet) -> None:
+    def __init__(self, calibration: CalibrationSet | None, tests: Sequence[TestSet]) -> None:
+        if not tests:
+            raise ConfigError("give at least one test set to judge on")
         self.calibration = calibration
-        self.test = test
+        self.tests = tuple(tests)
+        self.test = self.tests[0]
 
     def build(self, *, threshold: bool, scoring: bool) -> None:
         """Build the shared tables now, before any fork, so that the workers inherit them
@@ -285,7 +291,23 @@ class _Frames:
 
     @cached_property
     def scoring(self) -> list[pd.DataFrame]:
-        return [_table(ep) for ep in self.test.all_episodes]
+        """Every distinct episode of every test set once (the clean twins that several
+        test sets share are scored once), in order of first appearance."""
+        return [_table(ep) for ep in self.distinct]
+
+    @cached_property
+    def distinct(self) -> list[Episode]:
+        seen: dict[int, Episode] = {}
+        for test in self.tests:
+            for ep in test.all_episodes:
+                seen.setdefault(id(ep), ep)
+        return list(seen.values())
+
+    def scores_of(self, test: TestSet, scores: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """``scores`` (one per :attr:`distinct` episode) for the episodes of ``test``."""
+        where = {id(ep): i for i, ep in enumerate(self.distinct)}
+        # Copies: results never share an array (one caller's edit cannot reach another).
+        return [scores[where[id(ep)]].copy() for ep in test.all_episodes]
 
 
 def _fit(det: Any, name: str, tables: Sequence[pd.DataFrame]) -> None:
@@ -687,18 +709,35 @@ def _prepare(
     return result
 
 
+def _per_test(prepared: DetectorResult, det: Any, frames: _Frames) -> list[DetectorResult]:
+    """One copy of the prepared (fitted, thresholded) result per test set."""
+    return [
+        dataclasses.replace(
+            prepared,
+            params=dict(prepared.params),
+            scores=[np.full(len(ep), np.nan) for ep in test.all_episodes],
+        )
+        for test in frames.tests
+    ]
+
+
 def _judge(
     det: Any, frames: _Frames, rule: ThresholdRule, preflight: Preflight | None
-) -> DetectorResult:
-    result = _prepare(det, frames, rule, preflight)
-    if result.error is not None:
-        return result
+) -> list[DetectorResult]:
+    """Fit and threshold ``det`` once, then score and measure it on every test set."""
+    results = _per_test(_prepare(det, frames, rule, preflight), det, frames)
+    if results[0].error is not None:
+        return results
     try:
-        scores = score_all(det, result.name, frames.scoring, "scoring")
+        scores = score_all(det, results[0].name, frames.scoring, "scoring")
     except _Failed as failure:
-        result.error = str(failure)
-        return result
-    return _fill(result, scores, frames.test)
+        for r in results:
+            r.error = str(failure)
+        return results
+    return [
+        _fill(r, frames.scores_of(test, scores), test)
+        for r, test in zip(results, frames.tests, strict=True)
+    ]
 
 
 def judge(
@@ -716,10 +755,29 @@ def judge(
     fault: the result's ``error`` says what went wrong and at which step.
     ``calibration=None`` skips fitting (for a rule that needs no scores).
     """
-    return _judge(detector, _Frames(calibration, test), rule or TargetFalseAlarmRate(), preflight)
+    frames = _Frames(calibration, [test])
+    return _judge(detector, frames, rule or TargetFalseAlarmRate(), preflight)[0]
 
 
-def _judge_task(shared: tuple[Any, ...], index: int) -> DetectorResult:
+def calibrate(
+    detector: DetectorLike,
+    calibration: CalibrationSet | None,
+    rule: ThresholdRule | None = None,
+    *,
+    preflight: Preflight | None = None,
+) -> DetectorResult:
+    """Only the first half of :func:`judge`: pre-flight, fit and threshold ``detector``
+    in place, and return the result without metrics (``error`` set if it failed).
+
+    For work that freezes thresholds before any test runs (a sweep): pass
+    :meth:`FrozenThreshold.of` the result as the rule of later :func:`judge` calls, with
+    ``calibration=None`` so that the detector is not fitted again.
+    """
+    frames = _Frames(calibration, [TestSet(())])
+    return _prepare(detector, frames, rule or TargetFalseAlarmRate(), preflight)
+
+
+def _judge_task(shared: tuple[Any, ...], index: int) -> list[DetectorResult]:
     detectors, frames, rule, preflight = shared
     return _judge(detectors[index], frames, rule, preflight)
 
@@ -744,7 +802,7 @@ def _frame_count(frames: _Frames, threshold: bool, stream: bool) -> int:
         n += sum(len(ep) for ep in cal.fit)
         if threshold:
             n += sum(len(ep) for ep in cal.threshold_episodes)
-    return n + sum(len(ep) for ep in frames.test.all_episodes)
+    return n + sum(len(ep) for ep in frames.distinct)
 
 
 def _limit(timeout_s: float | None, frames: int) -> float:
@@ -776,14 +834,28 @@ def judge_all(
     calibration: CalibrationSet | None,
     test: TestSet,
     rule: ThresholdRule | None = None,
+    **options: Any,
+) -> list[DetectorResult]:
+    """:func:`judge` every detector on its own, in order: :func:`judge_grid` on one test
+    set (``options`` are its keywords)."""
+    return judge_grid(detectors, calibration, [test], rule, **options)[0]
+
+
+def judge_grid(
+    detectors: Sequence[DetectorLike],
+    calibration: CalibrationSet | None,
+    tests: Sequence[TestSet],
+    rule: ThresholdRule | None = None,
     *,
     workers: int = 1,
     stream: bool = False,
     preflight: Preflight | None = None,
     progress: bool = False,
     timeout_s: float | None = None,
-) -> list[DetectorResult]:
-    """:func:`judge` every detector on its own, in order.
+) -> list[list[DetectorResult]]:
+    """Fit and threshold every detector once, then judge it on every test set: the
+    results are ``[test][detector]``. Test sets that share episodes (the clean twins of
+    a rate sweep) have them scored once.
 
     Batch (default): over ``workers`` forked processes; each detector is judged alone on
     its own read-only views of the same frames, so the numbers do not depend on
@@ -806,25 +878,27 @@ def judge_all(
             f"detector name(s) {', '.join(map(repr, twice))} given twice; give each "
             "detector its own key="
         )
-    frames = _Frames(calibration, test)
+    frames = _Frames(calibration, tests)
     needs_scores = any(rule.rule_for(d).needs_scores for d in detectors)
     limit = _limit(timeout_s, _frame_count(frames, needs_scores, stream))
     frames.build(threshold=needs_scores, scoring=not stream)
     if stream:
-        return _judge_stream(detectors, frames, rule, preflight, progress, limit)
-    return fork_map(
-        _judge_task,
-        (detectors, frames, rule, preflight),
-        len(detectors),
-        workers=workers,
-        desc="calibrating and scoring",
-        unit="detector",
-        progress=progress,
-        # The costliest first, so that no worker starts the longest detector last.
-        order=sorted(range(len(detectors)), key=lambda i: -_relative_cost(detectors[i])),
-        timeout_s=limit,
-        on_failure=lambda i, reason: _stopped(detectors[i], test, reason),
-    )
+        by_detector = _judge_stream(detectors, frames, rule, preflight, progress, limit)
+    else:
+        by_detector = fork_map(
+            _judge_task,
+            (detectors, frames, rule, preflight),
+            len(detectors),
+            workers=workers,
+            desc="calibrating and scoring",
+            unit="detector",
+            progress=progress,
+            # The costliest first, so that no worker starts the longest detector last.
+            order=sorted(range(len(detectors)), key=lambda i: -_relative_cost(detectors[i])),
+            timeout_s=limit,
+            on_failure=lambda i, reason: [_stopped(detectors[i], t, reason) for t in frames.tests],
+        )
+    return [[per[k] for per in by_detector] for k in range(len(frames.tests))]
 
 
 def _relative_cost(det: DetectorLike) -> float:
@@ -1031,11 +1105,11 @@ def _judge_stream(
     preflight: Preflight | None,
     progress: bool,
     limit: float,
-) -> list[DetectorResult]:
+) -> list[list[DetectorResult]]:
     """Fit and threshold each detector here (each within its limit), then stream every
     test episode through the stack of those that are left; each detector's own streaming
-    time counts against what is left of its limit."""
-    results, left = [], []
+    time counts against what is left of its limit. Results are ``[detector][test]``."""
+    prepared, left = [], []
     for det in detectors:
         start = time.perf_counter()
         result = fork_map(
@@ -1046,24 +1120,20 @@ def _judge_stream(
             timeout_s=limit,
             on_failure=lambda _, reason, d=det: _stopped(d, frames.test, reason),
         )[0]
-        results.append(result)
+        prepared.append(result)
         left.append(limit - (time.perf_counter() - start))
-    live = [i for i, r in enumerate(results) if r.error is None]
-    streamed: dict[str, list[np.ndarray]] = {results[i].name: [] for i in live}
+    live = [i for i, r in enumerate(prepared) if r.error is None]
+    streamed: dict[str, list[np.ndarray]] = {prepared[i].name: [] for i in live}
     for ep in tqdm(
-        frames.test.all_episodes,
-        desc="streaming",
-        unit="episode",
-        disable=not progress,
-        leave=False,
+        frames.distinct, desc="streaming", unit="episode", disable=not progress, leave=False
     ):
-        on = [i for i in live if results[i].error is None]
+        on = [i for i in live if prepared[i].error is None]
         clock = _Clock([left[i] for i in on])
         scores, errors = score_stack(ep, [detectors[i] for i in on], clock=clock)
         for j, i in enumerate(on):
             left[i] -= clock.used[j]
         for i in on:
-            r = results[i]
+            r = prepared[i]
             try:
                 streamed[r.name].append(
                     _checked(
@@ -1076,13 +1146,19 @@ def _judge_stream(
                 )
             except _Failed as failure:
                 r.error = str(failure)
-    for i in live:
-        r = results[i]
+    out = []
+    for i, det in enumerate(detectors):
+        r = prepared[i]
+        if i in live and r.error is not None and "timed out after" in r.error:
+            r.error = _stopped(det, frames.test, f"timed out after {limit:g} s").error
+        results = _per_test(r, det, frames)
         if r.error is None:
-            _fill(r, streamed[r.name], frames.test)
-        elif "timed out after" in r.error:
-            r.error = _stopped(detectors[i], frames.test, f"timed out after {limit:g} s").error
-    return results
+            results = [
+                _fill(res, frames.scores_of(test, streamed[r.name]), test)
+                for res, test in zip(results, frames.tests, strict=True)
+            ]
+        out.append(results)
+    return out
 
 
 # -- precomputed scores -------------------------------------------------------------------

@@ -38,6 +38,7 @@ __all__ = [
     "CleanScores",
     "DetectorDefault",
     "FixedThreshold",
+    "FrozenThreshold",
     "TargetFalseAlarmRate",
     "Threshold",
     "ThresholdRule",
@@ -170,6 +171,27 @@ class FixedThreshold(ThresholdRule):
 
     def describe(self) -> str:
         return f"{self.name or 'fixed threshold'} = {self.value:g}"
+
+
+@dataclass(frozen=True)
+class FrozenThreshold(ThresholdRule):
+    """A threshold decided earlier, kept with its evidence: what a sweep's test cells use
+    once the thresholds were set on clean calibration data before any test ran
+    (``FrozenThreshold.of(calibrate(...))``). It reads no data."""
+
+    threshold: Threshold
+    needs_scores: ClassVar[bool] = False
+
+    @classmethod
+    def of(cls, result: Any) -> FrozenThreshold:
+        """The threshold of a calibrated result (:func:`~spoofbench.evaluation.calibrate`)."""
+        return cls(Threshold(float(result.threshold), result.threshold_rule, result.calibration))
+
+    def find(self, clean: CleanScores | None) -> Threshold:
+        return self.threshold
+
+    def describe(self) -> str:
+        return self.threshold.rule
 
 
 #: The paper's rule for probabilities: alarm where P(attack) ≥ γ = 0.5.
