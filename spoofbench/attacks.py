@@ -128,6 +128,46 @@ def _jsonable(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
 
 
+def offset_columns(
+    cols: Mapping[str, np.ndarray],
+    active: np.ndarray,
+    m: np.ndarray,
+    dm: np.ndarray,
+    unit: tuple[float, float] | None,
+    *,
+    consistent: bool,
+    quality: str = "nominal",
+) -> dict[str, np.ndarray]:
+    """The GNSS columns (and ``label``/``offset_e``/``offset_n``) of an offset path m·u
+    whose Doppler carries dm·u: the one place an offset reaches a receiver's report.
+
+    Elementwise over the frames of ``cols`` (the kernel's inputs, :meth:`Attack._inputs`);
+    ``m``/``dm`` are already zero outside ``active``. Shared by every family's kernel and by
+    the adaptive attacker (:mod:`spoofbench.adaptive`), whose path is chosen frame by frame.
+    """
+    ue, un = unit if unit is not None else (0.0, 0.0)
+    d_e, d_n = m * ue, m * un
+    hit = active & (cols["gnss_valid"] > 0)
+    out = {
+        "label": active.astype(np.int64),
+        "offset_e": d_e,
+        "offset_n": d_n,
+        "gnss_e": np.where(hit, cols["gnss_e"] + d_e, cols["gnss_e"]),
+        "gnss_n": np.where(hit, cols["gnss_n"] + d_n, cols["gnss_n"]),
+    }
+    if quality == "loss-of-lock":
+        out["gnss_valid"] = np.where(active, 0, cols["gnss_valid"])
+        out["gnss_hdop"] = np.where(active, LOSS_OF_LOCK_HDOP, cols["gnss_hdop"])
+        out["gnss_sats"] = np.where(active, LOSS_OF_LOCK_SATS, cols["gnss_sats"])
+    if consistent and "gnss_speed" in cols:
+        s, c = cols["gnss_speed"], cols["gnss_course"]
+        ve = s * np.cos(c) + dm * ue
+        vn = s * np.sin(c) + dm * un
+        out["gnss_speed"] = np.where(hit, np.hypot(ve, vn), s)
+        out["gnss_course"] = np.where(hit, wrap_angle(np.arctan2(vn, ve)), c)
+    return out
+
+
 def episode_seed(meta: Mapping[str, Any]) -> tuple[int, ...]:
     """The seeds that pick one episode's onset draw: its traffic and sensor seeds.
 
@@ -401,27 +441,9 @@ class Attack(abc.ABC):
         m, dm = self._shape(np.where(active, t - onset, 0.0))
         self._check_offsets(t, active, m, dm)
         m, dm = np.where(active, m, 0.0), np.where(active, dm, 0.0)
-        ue, un = self.unit_ if self.unit_ is not None else (0.0, 0.0)
-        d_e, d_n = m * ue, m * un
-        hit = active & (cols["gnss_valid"] > 0)
-        out = {
-            "label": active.astype(np.int64),
-            "offset_e": d_e,
-            "offset_n": d_n,
-            "gnss_e": np.where(hit, cols["gnss_e"] + d_e, cols["gnss_e"]),
-            "gnss_n": np.where(hit, cols["gnss_n"] + d_n, cols["gnss_n"]),
-        }
-        if self.quality == "loss-of-lock":
-            out["gnss_valid"] = np.where(active, 0, cols["gnss_valid"])
-            out["gnss_hdop"] = np.where(active, LOSS_OF_LOCK_HDOP, cols["gnss_hdop"])
-            out["gnss_sats"] = np.where(active, LOSS_OF_LOCK_SATS, cols["gnss_sats"])
-        if self.consistent and "gnss_speed" in cols:
-            s, c = cols["gnss_speed"], cols["gnss_course"]
-            ve = s * np.cos(c) + dm * ue
-            vn = s * np.sin(c) + dm * un
-            out["gnss_speed"] = np.where(hit, np.hypot(ve, vn), s)
-            out["gnss_course"] = np.where(hit, wrap_angle(np.arctan2(vn, ve)), c)
-        return out
+        return offset_columns(
+            cols, active, m, dm, self.unit_, consistent=self.consistent, quality=self.quality
+        )
 
     def _inputs(self, present: Any) -> tuple[str, ...]:
         """The columns the kernel reads: the GNSS fix, and its velocity when the attack is
