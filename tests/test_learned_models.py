@@ -107,6 +107,48 @@ def test_fast_path_sees_every_change_of_the_weights():
         assert (model(x.double()) - reference(other, x.double())[0]).abs().max() < 1e-6
 
 
+def _run_of(x: torch.Tensor) -> torch.Tensor:
+    """The padded run whose windows are ``x[0]``, ``x[1]``, … when ``x`` slides by one row."""
+    return torch.cat([x[:, 0], x[-1, 1:]])
+
+
+@pytest.mark.parametrize(
+    ("options", "chunk"),
+    [({}, 7), ({"d_h": 24, "d_f": 40, "tau_min": 0.3, "delta_l": 2.0}, 256)],
+)
+def test_float64_run_path_equals_the_per_equation_reference(options, chunk):
+    """``run_logits`` in float64 (the g-space path the detectors score with) against
+    Eqs. 11–15 one equation at a time: chunks with a partial last one, d_f ≠ d_h."""
+    spec = INPUT_SPECS["full"]
+    model = build_model("liquid-ho", spec, 10, seed=6, **options).double().eval()
+    rows = torch.randn(
+        60, spec.n_features, dtype=torch.float64, generator=torch.Generator().manual_seed(5)
+    )
+    windows = rows.unfold(0, 10, 1).permute(0, 2, 1)  # (51, 10, F), sliding by one row
+    assert torch.equal(_run_of(windows), rows)
+    with torch.no_grad():
+        logit, _ = reference(model, windows)
+        got = model.run_logits(rows, chunk=chunk)
+    assert got.shape == logit.shape
+    assert float((got - logit).abs().max()) < 1e-12
+    assert float(logit.std()) > 1e-2  # the windows do differ
+
+
+def test_float64_run_path_sees_a_change_of_any_weight():
+    """The g-space path caches weights folded from every layer (the head too): a change
+    of the readout alone must reach the next call."""
+    spec = INPUT_SPECS["full"]
+    model = build_model("liquid-ho", spec, 10, seed=7).double().eval()
+    rows = torch.randn(30, spec.n_features, dtype=torch.float64)
+    with torch.no_grad():
+        before = model.run_logits(rows)
+        model.readout.bias.add_(0.25)
+        after = model.run_logits(rows)
+        want, _ = reference(model, rows.unfold(0, 10, 1).permute(0, 2, 1))
+    assert float((after - before - 0.25).abs().max()) < 1e-12
+    assert float((after - want).abs().max()) < 1e-12
+
+
 def test_liquid_ho_defaults_follow_the_paper():
     model = LiquidHO(INPUT_SPECS["full"])
     assert (model.window, model.d_h, model.tau_min, model.encoder) == (10, 64, 0.10, "liquid")

@@ -33,8 +33,14 @@ one ``(3, 2d_h, d_h + d_x)`` matrix acting on ``[h; 1; ξ]`` per stream, so a wi
 position is one batched matmul for all three streams, for τ and the candidate together;
 states are kept feature-major ``(3, d_h, B)`` so every element-wise operation runs on
 contiguous memory. Without autograd the recurrence runs in place in two buffers small
-enough to stay in cache (:meth:`LiquidHO._final_state_inplace`). The tests hold both
-paths equal to a per-equation reference.
+enough to stay in cache (:meth:`LiquidHO._final_state_inplace`). Scoring a whole
+segment (:meth:`LiquidHO.run_logits`, what the detectors use) builds each row's stream
+inputs once and, in float64, keeps every state as g = (h + 1)/2, where the update is
+one sigmoid and one lerp and all constants fold into the weights. The cost is then
+L − 1 GEMMs of ``(3, 2d_h, d_h + d_x)`` per scored frame (the model's own arithmetic:
+a window restarts from zero, so its states are shared with no other window) plus the
+element-wise passes, about 2/3 of the time. The tests hold every path equal to a
+per-equation reference.
 """
 
 from __future__ import annotations
@@ -58,6 +64,25 @@ def _tanh_(x: torch.Tensor) -> torch.Tensor:
     """tanh in place as 2σ(2x) − 1: equal to ``torch.tanh`` to float rounding (a few
     1e-16), and on CPU about twice as fast in float64."""
     return x.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)
+
+
+def _g_space_head(head: list, g: torch.Tensor) -> torch.Tensor:
+    """Coupling, fusion and readout (Eqs. 13–15) on g-space states ``g (3, d_h, N)``,
+    with the weights folded by :meth:`LiquidHO._g_space_weights`: every tanh output is
+    kept as σ of twice its argument, so each layer is its GEMMs and one sigmoid."""
+
+    def layer(i: int, *blocks: torch.Tensor) -> torch.Tensor:
+        """Layer ``i`` on its input blocks stacked, one GEMM per block (no concatenation)."""
+        parts, bias = head[i]
+        out = torch.addmm(bias, parts[0], blocks[0])
+        for part, block in zip(parts[1:], blocks[1:], strict=True):
+            out.addmm_(part, block)
+        return out
+
+    g1 = layer(0, g[1], g[0]).sigmoid_()
+    g2 = layer(1, g[2], g1).sigmoid_()
+    f = layer(2, g[0], g1, g2).sigmoid_()
+    return layer(3, f)[0]
 
 
 #: Bound on the fast path's exponent (float32's exp overflows just above 88.7).
@@ -125,6 +150,7 @@ class LiquidHO(WindowModel):
         self.fusion = nn.Linear(3 * d_h, d_f)
         self.readout = nn.Linear(d_f, 1)
         self._fast_cache: tuple | None = None
+        self._g_cache: tuple | None = None
 
     # -- the fused liquid recurrence -----------------------------------------------------
     def fused_weights(self, tau_shift: float = 0.0) -> torch.Tensor:
@@ -232,29 +258,96 @@ class LiquidHO(WindowModel):
             )
         return h
 
-    def run_logits(self, rows: torch.Tensor, chunk: int = 1024) -> torch.Tensor:
+    def run_logits(self, rows: torch.Tensor, chunk: int | None = None) -> torch.Tensor:
         """Endpoint logits of the windows that start at each of the first ``len(rows) − L +
         1`` rows of one padded run (a segment after its L − 1 zero rows, as
         :func:`~spoofbench.learned.windows.make_windows` lays it out): ``forward`` of
         those windows, without gathering them (inference only, liquid encoder).
 
-        Consecutive windows share their rows, so each row's input projection
-        ``A_ξ ξ + b`` is computed once, not once per position, and a position of ``chunk``
-        windows is one GEMM on the states plus a slice of those projections. tanh is
-        computed as 2σ(2x) − 1 (float rounding apart, a third faster). Windows whose
-        exponent might overflow (see :meth:`_may_overflow`) take the reference path; the
-        test is per window, so a window's logit depends on its own rows alone.
+        Consecutive windows share their rows, so each row's stream inputs are built once,
+        not once per position, and a position of ``chunk`` windows is one batched GEMM.
+        Float64 (what the detectors score in) runs :meth:`_run_g_space`; other dtypes
+        :meth:`_run_h_space` (float32 scores stay bit-identical to the trained model's
+        evaluation, see its docstring). Windows whose exponent might overflow (see
+        :meth:`_may_overflow`) take the reference path; the test is per window, so a
+        window's logit depends on its own rows alone.
         """
-        d_h, length = self.d_h, self.window
+        length = self.window
         n = len(rows) - length + 1
         out = rows.new_empty(max(n, 0))
         if n <= 0:
             return out
-        w, bound, gain = self._fast_weights()
+        if rows.dtype == torch.float64:
+            self._run_g_space(rows, out, chunk or 256)
+        else:
+            self._run_h_space(rows, out, chunk or 1024)
+        _, bound, gain = self._fast_weights()
+        peak = rows.abs().amax(dim=1)
+        if bound + gain * peak.max() >= _SAFE_EXP:
+            unsafe = bound + gain * peak.unfold(0, length, 1).amax(dim=1) >= _SAFE_EXP
+            if unsafe.any():
+                index = unsafe.nonzero()[:, :1] + torch.arange(length)
+                windows = rows[index]
+                h = self._reference_states(
+                    self.fused_weights(), self.stream_inputs(windows), sequence=False
+                )
+                out[unsafe] = self.head(h)
+        return out
+
+    def _run_g_space(self, rows: torch.Tensor, out: torch.Tensor, chunk: int) -> None:
+        """:meth:`run_logits` with every state kept as g = (h + 1)/2 (float64 path).
+
+        Why: in g-space the update is one sigmoid and one lerp, g ← lerp(σ(2c), g, 1 − λ),
+        because tanh(c) = 2σ(2c) − 1; the doublings and the shift fold into the weights
+        (:meth:`_g_space_weights`), and so do the coupling, fusion and readout, whose tanh
+        outputs are kept the same way. The GEMM reads its input ``[g; 1; ξ; 0…]`` whole:
+        the constant row carries the biases and the input projection, so there is no
+        separate input term to add (adding one costs a pass over the output). A position
+        is one GEMM and seven in-place passes; chunks of 256 windows keep the working set
+        in a core's L2 cache. Equal to the h-space arithmetic to float64 rounding (the
+        folded biases round once more: ~1e-14 on a logit).
+        """
+        d_h, d_x, length = self.d_h, self.d_x, self.window
+        first, step, head = self._g_space_weights()
+        inputs = self.stream_inputs(rows[:, None, :])[0]  # (3, d_x, rows): [1; ξ; 0…]
+        e_tau_min = math.exp(self.tau_min)
+        minus_delta = torch.tensor(-self.delta_l, dtype=rows.dtype)
+        half = torch.tensor(0.5, dtype=rows.dtype)  # g of the zero state
+        s = z = rows.new_empty(0)
+        for a in range(0, len(out), chunk):
+            b = min(len(out), a + chunk)
+            if s.shape[-1] != b - a:  # the GEMMs write contiguous buffers
+                s = rows.new_empty(3, d_h + d_x, b - a)
+                z = rows.new_empty(3, 2 * d_h, b - a)
+            g, x = s[:, :d_h], s[:, d_h:]
+            keep, cand = z[:, :d_h], z[:, d_h:]
+            for pos in range(length):
+                x.copy_(inputs[:, :, a + pos : b + pos])
+                if pos == 0:  # the zero state: no recurrent term, no fold
+                    torch.bmm(first, x, out=z)
+                else:
+                    torch.bmm(step, s, out=z)
+                keep.exp_().add_(e_tau_min).log_()  # τ
+                torch.div(minus_delta, keep, out=keep).exp_()  # 1 − λ
+                torch.lerp(cand.sigmoid_(), half if pos == 0 else g, keep, out=g)
+            out[a:b] = _g_space_head(head, g)
+
+    def _run_h_space(self, rows: torch.Tensor, out: torch.Tensor, chunk: int) -> None:
+        """:meth:`run_logits` on the states as written (float32 and any non-float64 dtype).
+
+        Each row's input projection ``A_ξ ξ + b`` is computed once per chunk and a position
+        adds its slice to the GEMM on the states; tanh is 2σ(2x) − 1. Kept apart from
+        :meth:`_run_g_space` because folding the shift into the biases costs float32 a few
+        ulps (4x the error against float64), and float32 is how ``Checkpoint.score``
+        evaluates a trained model: those scores stay as they were.
+        """
+        d_h, length = self.d_h, self.window
+        w = self._fast_weights()[0]
         w_rec = w[:, :, :d_h].contiguous()
         w_in = w[:, :, d_h:].contiguous()
         e_tau_min = math.exp(self.tau_min)
         minus_delta = torch.tensor(-self.delta_l, dtype=rows.dtype)
+        n = len(out)
         for a in range(0, n, chunk):
             b = min(n, a + chunk)
             size = b - a
@@ -278,17 +371,42 @@ class LiquidHO(WindowModel):
                 else:
                     torch.lerp(cand, h, keep, out=h)  # c + (1−λ)(h − c)
             out[a:b] = self.head(h, tanh=_tanh_)
-        peak = rows.abs().amax(dim=1)
-        if bound + gain * peak.max() >= _SAFE_EXP:
-            unsafe = bound + gain * peak.unfold(0, length, 1).amax(dim=1) >= _SAFE_EXP
-            if unsafe.any():
-                index = unsafe.nonzero()[:, :1] + torch.arange(length)
-                windows = rows[index]
-                h = self._reference_states(
-                    self.fused_weights(), self.stream_inputs(windows), sequence=False
-                )
-                out[unsafe] = self.head(h)
-        return out
+
+    def _g_space_weights(self) -> tuple[torch.Tensor, torch.Tensor, list]:
+        """The weights of :meth:`_run_g_space`, cached until any parameter changes.
+
+        With h = 2g − 1 and tanh(c) = 2σ(2c) − 1, a layer ``W h + b`` feeding a tanh
+        becomes σ(4W g + 2(b − W·1)) in g-space (τ rows, feeding no tanh: 2W g + b − W·1).
+        Returns position 0's ``(3, 2d_h, d_x)`` on ``[1; ξ; 0…]`` (h = 0, no fold), the
+        step's ``(3, 2d_h, d_h + d_x)`` on ``[g; 1; ξ; 0…]``, and the folded (weight,
+        bias) of coupling1, coupling2, fusion and the readout.
+        """
+        key = tuple((p.data_ptr(), p._version) for p in self.parameters())
+        if self._g_cache is None or self._g_cache[0] != key:
+            with torch.no_grad():
+                self._g_cache = (key, *self._fold_g_space())
+        return self._g_cache[1:]
+
+    def _fold_g_space(self) -> tuple[torch.Tensor, torch.Tensor, list]:
+        """Build what :meth:`_g_space_weights` caches (head weights split per input block)."""
+        d_h = self.d_h
+        w = self._fast_weights()[0].clone()
+        w[:, d_h:] *= 2.0  # candidate rows: σ(2c)
+        step = w.clone()
+        step[:, :, d_h] -= w[:, :, :d_h].sum(dim=2)  # b − W·1
+        step[:, :, :d_h] *= 2.0
+        head = []
+        for layer, scale in (
+            (self.coupling1, 2.0),
+            (self.coupling2, 2.0),
+            (self.fusion, 2.0),
+            (self.readout, 1.0),  # the logit itself: no tanh after it
+        ):
+            weight = 2.0 * scale * layer.weight
+            bias = scale * (layer.bias - layer.weight.sum(dim=1))
+            blocks = weight.split(d_h, dim=1) if layer is not self.readout else (weight,)
+            head.append((tuple(b.contiguous() for b in blocks), bias[:, None].contiguous()))
+        return w[:, :, d_h:].contiguous(), step.contiguous(), head
 
     def _fast_weights(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``fused_weights(tau_shift=τ_min)`` and its overflow bound, cached until a
