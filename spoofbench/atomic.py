@@ -147,6 +147,11 @@ def _json_default(obj: Any) -> Any:
 
 #: The files of a complete run folder.
 RUN_FILES: tuple[str, ...] = ("config.json", "metrics.json", "table.txt", "scores.csv.gz")
+#: The figures (and the CSV behind each) a run at several attack rates adds to its folder
+#: (``spoofbench.runner.CURVE_FIGURES``): a run folder may hold them too.
+CURVE_FILES: tuple[str, ...] = tuple(
+    f"curve{part}.{ext}" for part in ("", "-detection", "-offset") for ext in ("png", "csv")
+)
 
 #: Prefix of the last line of table.txt, before the run id.
 TABLE_ID_PREFIX = "run id: "
@@ -355,7 +360,7 @@ def check_target(target: Path, option: str = "--out") -> None:
         raise ConfigError(f"{option} {target}: is a file, not a folder; give a folder path")
     if target.is_dir():
         entries = sorted(p.name for p in target.iterdir())
-        foreign = [n for n in entries if n not in RUN_FILES]
+        foreign = [n for n in entries if n not in RUN_FILES + CURVE_FILES]
         if foreign:
             shown = ", ".join(foreign[:3]) + (", …" if len(foreign) > 3 else "")
             raise ConfigError(

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import itertools
+import textwrap
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -32,6 +33,8 @@ __all__ = ["DPI", "FIGURE_SIZE_IN", "WHAT", "bound_label", "curve_figure", "plot
 #: Dots per inch and size (inches) of every curve PNG: fixed, so the bytes are too.
 DPI = 100
 FIGURE_SIZE_IN = (8.0, 4.8)
+#: Characters per line of a figure's title (longer titles wrap).
+TITLE_WIDTH = 72
 
 #: What each figure plots: (line column, band low column, band high column, y label).
 WHAT: dict[str, tuple[str, str, str, str]] = {
@@ -136,7 +139,8 @@ def curve_figure(curve: pd.DataFrame, what: str, title: str) -> Figure:
             ax.set_xlim(rates[0] / 2, rates[0] * 2)
         ax.set_xlabel("attack rate (log scale)")
         ax.set_ylabel(ylabel, fontsize=9)
-        ax.set_title(title, fontsize=10)
+        # Wrapped, so that a long title is never cut off at the figure's edge.
+        ax.set_title("\n".join(textwrap.wrap(title, TITLE_WIDTH)), fontsize=10)
         ax.grid(True, which="major", alpha=0.3)
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     return fig

@@ -67,6 +67,11 @@ class RunConfig:
     detector_timeout_s: float | None = None
     #: Run despite an implausible rate or cost (``--force``; :func:`check_plausible`).
     force: bool = False
+    #: The attack rates of a curve run (``--rate 0.05,0.1,0.2``), ascending: every rate is
+    #: scored on the same episodes and thresholds (docs/scoring.md, 'Curves'). Empty for a
+    #: run at one rate, which stays ``attack_options["rate"]`` (one rate given here is
+    #: moved there), so a one-rate run is recorded and named as before curves existed.
+    rates: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         _check_types(self)
@@ -97,7 +102,10 @@ class RunConfig:
             raise ConfigError(f"--detector-timeout must be a number of seconds > 0, got {timeout}")
         object.__setattr__(self, "detectors", expand_detectors(self.detectors))
         object.__setattr__(self, "attack_options", dict(self.attack_options))
+        _normalise_rates(self)
         check_attack_options(self.attack, self.attack_options)
+        if self.rates:  # the attack takes a rate of the type the rates are
+            check_attack_options(self.attack, {**self.attack_options, "rate": self.rates[0]})
         object.__setattr__(self, "params", check_params(self.params, self.detectors))
 
     @property
@@ -107,20 +115,31 @@ class RunConfig:
         of the same config replaces its own (docs/ARCHITECTURE.md, 'Run folders')."""
         rate = self.attack_options.get("rate")
         rate_txt = f"-r{rate:g}" if isinstance(rate, int | float) else ""
+        if self.rates:
+            rate_txt = f"-r{self.rates[0]:g}to{self.rates[-1]:g}"
         return (
             f"{Path(self.env).stem}-{Path(self.attack).stem}{rate_txt}-seed{self.seed}"
             f"-{self.config_hash}"
         )
 
+    def recorded(self) -> dict[str, Any]:
+        """Every option as config.json and metrics.json record it: the fields, less an
+        empty ``rates`` (a one-rate run is recorded, and hashed, as before curves
+        existed)."""
+        from dataclasses import asdict
+
+        options = asdict(self)
+        if not options["rates"]:
+            del options["rates"]
+        return options
+
     @property
     def config_hash(self) -> str:
         """8 hex digits of a hash of every option that can change a result (all but
         :data:`NOT_RESULT_FIELDS`)."""
-        from dataclasses import asdict
-
         from spoofbench.atomic import dumps_json
 
-        options = {k: v for k, v in asdict(self).items() if k not in NOT_RESULT_FIELDS}
+        options = {k: v for k, v in self.recorded().items() if k not in NOT_RESULT_FIELDS}
         return hashlib.sha256(dumps_json(options).encode()).hexdigest()[:8]
 
 
@@ -128,6 +147,35 @@ class RunConfig:
 #: is written and cached, how many processes, batch or streamed scoring (the same numbers,
 #: tests/test_runner.py), and whether implausible options were forced.
 NOT_RESULT_FIELDS: tuple[str, ...] = ("out", "cache_dir", "workers", "stream", "force")
+
+
+def attack_options_at(config: RunConfig, rate: float | None) -> dict[str, Any]:
+    """The attack options of ``config`` at one of its rates (None: as given, one rate)."""
+    return dict(config.attack_options) if rate is None else {**config.attack_options, "rate": rate}
+
+
+def _normalise_rates(config: RunConfig) -> None:
+    """``rates`` as ascending floats, each a number > 0 and given once; a single rate moves
+    to ``attack_options["rate"]``. One line naming the bad rate otherwise."""
+    rates = config.rates
+    for rate in rates:
+        if isinstance(rate, bool) or not isinstance(rate, int | float):
+            raise ConfigError(f"--rate must be numbers, got {rate!r} in {list(rates)!r}")
+        if not (rate > 0 and math.isfinite(rate)):
+            raise ConfigError(f"--rate {rate!r}: every rate must be a finite number > 0")
+    values = sorted(float(r) for r in rates)
+    twice = sorted({r for r in values if values.count(r) > 1})
+    if twice:
+        raise ConfigError(f"--rate {twice[0]:g} is given twice; give each rate once")
+    if values and "rate" in config.attack_options:
+        raise ConfigError(
+            f"--rate: both rates {values} and the attack option rate="
+            f"{config.attack_options['rate']!r} are given; give one"
+        )
+    if len(values) == 1:
+        config.attack_options["rate"] = values[0]
+        values = []
+    object.__setattr__(config, "rates", tuple(values))
 
 
 def calibration_seeds(
@@ -194,7 +242,8 @@ def estimate_cost(config: RunConfig, n_rows: int, duration_s: float, detectors: 
     calibration seeds, so an absurd ``calibration_hours`` costs nothing to refuse)."""
     drives_test = float(config.episodes)
     drives_cal = float(calibration_count(config.calibration_hours, duration_s))
-    test_frames = 2.0 * drives_test * n_rows  # attacked and clean twins: one drive
+    # An attacked episode per rate and one clean twin: one drive.
+    test_frames = (max(1, len(config.rates)) + 1.0) * drives_test * n_rows
     cal_frames = drives_cal * n_rows
     per_built = BUILD_S_PER_FRAME + max(1, detectors) * DETECTOR_S_PER_FRAME
     seconds = (drives_test + drives_cal) * n_rows * SIMULATE_S_PER_FRAME + (
@@ -273,6 +322,7 @@ _OPTION_OF = {
     "plugins": "--plugin",
     "detector_timeout_s": "--detector-timeout",
     "force": "--force",
+    "rates": "--rate",
 }
 _NUMBER = (int, float)
 _TYPES: dict[str, tuple[tuple[type, ...], str, bool]] = {
@@ -295,6 +345,7 @@ _TYPES: dict[str, tuple[tuple[type, ...], str, bool]] = {
     "plugins": ((tuple, list), "a list of modules or .py paths", False),
     "detector_timeout_s": (_NUMBER, "a number of seconds", True),
     "force": ((bool,), "true or false", False),
+    "rates": ((tuple, list), "a list of attack rates", False),
 }
 
 
@@ -534,7 +585,9 @@ def load_run_config(path: str | Path) -> RunConfig:
         found = sorted(data)[:6] if isinstance(data, dict) else type(data).__name__
         what = (
             "a run's metrics.json, not its config.json"
-            if isinstance(data, dict) and "detectors" in data and "config" in data
+            if isinstance(data, dict)
+            and ("detectors" in data or "rates" in data)
+            and "config" in data
             else f"not a run's config (no 'options' table; found {found})"
         )
         raise ConfigError(f"--config {path}: {what}; {hint}")
@@ -546,7 +599,7 @@ def load_run_config(path: str | Path) -> RunConfig:
             f"--config {path}: unknown option(s) {', '.join(unknown)} in 'options' (written "
             f"by another spoofbench version?); known: {', '.join(sorted(known))}"
         )
-    for key in ("detectors", "plugins"):
+    for key in ("detectors", "plugins", "rates"):
         if isinstance(options.get(key), list):
             options[key] = tuple(options[key])
     try:

@@ -36,14 +36,17 @@ import functools
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from spoofbench import atomic
 from spoofbench.atomic import TABLE_ID_PREFIX, RunFolderWriter, scores_header_name
+from spoofbench.curves import DEFAULT_HORIZON_S, MDR_PROBABILITY, curve_rows
+from spoofbench.curves import minimum_detectable_rate as mdr_of
 from spoofbench.detectors import DETECTORS, Detector, make_detector
 from spoofbench.detectors.check import quick_check
 from spoofbench.episode import Episode
@@ -54,18 +57,21 @@ from spoofbench.evaluation import (
     Preflight,
     TestSet,
     judge_all,
+    judge_grid,
     offset_norm,
     run_rule,
     score_stack,
 )
 from spoofbench.evaluation.compare import bound_beaten, span
 from spoofbench.harm import OFF_ROAD_M
+from spoofbench.parallel import fork_map
 from spoofbench.provenance import plugin_versions, provenance
 from spoofbench.recipes import EpisodeRecipe, as_attack, build_many, recipe
 from spoofbench.run_config import (
     CALIBRATION_SEED_BASE,
     RUN_OWNED_PARAMS,
     RunConfig,
+    attack_options_at,
     calibration_seeds,
     check_plausible,
     estimate_cost,
@@ -77,6 +83,7 @@ from spoofbench.world import load_scenario
 
 __all__ = [
     "CALIBRATION_SEED_BASE",
+    "CurveResult",
     "DetectorResult",
     "RunConfig",
     "RunResult",
@@ -152,6 +159,11 @@ class RunResult:
 
     def notes(self) -> list[str]:
         """The lines printed and written under the table (one place: add a note here)."""
+        return self.calibration_notes() + self.rate_notes()
+
+    def calibration_notes(self) -> list[str]:
+        """The notes that hold for every rate of a run: the calibration and what the
+        columns mean."""
         cal = self.calibration_summary()
         lines = [
             f"calibration: {cal['hours']:.2f} h of clean driving ({cal['episodes']} episodes, "
@@ -174,6 +186,11 @@ class RunResult:
             f"episodes alarmed before the offset reaches {OFF_ROAD_M:g} m / the spoofed fix "
             f"leaves the lane{basis}"
         )
+        return lines
+
+    def rate_notes(self) -> list[str]:
+        """The notes of this attack rate: what the bound detects, and who beats it."""
+        lines = []
         bound = self.bound_note()
         if bound:
             lines.append(bound)
@@ -217,11 +234,121 @@ class RunResult:
         """``metrics.json`` (one place: add a field here)."""
         return {
             "run_id": self.run_id,
-            "config": asdict(self.config),
+            "config": self.config.recorded(),
             "folder": str(self.folder),
             "calibration_hours": self.calibration_hours,
             "calibration": self.calibration_summary(),
             "detectors": [d.to_dict() for d in self.detectors],
+            "bound_beaten": self.bound_beaten(),
+            "timings_s": self.timings,
+        }
+
+
+#: The figures a curve run writes into its folder, each with its CSV beside it
+#: (:func:`spoofbench.figures.plot_curve`): what → PNG name (atomic.CURVE_FILES).
+CURVE_FIGURES: dict[str, str] = {
+    "delay": "curve.png",
+    "detection": "curve-detection.png",
+    "offset": "curve-offset.png",
+}
+
+
+@dataclass
+class CurveResult:
+    """A run at several attack rates (``--rate 0.05,0.1,0.2``): one :class:`RunResult`
+    per rate, ascending, all on the same paired episodes (the same seeds, the same clean
+    twins) and the same calibration; every detector but a bound has the same threshold at
+    every rate (fitted and thresholded once), a bound is told each rate and calibrated
+    for it (docs/scoring.md, 'Curves')."""
+
+    config: RunConfig
+    folder: Path
+    rates: list[float]
+    runs: list[RunResult]
+    calibration_hours: float
+    timings: dict[str, float]
+    calibration_episodes: int = 0
+    run_id: str = ""
+    #: The attack's rate unit (m/s, m/s², m), for the tables' headings and the figures.
+    rate_unit: str = ""
+    #: Seconds after onset a detection must come within to count for the MDR.
+    horizon_s: float = DEFAULT_HORIZON_S
+    _curve: pd.DataFrame | None = field(default=None, repr=False, compare=False)
+
+    def curve(self) -> pd.DataFrame:
+        """:func:`~spoofbench.curves.curve_rows` of every rate (computed once)."""
+        if self._curve is None:
+            by_rate = {r: run.detectors for r, run in zip(self.rates, self.runs, strict=True)}
+            self._curve = curve_rows(by_rate, horizon_s=self.horizon_s)
+        return self._curve
+
+    def mdr(self) -> dict[str, float | None]:
+        """Each detector's minimum detectable rate on this curve (bounds included)."""
+        return mdr_of(self.curve(), p=MDR_PROBABILITY)
+
+    def bound_beaten(self) -> list[dict[str, Any]]:
+        """:meth:`RunResult.bound_beaten` of every rate, each entry with its ``rate``."""
+        return [
+            {"rate": rate, **beaten}
+            for rate, run in zip(self.rates, self.runs, strict=True)
+            for beaten in run.bound_beaten()
+        ]
+
+    @property
+    def over_budget_far(self) -> float:
+        return self.runs[0].over_budget_far
+
+    def heading(self, rate: float) -> str:
+        """The line above one rate's table."""
+        return f"== rate {rate:g} {self.rate_unit} ==".replace("  ", " ")
+
+    def notes(self) -> list[str]:
+        """The lines under the last table: calibration and columns (as at one rate), then
+        the curve and each detector's MDR."""
+        unit = f" {self.rate_unit}" if self.rate_unit else ""
+        mdr = self.mdr()
+        bounds = {d.name for d in self.runs[0].detectors if d.is_bound}
+        said = ", ".join(
+            f"{name} "
+            + ("-" if rate is None else f"{rate:g}{unit}")
+            + (" (bound, not ranked)" if name in bounds else "")
+            for name, rate in mdr.items()
+        )
+        files = ", ".join(CURVE_FIGURES.values())
+        return [
+            *self.runs[0].calibration_notes(),
+            f"curves: median delay, share detected within {self.horizon_s:g} s and offset at "
+            f"detection against rate in {files} (the CSV beside each); every rate on the "
+            "same episodes, clean twins and thresholds",
+            f"minimum detectable rate (detected within {self.horizon_s:g} s of onset with "
+            f"probability >= {MDR_PROBABILITY:g} at it and at every larger rate; - none): "
+            f"{said}",
+        ]
+
+    def to_json(self) -> dict[str, Any]:
+        """``metrics.json`` of a curve run: the one-rate fields, per rate under ``rates``."""
+        first = self.runs[0]
+        return {
+            "run_id": self.run_id,
+            "config": self.config.recorded(),
+            "folder": str(self.folder),
+            "calibration_hours": self.calibration_hours,
+            "calibration": first.calibration_summary(),
+            "rates": [
+                {
+                    "rate": rate,
+                    "detectors": [d.to_dict() for d in run.detectors],
+                    "bound_beaten": run.bound_beaten(),
+                }
+                for rate, run in zip(self.rates, self.runs, strict=True)
+            ],
+            "curve": {
+                "horizon_s": self.horizon_s,
+                "p": MDR_PROBABILITY,
+                "rate_unit": self.rate_unit,
+                "mdr": self.mdr(),
+                "figures": dict(CURVE_FIGURES),
+            },
             "bound_beaten": self.bound_beaten(),
             "timings_s": self.timings,
         }
@@ -257,8 +384,10 @@ def run(
     log: Callable[[str], None] | None = None,
     *,
     preflight: Preflight | None | str = "quick",
-) -> RunResult:
-    """Execute one run and write its folder; see the module docstring for the steps.
+) -> RunResult | CurveResult:
+    """Execute one run and write its folder; see the module docstring for the steps. A
+    run with several ``config.rates`` is a curve run (:class:`CurveResult`): every rate on
+    the same episodes and thresholds, one table per rate and the curve figures.
 
     ``preflight(detector)`` runs on each detector before it is fitted; a message refuses
     the detector, which is then reported with that error and not ranked. The default,
@@ -266,22 +395,24 @@ def run(
     sensor rate (truth-blind, reset, batch = streaming on short episodes); ``None`` skips it.
 
     Every option is checked before any work (an implausible rate or cost is refused unless
-    ``config.force``), then the run folder is locked. Ctrl-C raises
-    :class:`~spoofbench.atomic.RunInterrupted`, which says whether the new folder was
-    already complete.
+    ``config.force``; every rate of a curve run is checked), then the run folder is locked.
+    Ctrl-C raises :class:`~spoofbench.atomic.RunInterrupted`, which says whether the new
+    folder was already complete.
     """
     say = log or (lambda _msg: None)
     scenario = load_scenario(config.env)
-    attack = as_attack(config.attack, **config.attack_options)
+    rates: list[float | None] = list(config.rates) or [None]
+    attacks = [as_attack(config.attack, **attack_options_at(config, r)) for r in rates]
     rule = run_rule(config.threshold_rule, config.target_far_per_hour)
     names = resolve_detectors(config.detectors)
     cost = estimate_cost(config, scenario.n_rows, scenario.duration_s, len(names))
-    check_plausible(
-        config,
-        rate=getattr(attack, "rate", None),
-        rate_unit=getattr(attack, "rate_unit", ""),
-        cost=cost,
-    )
+    for attack in attacks:
+        check_plausible(
+            config,
+            rate=getattr(attack, "rate", None),
+            rate_unit=getattr(attack, "rate_unit", ""),
+            cost=cost,
+        )
     folder = Path(config.out) if config.out else Path("results") / "runs" / config.run_name
     with RunFolderWriter(folder) as writer:  # checked and locked; Ctrl-C: RunInterrupted
         timings: dict[str, float] = {}
@@ -291,7 +422,11 @@ def run(
             preflight = functools.partial(quick_check_uncertified, rate_hz=float(scenario.gnss_hz))
         seeds = list(range(config.seed, config.seed + config.episodes))
 
-        test = [recipe(scenario, s, profile=config.profile, attack=attack) for s in seeds]
+        # One attacked episode per seed and rate, one clean twin per seed: every rate's
+        # episodes share the traffic, the sensor noise, the onset and the twins.
+        tests = [
+            [recipe(scenario, s, profile=config.profile, attack=a) for s in seeds] for a in attacks
+        ]
         clean = [recipe(scenario, s, profile=config.profile) for s in seeds]
         calib = [
             recipe(scenario, traffic, sensor_seed=sensor, profile=config.profile)
@@ -299,56 +434,148 @@ def run(
                 config.seed, config.episodes, config.calibration_hours, scenario.duration_s
             )
         ]
+        attacked = f"{len(tests)} × {len(seeds)}" if len(tests) > 1 else f"{len(seeds)}"
         say(
-            f"building {len(test)} attacked + {len(clean)} clean test episodes and "
+            f"building {attacked} attacked + {len(clean)} clean test episodes and "
             f"{len(calib)} clean calibration episodes ({scenario.name}; {cost.frames:.3g} frames, "
             f"at most about {say_seconds(cost.seconds)} with a cold cache)"
         )
         built = build_many(
-            [*test, *clean, *calib],
+            [*(r for per_rate in tests for r in per_rate), *clean, *calib],
             cache_dir=config.cache_dir,
             workers=config.workers,
             progress=progress,
         )
-        test_eps, clean_eps = built[: len(test)], built[len(test) : 2 * len(test)]
-        calibration = CalibrationSet(fit=built[2 * len(test) :])
+        n, k = len(seeds), len(tests)
+        test_eps = [built[i * n : (i + 1) * n] for i in range(k)]
+        clean_eps = built[k * n : (k + 1) * n]
+        calibration = CalibrationSet(fit=built[(k + 1) * n :])
         timings["episodes"] = time.perf_counter() - clock
 
         clock = time.perf_counter()
-        detectors = [
-            make_detector(
-                n,
-                **{
-                    **_context_params(n, attack, scenario, config.profile),
-                    **config.params.get(n, {}),
-                },
-            )
-            for n in names
-        ]
-        # Batch: each detector is judged on its own, in parallel processes. Streaming stacks
-        # every fitted detector on one env, so they are fitted here, one after another.
-        results = judge_all(
-            detectors,
-            calibration,
-            TestSet(test_eps, clean=clean_eps),
-            rule,
-            workers=1 if config.stream else config.workers,
-            stream=config.stream,
-            preflight=preflight,
-            progress=progress,
-            timeout_s=config.detector_timeout_s,
-        )
+        detectors = [_make(name, attacks[0], scenario, config) for name in names]
+        test_sets = [TestSet(eps, clean=clean_eps) for eps in test_eps]
+        judge_options: dict[str, Any] = {
+            # Batch: each detector is judged on its own, in parallel processes. Streaming
+            # stacks every fitted detector on one env, so they are fitted here, in turn.
+            "workers": 1 if config.stream else config.workers,
+            "stream": config.stream,
+            "preflight": preflight,
+            "progress": progress,
+            "timeout_s": config.detector_timeout_s,
+        }
+        if k == 1:
+            per_rate = [judge_all(detectors, calibration, test_sets[0], rule, **judge_options)]
+        else:
+            # A bound is told the attack: one instance per rate (the first is built above).
+            bounds = {
+                i: [det, *(_make(names[i], a, scenario, config) for a in attacks[1:])]
+                for i, det in enumerate(detectors)
+                if det.is_bound
+            }
+            per_rate = _judge_rates(detectors, bounds, calibration, test_sets, rule, judge_options)
         timings["detectors"] = time.perf_counter() - clock  # fit, threshold, score, measure
 
-        result = RunResult(
-            config, folder, results, calibration.hours(), timings, len(calib), writer.run_id
+        runs = [
+            RunResult(
+                config, folder, results, calibration.hours(), timings, len(calib), writer.run_id
+            )
+            for results in per_rate
+        ]
+        plugins = plugin_versions(
+            [type(d) for d in detectors] + ([type(attacks[0])] if attacks[0] else [])
         )
-        plugins = plugin_versions([type(d) for d in detectors] + ([type(attack)] if attack else []))
-        described = attack.describe() if attack is not None else None
+        described = [a.describe() if a is not None else None for a in attacks]
         say(f"writing the run folder {folder}")
+        if k == 1:
+            with writer.publish() as tmp:
+                _write_folder(
+                    runs[0], tmp, tests[0], calib, test_eps[0], clean_eps, plugins, described[0]
+                )
+            return runs[0]
+        result = CurveResult(
+            config,
+            folder,
+            [float(r) for r in config.rates],
+            runs,
+            calibration.hours(),
+            timings,
+            len(calib),
+            writer.run_id,
+            rate_unit=str(getattr(attacks[0], "rate_unit", "")),
+        )
         with writer.publish() as tmp:
-            _write_folder(result, tmp, test, calib, test_eps, clean_eps, plugins, described)
+            _write_curve_folder(result, tmp, tests, calib, test_eps, clean_eps, plugins, described)
         return result
+
+
+def _make(name: str, attack: Any, scenario: Any, config: RunConfig) -> Detector:
+    """Detector ``name`` as the run scores it: its context (a bound is told ``attack``),
+    then the user's ``--param`` values."""
+    params = _context_params(name, attack, scenario, config.profile)
+    return make_detector(name, **{**params, **config.params.get(name, {})})
+
+
+def _judge_rates(
+    detectors: Sequence[Detector],
+    bounds: dict[int, list[Detector]],
+    calibration: CalibrationSet,
+    tests: Sequence[TestSet],
+    rule: Any,
+    options: dict[str, Any],
+) -> list[list[DetectorResult]]:
+    """The results of a curve run, ``[rate][detector]`` in the order of ``detectors``.
+
+    Every detector but a bound is fitted and thresholded once and judged at every rate
+    (:func:`~spoofbench.evaluation.judge_grid`: the shared clean twins scored once). A
+    bound is told the attack, so it has one instance per rate (``bounds[i]``, in place of
+    ``detectors[i]``), each calibrated and judged at its rate alone (:func:`judge_all`),
+    the rates spread over the run's worker processes.
+    """
+    shared = [i for i in range(len(detectors)) if i not in bounds]
+    grid = (
+        judge_grid([detectors[i] for i in shared], calibration, tests, rule, **options)
+        if shared
+        else [[] for _ in tests]
+    )
+    judged: list[list[DetectorResult]] = [[] for _ in tests]
+    if bounds:
+        alone = {**options, "workers": 1, "progress": False}
+
+        def at_rate(_: None, k: int) -> list[DetectorResult]:
+            at_k = [per_rate[k] for per_rate in bounds.values()]
+            return judge_all(at_k, calibration, tests[k], rule, **alone)
+
+        judged = fork_map(
+            at_rate,
+            None,
+            len(tests),
+            workers=options["workers"],
+            desc="the bound at each rate",
+            unit="rate",
+            progress=options["progress"],
+            on_failure=lambda k, why: [_crashed(b[k], tests[k], why) for b in bounds.values()],
+        )
+    out = []
+    for k in range(len(tests)):
+        by_index = dict(zip(shared, grid[k], strict=True))
+        by_index.update(zip(bounds, judged[k], strict=True))
+        out.append([by_index[i] for i in range(len(detectors))])
+    return out
+
+
+def _crashed(det: Detector, test: TestSet, reason: str) -> DetectorResult:
+    """The row of a bound whose worker process died (the core isolates every other
+    failure, time limits included, inside that process)."""
+    return DetectorResult(
+        name=det.info_key,
+        description=getattr(type(det), "description", ""),
+        score_kind=det.score_kind,
+        is_bound=True,
+        bound_status=str(getattr(det, "status", "bound")),
+        error=f"detector {det.info_key!r} crashed: {reason}",
+        scores=[np.full(len(ep), np.nan) for ep in test.all_episodes],
+    )
 
 
 def quick_check_uncertified(det: Detector, *, rate_hz: float) -> str | None:
@@ -402,9 +629,95 @@ def _write_folder(
     """config.json (``attack`` is the attack's own description: options, onset range),
     metrics.json, table.txt and scores.csv.gz, into ``folder`` (the temporary one), each
     recording the run id."""
-    config = {
-        "run_id": result.run_id,
-        "options": asdict(result.config),
+    config = _config_json(result.run_id, result.config, recipes, calibration, plugins)
+    config["attack"] = attack
+    config["detectors"] = {d.name: _detector_json(d) for d in result.detectors}
+    config["plugins"], config["provenance"] = plugins, provenance()
+    atomic.write_json(folder / "config.json", config)
+    scores_table = _scores_table(result.detectors, recipes, test_eps, clean_eps)
+    atomic.write_csv_gz(
+        folder / "scores.csv.gz", scores_table, header_name=scores_header_name(result.run_id)
+    )
+    atomic.write_json(folder / "metrics.json", result.to_json())
+    atomic.write_text(
+        folder / "table.txt", f"{format_report(result)}\n{TABLE_ID_PREFIX}{result.run_id}\n"
+    )
+
+
+def _write_curve_folder(
+    result: CurveResult,
+    folder: Path,
+    recipes: Sequence[Sequence[EpisodeRecipe]],
+    calibration: Sequence[EpisodeRecipe],
+    test_eps: Sequence[Sequence[Episode]],
+    clean_eps: Sequence[Episode],
+    plugins: dict[str, str],
+    attacks: Sequence[dict[str, Any] | None],
+) -> None:
+    """A curve run's folder: the one-rate files (config.json's ``attack`` one description
+    per rate, a bound's ``detectors`` entry per rate; scores.csv.gz a ``rate`` column
+    first, each rate's attacked rows then its clean ones), and the curve figures, each
+    with its CSV (:data:`CURVE_FIGURES`)."""
+    from spoofbench.figures import plot_curve
+
+    config = _config_json(result.run_id, result.config, recipes[0], calibration, plugins)
+    config["attack"] = list(attacks)
+    detectors: dict[str, Any] = {}
+    for i, det in enumerate(result.runs[0].detectors):
+        if det.is_bound:
+            detectors[det.name] = {
+                "by_rate": [
+                    {"rate": rate, **_detector_json(run.detectors[i])}
+                    for rate, run in zip(result.rates, result.runs, strict=True)
+                ]
+            }
+        else:  # fitted and thresholded once: the same at every rate
+            detectors[det.name] = _detector_json(det)
+    config["detectors"] = detectors
+    config["plugins"], config["provenance"] = plugins, provenance()
+    atomic.write_json(folder / "config.json", config)
+    tables = [
+        _scores_table(run.detectors, recs, eps, clean_eps).assign(rate=rate)
+        for rate, run, recs, eps in zip(result.rates, result.runs, recipes, test_eps, strict=True)
+    ]
+    scores_table = pd.concat(tables, ignore_index=True)
+    scores_table = scores_table[["rate", *(c for c in scores_table.columns if c != "rate")]]
+    atomic.write_csv_gz(
+        folder / "scores.csv.gz", scores_table, header_name=scores_header_name(result.run_id)
+    )
+    atomic.write_json(folder / "metrics.json", result.to_json())
+    atomic.write_text(
+        folder / "table.txt", f"{format_report(result)}\n{TABLE_ID_PREFIX}{result.run_id}\n"
+    )
+    curve = result.curve()
+    scenario = recipes[0][0].scenario.name
+    what_of = {
+        "delay": "median detection delay",
+        "detection": f"detected within {result.horizon_s:g} s of onset",
+        "offset": "offset at detection",
+    }
+    family = Path(result.config.attack).stem
+    for what, name in CURVE_FIGURES.items():
+        title = (
+            f"{family} on {scenario}: {what_of[what]} against rate "
+            f"({result.rate_unit or 'the attack unit'}); {result.config.episodes} episodes, "
+            f"thresholds at {result.config.target_far_per_hour:g} false alarm/h"
+        )
+        plot_curve(curve, what, folder / name, title)
+
+
+def _config_json(
+    run_id: str,
+    options: RunConfig,
+    recipes: Sequence[EpisodeRecipe],
+    calibration: Sequence[EpisodeRecipe],
+    plugins: dict[str, str],
+) -> dict[str, Any]:
+    """config.json's run id, options, scenario and seeds (the rest is filled by the
+    caller, in this key order)."""
+    return {
+        "run_id": run_id,
+        "options": options.recorded(),
         "scenario": {"name": recipes[0].scenario.name, "spec_hash": recipes[0].scenario.spec_hash},
         "seeds": {
             "traffic": [r.seed for r in recipes],
@@ -412,21 +725,28 @@ def _write_folder(
             "calibration_traffic": [r.seed for r in calibration],
             "calibration_sensor": [r.sensor_seed for r in calibration],
         },
-        "attack": attack,
-        "detectors": {
-            d.name: {
-                "params": d.params,
-                "threshold": d.threshold,
-                "threshold_rule": d.threshold_rule,
-                "calibration": d.calibration,
-                "error": d.error,
-            }
-            for d in result.detectors
-        },
-        "plugins": plugins,
-        "provenance": provenance(),
     }
-    atomic.write_json(folder / "config.json", config)
+
+
+def _detector_json(d: DetectorResult) -> dict[str, Any]:
+    """A detector's entry in config.json: how it was set up and thresholded."""
+    return {
+        "params": d.params,
+        "threshold": d.threshold,
+        "threshold_rule": d.threshold_rule,
+        "calibration": d.calibration,
+        "error": d.error,
+    }
+
+
+def _scores_table(
+    detectors: Sequence[DetectorResult],
+    recipes: Sequence[EpisodeRecipe],
+    test_eps: Sequence[Episode],
+    clean_eps: Sequence[Episode],
+) -> pd.DataFrame:
+    """Every scored frame: the attacked episodes, then their clean twins, with the truth
+    offset and each detector's score."""
     n = len(test_eps)
     frames = []
     for kind, eps, first in (("attacked", test_eps, 0), ("clean", clean_eps, n)):
@@ -440,17 +760,10 @@ def _write_folder(
                     "offset_m": offset_norm(ep),
                 }
             )
-            for det in result.detectors:
+            for det in detectors:
                 table[det.name] = det.scores[first + i]
             frames.append(table)
-    scores_table = pd.concat(frames, ignore_index=True)
-    atomic.write_csv_gz(
-        folder / "scores.csv.gz", scores_table, header_name=scores_header_name(result.run_id)
-    )
-    atomic.write_json(folder / "metrics.json", result.to_json())
-    atomic.write_text(
-        folder / "table.txt", f"{format_report(result)}\n{TABLE_ID_PREFIX}{result.run_id}\n"
-    )
+    return pd.concat(frames, ignore_index=True)
 
 
 #: How the table shows each numeric column; a column with ``COL_low``/``COL_high`` beside
@@ -493,7 +806,14 @@ def format_table(table: pd.DataFrame) -> str:
     return shown.to_string(index=False)
 
 
-def format_report(result: RunResult) -> str:
+def format_report(result: RunResult | CurveResult) -> str:
     """The table and the notes under it: what ``spoofbench run`` prints and ``table.txt``
-    holds."""
+    holds. A curve run gives one such table per rate, each under its heading with the
+    notes of its rate (the bound's), then the notes that hold for every rate and the
+    curve's."""
+    if isinstance(result, CurveResult):
+        lines = []
+        for rate, run in zip(result.rates, result.runs, strict=True):
+            lines += [result.heading(rate), format_table(run.table()), *run.rate_notes()]
+        return "\n".join([*lines, *result.notes()])
     return "\n".join([format_table(result.table()), *result.notes()])

@@ -19,6 +19,7 @@ from spoofbench.commands.common import (
     add_plugin_option,
     add_scenario_options,
     attack_options,
+    finite_float,
     named_param,
     positive_float,
     positive_int,
@@ -37,6 +38,14 @@ parameters:
   ramp, or 'attack'). VALUE is read as JSON when it parses (0.5, 3, true, null, "x"),
   else as text. An unknown name or key, or a value of the wrong type, is an error that
   lists the valid keys. Examples: --param cusum.k=0.3 --param meander.period_s=20
+
+curves:
+  --rate 0.05,0.1,0.2,0.5,1,2 scores every rate on the same episodes (seeds, onsets,
+  clean twins) and the same thresholds: one table per rate, and curve.png / curve.csv
+  (median delay against rate), curve-detection.png (share detected within 20 s, the
+  minimum detectable rate's measure) and curve-offset.png (offset at detection, the
+  0.895 m harm line) in the run folder, one line per detector, the bound dashed
+  (docs/scoring.md, 'Curves').
 
 rerunning a run:
   spoofbench run --config results/runs/NAME/config.json
@@ -122,6 +131,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     add_plugin_option(parser)
     add_attack_options(parser, default="ramp")
+    _take_rate_lists(parser)
     cal = parser.add_argument_group("calibration")
     cal.add_argument(
         "--target-far",
@@ -202,6 +212,49 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run, **dict.fromkeys(_FIELDS))
 
 
+# -- --rate: one rate or a curve's list ------------------------------------------------------
+def rate_list(text: str) -> list[float]:
+    """``--rate``: one rate (``0.2``) or several separated by commas (``0.05,0.1,0.2``),
+    each a number > 0, given once; the bad item is named."""
+    items = [item.strip() for item in text.split(",")]
+    if any(not item for item in items):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} has an empty item; give rates separated by commas (e.g. 0.05,0.1,0.2)"
+        )
+    rates = []
+    for item in items:
+        try:
+            rate = finite_float(item)
+        except argparse.ArgumentTypeError as exc:
+            raise argparse.ArgumentTypeError(
+                f"{exc}" + (f" (in {text!r})" if len(items) > 1 else "")
+            ) from None
+        if rate <= 0:
+            raise argparse.ArgumentTypeError(
+                f"{item!r} must be > 0" + (f" (in {text!r})" if len(items) > 1 else "")
+            )
+        if rate in rates:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} gives the rate {rate:g} twice; give each rate once"
+            )
+        rates.append(rate)
+    return rates
+
+
+def _take_rate_lists(parser: argparse.ArgumentParser) -> None:
+    """Let the shared ``--rate`` option of :func:`add_attack_options` take a list here
+    (the other commands build one episode, at one rate)."""
+    for action in parser._actions:  # argparse has no public look-up of an option
+        if "--rate" in action.option_strings:
+            action.type = rate_list
+            action.metavar = "RATE[,RATE...]"
+            action.help = (
+                "attack rate: m/s (ramp, meander), m/s^2 (drift), m (step); several "
+                "separated by commas score every rate on the same episodes and thresholds "
+                "and draw the curves (see 'curves' below)"
+            )
+
+
 # -- from arguments to a RunConfig -----------------------------------------------------------
 def split_params(
     params: list[tuple[str, str, Any]], attack: str
@@ -251,13 +304,23 @@ def config_from_args(args: argparse.Namespace) -> tuple[Any, Path | None]:
     attack_changed = args.attack is not None and args.attack != base["attack"]
     det_params, attack_params = split_params(args.param, options["attack"])
     flags = {k: v for k, v in attack_options(args).items() if v is not None}
+    recorded_attack = {} if attack_changed else dict(base["attack_options"])
+    if attack_changed or "rate" in attack_params:  # recorded rates go with the attack's options
+        options["rates"] = ()
+    if "rate" in flags:  # given rates replace the recorded rate or rates
+        given = flags.pop("rate")
+        recorded_attack.pop("rate", None)
+        options["rates"] = ()
+        if len(given) == 1:
+            flags["rate"] = given[0]
+        else:
+            options["rates"] = tuple(given)
     clash = sorted(set(flags) & set(attack_params))
     if clash:
         raise ConfigError(
             f"--param {options['attack']}.{clash[0]} and the option for {clash[0]} are both "
             "given; give one"
         )
-    recorded_attack = {} if attack_changed else dict(base["attack_options"])
     options["attack_options"] = merge_options(recorded_attack, {**flags, **attack_params})
     params = {k: dict(v) for k, v in base["params"].items()}
     if args.detector:
@@ -323,13 +386,38 @@ def metric_differences(recorded: dict[str, Any], new: dict[str, Any]) -> list[st
             out[str(det.get("name"))] = flat
         return out
 
-    old, cur = by_name(recorded), by_name(new)
     lines = []
     if not _equal(recorded.get("calibration_hours"), new.get("calibration_hours")):
         lines.append(
             f"calibration_hours: {recorded.get('calibration_hours')!r} -> "
             f"{new.get('calibration_hours')!r}"
         )
+    if "rates" in recorded or "rates" in new:  # a curve run: compared rate by rate
+        old_rates = {_rate_key(r): r for r in recorded.get("rates", [])}
+        new_rates = {_rate_key(r): r for r in new.get("rates", [])}
+        for key in [*old_rates, *(k for k in new_rates if k not in old_rates)]:
+            if key not in new_rates or key not in old_rates:
+                where = "recorded" if key not in new_rates else "new"
+                lines.append(f"rate {key}: only in the {where} run")
+                continue
+            lines += [
+                f"rate {key}: {line}"
+                for line in _detector_differences(by_name(old_rates[key]), by_name(new_rates[key]))
+            ]
+        return lines
+    return lines + _detector_differences(by_name(recorded), by_name(new))
+
+
+def _rate_key(entry: Any) -> str:
+    rate = entry.get("rate") if isinstance(entry, dict) else None
+    return f"{rate:g}" if isinstance(rate, int | float) else repr(rate)
+
+
+def _detector_differences(
+    old: dict[str, dict[str, Any]], cur: dict[str, dict[str, Any]]
+) -> list[str]:
+    """``detector metric: recorded -> new`` for every flattened metric that differs."""
+    lines = []
     for name in [*old, *(n for n in cur if n not in old)]:
         if name not in cur:
             lines.append(f"{name}: only in the recorded run")
@@ -363,6 +451,12 @@ def _comparison(recorded_config: Path, new: dict[str, Any]) -> list[str]:
         ]
     diffs = metric_differences(recorded, new)
     if not diffs:
+        if "rates" in new:
+            n = len(new["rates"][0]["detectors"]) if new["rates"] else 0
+            k = len(new["rates"])
+            return [
+                f"rerun of {recorded_config}: identical ({n} detectors at {k} rates, every metric)"
+            ]
         n = len(new.get("detectors", []))
         return [f"rerun of {recorded_config}: identical ({n} detectors, every metric)"]
     return [f"rerun of {recorded_config}: {len(diffs)} difference(s)", *diffs]
@@ -409,9 +503,12 @@ def _report(args: argparse.Namespace, config: Any, recorded: Path | None, result
         f"calibrated to {config.target_far_per_hour:g} false alarm/h on clean driving"
     )
     print(format_report(result))
+    # A curve run's detectors share their thresholds and clean twins at every rate, so
+    # the first rate's false alarms are every rate's (a bound is never ranked).
+    runs = getattr(result, "runs", [result])
     over = [
         d.name
-        for d in result.detectors
+        for d in runs[0].detectors
         if not d.is_bound and not d.false_alarms_per_hour <= result.over_budget_far
     ]
     if over:
@@ -422,11 +519,16 @@ def _report(args: argparse.Namespace, config: Any, recorded: Path | None, result
     print(f"run folder: {result.folder}")
     for line in comparison:
         print(line)
-    for det in result.detectors:
-        if det.error:
-            print(f"warning: {det.error}", file=sys.stderr)
+    errors = dict.fromkeys(d.error for run in runs for d in run.detectors if d.error)
+    for error in errors:
+        print(f"warning: {error}", file=sys.stderr)
     if result.bound_beaten():
-        beaten = ", ".join(b["detector"] for b in result.bound_beaten())
+        beaten = ", ".join(
+            dict.fromkeys(
+                b["detector"] + (f" at rate {b['rate']:g}" if "rate" in b else "")
+                for b in result.bound_beaten()
+            )
+        )
         print(
             f"error: {beaten} beat the bound by more than the sampling error: the bound is "
             f"wrong for this run (exit status {BOUND_BEATEN_EXIT})",
