@@ -25,7 +25,18 @@ from importlib import import_module
 from spoofbench.errors import SpoofbenchError
 
 #: Subcommand modules, in the order ``spoofbench --help`` lists them.
-COMMANDS = ("run", "adaptive", "episode", "detectors", "check", "data", "eval", "train", "ablate")
+COMMANDS = (
+    "run",
+    "adaptive",
+    "episode",
+    "detectors",
+    "check",
+    "data",
+    "eval",
+    "train",
+    "ablate",
+    "leaderboard",
+)
 #: Set to 1 to see the full traceback of a one-line error or an interrupt.
 DEBUG_ENV = "SPOOFBENCH_DEBUG"
 
