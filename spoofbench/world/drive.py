@@ -15,7 +15,10 @@ crashes matter for truth, and the default scenarios have none on seeds 0–19.
 **Stepping.** :class:`Drive` advances the road itself (``road.act(); road.step(dt)`` for
 each simulation step of a policy step, which is what ``AbstractEnv.step`` does) and skips
 the observation and reward that ``env.step`` would compute for an RL agent: nobody reads
-them, and the default ``Kinematics`` observation costs about twice the physics.
+them, and the default ``Kinematics`` observation costs about twice the physics. After each
+reset the road and its IDM cars become :mod:`spoofbench.world.traffic`'s fast classes,
+which compute highway-env's arithmetic bit for bit in a fraction of the time;
+``reference=True`` keeps highway-env's own classes (the reference they are tested against).
 
 **Truth rows** (:data:`TRAJ_COLUMNS`) come at ``policy_hz``, ``t`` from 0. East = x, north = y,
 heading wrapped to (−π, π]. Steering δ and longitudinal acceleration are the commands the
@@ -37,7 +40,7 @@ from spoofbench.errors import ConfigError
 from spoofbench.world.scenario import Scenario
 
 if TYPE_CHECKING:
-    from spoofbench.world.ego import EgoVehicle
+    from spoofbench.world.ego import EgoHabits
 
 #: Truth columns of a trajectory, one row per policy step.
 TRAJ_COLUMNS: tuple[str, ...] = (
@@ -68,14 +71,15 @@ def _check_seed(seed: Any) -> int:
 class Drive:
     """One seeded highway-env drive of a scenario, one policy step of truth at a time."""
 
-    def __init__(self, scenario: Scenario, seed: int) -> None:
+    def __init__(self, scenario: Scenario, seed: int, *, reference: bool = False) -> None:
         self.scenario = scenario
         self.seed = _check_seed(seed)
+        self.reference = bool(reference)
         self.n_steps = scenario.n_rows - 1
         self._substeps = scenario.env_config["simulation_frequency"] // scenario.policy_hz
         self._sim_dt = 1.0 / scenario.env_config["simulation_frequency"]
         self._env: Any = None
-        self._ego: EgoVehicle | None = None
+        self._ego: EgoHabits | None = None
         self._k = -1
 
     @property
@@ -89,7 +93,7 @@ class Drive:
         return bool(self._ego is not None and self._ego.crashed)
 
     @property
-    def vehicle(self) -> EgoVehicle:
+    def vehicle(self) -> EgoHabits:
         """The ego vehicle (for inspection: lane, ``on_road``, …)."""
         if self._ego is None:
             raise RuntimeError("call Drive.reset() first")
@@ -113,6 +117,10 @@ class Drive:
         self._env.reset(seed=self.seed)
         self._speed_rng = np.random.default_rng([_EGO_STREAM_SALT, self.seed])
         self._ego = self._install_ego(self._draw_speed())
+        if not self.reference:
+            from spoofbench.world import traffic
+
+            traffic.install(self._env)
         self._ego.settle_speed()
         self._next_speed_change = self._draw_interval()
         self._k = 0
@@ -148,12 +156,14 @@ class Drive:
     def _draw_interval(self) -> float:
         return float(self._speed_rng.uniform(*self.scenario.ego["speed_change_every_s"]))
 
-    def _install_ego(self, desired_speed: float) -> EgoVehicle:
-        """Put an EgoVehicle in the controlled vehicle's place (road slot and env.vehicle)."""
-        from spoofbench.world.ego import EgoVehicle
+    def _install_ego(self, desired_speed: float) -> EgoHabits:
+        """Put the ego (an EgoVehicle, or a ReferenceEgoVehicle for ``reference``) in the
+        controlled vehicle's place (road slot and env.vehicle)."""
+        from spoofbench.world.ego import EgoVehicle, ReferenceEgoVehicle
 
         env, old = self._env, self._env.vehicle
-        ego = EgoVehicle(
+        ego_class = ReferenceEgoVehicle if self.reference else EgoVehicle
+        ego = ego_class(
             env.road,
             old.position,
             heading=old.heading,
@@ -220,7 +230,7 @@ class Drive:
         }
 
 
-def _lane_truth(ego: EgoVehicle) -> dict[str, float]:
+def _lane_truth(ego: EgoHabits) -> dict[str, float]:
     """Where the true car is in the lane highway-env assigns it now (``ego.lane``, its
     closest lane, updated after every simulation step): highway-env's own lateral
     coordinate, width and heading at the car's longitudinal position.
@@ -240,9 +250,10 @@ def _lane_truth(ego: EgoVehicle) -> dict[str, float]:
     }
 
 
-def simulate(scenario: Scenario, seed: int) -> pd.DataFrame:
-    """Run one Drive to the end; a crash is recorded in ``crashed``, not raised."""
-    drive = Drive(scenario, seed)
+def simulate(scenario: Scenario, seed: int, *, reference: bool = False) -> pd.DataFrame:
+    """Run one Drive to the end; a crash is recorded in ``crashed``, not raised.
+    ``reference=True`` drives highway-env's own classes (bit-identical, and slower)."""
+    drive = Drive(scenario, seed, reference=reference)
     rows = [drive.reset()]
     while not drive.done:
         rows.append(drive.step())

@@ -11,6 +11,11 @@ lateral-acceleration limit, slowing for curves and lane corners, giving way at r
 entries (``yield_at``), brakes that stop rather than reverse, and no phantom braking for
 the far-away "leaders" that highway-env's lane projection invents on curved roads.
 
+The habits are a mixin (:class:`EgoHabits`) over one of two bases: :class:`EgoVehicle`,
+the ego drives use, stands on :class:`~spoofbench.world.traffic.FastIDMVehicle`;
+:class:`ReferenceEgoVehicle` stands on highway-env's own ``IDMVehicle``, the reference the
+fast class is tested bit-identical to (``tests/test_fast_traffic.py``).
+
 How the ego is put on the road and stepped is :mod:`spoofbench.world.drive`'s job.
 """
 
@@ -20,11 +25,15 @@ import math
 from typing import Any
 
 import numpy as np
+from highway_env.road.lane import StraightLane
 from highway_env.vehicle.behavior import IDMVehicle
 
+from spoofbench.world.traffic import FastIDMVehicle, norm2
 
-class EgoVehicle(IDMVehicle):
-    """highway-env's IDM + MOBIL driver with the ``[ego]`` parameters, plus a few habits.
+
+class EgoHabits:
+    """highway-env's IDM + MOBIL driver with the ``[ego]`` parameters, plus a few habits
+    (a mixin: it goes before an ``IDMVehicle`` class in the bases).
 
     * **Curve speed**: the desired speed is capped at √(a_lat / κ) for the sharpest
       curvature κ within a few seconds ahead, so the ego slows before curves instead of
@@ -59,7 +68,7 @@ class EgoVehicle(IDMVehicle):
     YIELD_LOOKBACK_M = 80.0
     STANDING_MPS = 0.5
 
-    def configure(self, ego: dict[str, Any], desired_speed: float) -> EgoVehicle:
+    def configure(self, ego: dict[str, Any], desired_speed: float) -> EgoHabits:
         self.desired_speed = desired_speed
         self.POLITENESS = ego["politeness"]
         self.enable_lane_change = ego["lane_change"]
@@ -136,7 +145,8 @@ class EgoVehicle(IDMVehicle):
         """
         if front_vehicle is not None and ego_vehicle is not None:
             gap = ego_vehicle.lane_distance_to(front_vehicle)
-            distance = float(np.linalg.norm(front_vehicle.position - ego_vehicle.position))
+            (x, y), (fx, fy) = ego_vehicle.position.tolist(), front_vehicle.position.tolist()
+            distance = norm2(fx - x, fy - y)  # np.linalg.norm's value (traffic module doc)
             if gap <= 0 or distance > gap + self.LEADER_SLACK_M:
                 front_vehicle = None
         return super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
@@ -153,7 +163,7 @@ class EgoVehicle(IDMVehicle):
         if sin_beta >= 1:
             return steering
         limit = math.atan(2 * math.tan(math.asin(sin_beta)))
-        return float(np.clip(steering, -limit, limit))
+        return float(min(max(steering, -limit), limit))  # np.clip's value
 
     def _curve_speed(self) -> float:
         """√(a_lat / κ_max) over the lanes the ego will drive in the next few seconds."""
@@ -165,7 +175,8 @@ class EgoVehicle(IDMVehicle):
         kappa = 0.0
         for _ in range(4):  # a few lanes ahead at most
             end = min(lane.length, s + remaining)
-            samples = np.arange(s, end, self.CURVE_STEP_M)
+            # A straight lane's heading is one number: its samples add 0 to kappa.
+            samples = [] if type(lane) is StraightLane else np.arange(s, end, self.CURVE_STEP_M)
             if len(samples) > 1:
                 headings = np.unwrap([lane.heading_at(x) for x in samples])
                 kappa = max(kappa, float(np.max(np.abs(np.diff(headings)))) / self.CURVE_STEP_M)
@@ -231,6 +242,14 @@ class EgoVehicle(IDMVehicle):
         )
         free = 1 - (speed / max(self.target_speed, 0.1)) ** self.DELTA
         return self.COMFORT_ACC_MAX * (free - (wanted / gap) ** 2)
+
+
+class EgoVehicle(EgoHabits, FastIDMVehicle):
+    """The ego drives use: the habits on the fast, bit-identical IDM vehicle."""
+
+
+class ReferenceEgoVehicle(EgoHabits, IDMVehicle):
+    """The same ego on highway-env's own ``IDMVehicle``: the reference for the fast one."""
 
 
 def _wrap_angle(angle: float) -> float:

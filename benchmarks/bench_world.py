@@ -1,0 +1,68 @@
+"""World speed: seconds per highway-env drive for each scenario, fast traffic against stock.
+
+Prints the ``nn.LSTM`` reference line of ``benchmarks/bench_liquid.py`` first (machines
+differ by up to 3×; issue 9 scales its goals by that rate), then for each scenario the
+seconds one whole drive takes (``spoofbench.world.simulate``: reset and every step, as the
+trajectory cache builds it) with spoofbench's fast traffic classes and, with
+``--reference``, with highway-env's own classes, interleaved seed by seed so a
+neighbour's load biases both alike. CPU seconds of this process are printed beside wall
+seconds: on a shared machine they are the steadier figure. With ``--reference`` each pair
+of drives is also compared bit for bit (docs/sensors.md, 'Fast traffic').
+
+    python benchmarks/bench_world.py --reference --seeds 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+from bench_liquid import reference_line
+
+from spoofbench.world import load_scenario, scenario_names, simulate
+
+
+def timed_drive(scenario, seed: int, reference: bool) -> tuple[float, float, bytes]:
+    """Wall and CPU seconds of one whole drive, and its trajectory's bytes."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    frame = simulate(scenario, seed, reference=reference)
+    return time.perf_counter() - wall, time.process_time() - cpu, frame.to_numpy().tobytes()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", action="append", help="scenario name (default: all)")
+    parser.add_argument("--seeds", type=int, default=3, help="drives timed per scenario")
+    parser.add_argument("--first-seed", type=int, default=1000, help="seed of the first drive")
+    parser.add_argument(
+        "--reference", action="store_true", help="also time highway-env's own classes"
+    )
+    args = parser.parse_args()
+    print(reference_line())
+    kinds = [("fast", False)] + ([("stock", True)] if args.reference else [])
+    print(f"seconds per drive, median of {args.seeds} seeds (wall / CPU of this process):")
+    for name in args.scenario or scenario_names():
+        scenario = load_scenario(name)
+        simulate(scenario, args.first_seed - 1)  # imports and first-call costs, untimed
+        times: dict[str, list[tuple[float, float]]] = {kind: [] for kind, _ in kinds}
+        identical = True
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
+            outputs = []
+            for kind, reference in kinds:
+                wall, cpu, data = timed_drive(scenario, seed, reference)
+                times[kind].append((wall, cpu))
+                outputs.append(data)
+            identical &= len(set(outputs)) == 1
+        line = f"  {name:12s} {scenario.duration_s:5.0f} s drive"
+        median = {k: [statistics.median(t[i] for t in v) for i in (0, 1)] for k, v in times.items()}
+        for kind, (wall, cpu) in median.items():
+            line += f"  {kind} {wall:6.3f} / {cpu:6.3f}"
+        if args.reference:
+            speedup = median["stock"][1] / median["fast"][1]
+            line += f"  speed-up {speedup:4.2f}× (CPU)  bit-identical: {identical}"
+        print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()
