@@ -109,3 +109,12 @@ def test_table_and_figures_render_and_headers_sort(browser, page_path: Path, tmp
     rows = page.eval_on_selector_all("#board tbody tr", "rows => rows.map(r => r.dataset.name)")
     assert rows == ["toy-bound", "cusum", "null", "quality", "cheat", "flaky"]
     page.close()
+
+
+def test_a_missing_chromium_skips_unless_ci_requires_it(monkeypatch):
+    monkeypatch.delenv("SPOOFBENCH_REQUIRE_CHROMIUM", raising=False)
+    with pytest.raises(pytest.skip.Exception, match="no Chromium binary"):
+        _require_or_skip("no Chromium binary found")
+    monkeypatch.setenv("SPOOFBENCH_REQUIRE_CHROMIUM", "1")
+    with pytest.raises(pytest.fail.Exception, match="CI must run this test"):
+        _require_or_skip("no Chromium binary found")
