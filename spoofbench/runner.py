@@ -273,7 +273,7 @@ class CurveResult:
     rate_unit: str = ""
     #: Seconds after onset a detection must come within to count for the MDR.
     horizon_s: float = DEFAULT_HORIZON_S
-    _curve: pd.DataFrame | None = field(default=None, repr=False, compare=False)
+    _curve: pd.DataFrame | None = field(default=None, init=False, repr=False, compare=False)
 
     def curve(self) -> pd.DataFrame:
         """:func:`~spoofbench.curves.curve_rows` of every rate (computed once)."""

@@ -18,7 +18,7 @@ import pytest
 
 from spoofbench.atomic import CURVE_FILES, RUN_FILES, dumps_json
 from spoofbench.cli import main
-from spoofbench.commands.run import BOUND_BEATEN_EXIT, _report, config_from_args
+from spoofbench.commands.run import BOUND_BEATEN_EXIT, EPILOG, _report, config_from_args
 from spoofbench.curves import DEFAULT_HORIZON_S, curve_rows, minimum_detectable_rate, read_curve
 from spoofbench.errors import ConfigError
 from spoofbench.evaluation import DetectorResult
@@ -227,6 +227,10 @@ def test_a_bad_rate_list_is_one_line_naming_the_item(rates, needle, capsys):
         main(["run", "--rate", rates])
     err = capsys.readouterr().err
     assert stop.value.code == 2 and needle in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_the_help_states_the_horizon_the_curves_use():
+    assert f"share detected within {DEFAULT_HORIZON_S:g} s" in " ".join(EPILOG.split())
 
 
 def test_plausibility_and_config_checks_apply_per_rate(tmp_path, highway_short, cache_dir):
