@@ -218,6 +218,25 @@ def test_memo_notices_a_vehicle_moved_between_steps():
     assert runs[0] == runs[1]
 
 
+def test_a_crash_is_simulated_alike():
+    """Collisions (the impact, the crashed car's braking) follow highway-env's code: a car
+    put 3 m ahead of the ego, standing, is hit in both drives at the same step."""
+    scenario = _short("highway", 5.0)
+    runs = []
+    for reference in (True, False):
+        drive = Drive(scenario, 4, reference=reference)
+        rows = [drive.reset()]
+        for k in range(scenario.n_rows - 1):
+            if k == 5:
+                other = next(v for v in drive.env.road.vehicles if v is not drive.vehicle)
+                other.position[:] = drive.vehicle.position + np.array([3.0, 0.0])
+                other.heading, other.speed = drive.vehicle.heading, 0.0
+            rows.append(drive.step())
+        runs.append([[_bits(v) for v in row.values()] for row in rows])
+        assert rows[-1]["crashed"] == 1.0 and rows[5]["crashed"] == 0.0
+    assert runs[0] == runs[1]
+
+
 def test_other_vehicle_classes_keep_their_own_code(tmp_path):
     """Traffic of another highway-env class stays that class on the fast road, and the
     drive still equals the stock one."""
