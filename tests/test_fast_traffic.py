@@ -237,6 +237,26 @@ def test_a_crash_is_simulated_alike():
     assert runs[0] == runs[1]
 
 
+def test_an_env_with_fast_traffic_pickles_and_copies_like_highway_envs():
+    """The memos (closures) are rebuilt, not pickled; a copy drives on as the original."""
+    import copy
+    import pickle
+
+    drive = Drive(_short("roundabout", 2.0), 0)
+    drive.reset()
+    for _ in range(5):
+        drive.step()
+    envs = [drive.env, pickle.loads(pickle.dumps(drive.env)), copy.deepcopy(drive.env)]
+    assert all(type(env.road) is traffic.FastRoad for env in envs)
+    states = []
+    for env in envs:
+        for _ in range(20):
+            env.road.act()
+            env.road.step(0.1)
+        states.append(np.array([[*v.position, v.heading, v.speed] for v in env.road.vehicles]))
+    assert states[0].tobytes() == states[1].tobytes() == states[2].tobytes()
+
+
 def test_other_vehicle_classes_keep_their_own_code(tmp_path):
     """Traffic of another highway-env class stays that class on the fast road, and the
     drive still equals the stock one."""

@@ -335,6 +335,27 @@ class FastRoad(Road):
         self._entries: dict[Any, list[tuple[RoadObject, float]]] = {}
         self._in_act = False
 
+    #: The memos and tables that prepare_fast builds (not pickled: they hold closures).
+    _MEMOS = (
+        "_lanes",
+        "_coords_fn",
+        "_lane_table",
+        "_lane_position",
+        "_offsets",
+        "_reaches",
+        "_other_coords",
+        "_entries",
+        "_in_act",
+    )
+
+    def __getstate__(self) -> dict[str, Any]:
+        """A plain Road's state: an env with a fast road pickles as highway-env's does."""
+        return {k: v for k, v in self.__dict__.items() if k not in self._MEMOS}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.prepare_fast()
+
     def lane(self, index: Any) -> AbstractLane:
         """``network.get_lane(index)``, memoised."""
         lane = self._lanes.get(index)
