@@ -1,4 +1,5 @@
-"""The TOML catalogs: scenario specs (``envs/``) and attack presets (``attacks/``).
+"""The TOML catalogs: scenario specs (``envs/``), attack presets (``attacks/``) and sweep
+suites (``suites/``).
 
 The catalogs live at the top of the repository so users can read and extend them; a
 wheel ships them inside the package as ``spoofbench/_catalog/``. A name resolves to the
@@ -14,7 +15,10 @@ from typing import Any, Literal
 
 from spoofbench.errors import ConfigError
 
-Kind = Literal["envs", "attacks"]
+Kind = Literal["envs", "attacks", "suites"]
+
+#: What one entry of each catalog is called in messages.
+_LABELS: dict[str, str] = {"envs": "scenario", "attacks": "attack preset", "suites": "suite"}
 
 
 def catalog_dir(kind: Kind) -> Path:
@@ -64,6 +68,6 @@ def resolve(kind: Kind, name_or_path: str | Path) -> tuple[str, dict[str, Any], 
     path = catalog_dir(kind) / f"{text}.toml"
     if not path.is_file():
         known = ", ".join(catalog_names(kind)) or "(none)"
-        label = "scenario" if kind == "envs" else "attack preset"
+        label = _LABELS[kind]
         raise ConfigError(f"unknown {label} {text!r}; known: {known} (or give a .toml path)")
     return text, read_toml(path), path

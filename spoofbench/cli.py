@@ -35,6 +35,7 @@ COMMANDS = (
     "eval",
     "train",
     "ablate",
+    "sweep",
     "leaderboard",
 )
 #: Set to 1 to see the full traceback of a one-line error or an interrupt.
