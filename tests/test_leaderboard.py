@@ -267,3 +267,71 @@ def test_the_command_prints_the_ranking(board, tmp_path, capsys):
     assert [line.split()[1] for line in out[1:5]] == HONEST_ORDER
     assert "[beats the bound]" in out[5] and out[-1].startswith("wrote ")
     assert not math.isnan(float(out[1].split()[0]))
+
+
+def test_submitting_a_detector_of_the_sweep_rebuilds_its_entry_only(board, tmp_path, capsys):
+    sweep_dir, results = copy_board(board, tmp_path)
+    curves = (sweep_dir / "curves.csv").read_bytes()
+    args = ["leaderboard", "submit", "--detector", "cusum", "--sweep", str(sweep_dir)]
+    assert main([*args, "--out", str(results)]) == 0
+    out = capsys.readouterr().out
+    assert "cusum: rank 1 of 6, honest" in out and "<- yours" in out
+    assert (sweep_dir / "curves.csv").read_bytes() == curves  # nothing rescored
+    assert "is in the sweep already" in _cli_error([*args, "-p", "k=0.3"], capsys)
+    assert "has no such parameter" in _cli_error([*args, "-p", "nope=1"], capsys)
+
+
+TINY_SUITE = """\
+description = "the leaderboard test's sweep: one short drive, two ramp rates"
+scenarios = [{scenario!r}]
+velocities = ["consistent"]
+seeds = [0]
+episodes = 2
+detectors = ["cusum"]
+calibration_hours = 0.03
+target_far_per_hour = 1.0
+
+[[attacks]]
+attack = "ramp"
+rates = [0.5, 2.0]
+"""
+
+
+@pytest.mark.filterwarnings("ignore:.*cannot resolve")
+def test_submit_scores_only_the_new_detectors_cells_and_ranks_it(
+    tmp_path, highway_short, cache_dir, capsys
+):
+    """A real (tiny) sweep, then a user's module:Class submitted to it: its cells are
+    computed through the sweep's code, every earlier cell is left as it was, and the
+    board ranks it."""
+    from spoofbench.sweep import run_sweep
+
+    suite = tmp_path / "tiny.toml"
+    suite.write_text(TINY_SUITE.format(scenario=str(highway_short)))
+    results = tmp_path / "results"
+    folder = results / "sweeps" / "tiny"
+    run_sweep(str(suite), out=folder, workers=1, progress=False, cache_dir=str(cache_dir))
+    before = {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in (folder / "cells").iterdir()}
+    assert len(before) == 2  # cusum at two rates
+    args = ["leaderboard", "submit", "--detector", "leaderboard_plugin:Speedy"]
+    args += ["--sweep", str(folder), "--out", str(results), "--cache-dir", str(cache_dir)]
+    assert main([*args, "--workers", "1", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    after = {p.name: (p.read_bytes(), p.stat().st_mtime_ns) for p in (folder / "cells").iterdir()}
+    assert {k: after[k] for k in before} == before and len(after) == 4
+    sweep = read_sweep(folder)
+    assert sweep.detectors == ["cusum", "speedy"]
+    assert sorted(sweep.curves[sweep.curves["detector"] == "speedy"]["rate"]) == [0.5, 2.0]
+    entry = load_entries(results / "leaderboard" / "entries")["speedy"]
+    assert entry["check"]["passed"] and entry["version"].startswith("script ")
+    assert set(entry["synthetic"]["ramp"]["median_delay_s_at"]) == {"0.5", "2"}
+    row = published_rank(out, "speedy")
+    assert row.startswith("speedy: rank ") and row.endswith(" of 2, honest")
+    assert (
+        "(sweeps/tiny/figures/ramp-consistent-delay.png)"
+        in (results / "leaderboard.md").read_text()
+    )
+
+
+def published_rank(out: str, name: str) -> str:
+    return next(line for line in out.splitlines() if line.startswith(f"{name}: rank "))

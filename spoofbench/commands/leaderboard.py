@@ -1,11 +1,14 @@
-"""``spoofbench leaderboard``: rank every detector of a sweep and render the board."""
+"""``spoofbench leaderboard``: rank every detector of a sweep and render the board;
+``spoofbench leaderboard submit``: score a user's detector on the sweep's grid and rank it.
+"""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from spoofbench.commands.common import add_plugin_option
+from spoofbench.commands.check import detector_param
+from spoofbench.commands.common import add_cache_dir_option, add_plugin_option, positive_int
 
 _VELOCITIES = ("consistent", "truthful")
 _AV_GPS_TRACKS = ("normal", "quality-blind")
@@ -64,7 +67,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "detectable rate and delays per attack family, AV-GPS metrics, false alarms per "
         "hour, per-step latency, the conformance check, whether it beat the bound), rank "
         "them (docs/leaderboard.md) and write OUT/leaderboard.md and the static page "
-        "OUT/leaderboard/index.html.",
+        "OUT/leaderboard/index.html. 'spoofbench leaderboard submit --detector NAME' "
+        "scores a detector of your own on the sweep's grid first.",
     )
     _add_board_options(parser, suppress=False)
     parser.add_argument(
@@ -74,6 +78,48 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "its parameters and spoofbench's code are unchanged)",
     )
     parser.set_defaults(func=run_board)
+    actions = parser.add_subparsers(title="actions", metavar="ACTION", dest="action")
+    submit = actions.add_parser(
+        "submit",
+        help="score your detector on the sweep's grid and rank it",
+        description="Score a detector on the sweep's grid (the same episodes, calibration "
+        "and thresholds rule as the sweep's detectors), write its entry beside theirs and "
+        "re-render the board, so you see it ranked. A detector already in the sweep is "
+        "not rescored; its entry is rebuilt.",
+    )
+    submit.add_argument(
+        "--detector",
+        required=True,
+        metavar="NAME|module:Class",
+        help="a registered detector name (--plugin FILE.py registers yours), or "
+        "module:Class / path/to/file.py:Class naming a Detector subclass",
+    )
+    submit.add_argument(
+        "--param",
+        "-p",
+        type=detector_param,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="detector parameter, repeatable (e.g. -p k=0.5)",
+    )
+    submit.add_argument(
+        "--training-protocol",
+        choices=("paper", "deployment"),
+        default=None,
+        help="how the detector was trained, if it was (docs/leaderboard.md, 'Entries')",
+    )
+    submit.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="processes for the detector's cells (default: every core)",
+    )
+    add_cache_dir_option(submit)
+    submit.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_board_options(submit, suppress=True)
+    submit.set_defaults(func=run_submit)
 
 
 def _board_args(args: argparse.Namespace) -> dict:
@@ -106,4 +152,25 @@ def run_board(args: argparse.Namespace) -> int:
 
     published = refresh(**_board_args(args), rebuild=args.rebuild)
     _report(published)
+    return 0
+
+
+def run_submit(args: argparse.Namespace) -> int:
+    from spoofbench.leaderboard.submit import submit
+
+    published, name = submit(
+        args.detector,
+        **_board_args(args),
+        params=dict(args.param),
+        training_protocol=args.training_protocol,
+        workers=args.workers,
+        progress=not args.no_progress,
+        cache_dir=args.cache_dir,
+    )
+    _report(published, highlight=name)
+    row = published.board.rank_of(name)
+    if row is not None and row.rank is not None:
+        total = len(published.board.ranked) + len(published.board.flagged)
+        verdict = f"flagged ({'; '.join(row.flags)})" if row.flags else "honest"
+        print(f"{name}: rank {row.rank} of {total}, {verdict}")
     return 0
