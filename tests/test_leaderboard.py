@@ -259,14 +259,23 @@ def test_bad_entries_and_tracks_are_one_line(board, tmp_path, capsys):
         validate_entry([], "x")
 
 
-def test_the_command_prints_the_ranking(board, tmp_path, capsys):
+def test_the_command_prints_the_ranking_and_shows_av_gps(board, tmp_path, capsys):
     sweep_dir, results = copy_board(board, tmp_path)
-    assert main(["leaderboard", "--sweep", str(sweep_dir), "--out", str(results)]) == 0
+    av_gps = REPO / "results" / "av-gps" / "results.json"
+    args = ["leaderboard", "--sweep", str(sweep_dir), "--out", str(results)]
+    assert main([*args, "--av-gps", str(av_gps)]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].split()[:2] == ["bound", "toy-bound"]
     assert [line.split()[1] for line in out[1:5]] == HONEST_ORDER
     assert "[beats the bound]" in out[5] and out[-1].startswith("wrote ")
     assert not math.isnan(float(out[1].split()[0]))
+    text = (results / "leaderboard.md").read_text()
+    assert f"--av-gps {av_gps}" in text  # the line that regenerates it says so
+    head = next(line for line in text.splitlines() if line.startswith("| rank |"))
+    cusum = next(line for line in text.splitlines() if "[cusum]" in line)
+    column = head.split(" | ").index("AV-GPS D3 F1")
+    f1 = av_gps_metrics(read_av_gps(av_gps), "cusum", "normal")["D3"]["f1"]
+    assert cusum.split(" | ")[column] == f"{f1:.3f}"
 
 
 def test_submitting_a_detector_of_the_sweep_rebuilds_its_entry_only(board, tmp_path, capsys):

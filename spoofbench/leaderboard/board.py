@@ -45,7 +45,12 @@ class Published:
 
 
 def command_line(
-    sweep: Path, out: Path, velocity: str | None, av_gps_track: str, plugins: Sequence[str] = ()
+    sweep: Path,
+    out: Path,
+    velocity: str | None,
+    av_gps_track: str,
+    plugins: Sequence[str] = (),
+    av_gps_path: str | Path | None = None,
 ) -> str:
     """The ``spoofbench leaderboard`` line that regenerates this board."""
     words = ["spoofbench", "leaderboard", "--sweep", str(sweep)]
@@ -55,6 +60,8 @@ def command_line(
         words += ["--velocity", velocity]
     if av_gps_track != "normal":
         words += ["--av-gps-track", av_gps_track]
+    if av_gps_path is not None:
+        words += ["--av-gps", str(av_gps_path)]
     for plugin in plugins:
         words += ["--plugin", plugin]
     return shlex.join(words)
@@ -140,7 +147,7 @@ def refresh(
         horizon_s=horizons.pop() if len(horizons) == 1 else None,
         p=probabilities.pop() if len(probabilities) == 1 else None,
         target_far_per_hour=float(target) if isinstance(target, int | float) else None,
-        command=command_line(sweep_dir, out, velocity, av_gps_track, plugins),
+        command=command_line(sweep_dir, out, velocity, av_gps_track, plugins, av_gps_path),
         units=sweep.units,
         figure_folders=tuple(sweep.settings_pairs) if len(sweep.settings_pairs) > 1 else (),
     )
