@@ -7,10 +7,19 @@ frames/s in the same run (issue 9's goal: every built-in at least 1/3). Then, un
 ``--no-stream``, the median µs per ``env.step`` with the detector as the ``SpoofEnv``'s
 wrapper (the bare environment's own cost in the first row).
 
+Then, unless ``--judge-episodes 0``, every built-in as the runner uses it: through the
+judge's own entry point (``spoofbench.evaluation.judge.score_all``: one ``score_many``
+call where a detector has it, else ``score_batch`` per episode) on the main job's episode
+mix (``spoofbench run --attack ramp --rate 0.2``: 20 attacked and 20 clean test episodes,
+2 h of clean calibration episodes, highway, automotive; traffic from the cache), scored as
+the judge scores them (the calibration tables in one call, the test tables in another),
+with the ratio to ``cusum`` in that same mode. The bound is told what the runner tells it.
+
 Machines differ by up to 3x, so the ``nn.LSTM`` reference rate of
 ``benchmarks/bench_liquid.py`` is measured first, in the same sitting, to scale by.
 
-Run: ``python benchmarks/bench_detectors.py [--minutes M] [--rounds R] [--no-stream]``
+Run: ``python benchmarks/bench_detectors.py [--minutes M] [--rounds R] [--judge-episodes N]
+[--no-stream]``
 """
 
 from __future__ import annotations
@@ -56,27 +65,64 @@ def batch_seconds(detectors: dict, obs, rounds: int) -> dict[str, float]:
     return best
 
 
-def bound_lockstep(n: int, rounds: int) -> str:
-    """The bound as the runner uses it: ``score_many`` of ``n`` emulated highway episodes
-    (clean, automotive; traffic from the cache), stepped in lockstep."""
+def main_job_tables(episodes: int) -> tuple[list, list, object, object]:
+    """The tables the judge scores in the main job with ``episodes`` test episodes: the
+    calibration tables and the test tables (attacked, then clean), built as the runner
+    builds them; and the attack and scenario (what the runner tells a bound)."""
+    import pandas as pd
+
+    from spoofbench.attacks import make_attack
     from spoofbench.recipes import build_many, recipe
+    from spoofbench.run_config import calibration_seeds
     from spoofbench.world import load_scenario
 
     scenario = load_scenario("highway")
-    tables = [
-        e.observations()
-        for e in build_many([recipe(scenario, s) for s in range(n)], progress=False)
+    attack = make_attack("ramp", rate=0.2)
+    seeds = range(episodes)
+    test = [recipe(scenario, s, attack=attack) for s in seeds]
+    clean = [recipe(scenario, s) for s in seeds]
+    calib = [
+        recipe(scenario, traffic, sensor_seed=sensor)
+        for traffic, sensor in calibration_seeds(0, episodes, 2.0, scenario.duration_s)
     ]
-    bound = make_detector("bound")
-    best = min(_timed(bound.score_many, tables) for _ in range(max(1, rounds // 3)))
-    frames = sum(len(t) for t in tables)
-    return f"bound, {n} highway episodes in lockstep: {frames / best:,.0f} frames/s ({best:.2f} s)"
+    built = build_many([*test, *clean, *calib], progress=False)
+    # As the judge builds its tables: one block per dtype (it then makes them read-only).
+    tables = []
+    for ep in built:
+        obs = ep.observations()
+        tables.append(pd.DataFrame({c: obs[c].to_numpy() for c in obs.columns}, index=obs.index))
+    n = 2 * len(test)
+    return tables[n:], tables[:n], attack, scenario
 
 
-def _timed(fn, *args) -> float:
-    t0 = time.perf_counter()
-    fn(*args)
-    return time.perf_counter() - t0
+def judge_seconds(detectors: dict, calibration: list, test: list, rounds: int) -> dict[str, float]:
+    """Best wall seconds of each detector scoring ``calibration`` then ``test`` through the
+    judge's ``score_all`` (as the runner does), taking turns per round."""
+    from spoofbench.evaluation.judge import score_all
+
+    def once(name: str, det) -> float:
+        t0 = time.perf_counter()
+        score_all(det, name, calibration, "calibration")
+        score_all(det, name, test, "scoring")
+        return time.perf_counter() - t0
+
+    for name, det in detectors.items():
+        once(name, det)  # warm-up
+    best = dict.fromkeys(detectors, np.inf)
+    for _ in range(rounds):
+        for name, det in detectors.items():
+            best[name] = min(best[name], once(name, det))
+    return best
+
+
+def print_table(frames: int, seconds: dict[str, float], label: str = "batch frames/s") -> None:
+    """Frames/s of each detector and its ratio to cusum's, against issue 9's goal."""
+    cusum = frames / seconds["cusum"]
+    print(f"{'detector':<12} {label:>15} {'/ cusum':>8}  goal >= {GOAL_RATIO:.2f}")
+    for name, s in seconds.items():
+        fps = frames / s
+        mark = "ok" if fps >= GOAL_RATIO * cusum else "BELOW"
+        print(f"{name:<12} {fps:>15,.0f} {fps / cusum:>8.2f}  {mark}")
 
 
 def main() -> None:
@@ -85,10 +131,10 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=7, help="timed batch rounds")
     parser.add_argument("--no-stream", action="store_true", help="skip streaming latency")
     parser.add_argument(
-        "--bound-episodes",
+        "--judge-episodes",
         type=int,
-        default=40,
-        help="emulated highway episodes the bound scores in lockstep (0: skip)",
+        default=20,
+        help="test episodes of the main job's mix scored through the judge (0: skip)",
     )
     args = parser.parse_args()
     print(f"cores: {os.cpu_count()}; {reference_line()}")
@@ -98,14 +144,22 @@ def main() -> None:
     print(f"{len(episode)} frames at {episode.rate_hz:g} Hz (hand-made, ramp 0.5 m/s)")
     detectors = {cls.name: make_detector(cls.name).fit(fit_on) for cls in BUILTIN_DETECTORS}
     seconds = batch_seconds(detectors, obs, args.rounds)
-    cusum = len(obs) / seconds["cusum"]
-    print(f"{'detector':<12} {'batch frames/s':>15} {'/ cusum':>8}  goal >= {GOAL_RATIO:.2f}")
-    for name, s in seconds.items():
-        fps = len(obs) / s
-        mark = "ok" if fps >= GOAL_RATIO * cusum else "BELOW"
-        print(f"{name:<12} {fps:>15,.0f} {fps / cusum:>8.2f}  {mark}")
-    if args.bound_episodes:
-        print(bound_lockstep(args.bound_episodes, args.rounds))
+    print_table(len(obs), seconds)
+    if args.judge_episodes:
+        calibration, test, attack, scenario = main_job_tables(args.judge_episodes)
+        frames = sum(len(t) for t in calibration) + sum(len(t) for t in test)
+        judged = {}  # told and fitted as the runner tells and fits them
+        for cls in BUILTIN_DETECTORS:
+            told = {}
+            if cls.is_bound:  # the true attack and sensor context
+                told = {**cls.params_for_attack(attack), **cls.params_for_context(scenario, None)}
+            judged[cls.name] = make_detector(cls.name, **told).fit(calibration)
+        seconds = judge_seconds(judged, calibration, test, max(1, args.rounds // 3))
+        print(
+            f"through the judge (score_all) on the main job's mix: {len(test)} test + "
+            f"{len(calibration)} calibration episodes, {frames:,} frames"
+        )
+        print_table(frames, seconds, "judge frames/s")
     if args.no_stream:
         return
     print(f"{'detector':<12} {'stream µs/step':>15} {'stream frames/s':>16}")

@@ -5,16 +5,20 @@ Each claim is checked against something independent of the filter's recursions: 
 innovations of clean episodes from the real sensor emulation are white with unit
 variance on every channel; the log-likelihood ratio of a known onset equals the
 difference of two plain Kalman filter runs (on the attacked episode and on its clean
-twin); streaming equals batch to the bit.
+twin); streaming equals batch to the bit; and the batch path's blocks and candidate slots
+give the scores of a plain frame-by-frame implementation of the model
+(tests/bound_reference.py) to the bit.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from bound_reference import ReferenceRun, reference_scores
 
 from spoofbench.attacks import Attack, make_attack, register_attack
-from spoofbench.detectors.bound import MEASUREMENTS, Bound, _Run, keep_candidate
+from spoofbench.detectors.bound import COLUMNS, MEASUREMENTS, Bound, _column, _Run, keep_candidate
+from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.errors import ConfigError
 from spoofbench.recipes import build_many, recipe
 from spoofbench.world import load_scenario
@@ -36,13 +40,11 @@ def test_every_channel_is_white_with_unit_variance_on_clean_driving(highway, pro
 
 
 def _run(bound: Bound, table, upto: int) -> _Run:
-    t = table["t"].to_numpy()
+    """The bound's run over frames 0..upto of ``table``, recording its innovations."""
+    t = table["t"].to_numpy(dtype=float)[: upto + 1]
     bound._set_rate(float(t[1] - t[0]))
-    run = _Run(bound, 1)
-    run.nis = []
-    for k in range(upto + 1):
-        cols = {c: np.array([float(table[c].iloc[k])]) for c in bound.uses}
-        run.step(cols, float(t[k]), float(t[k] - t[k - 1]) if k else bound._dt)
+    run = _Run(bound, 1, record=True)
+    run.feed(t, {c: table[c].to_numpy(dtype=float)[: upto + 1, None] for c in bound.uses})
     return run
 
 
@@ -64,8 +66,9 @@ def test_glr_of_the_true_onset_is_the_likelihood_ratio_of_two_filter_runs(highwa
     bound = Bound(**Bound.params_for_attack(attack))
     on_clean = _run(bound, clean.observations(), last)
     on_attacked = _run(bound, attacked.observations(), last)
-    (j,) = np.flatnonzero(on_attacked.frame0 == onset_frame)
-    glr = on_attacked.vsum[0, j] - 0.5 * on_attacked.qsum[0, j]
+    onsets, vsum, qsum = on_attacked.candidates()
+    (j,) = np.flatnonzero(onsets == onset_frame)
+    glr = vsum[0, j] - 0.5 * qsum[0, j]
     # H1 with this onset says: the attacked frames minus the attack are the clean twin's.
     llr = 0.5 * (np.sum(on_attacked.quad) - np.sum(on_clean.quad))
     assert glr > 5.0
@@ -85,6 +88,79 @@ def test_streaming_equals_batch_bit_for_bit_and_many_equals_one(highway):
         assert np.array_equal(one, streamed)
         np.testing.assert_allclose(scores, one, rtol=1e-9, atol=1e-9)
     assert max(s.max() for s in many) > 0
+
+
+def _variants(tables, n: int) -> list:
+    """``n`` tables with the times of ``tables[0]``: the given ones, then copies with small
+    seeded perturbations, and the awkward cases: a late first fix (the position reference
+    starts there), a GNSS fix that is valid but not finite, a stretch without Doppler."""
+    rng = np.random.default_rng(7)
+    out = [tb.reset_index(drop=True) for tb in tables]
+    while len(out) < n:
+        tb = out[len(out) % len(tables)].copy()
+        for c, scale in (
+            ("gnss_e", 0.3),
+            ("gnss_n", 0.3),
+            ("accel_long", 0.02),
+            ("yaw_rate", 1e-4),
+        ):
+            tb[c] = tb[c] + rng.normal(0.0, scale, len(tb))
+        out.append(tb)
+    out[-1].loc[:29, "gnss_valid"] = 0
+    out[-2].loc[50:55, "gnss_e"] = np.nan
+    if "gnss_speed" in out[-3]:
+        out[-3].loc[80:140, ["gnss_speed", "gnss_course"]] = np.nan
+    return out
+
+
+BOUNDS = [
+    {},
+    {"attack": {"family": "meander", "rate": 0.5, "period_s": 7.0, "cap": 2.0}},
+    {"attack": {"family": "step", "rate": 2.0, "duration_s": 6.0}, "window_s": 4.0},
+    {"attack": {"family": "drift", "rate": 0.1, "direction": "longitudinal"}},
+    {"attack": {"family": "ramp", "rate": 0.3, "direction": "bearing", "bearing_deg": 30.0}},
+]
+
+
+@pytest.mark.parametrize("params", BOUNDS, ids=lambda p: p.get("attack", {}).get("family", "ramp"))
+def test_lockstep_scores_are_the_frame_by_frame_models_to_the_bit(highway, params):
+    """17 episodes in lockstep (numpy's batched products see many rows, and one candidate
+    at first), with late fixes, non-finite fixes and Doppler gaps."""
+    eps = build_many([recipe(highway, s) for s in (1, 2)], progress=False)
+    tables = _variants([e.observations().iloc[:220] for e in eps], 17)
+    got = Bound(**params).score_many(tables)
+    want = reference_scores(Bound(**params), tables)
+    for g, w in zip(got, want, strict=True):
+        assert np.array_equal(g, w)
+    assert max(g.max() for g in got) > 0
+
+
+def test_blocks_carry_the_filter_and_the_candidates_exactly():
+    """A 200 s hand-made episode (no Doppler, a GNSS outage at the start) fed in uneven
+    blocks gives the scores of one block and of the reference, and at every frame the
+    candidates that score are the reference's (thinned geometrically, and by a 30 s window
+    that ends even the coarsest)."""
+    table = handmade_episode(3, duration_s=200.0, attack="ramp", rate=0.2, outage=(0.0, 4.0))
+    table = table.observations()
+    params = {"window_s": 30.0, "attack": {"family": "ramp", "rate": 0.2}}
+    t = table["t"].to_numpy(dtype=float)
+    cols = {c: _column(table, c)[:, None] for c in COLUMNS}
+    bound, ref_bound = Bound(**params), Bound(**params)
+    bound._set_rate(0.1)
+    ref_bound._set_rate(0.1)
+    whole = _Run(bound, 1).feed(t, cols)
+    run, ref = _Run(bound, 1), ReferenceRun(ref_bound, 1)
+    cuts = [0, 1, 2, 37, 38, 600, 1024, 1025, len(t)]
+    for a, b in zip(cuts[:-1], cuts[1:], strict=False):
+        part = run.feed(t[a:b], {c: v[a:b] for c, v in cols.items()})
+        assert np.array_equal(part, whole[a:b])
+        for k in range(a, b):
+            dt = ref_bound._dt if k == 0 else float(t[k] - t[k - 1])
+            assert np.array_equal(ref.step({c: v[k] for c, v in cols.items()}, t[k], dt), whole[k])
+        assert np.array_equal(np.sort(run.candidates()[0]), np.sort(ref.scored))
+    # The window has ended the candidate of frame 0, which thinning never drops.
+    assert 0 not in ref.scored and t[-1] - t[ref.scored.min()] <= 30.0
+    assert whole.max() > 0
 
 
 def test_a_consistent_ramp_shows_its_velocity_step_at_onset(highway):

@@ -96,7 +96,7 @@ OPTIONAL: tuple[str, ...] = ("gnss_speed", "gnss_course")
 #: State indices (module docstring).
 EP, BG, SIG, BA, EPS, EPSI, BTO, GM, BC, ETA_B, ETA_G, BL = 0, 2, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13
 N_STATE = 14
-#: Measurements per frame (see :meth:`_Run._measurements`).
+#: Measurements per frame (see :meth:`_Run._prepare`).
 N_MEAS = 7
 MEASUREMENTS: tuple[str, ...] = (
     "gnss_e",
@@ -111,6 +111,35 @@ MEASUREMENTS: tuple[str, ...] = (
 DIFFUSE_M = 1e3
 #: Candidate onsets: every frame for the last FINE frames, then spacing ≤ age / FINE.
 FINE = 8
+#: Frames × episodes of one block of the batch path (:meth:`_Run.feed`): bounds its memory
+#: (a few kB a cell) while keeping numpy's per-call cost small against the work.
+BLOCK_CELLS = 2048
+#: Up to this many episodes, the compass recursion runs on Python floats (:meth:`_Run._compass`).
+_FLOAT_LOOP_EPISODES = 8
+#: F's entries (row, column) that vary by frame (the others: :class:`_Run`'s ``_mats``).
+_F_VARY = (
+    (EP, EP + 1, EP, EP + 1, SIG, EPSI, EPSI),
+    (SIG, SIG, EPSI, EPSI, BA, BTO, GM),
+)
+#: G Q Gᵀ's non-zero entries (row, column).
+_Q_AT = (
+    (BG, BG + 1, EP, EP, EP + 1, EP + 1, EP, ETA_B, EP + 1, ETA_B, ETA_B, GM, GM, EPSI, EPSI)
+    + (EPSI, ETA_G, ETA_G, SIG),
+    (BG, BG + 1, EP, EP + 1, EP, EP + 1, ETA_B, EP, ETA_B, EP + 1, ETA_B, GM, EPSI, GM, EPSI)
+    + (ETA_G, EPSI, ETA_G, SIG),
+)
+#: H's non-zero entries (measurement row, state column), in the order _prepare fills them.
+_H_AT = (
+    (0, 0, 1, 1, 2, 2, 2, 3, 3, 3, 4, 4, 5, 5, 6, 6, 6, 6, 6),
+    (EP, BG, EP + 1, BG + 1, SIG, EPSI, ETA_B, SIG, EPSI, ETA_B, SIG, EPS, EPSI, BC, SIG, BL)
+    + (BTO, GM, ETA_G),
+)
+#: The same entries as flat indices into F (N_STATE²), Fᵀ, H (N_MEAS × N_STATE) and Hᵀ.
+_F_FLAT = np.array(_F_VARY[0]) * N_STATE + np.array(_F_VARY[1])
+_F_FLAT_T = np.array(_F_VARY[1]) * N_STATE + np.array(_F_VARY[0])
+_Q_FLAT = np.array(_Q_AT[0]) * N_STATE + np.array(_Q_AT[1])
+_H_FLAT = np.array(_H_AT[0]) * N_STATE + np.array(_H_AT[1])
+_H_FLAT_T = np.array(_H_AT[1]) * N_MEAS + np.array(_H_AT[0])
 #: Attack methods a family may override and still be modelled exactly (d = m(τ)·u).
 _MODELLED_METHODS = frozenset({"__init__", "magnitude", "magnitude_rate"})
 
@@ -184,230 +213,515 @@ class _Model:
         return cov
 
 
-def heading_gains(profile: SensorProfile, dt: float, n: int) -> np.ndarray:
-    """Gains (n, 2) of the onboard heading filter at frames 1..n (frame 0 starts it).
+class _HeadingGains:
+    """Gains of the onboard heading filter at frames 1..n, extended on demand.
 
     The filter's covariance does not depend on the data, so neither do its gains; the
-    model is :func:`spoofbench.sensors.heading_model`, the one the sensors run.
+    model is :func:`spoofbench.sensors.heading_model`, the one the sensors run. They are
+    computed once per process for each profile and frame rate (:func:`heading_gains`):
+    the recursion costs tens of µs a frame, more than the bound's own frame.
     """
-    from spoofbench.sensors import heading_model
 
-    f, q, r, p = heading_model(profile, dt)
-    gains = np.empty((n, 2))
-    for k in range(n):
-        p = f @ p @ f.T + q
-        s = p[0, 0] + r
-        gain = p[:, 0] / s
-        i_kh = np.eye(2) - np.outer(gain, [1.0, 0.0])
-        p = i_kh @ p @ i_kh.T + r * np.outer(gain, gain)
-        gains[k] = gain
-    return gains
+    def __init__(self, profile: SensorProfile, dt: float) -> None:
+        from spoofbench.sensors import heading_model
+
+        self.f, self.q, self.r, self.p = heading_model(profile, dt)
+        self.gains = np.empty((0, 2))
+
+    def upto(self, n: int) -> np.ndarray:
+        """The gains (≥ n, 2): row k − 1 is frame k's."""
+        if n > len(self.gains):
+            f, q, r, p = self.f, self.q, self.r, self.p
+            more = np.empty((max(n - len(self.gains), len(self.gains), 1024), 2))
+            for k in range(len(more)):
+                p = f @ p @ f.T + q
+                s = p[0, 0] + r
+                gain = p[:, 0] / s
+                i_kh = np.eye(2) - np.outer(gain, [1.0, 0.0])
+                p = i_kh @ p @ i_kh.T + r * np.outer(gain, gain)
+                more[k] = gain
+            self.p = p
+            self.gains = np.concatenate([self.gains, more])
+        return self.gains
+
+
+_GAINS: dict[tuple[Any, float], _HeadingGains] = {}
+
+
+def heading_gains(profile: SensorProfile, dt: float, n: int) -> np.ndarray:
+    """Gains (n, 2) of the onboard heading filter at frames 1..n (frame 0 starts it)."""
+    key = (profile, dt)
+    if key not in _GAINS:
+        _GAINS[key] = _HeadingGains(profile, dt)
+    return _GAINS[key].upto(n)[:n]
+
+
+# -- the candidates' slots -------------------------------------------------------------------
+# A candidate onset j > 0 with lowest set bit 2^L is kept for 2·FINE·2^L frames
+# (:func:`keep_candidate`), and level L starts one every 2^(L+1) frames: FINE of a level are
+# alive at once, so each level needs FINE slots, and j takes slot (j >> (L+1)) mod FINE of its
+# level just as its predecessor there (j − 2·FINE·2^L) leaves. Slots are numbered in order of
+# first use, so the first n in use are the first n numbers. Only the window ends a candidate
+# before its slot's next one starts.
+_LEVELS = 40  # onsets up to 2^40 frames (3,000 years at 10 Hz)
+
+
+def _slot_table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First onset, period and number (in order of first use) of every (level, place) slot."""
+    level = np.repeat(np.arange(_LEVELS), FINE)
+    place = np.tile(np.arange(FINE), _LEVELS)
+    first = np.concatenate([[0], (1 << level) * (2 * place + 1)])
+    period = np.concatenate([[np.iinfo(np.int64).max], 2 * FINE * (1 << level)])
+    order = np.argsort(first, kind="stable")
+    number = np.empty_like(order)
+    number[order] = np.arange(len(order))
+    return first[order], period[order], number
+
+
+#: Per slot number: its first onset frame and its period (frames between its occupants);
+#: per (level, place) index 1 + FINE·level + place (0: onset 0), its number.
+_SLOT_FIRST, _SLOT_PERIOD, _SLOT_NUMBER = _slot_table()
+
+
+def _slot_numbers(onset: np.ndarray) -> np.ndarray:
+    """The slot number of candidate onsets (frame indices ≥ 0)."""
+    low = onset & -onset  # lowest set bit, 0 for onset 0
+    level = np.log2(np.maximum(low, 1)).astype(np.int64)
+    index = np.where(onset == 0, 0, 1 + FINE * level + (onset >> (level + 1)) % FINE)
+    return _SLOT_NUMBER[index]
+
+
+_SLOT_BY_FRAME = _slot_numbers(np.arange(1 << 14))
+
+
+def _slot_of(onset: np.ndarray) -> np.ndarray:
+    """:func:`_slot_numbers`, looked up for the first frames (cheaper per call)."""
+    if onset[-1] < len(_SLOT_BY_FRAME):
+        return _SLOT_BY_FRAME[onset]
+    return _slot_numbers(onset)
+
+
+def _slots_in_use(frame: np.ndarray) -> np.ndarray:
+    """How many slot numbers have had an occupant by ``frame`` (inclusive)."""
+    return np.searchsorted(_SLOT_FIRST, frame, side="right")
+
+
+class _Block:
+    """Everything of K frames of E episodes that does not depend on the filter's state,
+    computed for the block at once with the operations (and rounding) a frame-by-frame
+    evaluation would use: transition F, noise Q, measurement rows H (zeroed where absent),
+    z, what R adds to S, the absent mask, the state's heading increment, the position
+    reference's anchoring shift, the new candidates' directions, and the attack's signal d
+    on the measurements at each candidate slot (set by :meth:`_Run._schedule`)."""
+
+    __slots__ = (
+        *("f", "q", "h", "z", "r_add", "absent", "dpsi", "shift", "shifted"),
+        *("unit", "d"),
+    )
+
+
+def _times(
+    stack: np.ndarray, right: np.ndarray, out: np.ndarray | None = None, lone: Any = None
+) -> np.ndarray:
+    """``stack @ right`` for a stack of the covariance's N_STATE rows on the candidates' rows:
+    row for row what multiplying them apart gives (BLAS's matrix-matrix product rounds each
+    row alike whatever the row count), except that numpy multiplies a one-row matrix by
+    BLAS's matrix-vector product, which rounds differently: a lone candidate is multiplied
+    on its own, by ``lone`` (``right`` laid out as apart; default ``right``)."""
+    if stack.shape[1] != N_STATE + 1:
+        return np.matmul(stack, right, out=out)
+    if out is None:
+        out = np.empty((*stack.shape[:2], right.shape[2]))
+    np.matmul(stack[:, :N_STATE], right, out=out[:, :N_STATE])
+    np.matmul(stack[:, N_STATE:], right if lone is None else lone, out=out[:, N_STATE:])
+    return out
+
+
+def _transposed(a: np.ndarray) -> np.ndarray:
+    """``a`` with its last two axes swapped, in memory: numpy's matmul takes a transposed
+    view by a slower loop (two to three times slower here), and a copy gives the same bits."""
+    return np.ascontiguousarray(np.swapaxes(a, -1, -2))
 
 
 class _Run:
-    """The filter and the candidates of E episodes stepped in lockstep, one frame a call."""
+    """The filter and the candidates of E episodes in lockstep, fed a block of frames at a
+    time (:meth:`feed`): a block's data-only quantities are vectorised (:class:`_Block`),
+    the per-frame loop keeps only the filter's recursion, and the candidates live in fixed
+    slots (no array grows or shrinks per frame). Every value is what one frame at a time
+    gives, to the bit, so streaming (blocks of one frame) equals batch."""
 
-    def __init__(self, bound: Bound, n_episodes: int) -> None:
+    def __init__(self, bound: Bound, n_episodes: int, record: bool = False) -> None:
         self.b = bound
         self.m = bound._model_for(bound._dt)
         self.n = n_episodes
         self.k = 0
         #: Per frame, each measurement's ν²/S (E, 7), NaN where absent, if recording.
-        self.nis: list[np.ndarray] | None = None
+        self.nis: list[np.ndarray] | None = [] if record else None
         #: Per frame, νᵀS⁻¹ν (E,) if recording: −½ its sum is the log-likelihood (+ const).
         self.quad: list[np.ndarray] = []
-
-    # -- the model's matrices -----------------------------------------------------------
-    def _transition(self, dt: float, s_prev: np.ndarray, u: tuple, n: tuple) -> np.ndarray:
-        """F (E, 13, 13), frame k−1 → k; ``s_prev``, ``u`` and ``n`` are per episode."""
-        m = self.m
-        f = np.broadcast_to(np.eye(N_STATE), (self.n, N_STATE, N_STATE)).copy()
-        for axis in (0, 1):
-            f[:, EP + axis, SIG] = dt * u[axis]
-            f[:, EP + axis, EPSI] = -dt * s_prev * n[axis]
-            f[:, BG + axis, BG + axis] = m.phi_g
-        f[:, SIG, BA] = -dt
-        f[:, EPSI, BTO] = dt
-        f[:, EPSI, GM] = dt * m.phi_gyro
-        f[:, GM, GM] = m.phi_gyro
-        f[:, ETA_B, ETA_B] = 0.0
-        f[:, ETA_G, ETA_G] = 0.0
-        return f
-
-    def _noise(self, dt: float, s_prev: np.ndarray, n: tuple) -> np.ndarray:
-        """G Q Gᵀ (E, 13, 13) of frame k's new noise."""
-        m = self.m
-        g = np.zeros((self.n, N_STATE, 6))
-        # columns: GNSS bias drive e, n; gyro GM drive; η_β; η_g; accelerometer white
-        g[:, BG, 0] = g[:, BG + 1, 1] = 1.0
-        g[:, GM, 2] = 1.0
-        g[:, EPSI, 2] = dt
-        g[:, EP, 3] = dt * s_prev * n[0]
-        g[:, EP + 1, 3] = dt * s_prev * n[1]
-        g[:, ETA_B, 3] = 1.0
-        g[:, EPSI, 4] = dt
-        g[:, ETA_G, 4] = 1.0
-        g[:, SIG, 5] = -dt
-        var = np.array([m.bg_drive2, m.bg_drive2, m.gm_drive2, m.beta2, m.gyro2, m.accel2])
-        return np.einsum("eia,a,eja->eij", g, var, g)
-
-    # -- one frame ------------------------------------------------------------------------
-    def start(self, cols: Mapping[str, np.ndarray]) -> None:
-        self.x = np.zeros((self.n, N_STATE))
-        wheel = cols["speed"]
-        self.cov = self.m.prior(wheel)
-        self.s_ref = wheel.copy()
-        valid = cols["gnss_valid"] > 0
-        self.p_ref = np.stack(
-            [np.where(valid, cols["gnss_e"], 0.0), np.where(valid, cols["gnss_n"], 0.0)], axis=1
-        )
-        self.anchored = valid.copy()
-        self.psi = cols["heading"].copy()
-        self.b_hat = np.zeros(self.n)  # the onboard filter's bias estimate
-        self.t0 = np.empty(0)
-        self.frame0 = np.empty(0, dtype=np.int64)
-        self.mu = np.zeros((self.n, 0, N_STATE))
-        self.vsum = np.zeros((self.n, 0))
-        self.qsum = np.zeros((self.n, 0))
-        self.units = np.zeros((self.n, 0, 2))
-
-    def step(self, cols: Mapping[str, np.ndarray], t: float, dt: float) -> np.ndarray:
-        """Advance every episode by the frame ``cols`` (arrays of length E) at time ``t``."""
-        beta_m = np.arctan(0.5 * np.tan(cols["steering"]))
-        if self.k == 0:
-            self.start(cols)
-            compass = None
-        else:
-            psi_prev, s_prev = self.psi, self.s_ref
-            u_prop = _unit(psi_prev + beta_m)
-            n_prop = (-u_prop[1], u_prop[0])
-            self.p_ref = self.p_ref + (dt * s_prev)[:, None] * np.stack(u_prop, axis=1)
-            self.s_ref = s_prev + dt * cols["accel_long"]
-            gyro, psi = cols["yaw_rate"], cols["heading"]
-            f = self._transition(dt, s_prev, u_prop, n_prop)
-            f_t = f.transpose(0, 2, 1)
-            self.x = np.einsum("eij,ej->ei", f, self.x)
-            self.x[:, EPSI] += _wrap(psi - psi_prev) - dt * gyro
-            self.cov = f @ self.cov @ f_t + self._noise(dt, s_prev, n_prop)
-            self.mu = self.mu @ f_t
-            compass = self._compass(gyro, psi, psi_prev)
-            self.psi = psi
-        self._new_candidate(t)
-        self._update(*self._measurements(cols, beta_m, compass))
-        score = np.maximum(0.0, (self.vsum - 0.5 * self.qsum).max(axis=1, initial=0.0))
-        self._prune(t)
-        self.k += 1
-        return score
-
-    def _compass(self, gyro: np.ndarray, psi: np.ndarray, psi_prev: np.ndarray) -> np.ndarray:
-        """The raw compass reading, recovered from the onboard filter's recursion."""
-        k0, k1 = self.b.gains(self.k)
-        pred = psi_prev + self.m.dt * (gyro - self.b_hat)
-        innovation = _wrap(psi - pred) / k0
-        self.b_hat = self.b_hat + k1 * innovation
-        return pred + innovation
-
-    def _new_candidate(self, t: float) -> None:
-        psi = self.psi
-        if self.b.direction_kind == "lateral":
-            unit = np.stack([-np.sin(psi), np.cos(psi)], axis=1)
-        elif self.b.direction_kind == "longitudinal":
-            unit = np.stack([np.cos(psi), np.sin(psi)], axis=1)
-        else:
-            unit = np.broadcast_to(self.b.fixed_unit, (self.n, 2))
-        self.t0 = np.append(self.t0, t)
-        self.frame0 = np.append(self.frame0, self.k)
-        self.mu = np.concatenate([self.mu, np.zeros((self.n, 1, N_STATE))], axis=1)
-        self.vsum = np.concatenate([self.vsum, np.zeros((self.n, 1))], axis=1)
-        self.qsum = np.concatenate([self.qsum, np.zeros((self.n, 1))], axis=1)
-        self.units = np.concatenate([self.units, unit[:, None, :]], axis=1)
-
-    def _prune(self, t: float) -> None:
-        keep = keep_candidate(self.frame0, self.k + 1) & (
-            t + self.m.dt - self.t0 <= self.b.window_s
-        )
-        if not keep.all():
-            self.t0, self.frame0 = self.t0[keep], self.frame0[keep]
-            self.mu, self.units = self.mu[:, keep], self.units[:, keep]
-            self.vsum, self.qsum = self.vsum[:, keep], self.qsum[:, keep]
-
-    def _measurements(
-        self, cols: Mapping[str, np.ndarray], beta_m: np.ndarray, compass: np.ndarray | None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """This frame's measurements z (E, 7), their rows of H (E, 7, 13), variances R
-        (E, 7, NaN where absent) and the attack's signal D on them per candidate (E, C, 7):
-        GNSS east, north; Doppler east, north; wheel; compass; lateral accelerometer."""
-        m, n = self.m, self.n
-        valid = (cols["gnss_valid"] > 0) & np.isfinite(cols["gnss_e"]) & np.isfinite(cols["gnss_n"])
-        newly = valid & ~self.anchored
-        if newly.any():  # the position reference starts at the first fix
-            g = np.stack([cols["gnss_e"], cols["gnss_n"]], axis=1)
-            shift = np.where(newly[:, None], g - self.p_ref, 0.0)
-            self.p_ref = self.p_ref + shift
-            self.x[:, EP : EP + 2] -= shift
-            self.anchored |= newly
-        z = np.zeros((n, N_MEAS))
+        self.last_t = math.nan
+        n = self.n
+        self.x = np.zeros((n, N_STATE))
+        self._st = np.zeros((n, N_STATE, N_STATE))  # covariance, then −μ (see _feed_block)
+        self._spare = np.zeros((n, N_STATE, N_STATE))
+        self.s_ref = np.zeros(n)
+        self.p_ref = np.zeros((n, 2))
+        self.anchored = np.zeros(n, dtype=bool)
+        self.psi = np.zeros(n)
+        self.b_hat = np.zeros(n)  # the onboard filter's bias estimate
+        # Per slot: its occupant's onset time, and whether the window has ended it.
+        self.slot_t0 = np.zeros(0)
+        self.slot_over = np.zeros(0, dtype=bool)
+        self.vsum = np.zeros((n, 0))
+        self.qsum = np.zeros((n, 0))
+        self.units = np.zeros((2, n, 0))  # east, north of each slot's candidate's direction
+        self._alive = np.zeros(0, dtype=bool)
+        # F, Fᵀ, H and Hᵀ of the frame (each laid out in memory: see _transposed), their
+        # constant entries set: the identity, but the GNSS bias and gyro Gauss–Markov decays
+        # and zero for the white η_β, η_g.
+        f = np.broadcast_to(np.eye(N_STATE), (n, N_STATE, N_STATE)).copy()
+        f[:, BG, BG] = f[:, BG + 1, BG + 1] = self.m.phi_g
+        f[:, GM, GM] = self.m.phi_gyro
+        f[:, ETA_B, ETA_B] = f[:, ETA_G, ETA_G] = 0.0
         h = np.zeros((n, N_MEAS, N_STATE))
-        r = np.full((n, N_MEAS), np.nan)
-        s_ref = self.s_ref
+        self._mats = (f, f.copy(), h, _transposed(h))
+
+    def candidates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Onset frames (C,), Σρν/S (E, C) and Σρ²/S (E, C) of the candidates of the last
+        frame fed (before its pruning)."""
+        used = np.flatnonzero(self._alive)
+        period, first = _SLOT_PERIOD[used], _SLOT_FIRST[used]
+        last = self.k - 1
+        onset = first + (last - first) // period * period
+        return onset, self.vsum[:, used], self.qsum[:, used]
+
+    # -- a block ----------------------------------------------------------------------------
+    def feed(self, t: np.ndarray, cols: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Advance every episode by the frames ``cols`` (arrays (K, E)) at times ``t`` (K,);
+        the scores (K, E). Blocks bound the memory (:data:`BLOCK_CELLS`)."""
+        n_frames = len(t)
+        scores = np.empty((n_frames, self.n))
+        per = max(1, BLOCK_CELLS // self.n)
+        for a in range(0, n_frames, per):
+            b = min(a + per, n_frames)
+            scores[a:b] = self._feed_block(t[a:b], {c: v[a:b] for c, v in cols.items()})
+        return scores
+
+    def _feed_block(self, t: np.ndarray, cols: Mapping[str, np.ndarray]) -> np.ndarray:
+        n_frames, n = len(t), self.n
+        k0 = self.k
+        blk = self._prepare(t, cols)
+        new_slot, n_after, alive = self._schedule(t, blk)
+        idx = np.arange(N_MEAS)
+        scores = np.empty((n_frames, n))
+        # ``st`` stacks the covariance (the first N_STATE rows) on the candidates' signatures,
+        # negated (−μ, a row per slot): each product by F, H, S⁻¹ or the gain is one matmul
+        # for both (row for row the same arithmetic as two), and −μ Hᵀ is ρ but for d.
+        x, st, spare, vsum, qsum = self.x, self._st, self._spare, self.vsum, self.qsum
+        f, f_t, h, h_t = self._mats
+        # Each frame sets only the entries that vary, through flat views (the fastest way
+        # numpy sets scattered entries).
+        f_flat, f_t_flat = f.reshape(n, -1), f_t.reshape(n, -1)
+        h_flat, h_t_flat = h.reshape(n, -1), h_t.reshape(n, -1)
+        cov_flat = {id(a): a[:, :N_STATE].reshape(n, -1) for a in (st, spare)}
+        rows_before = N_STATE + (int(_slots_in_use(k0 - 1)) if k0 else 0)
+        for i in range(n_frames):
+            if k0 + i:
+                f_flat[:, _F_FLAT] = f_t_flat[:, _F_FLAT_T] = blk.f[i]
+                x = np.einsum("eij,ej->ei", f, x)
+                x[:, EPSI] += blk.dpsi[i]
+                np.matmul(f, st[:, :N_STATE], out=st[:, :N_STATE])
+                _times(st[:, :rows_before], f_t, spare[:, :rows_before], f.transpose(0, 2, 1))
+                st, spare = spare, st
+                flat = cov_flat[id(st)]
+                flat[:, _Q_FLAT] += blk.q[i]  # F P Fᵀ + G Q Gᵀ
+            slot = new_slot[i]
+            st[:, N_STATE + slot] = 0.0
+            vsum[:, slot] = 0.0
+            qsum[:, slot] = 0.0
+            if blk.shifted[i]:  # the position reference starts at the first fix
+                x[:, EP : EP + 2] -= blk.shift[i]
+            used = int(n_after[i])
+            rows = rows_before = N_STATE + used
+            # One joint Kalman update, and the candidates' signatures through the same gain.
+            h_flat[:, _H_FLAT] = h_t_flat[:, _H_FLAT_T] = blk.h[i]
+            both = _times(st[:, :rows], h_t, lone=h.transpose(0, 2, 1))  # [P Hᵀ; −μ Hᵀ]
+            ph, rho = both[:, :N_STATE], both[:, N_STATE:]
+            s_mat = h @ ph
+            s_mat.reshape(n, -1)[:, :: N_MEAS + 1] += blk.r_add[i]  # + R on the diagonal
+            s_inv = np.linalg.inv(s_mat)
+            rho[:, :, :4] += blk.d[i][:, :used]  # ρ = d − μ Hᵀ (d is 0 on the other rows)
+            by_s_inv = _times(both, s_inv)  # [gain; ρ S⁻¹]
+            gain = by_s_inv[:, :N_STATE]
+            nu = blk.z[i] - np.einsum("emi,ei->em", h, x)
+            w = np.einsum("emn,en->em", s_inv, nu)
+            if self.nis is not None:
+                self.nis.append(np.where(blk.absent[i], np.nan, nu**2 / s_mat[:, idx, idx]))
+                self.quad.append(np.einsum("em,em->e", nu, w))
+            x += np.einsum("eim,em->ei", gain, nu)
+            gain_t = _transposed(gain)
+            lone = np.ascontiguousarray(gain).transpose(0, 2, 1) if used == 1 else None
+            by_gain = _times(both, gain_t, lone=lone)  # [P Hᵀ gainᵀ; ρ gainᵀ]
+            cov = st[:, :N_STATE] - by_gain[:, :N_STATE].transpose(0, 2, 1)
+            st[:, :N_STATE] = 0.5 * (cov + cov.transpose(0, 2, 1))
+            st[:, N_STATE:rows] -= by_gain[:, N_STATE:]
+            v_now, q_now = vsum[:, :used], qsum[:, :used]
+            v_now += np.einsum("ecm,em->ec", rho, w)
+            q_now += np.einsum("ecm,ecm->ec", by_s_inv[:, N_STATE:], rho)
+            glr = (v_now - 0.5 * q_now).max(axis=1, initial=0.0, where=alive[i, :used])
+            scores[i] = np.maximum(0.0, glr)
+        self.x, self._st, self._spare = x, st, spare
+        self.k = k0 + n_frames
+        self.last_t = float(t[-1])
+        self._alive = alive[-1]
+        return scores
+
+    @property
+    def cov(self) -> np.ndarray:
+        """The filter's covariance (E, N_STATE, N_STATE)."""
+        return self._st[:, :N_STATE]
+
+    @cov.setter
+    def cov(self, value: np.ndarray) -> None:
+        self._st[:, :N_STATE] = value
+
+    def _grow(self, slots: int) -> None:
+        """Room for ``slots`` candidate slots (new ones zero, and pruned)."""
+        have = self.vsum.shape[1]
+        if slots <= have:
+            return
+        more = max(slots, 2 * have) - have
+        n = self.n
+
+        def pad(a: np.ndarray, *tail: int) -> np.ndarray:
+            return np.concatenate([a, np.zeros((n, more, *tail))], axis=1)
+
+        self._st, self._spare = pad(self._st, N_STATE), pad(self._spare, N_STATE)
+        self.vsum, self.qsum = pad(self.vsum), pad(self.qsum)
+        self.units = np.concatenate([self.units, np.zeros((2, n, more))], axis=2)
+        self.slot_t0 = np.concatenate([self.slot_t0, np.zeros(more)])
+        self.slot_over = np.concatenate([self.slot_over, np.ones(more, dtype=bool)])
+
+    # -- the data-only quantities of a block --------------------------------------------------
+    def _prepare(self, t: np.ndarray, cols: Mapping[str, np.ndarray]) -> _Block:
+        """:class:`_Block` of frames ``t`` (K,); advances the references and the onboard
+        filter's bias past them. Module docstring: the model; each expression is the one a
+        frame-by-frame evaluation uses, so the values are the same to the bit."""
+        m = self.m
+        n_frames, n = cols["speed"].shape
+        first = self.k == 0  # frame 0 starts the filter: no propagation, no compass
+        speed, heading, gyro = cols["speed"], cols["heading"], cols["yaw_rate"]
+        beta = np.arctan(0.5 * np.tan(cols["steering"]))
+        dt = (t - np.concatenate([[self.last_t], t[:-1]]))[:, None]  # (K, 1)
+        psi_prev = np.concatenate([(heading[0] if first else self.psi)[None], heading[:-1]])
+        self.psi = heading[-1].copy()
+        # Speed reference: the accelerometer integrated from the first wheel speed.
+        lead = speed[0] if first else self.s_ref
+        incs = dt * cols["accel_long"]
+        s_ref = np.cumsum(np.concatenate([lead[None], incs[1:] if first else incs]), axis=0)
+        if not first:
+            s_ref = s_ref[1:]
+        s_prev = np.concatenate([self.s_ref[None], s_ref[:-1]])
+        self.s_ref = s_ref[-1].copy()
+        # Position reference: integrated from speed and course, started at the first fix.
+        ue_p, un_p = _unit(psi_prev + beta)
+        u_prop, n_prop = (ue_p, un_p), (-un_p, ue_p)
+        steps = (dt * s_prev)[..., None] * np.stack(u_prop, axis=-1)
+        gnss = np.stack([cols["gnss_e"], cols["gnss_n"]], axis=-1)
+        valid = (cols["gnss_valid"] > 0) & np.isfinite(cols["gnss_e"]) & np.isfinite(cols["gnss_n"])
+        if first:
+            self.cov = m.prior(speed[0])
+            self.anchored = cols["gnss_valid"][0] > 0
+            self.p_ref = np.where(self.anchored[:, None], gnss[0], 0.0)
+        seen = np.logical_or.accumulate(np.concatenate([self.anchored[None], valid]), axis=0)
+        newly = valid & ~seen[:-1]
+        self.anchored = seen[-1]
+        shifted = newly.any(axis=1)
+        p_ref = np.empty((n_frames, n, 2))
+        shift = np.zeros((n_frames, n, 2))
+        a, cur = 0, self.p_ref
+        if first:
+            p_ref[0], a = cur, 1
+        stops = np.flatnonzero(shifted).tolist() if shifted.any() else []
+        for stop in [*stops, n_frames - 1]:
+            if stop < a:
+                continue
+            p_ref[a : stop + 1] = np.cumsum(
+                np.concatenate([cur[None], steps[a : stop + 1]]), axis=0
+            )[1:]
+            if shifted[stop]:
+                shift[stop] = np.where(newly[stop][:, None], gnss[stop] - p_ref[stop], 0.0)
+                p_ref[stop] = p_ref[stop] + shift[stop]
+            a, cur = stop + 1, p_ref[stop]
+        self.p_ref = p_ref[-1].copy()
+        blk = _Block()
+        blk.shift, blk.shifted = shift, shifted
+        blk.dpsi = _wrap(heading - psi_prev) - dt * gyro
+        compass = self._compass(heading, psi_prev, gyro)
+        # F's entries that vary (:data:`_F_VARY`), and G Q Gᵀ's (:data:`_Q_AT`: the einsum
+        # over G's six noise columns, written out term by term).
+        blk.f = f = np.empty((n_frames, n, len(_F_VARY[0])))
+        blk.q = q = np.empty((n_frames, n, len(_Q_AT[0])))
+        drift = [(dt * s_prev) * n_prop[axis] for axis in (0, 1)]  # G's η_β column
+        for axis in (0, 1):
+            f[..., axis] = dt * u_prop[axis]
+            f[..., 2 + axis] = -dt * s_prev * n_prop[axis]
+            q[..., axis] = m.bg_drive2
+            for other in (0, 1):
+                q[..., 2 + 2 * axis + other] = (drift[axis] * m.beta2) * drift[other]
+            q[..., 6 + 2 * axis] = q[..., 7 + 2 * axis] = drift[axis] * m.beta2
+        f[..., 4], f[..., 5], f[..., 6] = -dt, dt, dt * m.phi_gyro
+        q[..., 10] = m.beta2
+        q[..., 11] = m.gm_drive2
+        q[..., 12] = q[..., 13] = dt * m.gm_drive2
+        q[..., 14] = (dt * m.gm_drive2) * dt + (dt * m.gyro2) * dt
+        q[..., 15] = q[..., 16] = dt * m.gyro2
+        q[..., 17] = m.gyro2
+        q[..., 18] = (-dt * m.accel2) * -dt
+        # The measurements: GNSS east, north; Doppler east, north; wheel; compass; lateral
+        # accelerometer. H's entries (:data:`_H_AT`), z and R (NaN where absent).
+        blk.h = h = np.zeros((n_frames, n, len(_H_AT[0])))
+        z = np.zeros((n_frames, n, N_MEAS))
+        r = np.full((n_frames, n, N_MEAS), np.nan)
         scale = cols["gnss_hdop"] / m.profile.hdop_mean
         for axis, col in enumerate(("gnss_e", "gnss_n")):
-            h[:, axis, EP + axis] = 1.0
-            h[:, axis, BG + axis] = scale
-            r[:, axis] = np.where(valid, (scale**2) * m.gnss_white2, np.nan)
-            z[:, axis] = np.where(valid, cols[col] - self.p_ref[:, axis], 0.0)
+            h[..., 2 * axis] = 1.0
+            h[..., 2 * axis + 1] = scale
+            r[:, :, axis] = np.where(valid, (scale**2) * m.gnss_white2, np.nan)
+            z[:, :, axis] = np.where(valid, cols[col] - p_ref[:, :, axis], 0.0)
         vel_ok = valid & np.isfinite(cols["gnss_speed"]) & np.isfinite(cols["gnss_course"])
-        ue, un = _unit(self.psi + beta_m)
+        ue, un = _unit(heading + beta)
         ce, cn = _unit(cols["gnss_course"])
         for axis, (u_ax, n_ax, v_ax) in enumerate(((ue, -un, ce), (un, ue, cn))):
             row = 2 + axis
-            h[:, row, SIG] = u_ax
-            h[:, row, EPSI] = -s_ref * n_ax
-            h[:, row, ETA_B] = s_ref * n_ax
-            z[:, row] = np.where(vel_ok, cols["gnss_speed"] * v_ax - s_ref * u_ax, 0.0)
-            r[:, row] = np.where(vel_ok, m.vel2, np.nan)
-        h[:, 4, SIG] = 1.0
-        h[:, 4, EPS] = s_ref
-        z[:, 4], r[:, 4] = cols["speed"] - s_ref, m.wheel2
-        if compass is not None:  # frame 0's compass is the heading itself: nothing new
-            h[:, 5, EPSI] = -1.0
-            h[:, 5, BC] = 1.0
-            z[:, 5], r[:, 5] = _wrap(compass - self.psi), m.compass2
-        gyro = cols["yaw_rate"]
-        h[:, 6, SIG] = gyro
-        h[:, 6, BL] = 1.0
-        h[:, 6, BTO] = h[:, 6, GM] = h[:, 6, ETA_G] = -s_ref
-        z[:, 6], r[:, 6] = cols["accel_lat"] - s_ref * gyro, m.accel2
-        mag, rate = self.b.shape(cols["t"][0] - self.t0)
-        d = np.zeros((n, len(self.t0), N_MEAS))
-        d[:, :, 0:2] = mag[None, :, None] * self.units
-        d[:, :, 2:4] = rate[None, :, None] * self.units
-        return z, h, r, d
+            h[..., 4 + 3 * axis] = u_ax
+            h[..., 5 + 3 * axis] = -s_ref * n_ax
+            h[..., 6 + 3 * axis] = s_ref * n_ax
+            z[:, :, row] = np.where(vel_ok, cols["gnss_speed"] * v_ax - s_ref * u_ax, 0.0)
+            r[:, :, row] = np.where(vel_ok, m.vel2, np.nan)
+        h[..., 10], h[..., 11] = 1.0, s_ref
+        z[:, :, 4], r[:, :, 4] = speed - s_ref, m.wheel2
+        later = slice(1 if first else 0, None)  # frame 0's compass is the heading: nothing new
+        h[later, :, 12], h[later, :, 13] = -1.0, 1.0
+        z[later, :, 5], r[later, :, 5] = _wrap(compass[later] - heading[later]), m.compass2
+        h[..., 14], h[..., 15] = gyro, 1.0
+        h[..., 16] = h[..., 17] = h[..., 18] = -s_ref
+        z[:, :, 6], r[:, :, 6] = cols["accel_lat"] - s_ref * gyro, m.accel2
+        blk.absent = absent = ~np.isfinite(r)
+        if absent.any():
+            h *= ~absent[:, :, _H_AT[0]]
+            z[absent] = 0.0
+            r[absent] = 1.0
+        blk.z, blk.r_add = z, r
+        # The direction of the offset of a candidate starting at each frame.
+        if self.b.direction_kind == "lateral":
+            blk.unit = (-np.sin(heading), np.cos(heading))
+        elif self.b.direction_kind == "longitudinal":
+            blk.unit = (np.cos(heading), np.sin(heading))
+        else:
+            blk.unit = tuple(np.full((n_frames, n), c) for c in self.b.fixed_unit)
+        return blk
 
-    def _update(self, z: np.ndarray, h: np.ndarray, r: np.ndarray, d: np.ndarray) -> None:
-        """One joint Kalman update, and the candidates' signatures through the same gain."""
-        absent = ~np.isfinite(r)
-        h = np.where(absent[:, :, None], 0.0, h)
-        z = np.where(absent, 0.0, z)
-        d = np.where(absent[:, None, :], 0.0, d)
-        ph = self.cov @ h.transpose(0, 2, 1)  # (E, 13, 7)
-        s = h @ ph
-        idx = np.arange(N_MEAS)
-        s[:, idx, idx] += np.where(absent, 1.0, r)
-        s_inv = np.linalg.inv(s)
-        gain = ph @ s_inv  # (E, 13, 7)
-        nu = z - np.einsum("emi,ei->em", h, self.x)
-        w = np.einsum("emn,en->em", s_inv, nu)
-        if self.nis is not None:
-            self.nis.append(np.where(absent, np.nan, nu**2 / s[:, idx, idx]))
-            self.quad.append(np.einsum("em,em->e", nu, w))
-        self.x += np.einsum("eim,em->ei", gain, nu)
-        self.cov -= gain @ ph.transpose(0, 2, 1)
-        self.cov = 0.5 * (self.cov + self.cov.transpose(0, 2, 1))
-        rho = d - self.mu @ h.transpose(0, 2, 1)  # (E, C, 7)
-        self.mu += rho @ gain.transpose(0, 2, 1)
-        self.vsum += np.einsum("ecm,em->ec", rho, w)
-        self.qsum += np.einsum("ecm,ecm->ec", rho @ s_inv, rho)
+    def _compass(self, heading: np.ndarray, psi_prev: np.ndarray, gyro: np.ndarray) -> np.ndarray:
+        """The raw compass readings (K, E), recovered from the onboard filter's recursion
+        (NaN at frame 0, which starts it). A recursion, so a loop over frames: on Python
+        floats for a few episodes (numpy's per-call cost would dominate), else on arrays;
+        both compute wrap_angle's π − ((π − a) mod 2π) with the same floor-mod."""
+        n_frames, n = heading.shape
+        start = 1 if self.k == 0 else 0
+        gains = self.b.gain_table(self.k + n_frames)[self.k + start - 1 : self.k + n_frames - 1]
+        out = np.full((n_frames, n), np.nan)
+        dt, b_hat = self.m.dt, self.b_hat.copy()
+        if n <= _FLOAT_LOOP_EPISODES:
+            pi, tau = math.pi, math.tau
+            k0s, k1s = gains[:, 0].tolist(), gains[:, 1].tolist()
+            for e in range(n):
+                b, found = float(b_hat[e]), []
+                rows = zip(
+                    psi_prev[start:, e].tolist(),
+                    heading[start:, e].tolist(),
+                    gyro[start:, e].tolist(),
+                    k0s,
+                    k1s,
+                    strict=True,
+                )
+                for prev, psi, rate, k0, k1 in rows:
+                    pred = prev + dt * (rate - b)
+                    w = pi - (pi - (psi - pred)) % tau
+                    innovation = (w + tau if w <= -pi else w) / k0
+                    b = b + k1 * innovation
+                    found.append(pred + innovation)
+                out[start:, e], b_hat[e] = found, b
+        else:
+            for i in range(start, n_frames):
+                k0, k1 = gains[i - start]
+                pred = psi_prev[i] + dt * (gyro[i] - b_hat)
+                innovation = _wrap(heading[i] - pred) / k0
+                b_hat = b_hat + k1 * innovation
+                out[i] = pred + innovation
+        self.b_hat = b_hat
+        return out
+
+    # -- the candidates' schedule -------------------------------------------------------------
+    def _schedule(self, t: np.ndarray, blk: _Block) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For each frame of the block: the new candidate's slot, how many slots are in use
+        and which of them are alive (K, S); sets ``blk.d``, the attack's signal (K, E, S, 4)
+        on the GNSS position and velocity rows at each slot's candidate: magnitude·u and
+        rate·u, zero where a row is absent or no candidate is alive.
+
+        A candidate is alive from its frame until a pruning drops it: the thinning of
+        :func:`keep_candidate` (its slot's next occupant then starts) or the window, checked
+        after each frame on the candidate's age in time then.
+        """
+        n_frames, k0, n = len(t), self.k, self.n
+        frames = k0 + np.arange(n_frames)
+        new_slot = _slot_of(frames)
+        n_after = _slots_in_use(frames)
+        slots = int(n_after[-1])
+        self._grow(slots)
+        if n_frames == 1:  # one frame (streaming): the carried state says it all
+            s = int(new_slot[0])
+            self.slot_t0[s], self.slot_over[s] = t[0], False
+            self.units[0, :, s], self.units[1, :, s] = blk.unit[0][0], blk.unit[1][0]
+            t0 = self.slot_t0[:slots]
+            alive = ~self.slot_over[None, :slots]
+            unit = self.units[:, None, :, :slots]
+        else:
+            first, period = _SLOT_FIRST[:slots], _SLOT_PERIOD[:slots]
+            # Each slot's occupant at each frame: the frame it started (−1: none yet).
+            ahead = frames[:, None] - first
+            started = np.where(ahead >= 0, first + ahead // period * period, -1)
+            in_block = started >= k0
+            src = np.maximum(started - k0, 0)
+            t0 = np.where(in_block, t[src], self.slot_t0[:slots])
+            # Alive at frame i: started, and not pruned by the window after any frame of its
+            # own before i (``prior``: the last frame of the block that pruned the slot's
+            # candidate; ``earlier``: pruned in an earlier block).
+            over = ~((t[:, None] + self.m.dt) - t0 <= self.b.window_s)
+            last_over = np.maximum.accumulate(np.where(over, frames[:, None], -1), axis=0)
+            prior = np.concatenate([np.full((1, slots), -1), last_over[:-1]])
+            earlier = ~in_block & self.slot_over[:slots]
+            alive = (started >= 0) & (prior < started) & ~earlier
+            unit = np.stack(
+                [
+                    np.where(in_block[:, None, :], c[src].transpose(0, 2, 1), carried)
+                    for c, carried in zip(blk.unit, self.units[:, None, :, :slots], strict=True)
+                ]
+            )  # (2, K, E, S): east, north
+            self.slot_t0[:slots] = t0[-1]
+            self.units[:, :, :slots] = unit[:, -1]
+        # Pruned by the window after the frame (as one frame at a time: a NaN age prunes too).
+        over = ~((t[-1] + self.m.dt) - t0.reshape(-1, slots)[-1] <= self.b.window_s)
+        self.slot_over[:slots] = ~alive[-1] | over
+        mag, rate = self.b.shape(np.where(alive, t[:, None] - t0, -1.0).ravel())
+        signal = (mag.reshape(n_frames, 1, slots), rate.reshape(n_frames, 1, slots))
+        blk.d = np.empty((n_frames, n, slots, 4))
+        for a in (0, 1):  # magnitude on the position rows, rate on the velocity rows
+            for b in (0, 1):
+                np.multiply(signal[a], unit[b], out=blk.d[..., 2 * a + b])
+        if blk.absent[:, :, :4].any():
+            blk.d *= ~blk.absent[:, :, None, :4]
+        return new_slot, n_after, alive
 
 
 class Bound(Detector):
@@ -450,7 +764,6 @@ class Bound(Detector):
             raise ConfigError(f"bound: option profile: {exc}") from None
         self.status = self._status()
         self._dt: float | None = None
-        self._gains = np.empty((0, 2))
         self._models: dict[float, _Model] = {}
         self.reset_state()
 
@@ -543,36 +856,31 @@ class Bound(Detector):
             self._models[dt] = _Model(self._profile_, dt)
         return self._models[dt]
 
-    def gains(self, k: int) -> np.ndarray:
-        """The onboard heading filter's gain at frame k ≥ 1."""
-        if k > len(self._gains):
-            self._gains = heading_gains(self._profile_, self._dt, max(2 * k, 1024))
-        return self._gains[k - 1]
+    def gain_table(self, n: int) -> np.ndarray:
+        """The onboard heading filter's gains at frames 1..n (row k − 1: frame k)."""
+        return heading_gains(self._profile_, self._dt, n)
 
     def _set_rate(self, dt: float) -> None:
         if self._dt is None or abs(dt - self._dt) > 1e-9 * dt:
             self._dt = dt
-            self._gains = np.empty((0, 2))
 
     # -- streaming -----------------------------------------------------------------------
     def reset_state(self) -> None:
-        self._stream = None
+        self._stream: _Run | None = None
         self._first: tuple[float, dict[str, np.ndarray]] | None = None
-        self._last_t = math.nan
 
     def update(self, frame: Mapping[str, float]) -> float:
         t = float(frame["t"])
-        cols = {c: np.array([float(frame.get(c, math.nan))]) for c in COLUMNS}
+        cols = {c: np.array([[float(frame.get(c, math.nan))]]) for c in COLUMNS}
         if self._stream is None:
             if self._first is None:  # the frame rate is known from the second frame on
-                self._first, self._last_t = (t, cols), t
+                self._first = (t, cols)
                 return 0.0
             t0, first = self._first
             self._set_rate(t - t0)
             self._stream = _Run(self, 1)
-            self._stream.step(first, t0, t - t0)
-        dt, self._last_t = t - self._last_t, t
-        return float(self._stream.step(cols, t, dt)[0])
+            self._stream.feed(np.array([t0]), first)
+        return float(self._stream.feed(np.array([t]), cols)[0, 0])
 
     # -- batch -----------------------------------------------------------------------------
     def score_batch(self, obs: pd.DataFrame) -> np.ndarray:
@@ -645,13 +953,9 @@ class Bound(Detector):
         scores = np.zeros((n_frames, n_eps))
         if n_frames < 2:
             return scores
-        dt = float(t[1] - t[0])
-        self._set_rate(dt)
-        run = _Run(self, n_eps)
-        run.nis = [] if record else None
-        for k in range(n_frames):
-            step_dt = dt if k == 0 else float(t[k] - t[k - 1])
-            scores[k] = run.step({c: v[k] for c, v in cols.items()}, float(t[k]), step_dt)
+        self._set_rate(float(t[1] - t[0]))
+        run = _Run(self, n_eps, record=record)
+        scores = run.feed(t, cols)
         if record:
             keep = t - t[0] >= skip_s
             return [np.asarray(run.nis)[keep][:, e] for e in range(n_eps)]
