@@ -114,8 +114,9 @@ FINE = 8
 #: Frames × episodes of one block of the batch path (:meth:`_Run.feed`): bounds its memory
 #: (a few kB a cell) while keeping numpy's per-call cost small against the work.
 BLOCK_CELLS = 2048
-#: Up to this many episodes, the compass recursion runs on Python floats (:meth:`_Run._compass`).
-_FLOAT_LOOP_EPISODES = 8
+#: Up to this many episodes, the compass recursion runs on Python floats (:meth:`_Run._compass`)
+#: and the attack's signal is added to the innovations' traces in one product.
+_FLOAT_LOOP_EPISODES = _FEW_EPISODES = 8
 #: F's entries (row, column) that vary by frame (the others: :class:`_Run`'s ``_mats``).
 _F_VARY = (
     (EP, EP + 1, EP, EP + 1, SIG, EPSI, EPSI),
@@ -311,12 +312,12 @@ class _Block:
     computed for the block at once with the operations (and rounding) a frame-by-frame
     evaluation would use: transition F, noise Q, measurement rows H (zeroed where absent),
     z, what R adds to S, the absent mask, the state's heading increment, the position
-    reference's anchoring shift, the new candidates' directions, and the attack's signal d
-    on the measurements at each candidate slot (set by :meth:`_Run._schedule`)."""
+    reference's anchoring shift, the new candidates' directions, and the attack's offset
+    magnitude and rate at each candidate slot (set by :meth:`_Run._schedule`)."""
 
     __slots__ = (
         *("f", "q", "h", "z", "r_add", "absent", "dpsi", "shift", "shifted"),
-        *("unit", "d"),
+        *("unit", "signal", "gap"),
     )
 
 
@@ -364,6 +365,7 @@ class _Run:
         self.x = np.zeros((n, N_STATE))
         self._st = np.zeros((n, N_STATE, N_STATE))  # covariance, then −μ (see _feed_block)
         self._spare = np.zeros((n, N_STATE, N_STATE))
+        self._work = tuple(np.empty((n, N_STATE, c)) for c in (N_MEAS, N_MEAS, N_STATE))
         self.s_ref = np.zeros(n)
         self.p_ref = np.zeros((n, 2))
         self.anchored = np.zeros(n, dtype=bool)
@@ -418,7 +420,10 @@ class _Run:
         # negated (−μ, a row per slot): each product by F, H, S⁻¹ or the gain is one matmul
         # for both (row for row the same arithmetic as two), and −μ Hᵀ is ρ but for d.
         x, st, spare, vsum, qsum = self.x, self._st, self._spare, self.vsum, self.qsum
+        units = self.units
+        units_t = units.transpose(1, 2, 0)  # (E, S, 2)
         f, f_t, h, h_t = self._mats
+        work = self._work  # the products' outputs, reused frame after frame (no allocation)
         # Each frame sets only the entries that vary, through flat views (the fastest way
         # numpy sets scattered entries).
         f_flat, f_t_flat = f.reshape(n, -1), f_t.reshape(n, -1)
@@ -439,19 +444,33 @@ class _Run:
             st[:, N_STATE + slot] = 0.0
             vsum[:, slot] = 0.0
             qsum[:, slot] = 0.0
+            units[0][:, slot], units[1][:, slot] = blk.unit[0][i], blk.unit[1][i]
             if blk.shifted[i]:  # the position reference starts at the first fix
                 x[:, EP : EP + 2] -= blk.shift[i]
             used = int(n_after[i])
             rows = rows_before = N_STATE + used
             # One joint Kalman update, and the candidates' signatures through the same gain.
             h_flat[:, _H_FLAT] = h_t_flat[:, _H_FLAT_T] = blk.h[i]
-            both = _times(st[:, :rows], h_t, lone=h.transpose(0, 2, 1))  # [P Hᵀ; −μ Hᵀ]
-            ph, rho = both[:, :N_STATE], both[:, N_STATE:]
+            both = _times(st[:, :rows], h_t, work[0][:, :rows], h.transpose(0, 2, 1))
+            ph, rho = both[:, :N_STATE], both[:, N_STATE:]  # P Hᵀ, −μ Hᵀ
             s_mat = h @ ph
             s_mat.reshape(n, -1)[:, :: N_MEAS + 1] += blk.r_add[i]  # + R on the diagonal
             s_inv = np.linalg.inv(s_mat)
-            rho[:, :, :4] += blk.d[i][:, :used]  # ρ = d − μ Hᵀ (d is 0 on the other rows)
-            by_s_inv = _times(both, s_inv)  # [gain; ρ S⁻¹]
+            # ρ = d − μ Hᵀ: d is magnitude·u on the position rows, rate·u on the velocity
+            # rows (zero where a row is absent), nothing on the others.
+            if n > _FEW_EPISODES:  # row by row: long loops for numpy
+                for row, (a, b) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
+                    d = blk.signal[a][i, :used] * units[b][:, :used]
+                    if blk.gap[i]:
+                        d *= ~blk.absent[i, :, row, None]
+                    rho[:, :, row] += d
+            else:  # all four rows at once: fewer numpy calls
+                d = blk.signal[:, i, :used].T[None, :, :, None] * units_t[:, :used, None, :]
+                d = d.reshape(n, used, 4)
+                if blk.gap[i]:
+                    d *= ~blk.absent[i, :, None, :4]
+                rho[:, :, :4] += d
+            by_s_inv = _times(both, s_inv, work[1][:, :rows])  # [gain; ρ S⁻¹]
             gain = by_s_inv[:, :N_STATE]
             nu = blk.z[i] - np.einsum("emi,ei->em", h, x)
             w = np.einsum("emn,en->em", s_inv, nu)
@@ -461,7 +480,7 @@ class _Run:
             x += np.einsum("eim,em->ei", gain, nu)
             gain_t = _transposed(gain)
             lone = np.ascontiguousarray(gain).transpose(0, 2, 1) if used == 1 else None
-            by_gain = _times(both, gain_t, lone=lone)  # [P Hᵀ gainᵀ; ρ gainᵀ]
+            by_gain = _times(both, gain_t, work[2][:, :rows], lone)  # [P Hᵀ gainᵀ; ρ gainᵀ]
             cov = st[:, :N_STATE] - by_gain[:, :N_STATE].transpose(0, 2, 1)
             st[:, :N_STATE] = 0.5 * (cov + cov.transpose(0, 2, 1))
             st[:, N_STATE:rows] -= by_gain[:, N_STATE:]
@@ -497,6 +516,8 @@ class _Run:
             return np.concatenate([a, np.zeros((n, more, *tail))], axis=1)
 
         self._st, self._spare = pad(self._st, N_STATE), pad(self._spare, N_STATE)
+        rows = self._st.shape[1]
+        self._work = tuple(np.empty((n, rows, c)) for c in (N_MEAS, N_MEAS, N_STATE))
         self.vsum, self.qsum = pad(self.vsum), pad(self.qsum)
         self.units = np.concatenate([self.units, np.zeros((2, n, more))], axis=2)
         self.slot_t0 = np.concatenate([self.slot_t0, np.zeros(more)])
@@ -608,6 +629,7 @@ class _Run:
         h[..., 16] = h[..., 17] = h[..., 18] = -s_ref
         z[:, :, 6], r[:, :, 6] = cols["accel_lat"] - s_ref * gyro, m.accel2
         blk.absent = absent = ~np.isfinite(r)
+        blk.gap = absent[:, :, :4].any(axis=(1, 2))  # a position or velocity row absent
         if absent.any():
             h *= ~absent[:, :, _H_AT[0]]
             z[absent] = 0.0
@@ -665,15 +687,14 @@ class _Run:
     # -- the candidates' schedule -------------------------------------------------------------
     def _schedule(self, t: np.ndarray, blk: _Block) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For each frame of the block: the new candidate's slot, how many slots are in use
-        and which of them are alive (K, S); sets ``blk.d``, the attack's signal (K, E, S, 4)
-        on the GNSS position and velocity rows at each slot's candidate: magnitude·u and
-        rate·u, zero where a row is absent or no candidate is alive.
+        and which of them are alive (K, S); sets ``blk.signal``, the attack's offset
+        magnitude and rate (K, S) at each slot's candidate (zero where none is alive).
 
         A candidate is alive from its frame until a pruning drops it: the thinning of
         :func:`keep_candidate` (its slot's next occupant then starts) or the window, checked
         after each frame on the candidate's age in time then.
         """
-        n_frames, k0, n = len(t), self.k, self.n
+        n_frames, k0 = len(t), self.k
         frames = k0 + np.arange(n_frames)
         new_slot = _slot_of(frames)
         n_after = _slots_in_use(frames)
@@ -682,18 +703,15 @@ class _Run:
         if n_frames == 1:  # one frame (streaming): the carried state says it all
             s = int(new_slot[0])
             self.slot_t0[s], self.slot_over[s] = t[0], False
-            self.units[0, :, s], self.units[1, :, s] = blk.unit[0][0], blk.unit[1][0]
             t0 = self.slot_t0[:slots]
             alive = ~self.slot_over[None, :slots]
-            unit = self.units[:, None, :, :slots]
         else:
             first, period = _SLOT_FIRST[:slots], _SLOT_PERIOD[:slots]
             # Each slot's occupant at each frame: the frame it started (−1: none yet).
             ahead = frames[:, None] - first
             started = np.where(ahead >= 0, first + ahead // period * period, -1)
             in_block = started >= k0
-            src = np.maximum(started - k0, 0)
-            t0 = np.where(in_block, t[src], self.slot_t0[:slots])
+            t0 = np.where(in_block, t[np.maximum(started - k0, 0)], self.slot_t0[:slots])
             # Alive at frame i: started, and not pruned by the window after any frame of its
             # own before i (``prior``: the last frame of the block that pruned the slot's
             # candidate; ``earlier``: pruned in an earlier block).
@@ -702,25 +720,12 @@ class _Run:
             prior = np.concatenate([np.full((1, slots), -1), last_over[:-1]])
             earlier = ~in_block & self.slot_over[:slots]
             alive = (started >= 0) & (prior < started) & ~earlier
-            unit = np.stack(
-                [
-                    np.where(in_block[:, None, :], c[src].transpose(0, 2, 1), carried)
-                    for c, carried in zip(blk.unit, self.units[:, None, :, :slots], strict=True)
-                ]
-            )  # (2, K, E, S): east, north
             self.slot_t0[:slots] = t0[-1]
-            self.units[:, :, :slots] = unit[:, -1]
         # Pruned by the window after the frame (as one frame at a time: a NaN age prunes too).
         over = ~((t[-1] + self.m.dt) - t0.reshape(-1, slots)[-1] <= self.b.window_s)
         self.slot_over[:slots] = ~alive[-1] | over
         mag, rate = self.b.shape(np.where(alive, t[:, None] - t0, -1.0).ravel())
-        signal = (mag.reshape(n_frames, 1, slots), rate.reshape(n_frames, 1, slots))
-        blk.d = np.empty((n_frames, n, slots, 4))
-        for a in (0, 1):  # magnitude on the position rows, rate on the velocity rows
-            for b in (0, 1):
-                np.multiply(signal[a], unit[b], out=blk.d[..., 2 * a + b])
-        if blk.absent[:, :, :4].any():
-            blk.d *= ~blk.absent[:, :, None, :4]
+        blk.signal = np.stack([mag, rate]).reshape(2, n_frames, slots)
         return new_slot, n_after, alive
 
 
