@@ -55,6 +55,14 @@ first order in small errors, under three conditions: one truth row and one simul
 step per frame (``exact_kinematics``); an attack that adds m(τ)·u (a family that only
 gives ``magnitude``); nominal receiver quality. Otherwise the detector still runs, but
 :attr:`Bound.status` names why it is only a *reference*, and run tables say so.
+
+**How it is computed.** Episodes with the same times are stepped in lockstep (``score_many``;
+``score_batch`` is one of them), a block of frames at a time (:class:`_Run`): what does not
+depend on the filter's state is computed for the whole block, the per-frame loop holds only
+the Kalman recursion and the candidates' signatures, and the candidates live in fixed slots.
+Every value is computed with the floating-point operations, in the order, of the plain
+frame-by-frame recursion (tests/bound_reference.py), so the scores are the same to the bit
+for any block size, and streaming (blocks of one frame) equals batch.
 """
 
 from __future__ import annotations
