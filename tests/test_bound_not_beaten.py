@@ -23,11 +23,11 @@ from spoofbench.attacks import make_attack
 from spoofbench.detectors import builtin_detectors, make_detector
 from spoofbench.evaluation import (
     CalibrationSet,
-    FixedThreshold,
     TargetFalseAlarmRate,
     TestSet,
     bound_beaten,
     judge,
+    judge_grid,
 )
 from spoofbench.recipes import build_many, recipe
 from spoofbench.run_config import calibration_seeds
@@ -40,28 +40,6 @@ EPISODES = 6
 CALIBRATION_HOURS, TARGET = 0.4, 5.0
 
 
-@pytest.fixture(scope="module", params=["automotive", "rtk"])
-def world(request):
-    profile = request.param
-    sc = load_scenario("highway")
-    cal = [
-        recipe(sc, traffic, sensor_seed=sensor, profile=profile)
-        for traffic, sensor in calibration_seeds(0, EPISODES, CALIBRATION_HOURS, sc.duration_s)
-    ]
-    clean = [recipe(sc, s, profile=profile) for s in range(EPISODES)]
-    built = build_many([*clean, *cal], progress=False)
-    calibration = CalibrationSet(fit=built[EPISODES:])
-    rule = TargetFalseAlarmRate(TARGET)
-    competitors = []
-    for name in builtin_detectors():
-        det = make_detector(name)
-        if det.is_bound:
-            continue
-        judge(det, calibration, TestSet((), clean=built[:EPISODES]), rule)
-        competitors.append(det)
-    return sc, profile, calibration, built[:EPISODES], competitors
-
-
 def _cells():
     for family in FAMILIES:
         for rate in RATES:
@@ -70,25 +48,74 @@ def _cells():
         yield "ramp", rate, "truthful"
 
 
-@pytest.mark.parametrize(("family", "rate", "velocity"), list(_cells()))
-def test_no_builtin_detector_beats_the_bound(world, family, rate, velocity):
-    sc, profile, calibration, twins, competitors = world
-    attack = make_attack(family, rate=rate, velocity=velocity, onset_s=[20.0, 45.0])
-    attacked = build_many(
-        [recipe(sc, s, profile=profile, attack=attack) for s in range(EPISODES)], progress=False
-    )
-    test = TestSet(attacked, clean=twins)
-    bound = make_detector(
-        "bound", profile=profile, **type(make_detector("bound")).params_for_attack(attack)
-    )
-    results = [judge(bound, calibration, test, TargetFalseAlarmRate(TARGET))]
-    assert results[0].error is None and results[0].bound_status == "bound"
-    for det in competitors:
-        results.append(judge(det, None, test, FixedThreshold(det.threshold)))
-    assert all(r.error is None for r in results), [r.error for r in results if r.error]
-    assert bound_beaten(results) == []
-    if rate >= 0.5 and family != "step":
-        assert results[0].events["detection_rate"] == 1.0  # the bound sees what is there
+CELLS = list(_cells())
+
+
+def _attack(family: str, rate: float, velocity: str):
+    return make_attack(family, rate=rate, velocity=velocity, onset_s=[20.0, 45.0])
+
+
+@pytest.fixture(scope="class")
+def world(request):
+    """One profile's calibration, every cell's test set, and every built-in competitor
+    fitted and thresholded once on the calibration and judged on all the cells in one
+    :func:`judge_grid` (the clean twins, shared by the cells, scored once)."""
+    profile = request.cls.PROFILE
+    sc = load_scenario("highway")
+    cal = [
+        recipe(sc, traffic, sensor_seed=sensor, profile=profile)
+        for traffic, sensor in calibration_seeds(0, EPISODES, CALIBRATION_HOURS, sc.duration_s)
+    ]
+    clean = [recipe(sc, s, profile=profile) for s in range(EPISODES)]
+    attacked = [
+        recipe(sc, s, profile=profile, attack=_attack(*cell))
+        for cell in CELLS
+        for s in range(EPISODES)
+    ]
+    built = build_many([*clean, *cal, *attacked], progress=False)
+    twins, built = built[:EPISODES], built[EPISODES:]
+    calibration = CalibrationSet(fit=built[: len(cal)])
+    tests = {
+        cell: TestSet(built[len(cal) + k * EPISODES : len(cal) + (k + 1) * EPISODES], clean=twins)
+        for k, cell in enumerate(CELLS)
+    }
+    competitors = [make_detector(n) for n in builtin_detectors()]
+    competitors = [det for det in competitors if not det.is_bound]
+    rule = TargetFalseAlarmRate(TARGET)
+    grid = judge_grid(competitors, calibration, list(tests.values()), rule)
+    return profile, calibration, tests, dict(zip(CELLS, grid, strict=True))
+
+
+class Matrix:
+    """The matrix on one sensor profile (a class per profile: ``--dist loadscope`` gives
+    each to one worker, and each builds only its own profile's world)."""
+
+    PROFILE = ""
+
+    @pytest.mark.parametrize(("family", "rate", "velocity"), CELLS)
+    def test_no_builtin_detector_beats_the_bound(self, world, family, rate, velocity):
+        profile, calibration, tests, competitors = world
+        cell = family, rate, velocity
+        attack, test = _attack(*cell), tests[cell]
+        bound = make_detector(
+            "bound", profile=profile, **type(make_detector("bound")).params_for_attack(attack)
+        )
+        results = [judge(bound, calibration, test, TargetFalseAlarmRate(TARGET))]
+        assert results[0].error is None and results[0].bound_status == "bound"
+        assert competitors[cell], "no built-in competitor"
+        results += competitors[cell]
+        assert all(r.error is None for r in results), [r.error for r in results if r.error]
+        assert bound_beaten(results) == []
+        if rate >= 0.5 and family != "step":
+            assert results[0].events["detection_rate"] == 1.0  # the bound sees what is there
+
+
+class TestAutomotive(Matrix):
+    PROFILE = "automotive"
+
+
+class TestRtk(Matrix):
+    PROFILE = "rtk"
 
 
 CHEAT = '''

@@ -321,6 +321,7 @@ def test_cli_check_and_detectors():
 
 
 # -- the pre-flight ----------------------------------------------------------------------------
+@pytest.mark.alone  # a wall-clock limit: no other test beside it
 @pytest.mark.parametrize("cls", BUILTIN_DETECTORS, ids=lambda c: c.name)
 def test_quick_check_admits_every_builtin_in_seconds(cls):
     from spoofbench.detectors import make_detector

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import short_spec
 
 from spoofbench.attacks import make_attack
 from spoofbench.detectors import make_detector
@@ -102,12 +101,12 @@ def test_the_fit_recovers_the_noise_it_was_given():
 # -- a real run: the naive spoofer is caught, the consistent one is not ------------------------
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, cache_dir):
-    spec = short_spec(tmp_path_factory.mktemp("specs"), "highway", 90)
+    # The catalog highway: its drives are the ones other tests of the run simulate too.
     out = {}
     for rate in (0.2, 0.5):
         for velocity in ("truthful", "consistent"):
             config = RunConfig(
-                env=str(spec),
+                env="highway",
                 attack="ramp",
                 attack_options={"rate": rate, "onset_s": [15.0, 30.0], "velocity": velocity},
                 episodes=5,

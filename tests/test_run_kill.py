@@ -100,6 +100,7 @@ def interruptible():
     signal.signal(signal.SIGINT, previous)
 
 
+@pytest.mark.alone  # the signals' moments follow a measured run: no other test beside it
 @pytest.mark.filterwarnings("ignore::spoofbench.scoring.CalibrationWarning")
 @pytest.mark.usefixtures("interruptible")
 def test_killed_and_interrupted_runs_leave_one_complete_result(tmp_path, highway_short, cache_dir):
