@@ -225,7 +225,7 @@ def test_a_resolved_calibration_says_so_in_one_line(tmp_path):
 
 def _documented_columns() -> list[str]:
     """The `name` cells of the table under docs/scoring.md's 'Run tables'."""
-    text = (DOCS / "scoring.md").read_text().split("## Run tables", 1)[1]
+    text = (DOCS / "scoring.md").read_text().split("## Run tables", 1)[1].split("\n## ", 1)[0]
     return re.findall(r"^\| `([a-z_0-9]+)` \|", text, flags=re.M)
 
 
