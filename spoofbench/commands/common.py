@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from spoofbench.attacks import Attack, make_attack
@@ -143,7 +143,16 @@ def add_data_dir_option(parser: argparse._ActionsContainer, note: str = "") -> N
     )
 
 
-def add_attack_options(parser: argparse.ArgumentParser, *, default: str | None) -> None:
+def add_attack_options(
+    parser: argparse.ArgumentParser,
+    *,
+    default: str | None,
+    rate_type: Callable[[str], Any] | None = None,
+    rate_metavar: str | None = None,
+    rate_help: str = "attack rate: m/s (ramp, meander), m/s^2 (drift), m (step)",
+) -> None:
+    """The attack options every command shares; ``run`` passes its own ``--rate`` parser
+    (a list of rates) and help."""
     group = parser.add_argument_group("attack")
     group.add_argument(
         "--attack",
@@ -154,9 +163,10 @@ def add_attack_options(parser: argparse.ArgumentParser, *, default: str | None) 
     )
     group.add_argument(
         "--rate",
-        type=positive_float,
+        type=rate_type or positive_float,
         default=None,
-        help="attack rate: m/s (ramp, meander), m/s^2 (drift), m (step)",
+        metavar=rate_metavar,
+        help=rate_help,
     )
     onset = group.add_mutually_exclusive_group()
     onset.add_argument(

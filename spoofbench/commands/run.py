@@ -130,8 +130,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "cusum.k=0.3, meander.period_s=20; see below)",
     )
     add_plugin_option(parser)
-    add_attack_options(parser, default="ramp")
-    _take_rate_lists(parser)
+    add_attack_options(
+        parser,
+        default="ramp",
+        rate_type=rate_list,
+        rate_metavar="RATE[,RATE...]",
+        rate_help=(
+            "attack rate: m/s (ramp, meander), m/s^2 (drift), m (step); several "
+            "separated by commas score every rate on the same episodes and thresholds "
+            "and draw the curves (see 'curves' below)"
+        ),
+    )
     cal = parser.add_argument_group("calibration")
     cal.add_argument(
         "--target-far",
@@ -239,20 +248,6 @@ def rate_list(text: str) -> list[float]:
             )
         rates.append(rate)
     return rates
-
-
-def _take_rate_lists(parser: argparse.ArgumentParser) -> None:
-    """Let the shared ``--rate`` option of :func:`add_attack_options` take a list here
-    (the other commands build one episode, at one rate)."""
-    for action in parser._actions:  # argparse has no public look-up of an option
-        if "--rate" in action.option_strings:
-            action.type = rate_list
-            action.metavar = "RATE[,RATE...]"
-            action.help = (
-                "attack rate: m/s (ramp, meander), m/s^2 (drift), m (step); several "
-                "separated by commas score every rate on the same episodes and thresholds "
-                "and draw the curves (see 'curves' below)"
-            )
 
 
 # -- from arguments to a RunConfig -----------------------------------------------------------
