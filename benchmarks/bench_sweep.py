@@ -5,7 +5,7 @@ Prints, in one process, after the ``nn.LSTM`` reference line of
 
 1. the seconds per cell of one grid on 1 worker and on 2 local workers, and the parallel
    efficiency t1 / (2 · t2) (issue 12's goal: >= 80 %);
-2. the seconds per cell of that grid and of one twice its size (twice the attacks) on 2
+2. the seconds per cell of that grid and of one twice its size (twice the rates) on 2
    workers: a ratio near 1 means the cost grows linearly with the grid.
 
 A cell's cost is the whole sweep's (clean-episode emulation, calibration, cells, curves)
@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -35,20 +36,20 @@ from typing import Any
 
 from bench_liquid import reference_line
 
-from spoofbench.sweep import load_suite, run_sweep
+from spoofbench.sweep import cells, load_suite, run_sweep
 
-#: The benchmark grid: the 90 s highway, four cheap detectors and the bound, two rates
-#: per attack, both velocity models, ``--episodes`` per rate, 0.25 h of calibration.
+#: The benchmark grid: the 90 s highway, four cheap detectors and the bound, both velocity
+#: models, ``--episodes`` per rate, 0.25 h of calibration; ramp and drift at the first
+#: ``rates`` rates of these (the large grid has twice the small one's rates, so twice its
+#: cells and bound calibrations, of the same kind).
 DETECTORS = ["residual", "cusum", "nis", "ekf-gate", "bound"]
 ATTACKS = [
-    ("ramp", [0.2, 2.0]),
-    ("drift", [0.005, 0.05]),
-    ("meander", [0.2, 2.0]),
-    ("step", [2.0, 10.0]),
+    ("ramp", [0.2, 2.0, 0.5, 1.0]),
+    ("drift", [0.005, 0.05, 0.01, 0.02]),
 ]
 
 
-def suite_file(folder: Path, attacks: int, episodes: int) -> Path:
+def suite_file(folder: Path, rates: int, episodes: int) -> Path:
     lines = [
         'description = "bench_sweep grid"',
         'scenarios = ["highway"]',
@@ -58,21 +59,51 @@ def suite_file(folder: Path, attacks: int, episodes: int) -> Path:
         "calibration_hours = 0.25",
         "target_far_per_hour = 4.0",
     ]
-    for name, rates in ATTACKS[:attacks]:
-        lines += ["[[attacks]]", f'attack = "{name}"', f"rates = {rates!r}"]
-    path = folder / f"bench-{attacks}.toml"
+    for name, values in ATTACKS:
+        lines += ["[[attacks]]", f'attack = "{name}"', f"rates = {values[:rates]!r}"]
+    path = folder / f"bench-{rates}.toml"
     path.write_text("\n".join(lines) + "\n")
     return path
 
 
-def timed(suite: Any, workers: int, cache: str | None, folder: Path) -> tuple[float, int]:
-    """Wall seconds of one whole sweep into a fresh folder, and its cells."""
+def _cpu() -> float:
+    """CPU seconds of this process and of its finished children so far."""
+    me, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def timed(suite: Any, workers: int, cache: str | None, folder: Path) -> dict[str, Any]:
+    """Wall and CPU seconds of one whole sweep into a fresh folder, its cells and phases."""
     out = folder / f"out-{time.monotonic_ns()}"
-    start = time.perf_counter()
+    cells._EPISODES.clear()  # as in a fresh process: the clean episodes are emulated again
+    cpu, start = _cpu(), time.perf_counter()
     result = run_sweep(
         suite, out=out, figures=False, workers=workers, cache_dir=cache, progress=False
     )
-    return time.perf_counter() - start, result.cells_computed
+    return {
+        "wall": time.perf_counter() - start,
+        "cpu": _cpu() - cpu,
+        "cells": result.cells_computed,
+        "phases": result.timings_s,
+        "tasks": result.task_seconds,
+    }
+
+
+def scheduled(run: dict[str, Any], workers: int) -> float:
+    """Wall seconds a one-worker ``run`` would take on ``workers`` idle cores: each phase's
+    tasks (their measured durations, in the order they ran) handed to the first free
+    worker, everything else (emulation, bookkeeping, curves) kept serial."""
+    total = run["wall"]
+    for durations in run["tasks"].values():
+        free = [0.0] * workers
+        for d in durations:
+            i = free.index(min(free))
+            free[i] += d
+        total += max(free) - sum(durations)
+    return total
 
 
 def estimate(name: str, workers: int, cache: str | None) -> None:
@@ -166,28 +197,38 @@ def main() -> None:
         small = load_suite(suite_file(folder, 2, args.episodes))
         large = load_suite(suite_file(folder, 4, args.episodes))
         run_sweep(large, out=folder / "prime", figures=False, cache_dir=args.cache, progress=False)
-        best: dict[str, float] = {}
-        cells: dict[str, int] = {}
+        best: dict[str, dict[str, Any]] = {}
         for _ in range(args.repeats):
             for label, suite, workers in (
                 ("small, 1 worker", small, 1),
                 ("small, 2 workers", small, 2),
                 ("large, 2 workers", large, 2),
             ):
-                seconds, n = timed(suite, workers, args.cache, folder)
-                best[label] = min(best.get(label, seconds), seconds)
-                cells[label] = n
-    per_cell = {k: best[k] / cells[k] for k in best}
+                run = timed(suite, workers, args.cache, folder)
+                if label not in best or run["wall"] < best[label]["wall"]:
+                    best[label] = run
     print(
         f"grid: highway 90 s, {args.episodes} episodes per rate, detectors "
-        f"{', '.join(DETECTORS)}, both velocity models; small = {cells['small, 1 worker']} "
-        f"cells ({', '.join(a for a, _ in ATTACKS[:2])}), large = "
-        f"{cells['large, 2 workers']} cells (all four attacks); best of {args.repeats}"
+        f"{', '.join(DETECTORS)}, both velocity models, ramp and drift; small = "
+        f"{best['small, 1 worker']['cells']} cells (2 rates each), large = "
+        f"{best['large, 2 workers']['cells']} cells (4 rates each); best of "
+        f"{args.repeats}; load average before: {os.getloadavg()[0]:.1f}"
     )
-    for label in best:
-        print(f"  {label:<17} {best[label]:7.1f} s  {per_cell[label]:6.3f} s/cell")
-    efficiency = best["small, 1 worker"] / (2 * best["small, 2 workers"])
+    per_cell = {k: v["wall"] / v["cells"] for k, v in best.items()}
+    for label, run in best.items():
+        phases = ", ".join(f"{k} {v:.1f}" for k, v in run["phases"].items())
+        print(
+            f"  {label:<17} {run['wall']:7.1f} s wall  {per_cell[label]:6.3f} s/cell  "
+            f"cpu {run['cpu']:6.1f} s  ({phases})"
+        )
+    one, two = best["small, 1 worker"], best["small, 2 workers"]
+    efficiency = one["wall"] / (2 * two["wall"])
     print(f"  parallel efficiency 1 -> 2 workers: {efficiency:.0%} (goal >= 80 %)")
+    bound = one["wall"] / (2 * scheduled(one, 2))
+    print(
+        f"  the same tasks scheduled on 2 idle cores: {bound:.0%} (the 1-worker tasks' own "
+        "durations; what contention for the cores costs is the difference)"
+    )
     ratio = per_cell["large, 2 workers"] / per_cell["small, 2 workers"]
     print(f"  cost per cell, large / small grid: {ratio:.2f} (1.00 = linear in grid size)")
 

@@ -33,9 +33,9 @@ import pandas as pd
 from spoofbench.sweep.suite import FORMAT, CalibrationJob, CellTask
 
 #: Episodes a worker keeps (clean ones, its own or inherited from the parent before the
-#: fork, and attacked ones), in frames; the least recently used are dropped first. Two
-#: million frames are about 0.6 GB; the default suite's tasks of one attack and velocity
-#: share about 1.2 million.
+#: fork, and attacked ones), in frames; the least recently used are dropped first. An
+#: episode frame is about 200 bytes, so two million are 0.4 GB; the default suite's tasks
+#: of one attack and velocity share about 1.2 million.
 CACHE_FRAMES = 2_000_000
 _EPISODES: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
 
@@ -232,6 +232,7 @@ def score_task(payload: Mapping[str, Any]) -> list[dict[str, Any]]:
     some of its cells are wanted, so that a resumed task computes exactly what an
     uninterrupted one did.
     """
+    from spoofbench.detectors import DETECTORS
     from spoofbench.evaluation import DetectorResult, TestSet, judge_grid
 
     task: CellTask = payload["task"]
@@ -260,9 +261,12 @@ def score_task(payload: Mapping[str, Any]) -> list[dict[str, Any]]:
             cal = calibrations[cal_key]
             record = cal["record"]
             if record["error"] is not None:
+                cls = DETECTORS.get(task.detector)
                 results = [
                     DetectorResult(
                         name=c.detector,
+                        description=getattr(cls, "description", ""),
+                        is_bound=bool(cls.is_bound),
                         params=dict(record["params"]),
                         error=record["error"],
                         threshold_rule=record["threshold_rule"] or "",

@@ -54,6 +54,10 @@ class SweepResult:
     executor: str = ""
     workers: int = 0
     timings_s: dict[str, float] = field(default_factory=dict)
+    #: Per phase, the seconds between one task's result and the next, in the order the
+    #: results came: on one worker, each task's own duration (benchmarks/bench_sweep.py
+    #: schedules them onto more workers).
+    task_seconds: dict[str, list[float]] = field(default_factory=dict)
     report: dict[str, Any] = field(default_factory=dict)
 
 
@@ -146,6 +150,8 @@ def _run(
             jobs.append(job)
         else:
             calibrations[job.key] = found
+    # The costliest calibrations first: every one must finish before any cell starts.
+    jobs.sort(key=lambda j: -_relative_cost(j.detector))
     todo = {c.key for c in plan.cells if store.read_cell(c.key, fingerprint) is None}
     tasks = [t for t in plan.tasks if any(c.key in todo for c in t.cells)]
     result.calibrations_reused = len(plan.jobs) - len(jobs)
@@ -180,7 +186,11 @@ def _run(
     with tqdm(
         total=len(payloads), desc="calibrating", unit="detector", disable=not progress
     ) as bar:
+        last = time.perf_counter()
         for i, done in runner.run(work.calibrate_job, payloads):
+            now = time.perf_counter()
+            result.task_seconds.setdefault("calibration", []).append(now - last)
+            last = now
             store.write_calibration(done["record"], done["blob"])
             calibrations[jobs[i].key] = {"record": done["record"], "blob": done["blob"]}
             bar.update(1)
@@ -220,7 +230,11 @@ def _run(
             }
         )
     with tqdm(total=len(todo), desc="cells", unit="cell", disable=not progress) as bar:
+        last = time.perf_counter()
         for _, records in runner.run(work.score_task, payloads):
+            now = time.perf_counter()
+            result.task_seconds.setdefault("cells", []).append(now - last)
+            last = now
             for record in records:
                 store.write_cell(record)
                 result.cells_computed += 1
@@ -234,15 +248,18 @@ def _rule(suite: Suite) -> Any:
     return run_rule(suite.threshold_rule, suite.target_far_per_hour)
 
 
-def _cost(task: Any) -> float:
-    """Frames a task scores, weighted by the detectors' relative cost (the costliest
-    tasks start first)."""
+def _relative_cost(detector: str) -> float:
     from spoofbench.detectors import DETECTORS
 
-    frames = task.scenario.duration_s * task.scenario.gnss_hz
-    return frames * sum(
-        getattr(DETECTORS.get(c.detector), "relative_cost", 1.0) for c in task.cells
-    )
+    cost = getattr(DETECTORS.get(detector), "relative_cost", 1.0)
+    return float(cost) if isinstance(cost, int | float) else 1.0
+
+
+def _cost(task: Any) -> float:
+    """Frames a task scores (its attacked episodes and the clean twins), weighted by its
+    detector's relative cost: the costliest tasks of a group start first."""
+    frames = task.scenario.duration_s * task.scenario.gnss_hz * (len(task.cells) + 1)
+    return frames * _relative_cost(task.detector)
 
 
 def _episodes(

@@ -47,20 +47,13 @@ FIGURES: dict[str, str] = {
 
 
 def curves_table(plan: Plan, records: Mapping[str, dict[str, Any]]) -> pd.DataFrame:
-    """Every finished cell's curve row, coordinates first, in grid order."""
+    """Every finished cell's curve row, coordinates first: per (scenario, profile, attack,
+    velocity, seed block) in grid order, rates ascending, detectors in the suite's order."""
     from spoofbench.curves import CURVE_COLUMNS, curve_rows
 
     suite = plan.suite
-    frames = []
+    grouped: dict[tuple, tuple[dict[str, Any], dict[float, dict[str, Any]]]] = {}
     for task in plan.tasks:
-        by_rate: dict[float, list[Any]] = {}
-        for cell in task.cells:
-            record = records.get(cell.key)
-            if record is not None:
-                by_rate.setdefault(cell.rate, []).append(result_from_record(record))
-        if not by_rate:
-            continue
-        curve = curve_rows(by_rate, horizon_s=suite.horizon_s)
         coords = {
             "scenario": task.scenario.name,
             "profile": task.profile,
@@ -68,6 +61,19 @@ def curves_table(plan: Plan, records: Mapping[str, dict[str, Any]]) -> pd.DataFr
             "velocity": task.velocity,
             "seed": task.seed,
         }
+        _, by_rate = grouped.setdefault(task.group, (coords, {}))
+        for cell in task.cells:
+            record = records.get(cell.key)
+            if record is not None:
+                by_rate.setdefault(cell.rate, {})[cell.detector] = result_from_record(record)
+    frames = []
+    for coords, by_rate in grouped.values():
+        if not by_rate:
+            continue
+        ordered = {
+            rate: [per[d] for d in suite.detectors if d in per] for rate, per in by_rate.items()
+        }
+        curve = curve_rows(ordered, horizon_s=suite.horizon_s)
         for i, (name, value) in enumerate(coords.items()):
             curve.insert(i, name, value)
         frames.append(curve)

@@ -28,6 +28,16 @@ from spoofbench import atomic
 from spoofbench.errors import ConfigError
 from spoofbench.sweep.suite import FORMAT
 
+#: What a sweep's folder may hold (a folder holding anything else is not a sweep's).
+SWEEP_NAMES: tuple[str, ...] = (
+    "sweep.json",
+    "cells",
+    "calibration",
+    "curves.csv",
+    "mdr.csv",
+    "figures",
+)
+
 
 class SweepStore:
     """One sweep's results folder (``lock()`` before writing)."""
@@ -47,7 +57,7 @@ class SweepStore:
             raise ConfigError(f"--out {self.folder}: is a file; give a folder for the sweep")
         if not path.is_file():
             others = [p.name for p in self.folder.iterdir()] if self.folder.is_dir() else []
-            strays = sorted(set(others) - {"cells", "calibration"})
+            strays = sorted(set(others) - set(SWEEP_NAMES))
             if strays:
                 raise ConfigError(
                     f"--out {self.folder}: holds files that are not a sweep's "
