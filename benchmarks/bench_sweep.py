@@ -219,7 +219,7 @@ def main() -> None:
         phases = ", ".join(f"{k} {v:.1f}" for k, v in run["phases"].items())
         print(
             f"  {label:<17} {run['wall']:7.1f} s wall  {per_cell[label]:6.3f} s/cell  "
-            f"cpu {run['cpu']:6.1f} s  ({phases})"
+            f"cpu {run['cpu']:6.1f} s = {run['cpu'] / run['wall']:.2f} cores  ({phases})"
         )
     one, two = best["small, 1 worker"], best["small, 2 workers"]
     efficiency = one["wall"] / (2 * two["wall"])

@@ -104,6 +104,21 @@ def test_a_bad_suite_is_one_line_naming_what_is_wrong(tmp_path, highway_short, c
     assert needle in _bad(tmp_path, highway_short, **changes)
 
 
+def test_plan_prints_the_size_and_report_needs_a_sweep(tmp_path, highway_short, capsys):
+    path = write_suite(tmp_path, "tiny", tiny_table(highway_short))
+    assert main(["sweep", "--suite", str(path), "--plan"]) == 0
+    shown = {
+        key.strip(): int(value.replace(",", ""))
+        for key, value in (line.split(":") for line in capsys.readouterr().out.splitlines())
+    }
+    assert shown["cells"] == 12 and shown["calibrations"] == 6 and shown["tasks"] == 8
+    assert not (tmp_path / "results").exists()
+    out = tmp_path / "nothing"
+    assert main(["sweep", "--suite", str(path), "--report", "--out", str(out)]) == 2
+    assert "holds no sweep (no sweep.json); run the sweep first" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_the_command_prints_a_bad_suite_in_one_line(tmp_path, highway_short, capsys):
     path = write_suite(tmp_path, "bad", tiny_table(highway_short, scenarios=["nowhere"]))
     assert main(["sweep", "--suite", str(path), "--no-progress"]) == 2

@@ -107,6 +107,11 @@ def run_sweep(
     fingerprint = code_fingerprint()
     result = SweepResult(suite, folder, figures_dir, plan.size())
     if report_only:
+        if not (folder / "sweep.json").is_file():
+            raise ConfigError(
+                f"--report: {folder} holds no sweep (no sweep.json); run the sweep first, "
+                "or give its folder with --out"
+            )
         records = {c.key: store.read_cell(c.key, fingerprint) for c in plan.cells}
         result.missing = len(missing_cells(plan, records))
         result.report = write_report(plan, records, folder, figures_dir)
