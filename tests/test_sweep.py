@@ -201,6 +201,30 @@ def test_a_cell_is_what_the_core_gives_with_the_calibrated_threshold(swept, cach
     assert stored["events"]["n_events"] == 2
 
 
+def test_a_detector_that_cannot_be_pickled_is_refitted_to_the_same_cells(swept, cache_dir):
+    """The fallback for an unpicklable detector: refit on the same calibration drives,
+    threshold still frozen; it gives the cells the pickled detector gave."""
+    from spoofbench.provenance import code_fingerprint
+    from spoofbench.sweep.cells import dumps_detector, score_task
+    from spoofbench.sweep.driver import task_payload
+    from spoofbench.sweep.store import SweepStore
+
+    suite, out, cells = swept
+    plan = suite.plan()
+    task = next(t for t in plan.tasks if t.detector == "cusum")
+    store = SweepStore(out)
+    found = store.read_calibration(task.calibration, code_fingerprint())
+    assert found is not None and found["blob"] is not None
+    refit = {task.calibration: {**found, "blob": None}}  # as if pickling had failed
+    todo = {c.key for c in task.cells}
+    payload = task_payload(plan, task, todo, refit, str(cache_dir), code_fingerprint())
+    records = score_task(payload)
+    assert sorted(r["key"] for r in records) == sorted(todo)
+    for record in records:
+        assert atomic.dumps_json(record) + "\n" == cells[f"{record['key']}.json"].decode()
+    assert dumps_detector(lambda: None) is None  # what "cannot be pickled" means here
+
+
 def test_curves_mdr_and_figures_come_from_the_cells(swept):
     suite, out, cells = swept
     curves = pd.read_csv(out / "curves.csv")

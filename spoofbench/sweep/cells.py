@@ -219,6 +219,7 @@ def _fitted(job: Mapping[str, Any], payload: Mapping[str, Any]) -> Any:
     det = make_detector(job["detector"], **job["params"])
     episodes = clean_episodes(job["scenario"], job["profile"], job["pairs"], payload["cache_dir"])
     det.fit([ep.observations() for ep in episodes])
+    det.threshold = float(job["record"]["threshold"])  # as calibrate() left the pickled one
     return det
 
 

@@ -203,37 +203,15 @@ def _run(
     result.timings_s["calibration"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    by_key = {job.key: job for job in plan.jobs}
     # Tasks that share episodes run together (a worker's cache keeps them); within such a
     # group the costliest start first, so that no worker starts the longest task last.
     groups: dict[tuple, int] = {}
     for task in tasks:
         groups.setdefault(task.group, len(groups))
     ordered = sorted(tasks, key=lambda t: (groups[t.group], -_cost(t)))
-    payloads = []
-    for task in ordered:
-        used = {c.calibration for c in task.cells}
-        payloads.append(
-            {
-                "task": task,
-                "wanted": sorted(c.key for c in task.cells if c.key in todo),
-                "calibrations": {
-                    k: {
-                        **calibrations[k],
-                        "detector": by_key[k].detector,
-                        "params": by_key[k].params,
-                        "scenario": by_key[k].scenario,
-                        "profile": by_key[k].profile,
-                        "pairs": pairs[by_key[k].scenario.spec_hash],
-                    }
-                    for k in used
-                },
-                "episodes": suite.episodes,
-                "cache_dir": cache_dir,
-                "fingerprint": fingerprint,
-                "settings": suite.settings(),
-            }
-        )
+    payloads = [
+        task_payload(plan, task, todo, calibrations, cache_dir, fingerprint) for task in ordered
+    ]
     with tqdm(total=len(todo), desc="cells", unit="cell", disable=not progress) as bar:
         last = time.perf_counter()
         for _, records in runner.run(work.score_task, payloads):
@@ -245,6 +223,41 @@ def _run(
                 result.cells_computed += 1
             bar.update(len(records))
     result.timings_s["cells"] = time.perf_counter() - clock
+
+
+def task_payload(
+    plan: Plan,
+    task: Any,
+    todo: set[str],
+    calibrations: dict[str, dict[str, Any]],
+    cache_dir: str | None,
+    fingerprint: str,
+) -> dict[str, Any]:
+    """What :func:`spoofbench.sweep.cells.score_task` gets for ``task``: the task, its
+    cells still to do, its frozen calibration (record, pickled detector, and what a refit
+    would need), and the settings its records carry."""
+    suite = plan.suite
+    jobs = {job.key: job for job in plan.jobs}
+    used = {c.calibration for c in task.cells}
+    return {
+        "task": task,
+        "wanted": sorted(c.key for c in task.cells if c.key in todo),
+        "calibrations": {
+            k: {
+                **calibrations[k],
+                "detector": jobs[k].detector,
+                "params": jobs[k].params,
+                "scenario": jobs[k].scenario,
+                "profile": jobs[k].profile,
+                "pairs": suite.calibration_pairs(jobs[k].scenario),
+            }
+            for k in used
+        },
+        "episodes": suite.episodes,
+        "cache_dir": cache_dir,
+        "fingerprint": fingerprint,
+        "settings": suite.settings(),
+    }
 
 
 def _rule(suite: Suite) -> Any:
