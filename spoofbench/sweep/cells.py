@@ -12,7 +12,8 @@ is pickled with the threshold. A test task unpickles it and judges it with
 :class:`~spoofbench.evaluation.FrozenThreshold`, with no calibration data (no refit). A
 detector that cannot be pickled is refitted in the test task on the same calibration
 drives instead (``fit`` is deterministic: the conformance check requires it), and its
-threshold is still the frozen one.
+threshold is still the frozen one: the learned detectors, whose fitted streamers hold
+closures, take that path (their fit loads the checkpoint of the data's rate).
 """
 
 from __future__ import annotations

@@ -172,7 +172,7 @@ def _run(
         return
 
     clock = time.perf_counter()
-    _episodes(plan, jobs, tasks, runner, cache_dir, progress)
+    _episodes(plan, jobs, tasks, calibrations, runner, cache_dir, progress)
     result.timings_s["episodes"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
@@ -284,12 +284,15 @@ def _episodes(
     plan: Plan,
     jobs: list[Any],
     tasks: list[Any],
+    calibrations: dict[str, dict[str, Any]],
     runner: Any,
     cache_dir: str | None,
     progress: bool,
 ) -> None:
     """Simulate the trajectories the pending work needs; with local workers, also build
-    the clean episodes here so that the forked workers inherit them."""
+    the clean episodes here so that the forked workers inherit them (the calibration
+    drives too where a pending calibration, or a finished one whose detector is refitted
+    in its tasks, needs them)."""
     suite = plan.suite
     wanted: dict[tuple[str, str], tuple[Any, str, list[tuple[int, int]]]] = {}
 
@@ -301,6 +304,9 @@ def _episodes(
         need(job.scenario, job.profile, suite.calibration_pairs(job.scenario))
     for task in tasks:
         need(task.scenario, task.profile, [(s, s) for s in suite.test_seeds(task.seed)])
+        found = calibrations.get(task.calibration)
+        if found is not None and found["blob"] is None and found["record"]["error"] is None:
+            need(task.scenario, task.profile, suite.calibration_pairs(task.scenario))
     if runner.shares_memory:
         for scenario, profile, pairs in wanted.values():
             work.clean_episodes(
