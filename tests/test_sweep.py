@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 
 import pandas as pd
@@ -277,6 +278,16 @@ def test_a_rerun_skips_finished_cells_and_recomputes_only_what_is_missing_or_sta
     before = (out / "curves.csv").read_bytes()
     report = run_sweep(suite, out=out, report_only=True, figures=False)
     assert report.missing == 0 and (out / "curves.csv").read_bytes() == before
+    # Cells of other code are not reported as this code's: a report of none is refused
+    # and the curves stay as they were.
+    other = out.parent / "other-code"
+    shutil.copytree(out, other)
+    for path in (other / "cells").glob("*.json"):
+        record = json.loads(path.read_text())
+        atomic.write_json(path, {**record, "code_fingerprint": "0" * 16})
+    with pytest.raises(ConfigError, match="computed by other spoofbench code"):
+        run_sweep(suite, out=other, report_only=True, figures=False)
+    assert (other / "curves.csv").read_bytes() == before
 
 
 def test_pooled_seed_blocks_add_their_events(swept):

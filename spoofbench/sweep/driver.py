@@ -114,6 +114,18 @@ def run_sweep(
             )
         records = {c.key: store.read_cell(c.key, fingerprint) for c in plan.cells}
         result.missing = len(missing_cells(plan, records))
+        if result.missing == len(plan.cells):
+            stale = sum(store.cell_path(c.key).is_file() for c in plan.cells)
+            why = (
+                f"its {stale} cell file(s) were computed by other spoofbench code (code "
+                f"fingerprint {fingerprint} now)"
+                if stale
+                else "it holds no cell of this suite"
+            )
+            raise ConfigError(
+                f"--report: {folder}: {why}; rerun the sweep without --report to compute "
+                "them (its curves, MDR and figures are left as they are)"
+            )
         result.report = write_report(plan, records, folder, figures_dir)
         return result
 
