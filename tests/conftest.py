@@ -18,6 +18,7 @@ import contextlib
 import fcntl
 import os
 import re
+import signal
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -58,6 +59,17 @@ def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
 def highway_short(tmp_path_factory: pytest.TempPathFactory) -> Path:
     # Each worker writes its own copy; the cache key hashes the content, so all share.
     return short_spec(tmp_path_factory.mktemp("specs"), "highway", 20)
+
+
+@pytest.fixture
+def interruptible() -> Iterator[None]:
+    """Subprocesses take Ctrl-C as a terminal gives it: a test process started in the
+    background may ignore SIGINT, and an ignored signal stays ignored in its children, so
+    a handler is set here (exec gives the child the default, which Python turns into
+    ``KeyboardInterrupt``)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
 
 
 # -- parallel runs (pytest-xdist) -------------------------------------------------------------

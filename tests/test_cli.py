@@ -376,6 +376,7 @@ def test_a_broken_attack_plugin_is_one_line_naming_it(
     assert not (tmp_path / "ep.csv").exists()
 
 
+@pytest.mark.usefixtures("interruptible")
 def test_ctrl_c_while_the_command_line_is_read_is_one_line_and_130(tmp_path) -> None:
     """A real SIGINT while a --plugin imports (parse time, before the command runs)."""
     started = tmp_path / "started"

@@ -154,8 +154,9 @@ def test_a_minimal_plugin_with_undeclared_uses_passes_and_is_told_its_columns(ow
         def update(self, frame):
             return max(0.0, frame["speed"] - 30.0) + 0.0 * frame["gnss_hdop"]
 
-    register_detector("speedy", Speedy)
-    report = check_detector("speedy")
+    # A name no other test module registers (tests/test_leaderboard.py's plugin is "speedy").
+    register_detector("minimal-speedy", Speedy)
+    report = check_detector("minimal-speedy")
     assert report.passed, str(report)
     reason = report["uses"].reason
     assert reason.startswith("undeclared")

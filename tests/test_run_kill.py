@@ -89,17 +89,6 @@ def _measured(folder: Path) -> bytes:
     return dumps_json({k: v for k, v in data.items() if k not in PER_EXECUTION}).encode()
 
 
-@pytest.fixture
-def interruptible():
-    """The runs take Ctrl-C as a terminal gives it: a test process started in the
-    background may ignore SIGINT, and an ignored signal stays ignored in its children, so
-    a handler is set here (exec gives the child the default, which Python turns into
-    ``KeyboardInterrupt``)."""
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-    yield
-    signal.signal(signal.SIGINT, previous)
-
-
 @pytest.mark.alone  # the signals' moments follow a measured run: no other test beside it
 @pytest.mark.filterwarnings("ignore::spoofbench.scoring.CalibrationWarning")
 @pytest.mark.usefixtures("interruptible")
