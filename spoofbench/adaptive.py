@@ -71,7 +71,7 @@ from spoofbench.parallel import fork_map
 from spoofbench.provenance import package_versions
 from spoofbench.recipes import build_many, recipe
 from spoofbench.run_config import RATE_LIMITS, calibration_seeds
-from spoofbench.runner import _context_params, quick_check_uncertified, resolve_detectors
+from spoofbench.runner import context_params, quick_check_uncertified, resolve_detectors
 from spoofbench.scoring import CONFIDENCE, bootstrap_median_interval
 from spoofbench.world import load_scenario
 
@@ -603,7 +603,7 @@ def adaptive_report(
     ramp_eps = [ramp.apply(ep) for ep in clean] if budget.max_rate_mps > 0 else None
     dets = []
     for n in names:
-        det = make_detector(n, **_context_params(n, ramp, sc, profile))
+        det = make_detector(n, **context_params(n, ramp, sc, profile))
         if det.is_bound:
             det.status = BOUND_REFERENCE  # read by the core into the row's bound_status
         dets.append(det)

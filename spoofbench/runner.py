@@ -512,7 +512,7 @@ def run(
 def _make(name: str, attack: Any, scenario: Any, config: RunConfig) -> Detector:
     """Detector ``name`` as the run scores it: its context (a bound is told ``attack``),
     then the user's ``--param`` values."""
-    params = _context_params(name, attack, scenario, config.profile)
+    params = context_params(name, attack, scenario, config.profile)
     return make_detector(name, **{**params, **config.params.get(name, {})})
 
 
@@ -603,8 +603,10 @@ def _preload() -> None:
     import sklearn.metrics  # noqa: F401
 
 
-def _context_params(name: str, attack: Any, scenario: Any, profile: str | None) -> dict[str, Any]:
-    """Bounds are told the true attack and sensor models; competitors are told nothing."""
+def context_params(name: str, attack: Any, scenario: Any, profile: str | None) -> dict[str, Any]:
+    """The parameters detector ``name`` is told about this run: a bound the true attack
+    and sensor models; competitors nothing. One helper for every caller (the runner, the
+    sweep, the adaptive track)."""
     cls = DETECTORS.get(name)
     if not cls.is_bound:
         return {}

@@ -29,20 +29,20 @@ def suite_with(sweep: Sweep, name: str, params: Mapping[str, Any], plugins: Sequ
     """The sweep's suite (as ``sweep.json`` recorded it) with detector ``name`` added,
     with ``params``, and ``plugins`` (script paths or modules that register it) added to
     the suite's own, so a rerun of the recorded suite finds the detector again."""
-    from spoofbench.sweep.suite import _suite_from_table
+    from spoofbench.sweep.suite import suite_from_table
 
     table = copy.deepcopy(sweep.meta.get("suite"))
     if not isinstance(table, dict):
         raise ConfigError(f"{sweep.folder / 'sweep.json'}: records no suite table; rerun the sweep")
     where = f"suite {sweep.suite!r} (as recorded in {sweep.folder / 'sweep.json'})"
-    recorded = _suite_from_table(sweep.suite, table, sweep.folder / "sweep.json", where)
+    recorded = suite_from_table(sweep.suite, table, sweep.folder / "sweep.json", where)
     table["detectors"] = [*recorded.detectors, name]
     if params:
         table["params"] = {**table.get("params", {}), name: dict(params)}
     extra = [p for p in plugins if p not in table.get("plugins", [])]
     if extra:
         table["plugins"] = [*table.get("plugins", []), *extra]
-    return _suite_from_table(sweep.suite, table, sweep.folder / "sweep.json", where)
+    return suite_from_table(sweep.suite, table, sweep.folder / "sweep.json", where)
 
 
 def score_on_sweep(

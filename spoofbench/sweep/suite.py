@@ -183,10 +183,10 @@ class Suite:
 
     def detector_params(self, name: str, attack: Any, scenario: Any, profile: str) -> dict:
         """A detector's parameters: the suite's, and for a bound the attack and sensor
-        model it is told (runner._context_params)."""
-        from spoofbench.runner import _context_params
+        model it is told (runner.context_params)."""
+        from spoofbench.runner import context_params
 
-        return {**_context_params(name, attack, scenario, profile), **self.params.get(name, {})}
+        return {**context_params(name, attack, scenario, profile), **self.params.get(name, {})}
 
     def plan(self) -> Plan:
         """Expand the grid into calibration jobs and test tasks with their cells."""
@@ -361,7 +361,7 @@ def load_suite(name_or_path: str | Path) -> Suite:
     """Load and validate a suite by catalog name (``smoke``) or ``.toml`` path."""
     name, table, path = catalog.resolve("suites", name_or_path)
     where = f"suite {name!r} ({path})"
-    return _suite_from_table(name, table, path, where)
+    return suite_from_table(name, table, path, where)
 
 
 def _is_number(value: Any) -> bool:
@@ -392,7 +392,9 @@ def _number(table: Mapping[str, Any], key: str, where: str, default: float, ok: 
     return float(value)
 
 
-def _suite_from_table(name: str, table: dict[str, Any], path: Path, where: str) -> Suite:
+def suite_from_table(name: str, table: dict[str, Any], path: Path, where: str) -> Suite:
+    """A validated :class:`Suite` from a parsed TOML table (``where`` names it in errors);
+    also how a recorded suite (``sweep.json``) is read back."""
     from spoofbench.run_config import THRESHOLD_RULES, load_plugins
 
     for key in table:
