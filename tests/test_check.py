@@ -39,6 +39,7 @@ def statuses(report: CheckReport) -> dict[str, str]:
     return {r.name: r.status for r in report.results}
 
 
+@pytest.mark.alone  # the latency check's budget is wall-clock: no other test beside it
 @pytest.mark.parametrize("cls", BUILTIN_DETECTORS, ids=lambda c: c.name)
 def test_every_builtin_detector_passes(cls):
     report = check_detector(cls.name)
