@@ -253,3 +253,40 @@ def test_one_episode_with_several_events_resamples_its_events():
     events = judge_scores("timed", [scores], TestSet([one]), 0.5).events
     assert events["median_delay_s"] == pytest.approx(0.9)
     assert events["median_delay_s_low"] < 0.9 < events["median_delay_s_high"]
+
+
+def _events(rate: float, low: float, high: float, delay: float, d_low: float, d_high: float):
+    return {
+        "detection_rate": rate,
+        "detection_rate_low": low,
+        "detection_rate_high": high,
+        "median_delay_s": delay,
+        "median_delay_s_low": d_low,
+        "median_delay_s_high": d_high,
+    }
+
+
+def test_an_early_median_over_fewer_detections_does_not_beat_the_bound():
+    """The default sweep's slow ramp: doppler detects 2 of 20 (median 56 s), the bound all
+    20 (median 84 s). Conditional medians over different subsets are no evidence."""
+    from spoofbench.evaluation import DetectorResult, beats_bound
+
+    bound = DetectorResult(
+        name="bound",
+        is_bound=True,
+        bound_status="bound",
+        events=_events(1.0, 0.84, 1.0, 84, 77, 99),
+    )
+    few = DetectorResult(name="few", events=_events(0.1, 0.03, 0.30, 56, 49, 63))
+    assert beats_bound(few, bound) is None
+    # The same delays at the bound's detection rate do beat it, and so does a higher rate.
+    same = DetectorResult(name="same", events=_events(1.0, 0.84, 1.0, 56, 49, 63))
+    assert "median delay" in beats_bound(same, bound)
+    weak = DetectorResult(
+        name="weak",
+        is_bound=True,
+        bound_status="bound",
+        events=_events(0.2, 0.08, 0.42, 90, 80, 99),
+    )
+    more = DetectorResult(name="more", events=_events(0.9, 0.7, 0.97, 120, 100, 140))
+    assert "detection rate" in beats_bound(more, weak)

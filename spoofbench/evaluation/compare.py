@@ -4,7 +4,8 @@ docs/scoring.md, 'The bound': a bound is the best any detector can do on the sam
 so a detector that beats it by more than the sampling error means the bound's model
 misses something. "More than the sampling error" is read from the intervals the core
 already reports: the detector's Wilson interval on the detection rate lies above the
-bound's, or its bootstrap interval on the median delay lies below the bound's. A bound
+bound's, or, where it detects at least the bound's share of events, its bootstrap
+interval on the median delay lies below the bound's. A bound
 whose model cannot represent the run (``bound_status`` "reference: …") is not compared.
 """
 
@@ -44,7 +45,12 @@ def beats_bound(detector: DetectorResult, bound: DetectorResult) -> str | None:
             f"detection rate {span(de, 'detection_rate')} above the bound's "
             f"{span(be, 'detection_rate')}"
         )
-    if _value(de, "median_delay_s_high") < _value(be, "median_delay_s_low"):
+    # A median delay is over the detected events only. A detector that detects fewer
+    # events than the bound (at a slow rate, perhaps only those its false alarms happen
+    # to hit) has an early median without knowing more: its delays are evidence against
+    # the bound only where it detects at least the bound's share.
+    comparable = _value(de, "detection_rate") >= _value(be, "detection_rate")
+    if comparable and _value(de, "median_delay_s_high") < _value(be, "median_delay_s_low"):
         why.append(
             f"median delay {span(de, 'median_delay_s')} s below the bound's "
             f"{span(be, 'median_delay_s')} s"
