@@ -130,24 +130,26 @@ CHEAT = '''
     class Cheat(spoofbench.Detector):
         """Fires where the GNSS differs from the clean twin (it knows the truth)."""
 
-        uses = ("gnss_e",)
+        uses = ("gnss_e", "gnss_n")
 
         def __init__(self, env=None, **kwargs):
             super().__init__(env, **kwargs)
             sc = load_scenario("highway")
             eps = build_many([recipe(sc, s) for s in range(6)], workers=1, progress=False)
-            self.twins = [e.frame["gnss_e"].to_numpy() for e in eps]
+            # East and north: a lateral ramp on a road along east moves only the north fix.
+            self.twins = [e.frame[["gnss_e", "gnss_n"]].to_numpy().ravel() for e in eps]
 
         def update(self, frame):
             return 0.0
 
         def score_batch(self, obs):
-            g = obs["gnss_e"].to_numpy()
+            g = obs[["gnss_e", "gnss_n"]].to_numpy().ravel()
             for twin in self.twins:
                 if len(twin) == len(g) and np.array_equal(twin[:50], g[:50], equal_nan=True):
                     moved = ~((twin == g) | (np.isnan(twin) & np.isnan(g)))
+                    moved = moved.reshape(-1, 2).any(axis=1)
                     return 100.0 * np.maximum.accumulate(moved).astype(float)
-            return np.zeros(len(g))
+            return np.zeros(len(obs))
 
     spoofbench.register_detector("cheat", Cheat)
 '''
@@ -170,4 +172,5 @@ def test_a_detector_that_reads_the_truth_is_flagged(tmp_path):
     assert "cheat (BEATS THE BOUND)" in table and "BOUND BEATEN: cheat beats bound" in table
     beaten = json.loads((out / "metrics.json").read_text())["bound_beaten"]
     assert [b["detector"] for b in beaten] == ["cheat"]
+    # It detects every attack at once: as often as the bound, and far earlier.
     assert "median delay" in beaten[0]["why"] or "detection rate" in beaten[0]["why"]
