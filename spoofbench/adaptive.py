@@ -407,6 +407,21 @@ def _describe(pilot: Attack, budget: AdaptiveBudget) -> dict[str, Any]:
 # -- many episodes, many detectors -----------------------------------------------------------
 
 
+#: The columns an adaptive row takes from the evaluation core's run-table row
+#: (:meth:`~spoofbench.evaluation.DetectorResult.row`), in order.
+_CORE_COLUMNS = (
+    "detector",
+    "detection_rate",
+    "detection_rate_low",
+    "detection_rate_high",
+    "median_delay_s",
+    "median_delay_s_low",
+    "median_delay_s_high",
+    "median_offset_m",
+    "before_off_road",
+)
+
+
 @dataclass
 class AdaptiveReport:
     """Every detector against the adaptive attacker on the same episodes and thresholds.
@@ -431,21 +446,13 @@ class AdaptiveReport:
         """Detector i's row: the core's delay, offset and harm columns, then the
         attacker's own (final offset, time to 0.895 m) and the paired ramp's."""
         res, ramp, recs = self.results[i], self.ramp[i], self.records[i]
-        ev, harm = res.events, res.harm
         final = [r.final_offset_m for r in recs]
         low, high = bootstrap_median_interval(final) if len(final) > 1 else (math.nan, math.nan)
         reached = [r.time_to_off_road_s for r in recs if r.time_to_off_road_s is not None]
         rev = ramp.events if ramp is not None else {}
+        core = res.row()  # the run table's columns, read one way
         return {
-            "detector": res.name + res.label,
-            "detection_rate": ev.get("detection_rate", math.nan),
-            "detection_rate_low": ev.get("detection_rate_low", math.nan),
-            "detection_rate_high": ev.get("detection_rate_high", math.nan),
-            "median_delay_s": ev.get("median_delay_s", math.nan),
-            "median_delay_s_low": ev.get("median_delay_s_low", math.nan),
-            "median_delay_s_high": ev.get("median_delay_s_high", math.nan),
-            "median_offset_m": ev.get("median_offset_at_detection_m", math.nan),
-            "before_off_road": harm.get("before_off_road", math.nan),
+            **{key: core[key] for key in _CORE_COLUMNS},
             "median_final_offset_m": float(np.median(final)) if final else math.nan,
             "median_final_offset_m_low": low,
             "median_final_offset_m_high": high,
