@@ -3,22 +3,13 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from spoofbench.commands.common import (
+    add_detector_param_option,
     add_plugin_option,
     nonnegative_int,
-    parse_value,
     positive_float,
 )
-
-
-def detector_param(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE``; VALUE as :func:`~spoofbench.commands.common.parse_value` reads it."""
-    key, sep, value = text.partition("=")
-    if not sep or not key.strip():
-        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. rate=0.5)")
-    return key.strip(), parse_value(value.strip())
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -42,15 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=0,
         help="seed of the check episodes and perturbations (default 0)",
     )
-    parser.add_argument(
-        "--param",
-        "-p",
-        type=detector_param,
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="detector parameter, repeatable (e.g. -p rate=0.5)",
-    )
+    add_detector_param_option(parser, example="rate=0.5")
     parser.add_argument(
         "--max-step-us",
         type=positive_float,

@@ -305,3 +305,25 @@ def named_param(text: str) -> tuple[str, str, Any]:
             f"{text!r} is not NAME.KEY=VALUE (e.g. cusum.k=0.5 or meander.period_s=20)"
         )
     return name, key, parse_value(value.strip())
+
+
+def detector_param(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE``; VALUE as :func:`~spoofbench.commands.common.parse_value` reads it."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. rate=0.5)")
+    return key.strip(), parse_value(value.strip())
+
+
+def add_detector_param_option(parser: argparse.ArgumentParser, *, example: str) -> None:
+    """``--param/-p KEY=VALUE`` for commands about one detector (``check``, ``leaderboard
+    submit``); ``run`` names the detector in its own ``--param NAME.KEY=VALUE``."""
+    parser.add_argument(
+        "--param",
+        "-p",
+        type=detector_param,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"detector parameter, repeatable (e.g. -p {example})",
+    )

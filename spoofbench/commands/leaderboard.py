@@ -7,8 +7,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from spoofbench.commands.check import detector_param
-from spoofbench.commands.common import add_cache_dir_option, add_plugin_option, positive_int
+from spoofbench.commands.common import (
+    add_cache_dir_option,
+    add_detector_param_option,
+    add_plugin_option,
+    positive_int,
+)
 
 _VELOCITIES = ("consistent", "truthful")
 _AV_GPS_TRACKS = ("normal", "quality-blind")
@@ -94,15 +98,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="a registered detector name (--plugin FILE.py registers yours), or "
         "module:Class / path/to/file.py:Class naming a Detector subclass",
     )
-    submit.add_argument(
-        "--param",
-        "-p",
-        type=detector_param,
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="detector parameter, repeatable (e.g. -p k=0.5)",
-    )
+    add_detector_param_option(submit, example="k=0.5")
     submit.add_argument(
         "--training-protocol",
         choices=("paper", "deployment"),
