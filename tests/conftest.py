@@ -100,20 +100,6 @@ class _Turns:
 
 _TURNS = pytest.StashKey[_Turns]()
 
-#: Tests of files this module does not own that time a detector against a fixed latency
-#: budget (the conformance check's median step, 2000 µs): they run ``alone`` too, as they
-#: ran before the suite ran on two workers (cfc's median step came within 20 % of it).
-ALONE_ELSEWHERE = (
-    "tests/test_learned_detectors.py::test_every_shipped_checkpoint_passes_the_conformance_check",
-)
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    for item in items:
-        if item.nodeid.startswith(ALONE_ELSEWHERE):
-            item.add_marker(pytest.mark.alone)
-
-
 def pytest_configure(config: pytest.Config) -> None:
     basetemp = config.getoption("basetemp", None)
     if os.environ.get("PYTEST_XDIST_WORKER") and basetemp:  # xdist gives each worker one

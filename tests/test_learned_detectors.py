@@ -60,8 +60,11 @@ def episodes_at(rate_hz: float, seed: int = 0) -> tuple[list[Episode], list[pd.D
 def test_every_shipped_checkpoint_passes_the_conformance_check(case):
     name, params, rate = case
     episodes, fit = episodes_at(rate)
-    report = check_detector(name, episodes=episodes, fit_on=fit, **params)
+    # Conformance, not speed: the latency budget is a timing, checked on a quiet machine
+    # by benchmarks/bench_learned_latency.py (a busy CI box would make this test flaky).
+    report = check_detector(name, episodes=episodes, fit_on=fit, max_step_us=None, **params)
     assert report.passed, str(report)
+    assert report.latency_us is not None and report.latency_us > 0
 
 
 @pytest.mark.parametrize("case", SHIPPED, ids=_id)

@@ -271,7 +271,7 @@ class _Checker:
         episodes: list[Episode],
         fit_on: list[pd.DataFrame],
         seed: int,
-        max_step_us: float = DEFAULT_MAX_STEP_US,
+        max_step_us: float | None = DEFAULT_MAX_STEP_US,
     ) -> None:
         self.max_step_us = max_step_us
         self.latency_us: float | None = None
@@ -524,7 +524,8 @@ class _Checker:
         det = self.fresh()
         frames = self.obs[0].to_dict("records")[:LATENCY_STEPS]
         det.begin_episode()
-        allowed_ns = max(1e9, self.max_step_us * 1e3 * len(frames))
+        budget_us = DEFAULT_MAX_STEP_US if self.max_step_us is None else self.max_step_us
+        allowed_ns = max(1e9, budget_us * 1e3 * len(frames))
         times: list[int] = []
         for f in frames:
             t0 = time.perf_counter_ns()
@@ -533,6 +534,8 @@ class _Checker:
             if sum(times) > allowed_ns:
                 break
         self.latency_us = float(np.median(times)) / 1000.0
+        if self.max_step_us is None:
+            return f"{self.latency_us:.1f} µs per step (median of observe()), not judged"
         if self.latency_us > self.max_step_us:
             raise _CheckFailed(
                 f"{self.latency_us:.1f} µs per step (median of {len(times)} steps of "
@@ -613,7 +616,7 @@ def check_detector(
     episodes: Sequence[Episode | pd.DataFrame] | None = None,
     fit_on: Sequence[pd.DataFrame] | None = None,
     seed: int = 0,
-    max_step_us: float = DEFAULT_MAX_STEP_US,
+    max_step_us: float | None = DEFAULT_MAX_STEP_US,
     **params: Any,
 ) -> CheckReport:
     """Check a detector (a registered name or a class) built with ``params``.
@@ -621,7 +624,10 @@ def check_detector(
     ``episodes`` default to :func:`default_episodes` (hand-made, clean and attacked);
     the detector is fitted on ``fit_on`` (default: the clean episodes among ``episodes``,
     else a hand-made clean table). ``seed`` drives the perturbations and, unless given in
-    ``params``, the detector's own ``seed`` parameter if it has one.
+    ``params``, the detector's own ``seed`` parameter if it has one. ``max_step_us=None``
+    measures the latency without judging it: a unit test must not fail on a busy machine's
+    timing, so the shipped checkpoints' budgets are checked in
+    ``benchmarks/bench_learned_latency.py`` instead.
     """
     cls = _resolve(name_or_cls)
     if episodes is None:
@@ -643,7 +649,7 @@ def check_detector(
     if "seed" in names and "seed" not in params:
         params = {**params, "seed": seed}
     cls(**params)  # a bad parameter value is the user's error, raised before checking
-    if (
+    if max_step_us is not None and (
         isinstance(max_step_us, bool)
         or not isinstance(max_step_us, int | float)
         or not max_step_us > 0
@@ -651,7 +657,8 @@ def check_detector(
         raise ConfigError(
             f"check_detector: max_step_us must be a positive number of µs, got {max_step_us!r}"
         )
-    checker = _Checker(cls, params, eps, fit_tables, seed, float(max_step_us))
+    budget = None if max_step_us is None else float(max_step_us)
+    checker = _Checker(cls, params, eps, fit_tables, seed, budget)
     report = CheckReport(detector=cls.name or cls.__name__)
     report.results = _run_checks(checker, _CHECKS)
     report.latency_us = checker.latency_us
