@@ -100,6 +100,7 @@ class _Turns:
 
 _TURNS = pytest.StashKey[_Turns]()
 
+
 def pytest_configure(config: pytest.Config) -> None:
     basetemp = config.getoption("basetemp", None)
     if os.environ.get("PYTEST_XDIST_WORKER") and basetemp:  # xdist gives each worker one
