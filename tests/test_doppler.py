@@ -6,11 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import spoofbench.detectors.doppler as doppler_module
 from spoofbench.attacks import make_attack
 from spoofbench.detectors import make_detector
 from spoofbench.detectors.check import check_detector
 from spoofbench.detectors.curvy_road import handmade_episode
-from spoofbench.detectors.doppler import Doppler, doppler_residuals
+from spoofbench.detectors.doppler import Doppler, _lifetimes, doppler_residuals
 from spoofbench.episode import Episode
 from spoofbench.errors import ConfigError, DetectorError
 from spoofbench.runner import RunConfig, run
@@ -158,3 +159,34 @@ def test_a_table_frame_by_frame_equals_the_batch_path():
     det.begin_episode()
     streamed = np.array([det.observe(f) for f in obs.to_dict("records")])
     assert np.allclose(batch, streamed, rtol=1e-12, atol=1e-12) and batch.max() > 20
+
+
+def test_many_tables_in_chunks_of_candidates_equal_streaming_to_the_bit(monkeypatch):
+    """The batch path over several tables at once (segments, an outage, a window shorter
+    than the runs) equals streaming bit for bit, however its lag loop chunks the
+    candidates (chunk edges inside runs and across tables)."""
+    kw = dict(duration_s=120.0, segments=2, outage=(30.0, 2.0))
+    attack = make_attack("ramp", rate=0.5, onset_s=40.0, velocity="truthful")
+    tables = [curvy(0, **kw).observations(), attack.apply(curvy(1, **kw)).observations()]
+    det = Doppler(window_s=15.0).fit([curvy(2, duration_s=120.0).observations()])
+    whole = det.score_many(tables)
+    monkeypatch.setattr(doppler_module, "LAG_CHUNK", 37)
+    chunked = det.score_many(tables)
+    for table, one, other in zip(tables, whole, chunked, strict=True):
+        det.begin_episode()
+        streamed = np.array([det.observe(f) for f in table.to_dict("records")])
+        assert np.array_equal(one, streamed) and np.array_equal(other, streamed)
+    assert whole[1].max() > 2 * whole[0].max() > 0
+
+
+def test_a_candidate_lives_until_its_first_frame_past_the_window():
+    """Streaming's rule: a candidate is dropped at the first frame past the window and
+    never returns, also where the times do not grow (a lag-by-lag definition here)."""
+    for t in ([0.0, 1.0, 2.0, 3.5, 4.0, 9.0], [0.0, 1.0, 2.5, 1.5, 2.0, 2.2, 6.0, 6.0]):
+        t = np.array(t)
+        run = np.r_[np.full(len(t) - 1, 3), -1]  # one run, then a frame without one
+        want = np.zeros(len(t), dtype=int)
+        for j in range(len(t) - 1):
+            while j + want[j] + 1 < len(t) - 1 and t[j + want[j] + 1] - t[j] <= 2.0:
+                want[j] += 1
+        assert np.array_equal(_lifetimes(t, run, 2.0), want)

@@ -73,6 +73,9 @@ DOPPLER_INPUTS: tuple[str, ...] = (
 )
 #: The structure function is sampled at about this many log-spaced lags.
 N_LAGS = 24
+#: Candidate onsets the batch path's lag loop takes at a time: its dozen arrays then stay
+#: in a core's cache (about 1 MB), which is worth more than numpy's per-call cost.
+LAG_CHUNK = 8192
 
 
 class DopplerNoise(NamedTuple):
@@ -290,56 +293,36 @@ class Doppler(Detector):
         return self.score_many([obs])[0]
 
     def score_many(self, tables: Sequence[pd.DataFrame]) -> list[np.ndarray]:
-        """:meth:`score_batch` of many tables, their lag loops run once over all of them
-        (runs never span two tables, so the candidates of one never see another's frames;
-        every value is the one the table alone gives)."""
+        """:meth:`score_batch` of many tables, their filters and lag loops run once over all
+        of them (runs never span two tables, so the candidates of one never see another's
+        frames; every value is the one the table alone gives)."""
         self.begin_episode()
-        parts = [self._innovations(obs) for obs in tables]
-        sizes = [len(part[0]) for part in parts]
-        offsets = np.cumsum([0, *(int(part[1].max(initial=-1)) + 1 for part in parts)])
-        run = np.concatenate(
-            [
-                np.where(part[1] >= 0, part[1] + off, -1)
-                for part, off in zip(parts, offsets, strict=False)
-            ]
-            or [np.zeros(0, dtype=np.int64)]
-        )
-        t, nu_e, nu_n, gain, f_var = (
-            np.concatenate([part[i] for part in parts] or [np.zeros(0)]) for i in (0, 2, 3, 4, 5)
-        )
-        scores = self._lags(t, run, nu_e, nu_n, gain, f_var)
-        bounds = np.cumsum([0, *sizes])
+        scores = self._lags(*self._innovations(tables))
+        bounds = np.cumsum([0, *(len(obs) for obs in tables)])
         return [
             finish_batch(self, scores[lo:hi].copy())
             for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
         ]
 
-    def _innovations(self, obs: pd.DataFrame) -> tuple[np.ndarray, ...]:
+    def _innovations(self, tables: Sequence[pd.DataFrame]) -> tuple[np.ndarray, ...]:
         """Times, run of each frame (-1: none), the filter's innovations, gains and
-        innovation variances of one table."""
-        r, avail, _ = doppler_residuals(obs)
-        n = len(obs)
-        t = obs["t"].to_numpy(float)
+        innovation variances of the tables laid end to end (a table's first frame is never
+        available, so no run crosses into the next table)."""
+        parts = [doppler_residuals(obs) for obs in tables]
+        t = np.concatenate([obs["t"].to_numpy(float) for obs in tables] or [np.zeros(0)])
+        r = np.concatenate([part[0] for part in parts] or [np.zeros((0, 2))])
+        avail = np.concatenate([part[1] for part in parts] or [np.zeros(0, dtype=bool)])
+        n = len(t)
         run = np.full(n, -1)
         nu_e, nu_n = np.zeros(n), np.zeros(n)
         gain, f_var = np.zeros(n), np.ones(n)
         if not avail.any():  # no Doppler run: nothing to score (and nothing to fit on)
             return t, run, nu_e, nu_n, gain, f_var
         noise = self._noise()
-        for index, (anchor, end) in enumerate(_runs(avail)):
+        runs = _runs(avail)
+        for index, (anchor, end) in enumerate(runs):
             run[anchor:end] = index
-            y = np.cumsum(r[anchor + 1 : end], axis=0).tolist()
-            dts = np.diff(t[anchor:end]).tolist()
-            a_e = a_n = 0.0
-            p = noise.white
-            for i, ((y_e, y_n), dt) in enumerate(zip(y, dts, strict=True), start=anchor + 1):
-                prior = p + noise.level * dt
-                f = prior + noise.white
-                k = prior / f
-                e, north = y_e - a_e, y_n - a_n
-                a_e, a_n = a_e + k * e, a_n + k * north
-                p = (1.0 - k) * prior
-                nu_e[i], nu_n[i], gain[i], f_var[i] = e, north, k, f
+        _filter_runs(t, r, runs, noise, (nu_e, nu_n, gain, f_var))
         return t, run, nu_e, nu_n, gain, f_var
 
     def _lags(
@@ -351,26 +334,148 @@ class Doppler(Detector):
         gain: np.ndarray,
         f_var: np.ndarray,
     ) -> np.ndarray:
-        """Every candidate onset's GLR, lag by lag (slices, no gathers)."""
+        """Every candidate onset's GLR, lag by lag (slices, no gathers, into reused
+        buffers), a chunk of candidates at a time (:data:`LAG_CHUNK`). A candidate lives
+        from its frame while its run goes on and its onset is within the window
+        (streaming's rule, :func:`_lifetimes`)."""
         n = len(t)
         scores = np.zeros(n)
-        mu, q = np.zeros(n), np.zeros(n)
-        v_e, v_n = np.zeros(n), np.zeros(n)
-        for lag in range(1, n):
-            m = n - lag  # candidates j < m, scored at k = j + lag
-            # Streaming's rule: same run, and the onset within the window.
-            ok = (run[:m] >= 0) & (run[lag:] == run[:m]) & (t[lag:] - t[:m] <= self.window_s)
-            if not ok.any():
-                break  # runs are contiguous and time grows: no candidate lives longer
-            rho = np.where(ok, (t[lag:] - t[:m]) - mu[:m], 0.0)  # 0 leaves a dead one as is
-            mu[:m] = mu[:m] + gain[lag:] * rho
-            w = rho / f_var[lag:]
-            v_e[:m] = v_e[:m] + w * nu_e[lag:]
-            v_n[:m] = v_n[:m] + w * nu_n[lag:]
-            q[:m] = q[:m] + rho * rho / f_var[lag:]
-            lam = np.where(ok, glr(np.column_stack([v_e[:m], v_n[:m]]), q[:m]), 0.0)
-            scores[lag:] = np.maximum(scores[lag:], lam)
+        life = _lifetimes(t, run, float(self.window_s))
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            for lo in range(0, n, LAG_CHUNK):
+                hi = min(lo + LAG_CHUNK, n)
+                _lag_chunk(lo, hi, life, t, nu_e, nu_n, gain, f_var, scores)
         return scores
+
+
+def _lag_chunk(
+    lo: int,
+    hi: int,
+    life: np.ndarray,
+    t: np.ndarray,
+    nu_e: np.ndarray,
+    nu_n: np.ndarray,
+    gain: np.ndarray,
+    f_var: np.ndarray,
+    scores: np.ndarray,
+) -> None:
+    """The candidates at frames lo..hi−1, lag by lag, their maxima folded into ``scores``.
+
+    A candidate is alive for lags 1..``life``; when it dies its μ is set to NaN, which every
+    later sum and Λ of it inherits, and ``fmax`` passes over NaN (as it does a 0/0 where
+    Q = 0 and V = 0, which glr would score 0; the scores are never below 0). So the loop
+    needs no mask, and each live value is computed with streaming's operations in its
+    order: the scores are those of the plain loop to the bit."""
+    size = hi - lo
+    lives = life[lo:hi]
+    order = np.argsort(lives, kind="stable")
+    # Candidates dying before lag L: order[:ends[L]] (those with life < L).
+    ends = np.searchsorted(lives[order], np.arange(int(lives.max(initial=0)) + 2))
+    mu = np.zeros(size)
+    mu[order[: ends[1]]] = np.nan  # never alive (no run, or a run's last frame)
+    v_e, v_n, q = np.zeros(size), np.zeros(size), np.zeros(size)
+    rho, w, tmp, lam = np.empty(size), np.empty(size), np.empty(size), np.empty(size)
+    for lag in range(1, len(ends) - 1):
+        if ends[lag] > ends[lag - 1] and lag > 1:
+            mu[order[ends[lag - 1] : ends[lag]]] = np.nan  # alive to lag − 1 only
+        m = min(size, len(t) - lag - lo)  # candidates lo..lo+m−1, scored at k = j + lag
+        if m <= 0:
+            break
+        k = slice(lo + lag, lo + lag + m)
+        r, ww, x, a, mu_, g, f = rho[:m], w[:m], tmp[:m], lam[:m], mu[:m], gain[k], f_var[k]
+        np.subtract(t[k], t[lo : lo + m], out=r)
+        np.subtract(r, mu_, out=r)  # ρ = (t_k − t_j) − μ
+        np.multiply(g, r, out=x)
+        np.add(mu_, x, out=mu_)  # μ + Kρ
+        np.divide(r, f, out=ww)  # w = ρ / F
+        np.multiply(ww, nu_e[k], out=x)
+        np.add(v_e[:m], x, out=v_e[:m])
+        np.multiply(ww, nu_n[k], out=x)
+        np.add(v_n[:m], x, out=v_n[:m])
+        np.multiply(r, r, out=x)
+        np.divide(x, f, out=x)
+        np.add(q[:m], x, out=q[:m])  # Q + ρ²/F
+        np.multiply(v_e[:m], v_e[:m], out=a)
+        np.multiply(v_n[:m], v_n[:m], out=x)
+        np.add(a, x, out=a)
+        np.multiply(q[:m], 2, out=x)
+        np.divide(a, x, out=a)  # Λ = (V_e² + V_n²) / (2Q)
+        np.fmax(scores[k], a, out=scores[k])
+
+
+def _filter_runs(
+    t: np.ndarray,
+    r: np.ndarray,
+    runs: Sequence[tuple[int, int]],
+    noise: DopplerNoise,
+    out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    """The scalar Kalman filter over every run at once, step by step (the runs side by
+    side, longest first), writing each frame's innovations, gain and innovation variance
+    into ``out`` (ν_e, ν_n, K, F). The operations are streaming's, on float64 lanes."""
+    nu_e, nu_n, gain, f_var = out
+    order = sorted(range(len(runs)), key=lambda i: runs[i][0] - runs[i][1])
+    lengths = np.array([runs[i][1] - runs[i][0] - 1 for i in order])  # frames after anchors
+    first = np.array([runs[i][0] + 1 for i in order])
+    longest = int(lengths[0]) if len(lengths) else 0
+    # Step i of every run still going (a prefix, longest first): its frame's index.
+    steps = [first[: int(np.searchsorted(-lengths, -i, side="left"))] + i for i in range(longest)]
+    y = np.zeros((len(runs), 2))
+    a = np.zeros((len(runs), 2))
+    p = np.full(len(runs), noise.white)
+    for i, frames in enumerate(steps):
+        c = len(frames)
+        if i == 0:
+            y[:c] = r[frames]
+        else:
+            y[:c] = y[:c] + r[frames]  # the run's cumulative residual
+        dt = t[frames] - t[frames - 1]
+        prior = p[:c] + noise.level * dt
+        f = prior + noise.white
+        k = prior / f
+        e = y[:c] - a[:c]
+        a[:c] = a[:c] + k[:, None] * e
+        p[:c] = (1.0 - k) * prior
+        nu_e[frames], nu_n[frames], gain[frames], f_var[frames] = e[:, 0], e[:, 1], k, f
+
+
+def _lifetimes(t: np.ndarray, run: np.ndarray, window_s: float) -> np.ndarray:
+    """For each frame, the last lag at which a candidate onset there is alive: its run goes
+    on and ``t_k − t_j <= window_s`` (0: none). Once that fails it stays failed (streaming
+    drops the candidate), so where times do not grow within a run the first failure ends
+    it; where they do, the end is found by bisection on the same expression."""
+    n = len(t)
+    life = np.zeros(n, dtype=np.int64)
+    edges = np.flatnonzero(np.diff(np.r_[-1, run, -1]) != 0)
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        if run[lo] < 0 or hi - lo < 2:
+            continue
+        tr = t[lo:hi]
+        j = np.arange(hi - lo)
+        if np.all(tr[1:] > tr[:-1]):
+            # fl(t_k − t_j) grows with t_k: the last k with t_k − t_j <= w, by bisection.
+            low, high = j.copy(), np.full(len(j), hi - lo - 1)
+            while True:
+                more = low < high
+                if not more.any():
+                    break
+                mid = (low + high + 1) // 2
+                ok = tr[mid] - tr <= window_s
+                low = np.where(more & ok, mid, low)
+                high = np.where(more & ~ok, mid - 1, high)
+            life[lo:hi] = low - j
+        else:  # not strictly growing: the first failure, lag by lag
+            last = j.copy()
+            going = np.ones(len(j), dtype=bool)
+            for lag in range(1, hi - lo):
+                k = j[:-lag] + lag
+                going[:-lag] &= tr[k] - tr[:-lag] <= window_s
+                going[-lag:] = False
+                if not going.any():
+                    break
+                last[going] = j[going] + lag
+            life[lo:hi] = last - j
+    return life
 
 
 def glr(v: np.ndarray, q: np.ndarray) -> np.ndarray:
