@@ -1,11 +1,13 @@
 """Batch throughput of every built-in detector beside ``cusum``'s, and streaming latency.
 
 Scores a hand-made 10-minute, 10 Hz episode (a 0.5 m/s ramp) with each built-in's
-``score_batch``: frames/s (best of ``--rounds``; the detectors take turns round by round,
+``score_batch`` (``doppler`` the same episode with a GNSS Doppler velocity added: hand-made
+episodes have none, and without it ``doppler`` has nothing to compute and scores zeros):
+frames/s (best of ``--rounds``; the detectors take turns round by round,
 so a neighbour's load on a shared machine hits them alike) and the ratio to ``cusum``'s
 frames/s in the same run (issue 9's goal: every built-in at least 1/3). Then, unless
 ``--no-stream``, the median µs per ``env.step`` with the detector as the ``SpoofEnv``'s
-wrapper (the bare environment's own cost in the first row).
+wrapper on its episode (the bare environment's own cost in the first row).
 
 Then, unless ``--judge-episodes 0``, every built-in as the runner uses it: through the
 judge's own entry point (``spoofbench.evaluation.judge.score_all``: one ``score_many``
@@ -35,9 +37,27 @@ from bench_liquid import reference_line
 from spoofbench.detectors import BUILTIN_DETECTORS, make_detector
 from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.env import SpoofEnv
+from spoofbench.episode import Episode
 
 #: Issue 9: every built-in's batch path at least this fraction of cusum's frames/s.
 GOAL_RATIO = 1 / 3
+
+
+#: White noise of the emulated GNSS Doppler velocity, m/s per axis (as tests/test_doppler.py).
+DOPPLER_WHITE = 0.05
+
+
+def with_doppler(ep: Episode, seed: int) -> Episode:
+    """``ep`` with a GNSS Doppler velocity (the true one plus white noise, NaN without a
+    fix): hand-made episodes have none, and ``doppler`` scores zeros without it."""
+    f = ep.frame.copy()
+    rng = np.random.default_rng(seed)
+    ve = f["true_speed"] * np.cos(f["true_heading"]) + rng.normal(0, DOPPLER_WHITE, len(f))
+    vn = f["true_speed"] * np.sin(f["true_heading"]) + rng.normal(0, DOPPLER_WHITE, len(f))
+    fix = f["gnss_valid"].to_numpy() > 0
+    f["gnss_speed"] = np.where(fix, np.hypot(ve, vn), np.nan)
+    f["gnss_course"] = np.where(fix, np.arctan2(vn, ve), np.nan)
+    return Episode(f, dict(ep.meta), source=ep.source)
 
 
 def stream_latency_us(env: gym.Env) -> float:
@@ -52,15 +72,16 @@ def stream_latency_us(env: gym.Env) -> float:
     return float(np.median(times)) / 1000.0
 
 
-def batch_seconds(detectors: dict, obs, rounds: int) -> dict[str, float]:
-    """Best wall seconds of each detector's ``score_batch(obs)``, taking turns per round."""
+def batch_seconds(detectors: dict, tables: dict, rounds: int) -> dict[str, float]:
+    """Best wall seconds of each detector's ``score_batch`` of its table (``tables``, by
+    name; all of one length), taking turns per round."""
     best = dict.fromkeys(detectors, np.inf)
-    for det in detectors.values():
-        det.score_batch(obs)  # warm-up: first-call costs (imports, caches) are not timed
+    for name, det in detectors.items():
+        det.score_batch(tables[name])  # warm-up: first-call costs (imports, caches) untimed
     for _ in range(rounds):
         for name, det in detectors.items():
             t0 = time.perf_counter()
-            det.score_batch(obs)
+            det.score_batch(tables[name])
             best[name] = min(best[name], time.perf_counter() - t0)
     return best
 
@@ -139,11 +160,17 @@ def main() -> None:
     args = parser.parse_args()
     print(f"cores: {os.cpu_count()}; {reference_line()}")
     episode = handmade_episode(1, duration_s=60 * args.minutes, attack="ramp", rate=0.5)
-    fit_on = [handmade_episode(2, duration_s=120.0).observations()]
+    fit_ep = handmade_episode(2, duration_s=120.0)
     obs = episode.observations()
     print(f"{len(episode)} frames at {episode.rate_hz:g} Hz (hand-made, ramp 0.5 m/s)")
+    fit_on = [fit_ep.observations()]
     detectors = {cls.name: make_detector(cls.name).fit(fit_on) for cls in BUILTIN_DETECTORS}
-    seconds = batch_seconds(detectors, obs, args.rounds)
+    # doppler on the same drive with a Doppler velocity (with_doppler: why).
+    episodes = dict.fromkeys(detectors, episode)
+    episodes["doppler"] = with_doppler(episode, 101)
+    tables = {name: obs if ep is episode else ep.observations() for name, ep in episodes.items()}
+    detectors["doppler"].fit([with_doppler(fit_ep, 102).observations()])
+    seconds = batch_seconds(detectors, tables, args.rounds)
     print_table(len(obs), seconds)
     if args.judge_episodes:
         calibration, test, attack, scenario = main_job_tables(args.judge_episodes)
@@ -166,7 +193,7 @@ def main() -> None:
     bare = stream_latency_us(SpoofEnv(episode))
     print(f"{'(bare env)':<12} {bare:>15.1f} {1e6 / bare:>16,.0f}")
     for name, det in detectors.items():
-        step_us = stream_latency_us(det.wrap(SpoofEnv(episode)))
+        step_us = stream_latency_us(det.wrap(SpoofEnv(episodes[name])))
         print(f"{name:<12} {step_us:>15.1f} {1e6 / step_us:>16,.0f}")
 
 

@@ -164,13 +164,15 @@ def test_a_table_frame_by_frame_equals_the_batch_path():
 def test_many_tables_in_chunks_of_candidates_equal_streaming_to_the_bit(monkeypatch):
     """The batch path over several tables at once (segments, an outage, a window shorter
     than the runs) equals streaming bit for bit, however its lag loop chunks the
-    candidates (chunk edges inside runs and across tables)."""
+    candidates (chunk edges inside runs and across tables), with the filter run by run
+    or over all runs side by side."""
     kw = dict(duration_s=120.0, segments=2, outage=(30.0, 2.0))
     attack = make_attack("ramp", rate=0.5, onset_s=40.0, velocity="truthful")
     tables = [curvy(0, **kw).observations(), attack.apply(curvy(1, **kw)).observations()]
     det = Doppler(window_s=15.0).fit([curvy(2, duration_s=120.0).observations()])
     whole = det.score_many(tables)
     monkeypatch.setattr(doppler_module, "LAG_CHUNK", 37)
+    monkeypatch.setattr(doppler_module, "_FEW_RUNS", 0)
     chunked = det.score_many(tables)
     for table, one, other in zip(tables, whole, chunked, strict=True):
         det.begin_episode()

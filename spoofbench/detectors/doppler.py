@@ -76,6 +76,8 @@ N_LAGS = 24
 #: Candidate onsets the batch path's lag loop takes at a time: its dozen arrays then stay
 #: in a core's cache (about 1 MB), which is worth more than numpy's per-call cost.
 LAG_CHUNK = 8192
+#: Up to this many runs, the filter runs on Python floats, run by run (:func:`_filter_runs`).
+_FEW_RUNS = 8
 
 
 class DopplerNoise(NamedTuple):
@@ -410,10 +412,26 @@ def _filter_runs(
     noise: DopplerNoise,
     out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
-    """The scalar Kalman filter over every run at once, step by step (the runs side by
-    side, longest first), writing each frame's innovations, gain and innovation variance
-    into ``out`` (ν_e, ν_n, K, F). The operations are streaming's, on float64 lanes."""
+    """The scalar Kalman filter over every run, writing each frame's innovations, gain and
+    innovation variance into ``out`` (ν_e, ν_n, K, F): for many runs, all at once, step by
+    step (the runs side by side, longest first). The operations are streaming's, on
+    float64 lanes or Python floats alike."""
     nu_e, nu_n, gain, f_var = out
+    if len(runs) <= _FEW_RUNS:  # a few long runs: Python floats beat numpy's per-call cost
+        for anchor, end in runs:
+            y = np.cumsum(r[anchor + 1 : end], axis=0).tolist()
+            dts = np.diff(t[anchor:end]).tolist()
+            a_e = a_n = 0.0
+            p = noise.white
+            for i, ((y_e, y_n), dt) in enumerate(zip(y, dts, strict=True), start=anchor + 1):
+                prior = p + noise.level * dt
+                f = prior + noise.white
+                k = prior / f
+                e, north = y_e - a_e, y_n - a_n
+                a_e, a_n = a_e + k * e, a_n + k * north
+                p = (1.0 - k) * prior
+                nu_e[i], nu_n[i], gain[i], f_var[i] = e, north, k, f
+        return
     order = sorted(range(len(runs)), key=lambda i: runs[i][0] - runs[i][1])
     lengths = np.array([runs[i][1] - runs[i][0] - 1 for i in order])  # frames after anchors
     first = np.array([runs[i][0] + 1 for i in order])
