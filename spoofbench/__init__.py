@@ -1,9 +1,10 @@
 """spoofbench: a benchmark for detectors of gradual GNSS spoofing on road vehicles.
 
-The public API is listed in ``__all__``. Heavy parts (highway-env, torch, filterpy) load
-on first use, so ``import spoofbench`` stays quick for a CLI ``--help``. Importing the
-package registers the gymnasium ids ``spoofbench/SpoofEnv-v0`` and
-``spoofbench/SpoofEnvFlat-v0`` (string entry points: the env module loads on ``gym.make``).
+The public API is listed in ``__all__``. Everything but the errors loads on first use
+(the Episode schema too: it needs pandas, about 0.2 s), so ``import spoofbench`` costs
+little more than gymnasium, and ``spoofbench --help`` stays quick. Importing the package
+registers the gymnasium ids ``spoofbench/SpoofEnv-v0`` and ``spoofbench/SpoofEnvFlat-v0``
+(string entry points: the env module loads on ``gym.make``).
 """
 
 from __future__ import annotations
@@ -12,13 +13,17 @@ from importlib import import_module
 from typing import Any
 
 from spoofbench.env_ids import ENV_ID, FLAT_ENV_ID, register_envs
-from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError, DataError, DetectorError, SpoofbenchError
 
 __version__ = "0.1.0"
 
 #: Public name → the module that defines it (imported lazily).
 _LAZY: dict[str, str] = {
+    # the episode schema
+    "Episode": "spoofbench.episode",
+    "OBS_COLUMNS": "spoofbench.episode",
+    "OPTIONAL_OBS_COLUMNS": "spoofbench.episode",
+    "TRUTH_COLUMNS": "spoofbench.episode",
     # world, sensors, attacks, episodes
     "Scenario": "spoofbench.world",
     "load_scenario": "spoofbench.world",
@@ -70,10 +75,6 @@ _LAZY: dict[str, str] = {
 __all__ = [
     "ENV_ID",
     "FLAT_ENV_ID",
-    "OBS_COLUMNS",
-    "OPTIONAL_OBS_COLUMNS",
-    "TRUTH_COLUMNS",
-    "Episode",
     "ConfigError",
     "DataError",
     "DetectorError",

@@ -56,3 +56,68 @@ def test_named_command_reads_only_a_leading_command_name():
     assert named_command(["nonsense"]) is None
     assert named_command([]) is None
     assert all(named_command([c, "--help"]) == c for c in COMMANDS)
+
+
+def probe_json(code: str) -> object:
+    """Run ``code`` in a fresh interpreter; the JSON of its last printed line."""
+    out = subprocess.run(
+        [sys.executable, "-c", f"import json, sys\n{code}"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+    )
+    return json.loads(out.stdout.splitlines()[-1])
+
+
+def test_import_spoofbench_and_the_full_help_load_no_pandas():
+    """``--help`` costs what gymnasium costs (the registration needs it), not pandas too:
+    the Episode schema is a lazy name of the package."""
+    assert (
+        probe_json(
+            "import spoofbench\n"
+            "from spoofbench.cli import build_parser\n"
+            "build_parser().format_help()\n"
+            "print(json.dumps(sorted(m for m in ('pandas', 'spoofbench.episode', "
+            "'spoofbench.attacks') if m in sys.modules)))"
+        )
+        == []
+    )
+    assert probe_json(
+        "from spoofbench import Episode, OBS_COLUMNS\n"
+        "print(json.dumps([Episode.__module__, 'pandas' in sys.modules, len(OBS_COLUMNS)]))"
+    ) == ["spoofbench.episode", True, 13]
+
+
+def test_a_scenario_check_leaves_pyplot_unloaded_until_it_is_used():
+    """highway-env imports pyplot at module level; the command defers it, and a caller
+    that does use pyplot gets the real module on first use."""
+    got = probe_json(
+        "from spoofbench.cli import defer_pyplot\n"
+        "defer_pyplot()\n"
+        "from spoofbench.world import load_scenario\n"
+        "load_scenario('highway')\n"
+        "checked = ['highway_env' in sys.modules, 'matplotlib.figure' in sys.modules]\n"
+        "import matplotlib.pyplot as plt\n"
+        "fig = plt.figure()\n"
+        "print(json.dumps([*checked, type(fig).__name__, type(plt).__name__]))"
+    )
+    assert got == [True, False, "Figure", "module"]
+
+
+def test_only_the_process_s_own_command_defers_pyplot_and_freezes_the_collector():
+    """``main(argv)`` (a test, a script) leaves its process as it was; ``main()``, the
+    console script's call, defers pyplot and freezes the collector before the exit."""
+    got = probe_json(
+        "import gc\n"
+        "from spoofbench import cli\n"
+        "def state():\n"
+        "    lazy = any(isinstance(f, cli._LazyPyplot) for f in sys.meta_path)\n"
+        "    return [lazy, gc.get_freeze_count() > 0]\n"
+        "cli.main(['detectors'])\n"
+        "given = state()\n"
+        "sys.argv = ['spoofbench', 'detectors']\n"
+        "cli.main()\n"
+        "print(json.dumps([given, state()]))"
+    )
+    assert got == [[False, False], [True, True]]

@@ -6,10 +6,12 @@ import argparse
 import json
 import math
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from spoofbench.attacks import Attack, make_attack
 from spoofbench.errors import ConfigError
+
+if TYPE_CHECKING:  # the attacks load pandas: imported where an attack is made, not for --help
+    from spoofbench.attacks import Attack
 
 
 def finite_float(text: str) -> float:
@@ -247,6 +249,8 @@ def attack_options(args: argparse.Namespace) -> dict[str, Any]:
 def attack_from_args(args: argparse.Namespace) -> Attack | None:
     if args.attack is None:
         return None
+    from spoofbench.attacks import make_attack
+
     return make_attack(args.attack, **attack_options(args))
 
 
