@@ -33,7 +33,11 @@ by name and step without touching the others' numbers.
 from __future__ import annotations
 
 import functools
+import gzip
+import io
 import math
+import os
+import re
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -637,9 +641,7 @@ def _write_folder(
     config["plugins"], config["provenance"] = plugins, provenance()
     atomic.write_json(folder / "config.json", config)
     scores_table = _scores_table(result.detectors, recipes, test_eps, clean_eps)
-    atomic.write_csv_gz(
-        folder / "scores.csv.gz", scores_table, header_name=scores_header_name(result.run_id)
-    )
+    write_scores(folder / "scores.csv.gz", scores_table, result.run_id)
     atomic.write_json(folder / "metrics.json", result.to_json())
     atomic.write_text(
         folder / "table.txt", f"{format_report(result)}\n{TABLE_ID_PREFIX}{result.run_id}\n"
@@ -684,9 +686,7 @@ def _write_curve_folder(
     ]
     scores_table = pd.concat(tables, ignore_index=True)
     scores_table = scores_table[["rate", *(c for c in scores_table.columns if c != "rate")]]
-    atomic.write_csv_gz(
-        folder / "scores.csv.gz", scores_table, header_name=scores_header_name(result.run_id)
-    )
+    write_scores(folder / "scores.csv.gz", scores_table, result.run_id)
     atomic.write_json(folder / "metrics.json", result.to_json())
     atomic.write_text(
         folder / "table.txt", f"{format_report(result)}\n{TABLE_ID_PREFIX}{result.run_id}\n"
@@ -766,6 +766,77 @@ def _scores_table(
                 table[det.name] = det.scores[first + i]
             frames.append(table)
     return pd.concat(frames, ignore_index=True)
+
+
+def write_scores(path: Path, table: pd.DataFrame, run_id: str) -> None:
+    """scores.csv.gz, byte for byte what :func:`spoofbench.atomic.write_csv_gz` writes for
+    ``table`` (gzip level 1, no time stamp, the run's name in the header), with the rows
+    from :func:`csv_rows` where it can make them: pandas' ``to_csv`` spends about half a
+    second of every main job on its 36k × 16 scores, this about half that.
+
+    Each row goes to the same text stream as pandas' csv writer hands it over, one write
+    per row: deflate's blocks depend on how its input arrives, so the same writes are what
+    give the same compressed bytes."""
+    rows = csv_rows(table)
+    header_name = scores_header_name(run_id)
+    if rows is None:
+        atomic.write_csv_gz(path, table, header_name=header_name)
+        return
+
+    def write(tmp: Path) -> None:
+        with (
+            open(tmp, "wb") as raw,
+            gzip.GzipFile(
+                filename=header_name, mode="wb", fileobj=raw, compresslevel=1, mtime=0
+            ) as gz,
+            io.TextIOWrapper(gz, encoding="utf-8", newline="") as text,
+        ):
+            for row in rows:
+                text.write(row)
+
+    atomic.write_with(path, write)
+
+
+#: A column name or text cell that CSV writes as it is (no quoting, nothing to escape).
+_PLAIN_CELL = re.compile(r'[^,"\r\n]+')
+
+
+def csv_rows(table: pd.DataFrame) -> list[str] | None:
+    """The lines of ``table.to_csv(index=False)``, each with its line end, character for
+    character: each column formatted at once (a float as ``repr`` gives it, the shortest
+    text that reads back to the same bits, which is what pandas writes; NaN as an empty
+    cell), then joined row by row. None for a table this does not cover: a column that is
+    not float64, integer, boolean or text, a missing text cell, a name or text that CSV
+    would quote, or a single column; the caller then lets pandas write it."""
+    names = list(table.columns)
+    if (
+        len(names) < 2  # a row of one empty cell is written as ""
+        or len(set(names)) != len(names)
+        or not all(isinstance(c, str) and _PLAIN_CELL.fullmatch(c) for c in names)
+    ):
+        return None
+    cells: list[list[str]] = []
+    for name in names:
+        values = table[name].to_numpy()
+        if values.dtype == np.float64:
+            # Each distinct bit pattern formatted once (times, zero scores and labels
+            # repeat); bits, not values, so that -0.0 keeps its sign.
+            bits, inverse = np.unique(values.view(np.int64), return_inverse=True)
+            distinct = bits.view(np.float64)
+            texts = np.array(list(map(float.__repr__, distinct.tolist())), dtype=object)
+            texts[np.isnan(distinct)] = ""
+            column = texts[inverse].tolist()
+        elif values.dtype.kind in "iub":
+            column = list(map(str, values.tolist()))
+        elif values.dtype.kind == "O":
+            column = values.tolist()
+            if not all(isinstance(v, str) and _PLAIN_CELL.fullmatch(v) for v in set(column)):
+                return None
+        else:
+            return None
+        cells.append(column)
+    end = os.linesep
+    return [",".join(names) + end, *(",".join(row) + end for row in zip(*cells, strict=True))]
 
 
 #: How the table shows each numeric column; a column with ``COL_low``/``COL_high`` beside

@@ -479,9 +479,10 @@ def _report(args: argparse.Namespace, config: Any, recorded: Path | None, result
     """Print the finished run's table (or JSON), its rerun comparison and warnings."""
     from spoofbench.runner import format_report
 
-    # Compared as written to metrics.json (NaN as null), without reading it back.
-    new = json.loads(dumps_json(result.to_json()))
-    comparison = _comparison(recorded, new) if recorded is not None else []
+    comparison = []
+    if recorded is not None:
+        # Compared as written to metrics.json (NaN as null), without reading it back.
+        comparison = _comparison(recorded, json.loads(dumps_json(result.to_json())))
     if args.json:
         data = result.to_json()
         if recorded is not None:
