@@ -99,6 +99,21 @@ class Episode:
     def __post_init__(self) -> None:
         self.frame = validate_frame(self.frame, self.source)
 
+    @classmethod
+    def from_columns(
+        cls,
+        columns: Mapping[str, Any],
+        meta: dict[str, Any] | None = None,
+        source: str = "<episode>",
+    ) -> Episode:
+        """An episode from named column arrays, validated as its table would be
+        (:func:`validate_columns`) without building that table first."""
+        episode = cls.__new__(cls)
+        episode.frame = validate_columns(columns, source)
+        episode.meta = {} if meta is None else meta
+        episode.source = source
+        return episode
+
     # -- views -------------------------------------------------------------------------
     @property
     def obs_columns(self) -> list[str]:
@@ -242,36 +257,60 @@ def validate_frame(frame: pd.DataFrame, source: str = "<episode>") -> pd.DataFra
         raise DataError(
             f"{source}: an episode must be a pandas DataFrame, got {type(frame).__name__}"
         )
-    missing = [c for c in (*OBS_COLUMNS, "label") if c not in frame.columns]
+    _check_names(frame.columns, source)
+    if len(frame) == 0:
+        raise DataError(f"{source}: the episode has no rows")
+    if not frame.columns.is_unique:
+        twice = [c for c in _SCHEMA if (frame.columns == c).sum() > 1]
+        if twice:
+            raise DataError(f"{source}: column {twice[0]!r} appears more than once; keep one")
+    values = [column for _, column in frame.items()]
+    return _validated(frame.columns, values, len(frame), source)
+
+
+def validate_columns(columns: Mapping[str, Any], source: str = "<episode>") -> pd.DataFrame:
+    """:func:`validate_frame` of ``pd.DataFrame(columns)``, checked on the arrays before
+    any table is built (how the sensors and attacks make their episodes)."""
+    _check_names(columns, source)
+    lengths = {len(v) for v in columns.values()}
+    if len(lengths) > 1:
+        raise DataError(f"{source}: columns of different lengths {sorted(lengths)}; give one")
+    if lengths == {0}:
+        raise DataError(f"{source}: the episode has no rows")
+    names = list(columns)
+    values = [
+        pd.Series(v) if not isinstance(v, pd.Series | np.ndarray) else v for v in columns.values()
+    ]
+    return _validated(pd.Index(names), values, lengths.pop(), source)
+
+
+#: Every column the schema knows, in the order they are checked.
+_SCHEMA: tuple[str, ...] = (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS, *TRUTH_COLUMNS)
+
+
+def _check_names(names: Any, source: str) -> None:
+    missing = [c for c in (*OBS_COLUMNS, "label") if c not in names]
     if missing:
         raise DataError(
             f"{source}: missing column(s) {', '.join(missing)}; an episode needs "
             f"{', '.join((*OBS_COLUMNS, 'label'))}"
         )
-    if len(frame) == 0:
-        raise DataError(f"{source}: the episode has no rows")
-    frame = frame.reset_index(drop=True)
-    for col in (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS, *TRUTH_COLUMNS):
-        if col not in frame:
-            continue
-        values = pd.to_numeric(frame[col], errors="coerce")
-        bad = np.flatnonzero(values.isna().to_numpy() & frame[col].notna().to_numpy())
-        if len(bad):
-            raise _fail(
-                source,
-                col,
-                bad,
-                f"not a number ({frame[col].iloc[bad[0]]!r})",
-                "give numeric values",
-            )
-        frame[col] = values.astype(float)
+
+
+def _validated(names: pd.Index, values: list[Any], n: int, source: str) -> pd.DataFrame:
+    """The checks of :func:`validate_frame` on column values (Series or arrays) and the
+    table they make. Every check runs on numpy arrays and the table is built once at the
+    end: the main job validates hundreds of episodes, and a pandas operation per column
+    per episode cost more than emulating the sensors."""
+    where = {name: i for i, name in enumerate(names)}
+    arrays = {col: _as_float(values[where[col]], source, col) for col in _SCHEMA if col in where}
     for col in _FINITE + ("label",):
-        bad = np.flatnonzero(~np.isfinite(frame[col].to_numpy()))
+        bad = np.flatnonzero(~np.isfinite(arrays[col]))
         if len(bad):
             raise _fail(source, col, bad, "missing or non-finite value", "fill or drop those rows")
-    valid = frame["gnss_valid"].to_numpy() > 0
+    valid = arrays["gnss_valid"] > 0
     for col in ("gnss_e", "gnss_n"):
-        bad = np.flatnonzero(valid & ~np.isfinite(frame[col].to_numpy()))
+        bad = np.flatnonzero(valid & ~np.isfinite(arrays[col]))
         if len(bad):
             raise _fail(
                 source,
@@ -281,9 +320,9 @@ def validate_frame(frame: pd.DataFrame, source: str = "<episode>") -> pd.DataFra
                 "set gnss_valid=0 there or give the position",
             )
     for col, (lo, hi, unit) in _RANGES.items():
-        if col not in frame:
+        if col not in arrays:
             continue
-        v = frame[col].to_numpy()
+        v = arrays[col]
         bad = np.flatnonzero(np.isfinite(v) & ((v < lo) | (v > hi)))
         if len(bad):
             raise _fail(
@@ -293,8 +332,8 @@ def validate_frame(frame: pd.DataFrame, source: str = "<episode>") -> pd.DataFra
                 f"value {v[bad[0]]:g} outside [{lo:g}, {hi:g}]",
                 f"expected {unit}",
             )
-    t = frame["t"].to_numpy()
-    seg = frame["segment"].to_numpy()
+    t = arrays["t"]
+    seg = arrays["segment"]
     same = seg[1:] == seg[:-1]
     bad = np.flatnonzero(same & (np.diff(t) <= 0)) + 1
     if len(bad):
@@ -306,9 +345,9 @@ def validate_frame(frame: pd.DataFrame, source: str = "<episode>") -> pd.DataFra
             "sort by time or start a new segment there",
         )
     for col in INT_COLUMNS:
-        if col not in frame:
+        if col not in arrays:
             continue
-        v = frame[col].to_numpy()
+        v = arrays[col]
         # Whole numbers that int64 holds exactly; 0.5 would become 0 and 9.3e18 wrap.
         bad = np.flatnonzero(np.isfinite(v) & ((v != np.round(v)) | (np.abs(v) > 2.0**53)))
         if len(bad):
@@ -319,8 +358,45 @@ def validate_frame(frame: pd.DataFrame, source: str = "<episode>") -> pd.DataFra
                 f"value {v[bad[0]]!r} is not a whole number below 2**53",
                 "give whole numbers",
             )
-        frame[col] = frame[col].astype(np.int64)
-    return frame
+        arrays[col] = v.astype(np.int64)
+    # Columns outside the schema ride along as they are, in their places.
+    parts = {
+        i: arrays[name] if name in arrays else _extra(values[i], n) for i, name in enumerate(names)
+    }
+    out = pd.DataFrame(parts, index=pd.RangeIndex(n))
+    out.columns = names
+    return out
+
+
+def _extra(values: Any, n: int) -> Any:
+    """A column outside the schema, as a Series on the table's row numbers."""
+    if isinstance(values, pd.Series):
+        return values.reset_index(drop=True)
+    return pd.Series(values, index=pd.RangeIndex(n))
+
+
+def _as_float(column: pd.Series | np.ndarray, source: str, name: str) -> np.ndarray:
+    """A schema column as a fresh float64 array (the episode owns its data), or one
+    line naming the first cell that is not a number."""
+    if isinstance(column.dtype, np.dtype) and column.dtype.kind in "biuf":
+        return (
+            np.array(column, dtype=float)
+            if isinstance(column, np.ndarray)
+            else np.array(column.to_numpy(), dtype=float)
+        )
+    if not isinstance(column, pd.Series):
+        column = pd.Series(column)
+    values = pd.to_numeric(column, errors="coerce")
+    bad = np.flatnonzero(values.isna().to_numpy() & column.notna().to_numpy())
+    if len(bad):
+        raise _fail(
+            source,
+            name,
+            bad,
+            f"not a number ({column.iloc[bad[0]]!r})",
+            "give numeric values",
+        )
+    return np.array(values.astype(float).to_numpy(), dtype=float)
 
 
 def frame_scalars(columns: Mapping[str, np.ndarray]) -> dict[str, int | float]:

@@ -8,6 +8,7 @@ attack acts.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -106,7 +107,12 @@ def build_many(
     progress: bool = False,
 ) -> list[Episode]:
     """Build many episodes: missing trajectories are simulated first, then the sensors
-    are emulated; both over ``workers`` processes (default: every core), same results."""
+    are emulated; both over ``workers`` processes (default: every core), same results.
+
+    Recipes that differ only in their attack (an attacked episode and its clean twin, or
+    one episode at several attack rates) share one sensor emulation: each attack is
+    applied to that clean episode, exactly what :func:`build` does for each alone.
+    """
     by_scenario: dict[str, tuple[Scenario, set[int]]] = {}
     for rec in recipes:
         by_scenario.setdefault(rec.scenario.spec_hash, (rec.scenario, set()))[1].add(rec.seed)
@@ -117,17 +123,46 @@ def build_many(
             sc, ordered, cache_dir=cache_dir, workers=workers, progress=progress
         )
         trajectories.update({(key, s): tr for s, tr in zip(ordered, trajs, strict=True)})
-    pairs = [(rec, trajectories[(rec.scenario.spec_hash, rec.seed)]) for rec in recipes]
-    return fork_map(
-        _build_task,
-        pairs,
-        len(pairs),
+    groups: dict[tuple[Scenario, int, int, str], list[int]] = {}
+    for i, rec in enumerate(recipes):
+        groups.setdefault((rec.scenario, rec.seed, rec.sensor_seed, rec.profile), []).append(i)
+    tasks = [
+        (
+            [recipes[i] for i in members],
+            trajectories[(recipes[members[0]].scenario.spec_hash, recipes[members[0]].seed)],
+        )
+        for members in groups.values()
+    ]
+    built = fork_map(
+        _build_group,
+        tasks,
+        len(tasks),
         workers=workers or os.cpu_count() or 1,
         desc="emulating sensors",
         unit="episode",
         progress=progress,
     )
+    out: list[Episode | None] = [None] * len(recipes)
+    for members, episodes in zip(groups.values(), built, strict=True):
+        for i, episode in zip(members, episodes, strict=True):
+            out[i] = episode
+    return out  # type: ignore[return-value]  # every slot is filled above
 
 
-def _build_task(pairs: Sequence[tuple[EpisodeRecipe, pd.DataFrame]], index: int) -> Episode:
-    return build(*pairs[index])
+def _build_group(
+    tasks: Sequence[tuple[Sequence[EpisodeRecipe], pd.DataFrame]], index: int
+) -> list[Episode]:
+    """The episodes of recipes that differ only in their attack, from one emulation; a
+    clean recipe given twice gets its own copy (episodes never share a table)."""
+    recs, traj = tasks[index]
+    clean = build(dataclasses.replace(recs[0], attack=None), traj)
+    episodes, given = [], False
+    for rec in recs:
+        if rec.attack is not None:
+            episodes.append(rec.attack.apply(clean))
+        elif given:
+            episodes.append(Episode(clean.frame.copy(), dict(clean.meta), source=clean.source))
+        else:
+            episodes.append(clean)
+            given = True
+    return episodes

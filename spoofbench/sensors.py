@@ -24,7 +24,8 @@ frame (the models and every figure: docs/sensors.md, 'Sensors'):
   all copied from the frame's last truth row.
 - **Onboard heading**: a filterpy :class:`~filterpy.kalman.KalmanFilter` on
   ``[ψ, gyro bias]`` integrates the gyro and is corrected by a magnetometer (compass)
-  heading. The compass is independent of GNSS on purpose: a heading from a GNSS/INS
+  heading (filterpy gives the gains, which do not depend on the data; the state
+  recursion is replayed on floats, bit for bit, see :class:`_HeadingFilter`). The compass is independent of GNSS on purpose: a heading from a GNSS/INS
   fusion would follow the spoofer's fake course, and the motion reference that residual
   detectors compare GNSS against would then be spoofed too. A real car's AHRS (gyro +
   magnetometer) is not moved by a GNSS spoofer, so neither is this one.
@@ -43,7 +44,7 @@ import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -56,9 +57,6 @@ from spoofbench.episode import (
     frame_scalars,
 )
 from spoofbench.errors import ConfigError, DataError
-
-if TYPE_CHECKING:
-    from filterpy.kalman import KalmanFilter
 
 DEG = math.pi / 180.0
 #: Standard gravity, for accelerometer figures quoted in µg.
@@ -324,17 +322,28 @@ def _gauss_markov(w: np.ndarray, sigma: float, phi: float, prev: np.ndarray | No
     """First-order Gauss–Markov samples driven by standard normals ``w`` (axis 0 = time).
 
     Stationary from the first sample (``prev is None``), else continuing from ``prev``.
+    The recursion is scipy's ``lfilter([1], [1, −φ], x, zi=φ·prev)`` operation for
+    operation (its direct form II transposed: ``y = z + x``, ``z = 0·x − (−φ)·y``), so the
+    bits are scipy's (tests/test_sensors.py holds them equal) without importing
+    scipy.signal, which takes about a second to load.
     """
     x = sigma * math.sqrt(1.0 - phi * phi) * w
     if prev is None:
         x[0] = sigma * w[0]
-        zi = np.zeros((1, *w.shape[1:]))
+        zi = np.zeros(w.shape[1:])
     else:
-        zi = (phi * prev)[None, ...]
-    from scipy.signal import lfilter  # loaded on first use: importing sensors stays light
-
-    y, _ = lfilter([1.0], [1.0, -phi], x, axis=0, zi=zi)
-    return y
+        zi = phi * prev
+    a1 = -phi
+    columns = x.reshape(len(x), -1).T
+    out = np.empty_like(columns)
+    for j, (column, z) in enumerate(zip(columns.tolist(), zi.reshape(-1).tolist(), strict=True)):
+        ys = []
+        for v in column:
+            y = z + v
+            z = v * 0.0 - y * a1
+            ys.append(y)
+        out[j] = ys
+    return out.T.reshape(x.shape)
 
 
 def _outage_mask(
@@ -467,22 +476,20 @@ def heading_model(
     return f, q, r, p0
 
 
-class _HeadingFilter:
-    """Gyro + compass heading: a filterpy KalmanFilter on ``[ψ, gyro bias]``.
+class _Gains:
+    """The gains of the heading filter, step by step, as filterpy computes them.
 
-    The innovation is wrapped by handing filterpy the compass reading unwrapped to lie
-    within π of the prediction; the state heading is wrapped after every update.
+    The covariance and gain of a linear Kalman filter do not depend on the data, so a
+    filterpy :class:`~filterpy.kalman.KalmanFilter` runs once per ``(profile, dt)`` on zero
+    inputs and its gain after every update is kept (extended on demand); every episode
+    then replays only the state recursion (:class:`_HeadingFilter`). filterpy's own
+    predict/update loop cost ~50 µs a frame, most of the episode-building time.
     """
 
     def __init__(self, profile: SensorProfile, dt: float) -> None:
-        self.profile, self.dt = profile, dt
-        self.kf: KalmanFilter | None = None
-
-    def start(self, compass: float) -> float:
-        dt = self.dt
         from filterpy.kalman import KalmanFilter  # loaded on first use (it pulls in scipy.stats)
 
-        f, q, r, p0 = heading_model(self.profile, dt)
+        f, q, r, p0 = heading_model(profile, dt)
         kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
         kf.F = f
         kf.B = np.array([[dt], [0.0]])
@@ -490,19 +497,86 @@ class _HeadingFilter:
         kf.Q = q
         kf.R = np.array([[r]])
         kf.inv = np.reciprocal  # the innovation covariance is 1×1: no LAPACK call needed
-        kf.x = np.array([[wrap_angle(compass)], [0.0]])
+        kf.x = np.zeros((2, 1))
         kf.P = p0
         self.kf = kf
-        return float(kf.x[0, 0])
+        self.k0: list[float] = []
+        self.k1: list[float] = []
 
-    def step(self, gyro: float, compass: float) -> float:
+    def upto(self, n: int) -> tuple[list[float], list[float]]:
+        """The gain ``(K_ψ, K_bias)`` of the first ``n`` updates (at least)."""
         kf = self.kf
-        kf.predict(u=gyro)
-        pred = float(kf.x[0, 0])
-        kf.update(pred + wrap_angle(compass - pred))
-        heading = wrap_angle(float(kf.x[0, 0]))
-        kf.x[0, 0] = heading
-        return heading
+        while len(self.k0) < n:
+            kf.predict(u=0.0)
+            kf.update(0.0)
+            self.k0.append(float(kf.K[0, 0]))
+            self.k1.append(float(kf.K[1, 0]))
+        return self.k0, self.k1
+
+
+#: Gain tables by ``(profile, dt)``, shared by every suite of this process.
+_GAINS: dict[tuple[SensorProfile, float], _Gains] = {}
+
+
+def _gains(profile: SensorProfile, dt: float) -> _Gains:
+    key = (profile, dt)
+    if key not in _GAINS:
+        _GAINS[key] = _Gains(profile, dt)
+    return _GAINS[key]
+
+
+class _HeadingFilter:
+    """Gyro + compass heading: a Kalman filter on ``[ψ, gyro bias]`` (:func:`heading_model`).
+
+    It is filterpy's :class:`~filterpy.kalman.KalmanFilter` bit for bit: the gains come
+    from filterpy (:class:`_Gains`) and the state recursion repeats, on Python floats and in
+    the same order, the arithmetic of filterpy's ``predict`` (``x = F·x + B·u``) and
+    ``update`` (``x = x + K·(z − H·x)``); tests/test_sensors.py holds it equal to a plain
+    filterpy filter. The innovation is wrapped by handing the update the compass reading
+    unwrapped to lie within π of the prediction; the state heading is wrapped after every
+    update.
+    """
+
+    def __init__(self, profile: SensorProfile, dt: float) -> None:
+        self.profile, self.dt = profile, dt
+        self._gains = _gains(profile, dt)
+        self._x = (0.0, 0.0)
+        self._updates = 0
+
+    def run(self, gyro: Sequence[float], compass: Sequence[float], *, start: bool) -> np.ndarray:
+        """Headings of consecutive frames; ``start``: the first frame starts the filter."""
+        n = len(compass)
+        out = np.empty(n)
+        if n == 0:
+            return out
+        tau, pi = math.tau, math.pi
+        dt = self.dt
+        f01 = -dt  # F = [[1, −dt], [0, 1]], B = [dt, 0]ᵀ, H = [1, 0] (heading_model)
+        first = 0
+        if start:
+            w = pi - (pi - compass[0]) % tau  # wrap_angle's float path, inlined
+            x0, x1 = (w + tau if w <= -pi else w), 0.0
+            out[0] = x0
+            first, self._updates = 1, 0
+        else:
+            x0, x1 = self._x
+        k0s, k1s = self._gains.upto(self._updates + n - first)
+        j = self._updates
+        for k in range(first, n):
+            u = gyro[k]
+            # predict, as filterpy: dot(F, x) + dot(B, u)
+            x0, x1 = (1.0 * x0 + f01 * x1) + dt * u, (0.0 * x0 + 1.0 * x1) + 0.0 * u
+            w = pi - (pi - (compass[k] - x0)) % tau
+            z = x0 + (w + tau if w <= -pi else w)
+            # update, as filterpy: y = z − dot(H, x); x = x + dot(K, y)
+            y = z - (1.0 * x0 + 0.0 * x1)
+            x0, x1 = x0 + k0s[j] * y, x1 + k1s[j] * y
+            j += 1
+            w = pi - (pi - x0) % tau
+            x0 = w + tau if w <= -pi else w
+            out[k] = x0
+        self._x, self._updates = (x0, x1), j
+        return out
 
 
 def _interval_mean(x: np.ndarray) -> np.ndarray:
@@ -655,14 +729,8 @@ class SensorSuite:
         n = len(rows["t"])
         cols = _measure(rows, self._noise.take(n), self.profile, self._noise.wheel_scale)
         gyro, compass = cols["yaw_rate"].tolist(), cols.pop("compass").tolist()
-        heading = np.empty(n)
-        for k in range(n):
-            if self.frames_done == 0:
-                heading[k] = self._heading.start(compass[k])
-            else:
-                heading[k] = self._heading.step(gyro[k], compass[k])
-            self.frames_done += 1
-        cols["heading"] = heading
+        cols["heading"] = self._heading.run(gyro, compass, start=self.frames_done == 0)
+        self.frames_done += n
         return {c: cols[c] for c in FRAME_COLUMNS}
 
     def step(self, truth_rows: pd.DataFrame | Sequence[Mapping[str, Any]]) -> dict[str, Any]:
@@ -686,6 +754,10 @@ class SensorSuite:
 
         Rows after the last complete GNSS interval are dropped.
         """
+        return pd.DataFrame(self._run_columns(trajectory))
+
+    def _run_columns(self, trajectory: pd.DataFrame) -> dict[str, np.ndarray]:
+        """:meth:`run` as named column arrays (what :func:`emulate` makes an episode of)."""
         cols = _columns_of(trajectory, "trajectory")
         t = cols["t"]
         if len(t) == 0:
@@ -708,7 +780,7 @@ class SensorSuite:
         parts = [self._frames({c: v[:1, None] for c, v in cols.items()})]
         if k:
             parts.append(self._frames({c: v[1 : 1 + k * r].reshape(k, r) for c, v in cols.items()}))
-        return pd.DataFrame({c: np.concatenate([part[c] for part in parts]) for c in FRAME_COLUMNS})
+        return {c: np.concatenate([part[c] for part in parts]) for c in FRAME_COLUMNS}
 
 
 def emulate(
@@ -727,7 +799,7 @@ def emulate(
     """
     prof = get_profile(scenario.profile if profile is None else profile)
     suite = SensorSuite(prof, scenario.gnss_hz, scenario.policy_hz, seed)
-    frame = suite.run(trajectory)
+    columns = suite._run_columns(trajectory)
     meta = {
         "scenario": scenario.name,
         "seed": int(seed if traffic_seed is None else traffic_seed),
@@ -737,4 +809,4 @@ def emulate(
         "duration_s": float(scenario.duration_s),
         "attack": None,
     }
-    return Episode(frame, meta, source=f"{scenario.name} (sensor seed {seed})")
+    return Episode.from_columns(columns, meta, source=f"{scenario.name} (sensor seed {seed})")

@@ -5,8 +5,23 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from spoofbench.episode import OBS_COLUMNS, Episode, segment_slices, segment_starts
+from spoofbench.episode import (
+    _FINITE,
+    _RANGES,
+    INT_COLUMNS,
+    OBS_COLUMNS,
+    OPTIONAL_OBS_COLUMNS,
+    TRUTH_COLUMNS,
+    Episode,
+    _fail,
+    segment_slices,
+    segment_starts,
+    validate_columns,
+    validate_frame,
+)
 from spoofbench.errors import DataError
 
 
@@ -146,3 +161,182 @@ def test_writing_onto_a_folder_is_refused_and_writes_nothing(tmp_path) -> None:
         ep.to_csv(tmp_path / "ep.csv")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ep.csv.json", "out"]
     assert list((tmp_path / "out").iterdir()) == []
+
+
+# -- the array-based validator is the column-by-column one -----------------------------------
+
+
+def reference_validate(frame: pd.DataFrame, source: str = "<episode>") -> pd.DataFrame:
+    """The validator as it was, one pandas operation per column: the reference that
+    :func:`validate_frame` (checks on numpy arrays, one table at the end) must equal, in
+    its result and in its errors."""
+    missing = [c for c in (*OBS_COLUMNS, "label") if c not in frame.columns]
+    if missing:
+        raise DataError(
+            f"{source}: missing column(s) {', '.join(missing)}; an episode needs "
+            f"{', '.join((*OBS_COLUMNS, 'label'))}"
+        )
+    if len(frame) == 0:
+        raise DataError(f"{source}: the episode has no rows")
+    frame = frame.reset_index(drop=True)
+    for col in (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS, *TRUTH_COLUMNS):
+        if col not in frame:
+            continue
+        values = pd.to_numeric(frame[col], errors="coerce")
+        bad = np.flatnonzero(values.isna().to_numpy() & frame[col].notna().to_numpy())
+        if len(bad):
+            raise _fail(
+                source,
+                col,
+                bad,
+                f"not a number ({frame[col].iloc[bad[0]]!r})",
+                "give numeric values",
+            )
+        frame[col] = values.astype(float)
+    for col in _FINITE + ("label",):
+        bad = np.flatnonzero(~np.isfinite(frame[col].to_numpy()))
+        if len(bad):
+            raise _fail(source, col, bad, "missing or non-finite value", "fill or drop those rows")
+    valid = frame["gnss_valid"].to_numpy() > 0
+    for col in ("gnss_e", "gnss_n"):
+        bad = np.flatnonzero(valid & ~np.isfinite(frame[col].to_numpy()))
+        if len(bad):
+            raise _fail(
+                source,
+                col,
+                bad,
+                "non-finite position on a row with gnss_valid=1",
+                "set gnss_valid=0 there or give the position",
+            )
+    for col, (lo, hi, unit) in _RANGES.items():
+        if col not in frame:
+            continue
+        v = frame[col].to_numpy()
+        bad = np.flatnonzero(np.isfinite(v) & ((v < lo) | (v > hi)))
+        if len(bad):
+            raise _fail(
+                source,
+                col,
+                bad,
+                f"value {v[bad[0]]:g} outside [{lo:g}, {hi:g}]",
+                f"expected {unit}",
+            )
+    t, seg = frame["t"].to_numpy(), frame["segment"].to_numpy()
+    bad = np.flatnonzero((seg[1:] == seg[:-1]) & (np.diff(t) <= 0)) + 1
+    if len(bad):
+        raise _fail(
+            source,
+            "t",
+            bad,
+            "time does not increase within its segment",
+            "sort by time or start a new segment there",
+        )
+    for col in INT_COLUMNS:
+        if col not in frame:
+            continue
+        v = frame[col].to_numpy()
+        bad = np.flatnonzero(np.isfinite(v) & ((v != np.round(v)) | (np.abs(v) > 2.0**53)))
+        if len(bad):
+            raise _fail(
+                source,
+                col,
+                bad,
+                f"value {v[bad[0]]!r} is not a whole number below 2**53",
+                "give whole numbers",
+            )
+        frame[col] = frame[col].astype(np.int64)
+    return frame
+
+
+def outcome(check, frame: pd.DataFrame):
+    """The validated table, or the error's type and line."""
+    try:
+        return check(frame, "hostile.csv")
+    except Exception as exc:  # noqa: BLE001 (compared, not handled)
+        return f"{type(exc).__name__}: {exc}"
+
+
+def assert_same(a, b) -> None:
+    """Equal outcomes: the same error line, or the same table to the bit (-0.0 is not 0.0)."""
+    assert type(a) is type(b), (a, b)
+    if isinstance(a, str):
+        assert a == b
+        return
+    pd.testing.assert_frame_equal(a, b, check_exact=True)
+    for col in a.columns:
+        if a[col].dtype.kind in "fi":
+            assert a[col].to_numpy().tobytes() == b[col].to_numpy().tobytes(), col
+
+
+cells = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-(2**70), 2**70),
+    st.sampled_from([0, 1, 0.5, -0.0, 1e300, float("nan"), "x", "1.5", None, True]),
+)
+
+
+@settings(max_examples=150, deadline=None, derandomize=True, database=None)
+@given(
+    n=st.integers(1, 8),
+    seed=st.integers(0, 2**16),
+    edits=st.lists(
+        st.tuples(
+            st.sampled_from([*OBS_COLUMNS, "label", "gnss_speed", "true_e", "extra"]),
+            st.integers(0, 7),
+            cells,
+        ),
+        max_size=4,
+    ),
+    as_object=st.booleans(),
+    drop=st.one_of(st.none(), st.sampled_from([*OBS_COLUMNS, "label"])),
+    shuffle=st.booleans(),
+)
+def test_validate_frame_equals_the_column_by_column_reference(
+    n, seed, edits, as_object, drop, shuffle
+) -> None:
+    rng = np.random.default_rng(seed)
+    df = frame(n)
+    df["gnss_speed"] = rng.uniform(0, 30, n)
+    df["true_e"] = df["gnss_e"] + 0.1
+    df["extra"] = rng.integers(0, 5, n)
+    df["note"] = [f"r{i}" for i in range(n)]
+    if as_object:
+        df = df.astype(object)
+    for col, row, value in edits:
+        if not as_object:
+            df[col] = df[col].astype(object)
+        df.loc[row % n, col] = value
+    if drop is not None:
+        df = df.drop(columns=drop)
+    if shuffle:
+        df = df[list(rng.permutation(df.columns))]
+        df.index = rng.permutation(n) + 100
+    assert_same(outcome(validate_frame, df.copy()), outcome(reference_validate, df.copy()))
+    columns = {c: df[c].to_numpy(copy=True) for c in df.columns}
+    if df.columns.is_unique and not isinstance(outcome(reference_validate, df.copy()), str):
+        assert_same(
+            outcome(lambda f, s: validate_columns(columns, s), df),
+            outcome(reference_validate, pd.DataFrame(columns)),
+        )
+
+
+def test_episode_owns_its_table_and_keeps_extra_columns() -> None:
+    df = frame()
+    df["note"] = "kept"
+    ep = Episode(df)
+    df.loc[0, "gnss_e"] = 99.0
+    assert ep.frame.loc[0, "gnss_e"] != 99.0 and list(ep.frame["note"]) == ["kept"] * len(df)
+    columns = {c: df[c].to_numpy(copy=True) for c in df.columns}
+    built = Episode.from_columns(columns, {"rate_hz": 10}, source="cols")
+    columns["speed"][:] = -1.0
+    assert (built.frame["speed"] == 20.0).all() and built.rate_hz == 10
+    assert built.frame["segment"].dtype == np.int64
+
+
+def test_a_schema_column_twice_is_one_line() -> None:
+    twice = pd.concat([frame(), frame()[["speed"]]], axis=1)
+    with pytest.raises(DataError, match="'speed' appears more than once"):
+        Episode(twice)
+    # a column outside the schema may repeat, and both copies ride along
+    extra = pd.concat([frame(), frame()[["speed", "speed"]].set_axis(["x", "x"], axis=1)], axis=1)
+    assert list(Episode(extra).frame.columns).count("x") == 2

@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 from conftest import short_spec
 
+from spoofbench import sensors
 from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError, DataError
 from spoofbench.sensors import (
@@ -21,6 +22,7 @@ from spoofbench.sensors import (
     SensorSuite,
     emulate,
     get_profile,
+    heading_model,
     wrap_angle,
 )
 from spoofbench.world import load_scenario, load_trajectory
@@ -508,3 +510,106 @@ def test_doppler_follows_the_course_so_integrated_velocity_matches_positions(
     assert now < gain * before, (now, before)
     if name == "highway":
         assert now < 0.003  # below 3 cm/s of lateral velocity error per 0.1 s frame
+
+
+# -- the fast kernels are the reference libraries bit for bit ------------------------------
+
+
+class FilterpyHeading:
+    """The onboard heading filter as it ran before the gains were tabulated: a filterpy
+    KalmanFilter stepped frame by frame (the reference :class:`sensors._HeadingFilter`
+    must equal to the bit)."""
+
+    def __init__(self, profile: SensorProfile, dt: float) -> None:
+        from filterpy.kalman import KalmanFilter
+
+        f, q, r, p0 = heading_model(profile, dt)
+        self.kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
+        self.kf.F, self.kf.B, self.kf.H = f, np.array([[dt], [0.0]]), np.array([[1.0, 0.0]])
+        self.kf.Q, self.kf.R, self.kf.inv = q, np.array([[r]]), np.reciprocal
+        self.p0 = p0
+
+    def run(self, gyro, compass, *, start: bool) -> np.ndarray:
+        kf, out = self.kf, np.empty(len(compass))
+        for k, (u, c) in enumerate(zip(gyro, compass, strict=True)):
+            if start and k == 0:
+                kf.x, kf.P = np.array([[wrap_angle(c)], [0.0]]), self.p0
+            else:
+                kf.predict(u=u)
+                pred = float(kf.x[0, 0])
+                kf.update(pred + wrap_angle(c - pred))
+                kf.x[0, 0] = wrap_angle(float(kf.x[0, 0]))
+            out[k] = float(kf.x[0, 0])
+        return out
+
+
+def lfilter_gauss_markov(w, sigma, phi, prev):
+    """The Gauss–Markov process through scipy's lfilter, as the sensors computed it."""
+    from scipy.signal import lfilter
+
+    x = sigma * math.sqrt(1.0 - phi * phi) * w
+    if prev is None:
+        x[0] = sigma * w[0]
+        zi = np.zeros((1, *w.shape[1:]))
+    else:
+        zi = (phi * prev)[None, ...]
+    return lfilter([1.0], [1.0, -phi], x, axis=0, zi=zi)[0]
+
+
+def bits(values) -> np.ndarray:
+    """Float bits, so -0.0 != 0.0 and NaN payloads count."""
+    return np.ascontiguousarray(values, dtype=float).view(np.int64)
+
+
+@pytest.mark.parametrize("profile", sorted(PROFILES))
+@pytest.mark.parametrize("gnss_hz", [10, 1])
+def test_heading_filter_is_filterpys_bit_for_bit(profile, gnss_hz):
+    rng = np.random.default_rng(gnss_hz)
+    n = 3 * BLOCK  # far past the gains' settling, heading wrapping on a circle
+    gyro = (0.3 + 0.01 * rng.standard_normal(n)).tolist()
+    compass = (np.cumsum(gyro) / gnss_hz + 0.02 * rng.standard_normal(n)).tolist()
+    prof = get_profile(profile)
+    want = FilterpyHeading(prof, 1.0 / gnss_hz).run(gyro, compass, start=True)
+    fast = sensors._HeadingFilter(prof, 1.0 / gnss_hz)
+    assert np.array_equal(bits(fast.run(gyro, compass, start=True)), bits(want))
+    # streaming in uneven pieces continues the same recursion
+    fast, cuts = sensors._HeadingFilter(prof, 1.0 / gnss_hz), [0, 1, 2, 700, 701, 2000, n]
+    pieces = [
+        fast.run(gyro[a:b], compass[a:b], start=a == 0)
+        for a, b in zip(cuts, cuts[1:], strict=False)
+    ]
+    assert np.array_equal(bits(np.concatenate(pieces)), bits(want))
+
+
+@pytest.mark.parametrize("shape", [(BLOCK,), (BLOCK, 2), (7, 3)])
+@pytest.mark.parametrize("sigma", [0.0, 1e-3, 2.5])
+def test_gauss_markov_is_scipys_lfilter_bit_for_bit(shape, sigma):
+    rng = np.random.default_rng(len(shape) + int(sigma * 10))
+    for tau_s, prev in ((200.0, None), (3.0, rng.standard_normal(shape[1:])), (1e6, None)):
+        phi = math.exp(-0.1 / tau_s)
+        w = rng.standard_normal(shape)
+        got = sensors._gauss_markov(w.copy(), sigma, phi, prev)
+        assert got.shape == shape
+        assert np.array_equal(bits(got), bits(lfilter_gauss_markov(w.copy(), sigma, phi, prev)))
+
+
+@pytest.mark.parametrize(
+    ("profile", "policy_hz", "gnss_hz"),
+    [("consumer", 10, 10), ("automotive", 10, 10), ("rtk", 20, 5), ("av-gps-rover", 10, 1)],
+)
+def test_episodes_are_those_of_filterpy_and_lfilter(profile, policy_hz, gnss_hz, monkeypatch):
+    """Every column of whole episodes, batch and streaming, against the slow reference
+    path: the sensors with filterpy's filter and scipy's lfilter put back."""
+    duration = math.ceil((BLOCK + 80) / gnss_hz)
+    tr = trajectory("circle", duration, hz=policy_hz)
+    prof = get_profile(profile).replace(outage_rate_per_h=300.0)
+    sc = scenario(duration, policy_hz, gnss_hz, profile)
+    fast = [emulate(tr, sc, profile=prof, seed=s).frame for s in (0, 5)]
+    monkeypatch.setattr(sensors, "_HeadingFilter", FilterpyHeading)
+    monkeypatch.setattr(sensors, "_gauss_markov", lfilter_gauss_markov)
+    for seed, got in zip((0, 5), fast, strict=True):
+        want = emulate(tr, sc, profile=prof, seed=seed).frame
+        assert list(got.columns) == list(want.columns)
+        for col in want.columns:
+            assert got[col].dtype == want[col].dtype, col
+            assert np.array_equal(bits(got[col]), bits(want[col])), col

@@ -12,6 +12,7 @@ same key are harmless.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 import json
@@ -45,9 +46,11 @@ def trajectory_cache_dir(cache_dir: str | Path | None = None) -> Path:
     return Path(root) / "trajectories"
 
 
+@functools.cache
 def highway_env_version() -> str:
     """The installed highway-env's version (what ``highway_env.__version__`` reports), read
-    from its distribution metadata without importing it: a warm cache never simulates."""
+    from its distribution metadata without importing it: a warm cache never simulates.
+    Read once per process: parsing the metadata took more than reading a cached file."""
     return version("highway-env")
 
 
@@ -66,7 +69,10 @@ def trajectory_key(scenario: Scenario, seed: int) -> str:
 
 
 def trajectory_path(scenario: Scenario, seed: int, cache_dir: str | Path | None = None) -> Path:
-    key = trajectory_key(scenario, seed)
+    return _path(scenario, seed, trajectory_key(scenario, seed), cache_dir)
+
+
+def _path(scenario: Scenario, seed: int, key: str, cache_dir: str | Path | None) -> Path:
     return trajectory_cache_dir(cache_dir) / f"{scenario.name}_s{int(seed)}_{key[:20]}.npz"
 
 
@@ -146,7 +152,8 @@ def _read_cached(
 ) -> pd.DataFrame | None:
     """The cached frame, or None when absent; a damaged file is warned about and ignored.
     A folder at the file's path is an error, raised before any simulation."""
-    path = trajectory_path(scenario, seed, cache_dir)
+    expected = trajectory_key(scenario, seed)
+    path = _path(scenario, seed, expected, cache_dir)
     if path.is_dir():
         raise ConfigError(
             f"{path}: a folder sits where this trajectory cache file goes; remove it "
@@ -162,7 +169,7 @@ def _read_cached(
             checksum = str(npz["checksum"])
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         return _corrupt(path, f"unreadable: {exc}")
-    if fmt != CACHE_FORMAT or key != trajectory_key(scenario, seed):
+    if fmt != CACHE_FORMAT or key != expected:
         return _corrupt(path, "written for another format or key")
     if (
         columns != TRAJ_COLUMNS
