@@ -343,10 +343,11 @@ class Doppler(Detector):
         n = len(t)
         scores = np.zeros(n)
         life = _lifetimes(t, run, float(self.window_s))
+        nu = np.stack([nu_e, nu_n])
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             for lo in range(0, n, LAG_CHUNK):
                 hi = min(lo + LAG_CHUNK, n)
-                _lag_chunk(lo, hi, life, t, nu_e, nu_n, gain, f_var, scores)
+                _lag_chunk(lo, hi, life, t, nu, gain, f_var, scores)
         return scores
 
 
@@ -355,13 +356,13 @@ def _lag_chunk(
     hi: int,
     life: np.ndarray,
     t: np.ndarray,
-    nu_e: np.ndarray,
-    nu_n: np.ndarray,
+    nu: np.ndarray,
     gain: np.ndarray,
     f_var: np.ndarray,
     scores: np.ndarray,
 ) -> None:
-    """The candidates at frames lo..hi−1, lag by lag, their maxima folded into ``scores``.
+    """The candidates at frames lo..hi−1, lag by lag, their maxima folded into ``scores``
+    (``nu``: the innovations, east and north as rows).
 
     A candidate is alive for lags 1..``life``; when it dies its μ is set to NaN, which every
     later sum and Λ of it inherits, and ``fmax`` passes over NaN (as it does a 0/0 where
@@ -375,8 +376,14 @@ def _lag_chunk(
     ends = np.searchsorted(lives[order], np.arange(int(lives.max(initial=0)) + 2))
     mu = np.zeros(size)
     mu[order[: ends[1]]] = np.nan  # never alive (no run, or a run's last frame)
-    v_e, v_n, q = np.zeros(size), np.zeros(size), np.zeros(size)
-    rho, w, tmp, lam = np.empty(size), np.empty(size), np.empty(size), np.empty(size)
+    v, q = np.zeros((2, size)), np.zeros(size)  # V_e, V_n as rows: one call for both axes
+    rho, w, tmp, lam, tmp2 = (
+        np.empty(size),
+        np.empty(size),
+        np.empty(size),
+        np.empty(size),
+        np.empty((2, size)),
+    )
     for lag in range(1, len(ends) - 1):
         if ends[lag] > ends[lag - 1] and lag > 1:
             mu[order[ends[lag - 1] : ends[lag]]] = np.nan  # alive to lag − 1 only
@@ -385,21 +392,19 @@ def _lag_chunk(
             break
         k = slice(lo + lag, lo + lag + m)
         r, ww, x, a, mu_, g, f = rho[:m], w[:m], tmp[:m], lam[:m], mu[:m], gain[k], f_var[k]
+        v_, x2 = v[:, :m], tmp2[:, :m]
         np.subtract(t[k], t[lo : lo + m], out=r)
         np.subtract(r, mu_, out=r)  # ρ = (t_k − t_j) − μ
         np.multiply(g, r, out=x)
         np.add(mu_, x, out=mu_)  # μ + Kρ
         np.divide(r, f, out=ww)  # w = ρ / F
-        np.multiply(ww, nu_e[k], out=x)
-        np.add(v_e[:m], x, out=v_e[:m])
-        np.multiply(ww, nu_n[k], out=x)
-        np.add(v_n[:m], x, out=v_n[:m])
+        np.multiply(ww, nu[:, k], out=x2)
+        np.add(v_, x2, out=v_)  # V + wν, both axes
         np.multiply(r, r, out=x)
         np.divide(x, f, out=x)
         np.add(q[:m], x, out=q[:m])  # Q + ρ²/F
-        np.multiply(v_e[:m], v_e[:m], out=a)
-        np.multiply(v_n[:m], v_n[:m], out=x)
-        np.add(a, x, out=a)
+        np.multiply(v_, v_, out=x2)
+        np.add(x2[0], x2[1], out=a)
         np.multiply(q[:m], 2, out=x)
         np.divide(a, x, out=a)  # Λ = (V_e² + V_n²) / (2Q)
         np.fmax(scores[k], a, out=scores[k])
