@@ -37,19 +37,20 @@ def add_job_options(parser: argparse.ArgumentParser) -> None:
         "--episodes",
         type=positive_int,
         default=None,
-        help="training traffic seeds (100000..; default: 40)",
+        help="training traffic seeds (100000..; default: paper 40, deployment 60)",
     )
     data.add_argument(
         "--val-episodes",
         type=positive_int,
         default=None,
-        help="validation traffic seeds (200000..; default: 10)",
+        help="validation traffic seeds (200000..; default: paper 10, deployment 15)",
     )
     data.add_argument(
         "--attacked-per-seed",
         type=nonnegative_int,
         default=None,
-        help="attacked episodes per traffic seed, next to one clean one (default: 3)",
+        help="paper protocol: attacked episodes per traffic seed, next to one clean one "
+        "(default: 3)",
     )
     add_data_dir_option(data)
     add_cache_dir_option(data)
@@ -63,19 +64,26 @@ def add_job_options(parser: argparse.ArgumentParser) -> None:
         "--epochs",
         type=positive_int,
         default=None,
-        help="most epochs (default: 30; early stopping on validation F1)",
+        help="most epochs (default: paper 30, deployment 20; early stopping on the "
+        "validation score)",
     )
     parser.add_argument(
         "--patience",
         type=positive_int,
         default=None,
-        help="epochs without a better validation F1 before stopping (default: 5)",
+        help="epochs without a better validation score before stopping (default: 5)",
     )
     parser.add_argument(
-        "--batch-size", type=positive_int, default=None, help="training batch size (default: 256)"
+        "--batch-size",
+        type=positive_int,
+        default=None,
+        help="training batch size: windows (paper, default 256) or drives (deployment, default 16)",
     )
     parser.add_argument(
-        "--lr", type=positive_float, default=None, help="Adam learning rate (default: 0.001)"
+        "--lr",
+        type=positive_float,
+        default=None,
+        help="Adam learning rate (default: paper 0.001, deployment 0.003)",
     )
     parser.add_argument(
         "--threads",
@@ -90,16 +98,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser(
         "train",
         help="train a learned detector and write its checkpoint",
-        description="Build labelled training and validation data, fit Σ and the feature "
-        "scaler on the training part, train with positive-weighted BCE "
-        "(w+ = N0/N1), keep the epoch with the best validation F1 at 0.5 (early "
-        "stopping), and write a safetensors checkpoint with the config, the "
-        "statistics and the provenance.",
+        description="Build training and validation data, fit Σ and the feature scaler on "
+        "the training part, train, and write a safetensors checkpoint with the config, "
+        "the statistics and the provenance. --protocol deployment (the default): a "
+        "stream-memory model on hours of clean driving per attacked one, a loss weighted "
+        "by how detectable the attack is and penalising the largest clean score, the "
+        "epoch with the shortest validation delay at 1 FA/h, and a Platt-calibrated "
+        "logit. --protocol paper: windows of L rows, positive-weighted BCE (w+ = N0/N1), "
+        "the epoch with the best validation F1 at 0.5. See docs/learned.md.",
     )
     parser.add_argument(
         "name", metavar="NAME", help="architecture: liquid-ho, lstm, gru, tcn, transformer, cfc"
     )
     add_job_options(parser)
+    parser.add_argument(
+        "--protocol",
+        default="deployment",
+        help="deployment (stream memory, clean hours, selected at 1 FA/h, calibrated logit; "
+        "the default) or paper (the paper's windows, weighted BCE, F1 at 0.5); "
+        "docs/learned.md",
+    )
     model = parser.add_argument_group("model")
     model.add_argument(
         "--inputs",
@@ -123,10 +141,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "(transformer), units (cfc); default: 64",
     )
     model.add_argument(
+        "--memory",
+        default=None,
+        choices=("window", "stream"),
+        help="deployment protocol: carry the state over the whole segment (stream; the "
+        "default for liquid-ho, lstm, gru) or score windows of L rows (window; the others)",
+    )
+    model.add_argument(
         "--tau-min",
         type=positive_float,
         default=None,
         help="liquid-ho: smallest time constant (default: 0.1)",
+    )
+    model.add_argument(
+        "--delta-l",
+        type=positive_float,
+        default=None,
+        help="liquid-ho: the step δ_L of Eq. 11 in units of τ (default: 1); smaller "
+        "remembers longer (λ = 1 − exp(−δ_L/τ))",
     )
     model.add_argument(
         "--encoder",
@@ -185,7 +217,10 @@ def run(args: argparse.Namespace) -> int:
         window=args.window,
         hidden=args.hidden,
         tau_min=args.tau_min,
+        delta_l=args.delta_l,
         encoder=args.encoder,
+        protocol=args.protocol,
+        memory=args.memory,
     )
     if args.out is not None:
         check_writable(Path(args.out).parent)
@@ -196,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
     out = (
         Path(args.out)
         if args.out
-        else Path("checkpoints") / checkpoint_name(job.arch, job.inputs, data.rate_hz)
+        else Path("checkpoints") / checkpoint_name(job.arch, job.inputs, data.rate_hz, job.protocol)
     )
     check_writable(out.parent)
     trained = train_model(job, data, progress=progress, threads=args.threads)
@@ -212,6 +247,24 @@ def run(args: argparse.Namespace) -> int:
         print(dumps_json(summary))
         return 0
     r = trained.result
+    if job.protocol == "deployment":
+        best = r.best
+        print(
+            f"trained {job.arch} ({job.inputs} inputs, stream memory) under the deployment "
+            f"protocol at {data.rate_hz:g} Hz: {r.n_train_sequences} training drives "
+            f"({r.n_train_rows} rows)"
+        )
+        print(
+            f"best validation at epoch {r.best_epoch} of {r.epochs_run}"
+            f"{' (stopped early)' if r.stopped_early else ''}: at {best['threshold']:.3g} "
+            f"(1 FA/h on clean validation hours) detection {best['detection_rate']:.2f}, "
+            f"median delay {best['median_delay_s']:.1f} s, censored mean delay "
+            f"{best['censored_delay_s']:.1f} s; calibration scale "
+            f"{r.calibration['scale']:.3g}, shift {r.calibration['shift']:.3g}; "
+            f"{r.seconds:.1f} s ({r.seconds_per_epoch:.2f} s/epoch)"
+        )
+        print(f"checkpoint: {out}")
+        return 0
     print(
         f"trained {job.arch} ({job.inputs} inputs, L={job.window}) on {job.on} "
         f"at {data.rate_hz:g} Hz: {summary['windows']['train']} training / "

@@ -28,7 +28,7 @@ from sklearn.preprocessing import StandardScaler
 from torch import nn
 
 from spoofbench.errors import ConfigError, DataError
-from spoofbench.learned.base import WindowModel, positive
+from spoofbench.learned.base import WindowModel, check_memory, positive
 from spoofbench.learned.features import InputSpec
 
 
@@ -36,11 +36,19 @@ class _RecurrentClassifier(WindowModel):
     rnn_class: ClassVar[type[nn.RNNBase]]
 
     def __init__(
-        self, spec: InputSpec, window: int = 10, *, d_h: int = 64, num_layers: int = 1
+        self,
+        spec: InputSpec,
+        window: int = 10,
+        *,
+        d_h: int = 64,
+        num_layers: int = 1,
+        memory: str = "window",
     ) -> None:
-        super().__init__(spec, window, d_h=d_h, num_layers=num_layers)
+        extra = {} if memory == "window" else {"memory": memory}
+        super().__init__(spec, window, d_h=d_h, num_layers=num_layers, **extra)
         positive("d_h", d_h, integer=True)
         positive("num_layers", num_layers, integer=True)
+        self.memory = check_memory(self.arch, memory, streams=True)
         self.rnn = self.rnn_class(spec.n_features, d_h, num_layers=num_layers, batch_first=True)
         self.readout = nn.Linear(d_h, 1)
 
@@ -48,6 +56,36 @@ class _RecurrentClassifier(WindowModel):
         self.check_input(windows)
         seq, _ = self.rnn(windows)
         return self.readout(seq[:, -1])[:, 0]
+
+    def sequence_logits(self, rows: torch.Tensor) -> torch.Tensor:
+        if self.memory != "stream":
+            return super().sequence_logits(rows)
+        self.check_input(rows)
+        seq, _ = self.rnn(rows)
+        return self.readout(seq)[..., 0]
+
+    def streamer(self) -> RecurrentStream | None:
+        """Stream memory: a carried-state evaluator (window memory re-scores windows)."""
+        return RecurrentStream(self) if self.memory == "stream" else None
+
+
+class RecurrentStream:
+    """One row at a time through the model's own ``nn.LSTM``/``nn.GRU`` with its state
+    carried, so a segment streamed equals :meth:`sequence_logits` on it."""
+
+    def __init__(self, model: _RecurrentClassifier) -> None:
+        self.model = model
+        self.dtype = next(model.parameters()).dtype
+        self.reset()
+
+    def reset(self) -> None:
+        self._state: Any = None
+
+    def step(self, row: np.ndarray) -> float:
+        x = torch.as_tensor(np.asarray(row), dtype=self.dtype).view(1, 1, -1)
+        with torch.inference_mode():
+            seq, self._state = self.model.rnn(x, self._state)
+            return float(self.model.readout(seq[0, 0])[0])
 
 
 class LSTMClassifier(_RecurrentClassifier):
@@ -91,10 +129,12 @@ class TCNClassifier(WindowModel):
         kernel_size: int = 3,
         levels: int = 3,
         dropout: float = 0.0,
+        memory: str = "window",
     ) -> None:
         super().__init__(
             spec, window, channels=channels, kernel_size=kernel_size, levels=levels, dropout=dropout
         )
+        check_memory(self.arch, memory, streams=False)
         for name, value in (
             ("channels", channels),
             ("kernel_size", kernel_size),
@@ -129,7 +169,9 @@ class TransformerClassifier(WindowModel):
         num_layers: int = 2,
         dim_feedforward: int = 128,
         dropout: float = 0.0,
+        memory: str = "window",
     ) -> None:
+        check_memory(self.arch, memory, streams=False)
         super().__init__(
             spec,
             window,
@@ -181,7 +223,9 @@ class CfCClassifier(WindowModel):
         mode: str = "default",
         backbone_units: int = 128,
         backbone_layers: int = 1,
+        memory: str = "window",
     ) -> None:
+        check_memory(self.arch, memory, streams=False)
         super().__init__(
             spec,
             window,

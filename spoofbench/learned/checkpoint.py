@@ -7,7 +7,13 @@ the training summary and the provenance (what data, seeds, command, package vers
 
 Loading never unpickles: a torch ``.pt`` pickle is refused (unpickling can run code), and
 so is a file whose tensors do not fit the architecture its config names. A checkpoint
-trained for another sensor rate or input set is refused unless ``allow_mismatch=True``.
+trained for another sensor rate, input set or protocol is refused unless
+``allow_mismatch=True``.
+
+A checkpoint records the protocol it was trained under (``paper``: endpoint probability,
+alarm at γ; ``deployment``: a stream-memory model whose calibrated logit ``scale·z +
+shift`` is the score, thresholded at a false-alarm rate; docs/learned.md, 'Deployment
+protocol'). A file from before protocols existed is a paper checkpoint.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save
 
 from spoofbench import atomic
+from spoofbench.episode import segment_slices
 from spoofbench.errors import ConfigError, DataError, SpoofbenchError
 from spoofbench.evidence import ResidualNormalizer
 from spoofbench.learned.base import WindowModel
@@ -35,13 +42,21 @@ from spoofbench.learned.features import (
     build_features,
     get_input_spec,
 )
-from spoofbench.learned.inference import StreamingScorer, score_rows
+from spoofbench.learned.inference import (
+    StreamingScorer,
+    is_stream,
+    score_logits,
+    score_rows,
+    stream_logits,
+)
 from spoofbench.learned.models import build_model
-from spoofbench.learned.train import GAMMA, TrainResult
+from spoofbench.learned.train import GAMMA
 from spoofbench.provenance import provenance as run_provenance
 
 FORMAT = "spoofbench-checkpoint/1"
 _META_KEY = "spoofbench"
+#: The training protocols a checkpoint can come from (docs/learned.md).
+PROTOCOLS: tuple[str, ...] = ("deployment", "paper")
 
 
 @dataclass
@@ -59,17 +74,55 @@ class Checkpoint:
     def window(self) -> int:
         return self.model.window
 
+    @property
+    def protocol(self) -> str:
+        return str(self.config.get("protocol", "paper"))
+
+    @property
+    def calibration(self) -> tuple[float, float] | None:
+        """The deployment protocol's ``(scale, shift)`` of the logit (None: paper)."""
+        cal = self.config.get("calibration")
+        return None if cal is None else (float(cal["scale"]), float(cal["shift"]))
+
     def features(self, obs: pd.DataFrame) -> np.ndarray:
         """The scaled model inputs of an observation table (batch path)."""
         return self.scaler.transform(build_features(obs, self.normalizer, self.spec))
 
+    def score_rows(self, rows: np.ndarray, segment: np.ndarray) -> np.ndarray:
+        """The score of every scaled feature row: P(attack) over zero-padded windows
+        (paper), or the calibrated logit (deployment), of the windows or the stream."""
+        if not is_stream(self.model):
+            if self.calibration is None:
+                return score_rows(self.model, rows, segment)
+            scale, shift = self.calibration
+            return scale * score_logits(self.model, rows, segment) + shift
+        slices = [sl for _, sl in segment_slices(np.asarray(segment))]
+        out = np.empty(len(rows), dtype=np.float64)
+        for sl, z in zip(slices, self.score_segments([rows[sl] for sl in slices]), strict=True):
+            out[sl] = z
+        return out
+
+    def score_segments(self, segments: list[np.ndarray]) -> list[np.ndarray]:
+        """Calibrated logits of scaled segments (deployment): a stream model's segments
+        stepped together; a window model's windows, each segment as :meth:`score_rows`
+        scores it (so the two paths agree bit for bit)."""
+        if is_stream(self.model):
+            logits = stream_logits(self.model, segments)
+        else:
+            logits = [score_logits(self.model, seg, np.zeros(len(seg), int)) for seg in segments]
+        if self.calibration is None:
+            return logits
+        scale, shift = self.calibration
+        return [scale * z + shift for z in logits]
+
     def score_table(self, obs: pd.DataFrame) -> np.ndarray:
-        """P(attack) at every row of an observation table, over zero-padded windows."""
-        return score_rows(self.model, self.features(obs), obs["segment"].to_numpy())
+        """:meth:`score_rows` of an observation table."""
+        return self.score_rows(self.features(obs), obs["segment"].to_numpy())
 
     def streamers(self) -> tuple[FeatureStream, StreamingScorer]:
-        """The streaming twins of :meth:`score_table`: frame → raw row → probability."""
-        return FeatureStream(self.normalizer, self.spec), StreamingScorer(self.model, self.scaler)
+        """The streaming twins of :meth:`score_table`: frame → raw row → score."""
+        scorer = StreamingScorer(self.model, self.scaler, calibration=self.calibration)
+        return FeatureStream(self.normalizer, self.spec), scorer
 
 
 def save_checkpoint(
@@ -80,9 +133,22 @@ def save_checkpoint(
     normalizer: ResidualNormalizer,
     rate_hz: float,
     provenance: dict[str, Any] | None = None,
-    train_result: TrainResult | None = None,
+    train_result: Any = None,
+    protocol: str = "paper",
+    calibration: tuple[float, float] | None = None,
 ) -> Path:
-    """Write ``model`` and its config atomically to ``path`` (a ``.safetensors`` file)."""
+    """Write ``model`` and its config atomically to ``path`` (a ``.safetensors`` file).
+
+    ``train_result`` is the protocol's training summary (it has ``to_dict``); a
+    ``deployment`` checkpoint needs ``calibration``, a ``paper`` one takes none.
+    """
+    if protocol not in PROTOCOLS:
+        raise ConfigError(f"unknown protocol {protocol!r}; choose {' or '.join(PROTOCOLS)}")
+    if (protocol == "deployment") != (calibration is not None):
+        raise ConfigError(
+            f"a {protocol} checkpoint "
+            + ("needs a (scale, shift) calibration" if calibration is None else "takes none")
+        )
     if not isinstance(model, WindowModel):
         raise ConfigError(
             f"only torch window models have checkpoints, not "
@@ -102,7 +168,11 @@ def save_checkpoint(
         "sigma": np.asarray(normalizer.sigma_).tolist(),
         "eps": normalizer.eps,
         "scaler": scaler.to_dict(),
-        "threshold": GAMMA,
+        "threshold": GAMMA if protocol == "paper" else None,
+        "protocol": protocol,
+        "calibration": None
+        if calibration is None
+        else {"scale": float(calibration[0]), "shift": float(calibration[1])},
         "train": None if train_result is None else train_result.to_dict(),
         "provenance": {**run_provenance(), **(provenance or {})},
     }
@@ -124,13 +194,14 @@ def load_checkpoint(
     arch: str | None = None,
     rate_hz: float | None = None,
     inputs: str | InputSpec | None = None,
+    protocol: str | None = None,
     allow_mismatch: bool = False,
 ) -> Checkpoint:
     """Load and check a checkpoint.
 
-    ``arch``, ``rate_hz`` and ``inputs`` state what the caller needs; a checkpoint made
-    for another architecture is always refused, one for another rate or input set unless
-    ``allow_mismatch`` is true.
+    ``arch``, ``rate_hz``, ``inputs`` and ``protocol`` state what the caller needs; a
+    checkpoint made for another architecture is always refused, one for another rate,
+    input set or protocol unless ``allow_mismatch`` is true.
     """
     path = Path(path)
     config, tensors = _open(path)
@@ -141,7 +212,7 @@ def load_checkpoint(
         )
     spec = InputSpec.from_dict(config["inputs"])
     if not allow_mismatch:
-        _check_expected(path, config, spec, rate_hz, inputs)
+        _check_expected(path, config, spec, rate_hz, inputs, protocol)
     try:
         model = build_model(config["arch"], spec, int(config["window"]), **config["hparams"])
     except (SpoofbenchError, TypeError) as exc:
@@ -216,7 +287,15 @@ def _check_expected(
     spec: InputSpec,
     rate_hz: float | None,
     inputs: str | InputSpec | None,
+    protocol: str | None = None,
 ) -> None:
+    made = str(config.get("protocol", "paper"))
+    if protocol is not None and made != protocol:
+        raise ConfigError(
+            f"{path}: checkpoint trained under the {made} protocol, not {protocol}; use a "
+            f"{protocol} checkpoint (protocol={made!r} picks this one) or pass "
+            "allow_mismatch=True (--allow-mismatch) to use it anyway"
+        )
     trained = float(config["rate_hz"])
     if rate_hz is not None and not math.isclose(trained, rate_hz, rel_tol=1e-6):
         raise ConfigError(

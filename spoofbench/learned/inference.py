@@ -78,10 +78,10 @@ def predict_proba(model: Model, windows: Windows, batch_size: int = 4096) -> np.
     return probability(predict_logits(model, windows, batch_size))
 
 
-def score_rows(
-    model: Model, rows: np.ndarray, segment: np.ndarray, batch_size: int = 4096
+def score_logits(
+    model: WindowModel, rows: np.ndarray, segment: np.ndarray, batch_size: int = 4096
 ) -> np.ndarray:
-    """P(attack) at every row of a scaled feature table, over zero-padded windows.
+    """The logit at every row of a scaled feature table, over zero-padded windows.
 
     A liquid-HO model scores each segment's padded run of rows without gathering its
     windows (:meth:`~spoofbench.learned.liquid_ho.LiquidHO.run_logits`); every other
@@ -89,8 +89,50 @@ def score_rows(
     """
     windows = make_windows(rows, segment, model.window)
     if getattr(model, "encoder", None) != "liquid":
-        return predict_proba(model, windows, batch_size)
-    return probability(_run_logits(model, windows, np.asarray(segment)))
+        return predict_logits(model, windows, batch_size)
+    return _run_logits(model, windows, np.asarray(segment))
+
+
+def score_rows(
+    model: Model, rows: np.ndarray, segment: np.ndarray, batch_size: int = 4096
+) -> np.ndarray:
+    """P(attack) at every row of a scaled feature table, over zero-padded windows
+    (σ of :func:`score_logits`; a snapshot classifier's own probability)."""
+    if isinstance(model, SnapshotClassifier):
+        return predict_proba(model, make_windows(rows, segment, model.window), batch_size)
+    return probability(score_logits(model, rows, segment, batch_size))
+
+
+def is_stream(model: Model) -> bool:
+    """Whether ``model`` carries its state over whole segments (``memory="stream"``)."""
+    return getattr(model, "memory", "window") == "stream"
+
+
+def stream_logits(model: WindowModel, segments: list[np.ndarray]) -> list[np.ndarray]:
+    """Stream memory: the logit at every row of each scaled segment ``(T_i, F)``, all
+    segments stepped together (right-padded to the longest: the model is causal, so the
+    padding changes no logit of a real row), in eval mode without autograd."""
+    was_training = model.training
+    model.eval()
+    dtype = model_dtype(model)
+    out: list[np.ndarray] = [np.empty(0)] * len(segments)
+    live = [i for i, seg in enumerate(segments) if len(seg)]
+    for i in set(range(len(segments))) - set(live):
+        out[i] = np.empty(0, dtype=np.float64)
+    if not live:
+        return out
+    longest = max(len(segments[i]) for i in live)
+    batch = np.zeros((len(live), longest, segments[live[0]].shape[1]), dtype=np.float64)
+    for j, i in enumerate(live):
+        batch[j, : len(segments[i])] = segments[i]
+    try:
+        with torch.inference_mode():
+            logits = model.sequence_logits(torch.from_numpy(batch).to(dtype)).double().numpy()
+    finally:
+        model.train(was_training)
+    for j, i in enumerate(live):
+        out[i] = logits[j, : len(segments[i])].copy()
+    return out
 
 
 def _run_logits(model: WindowModel, windows: Windows, segment: np.ndarray) -> np.ndarray:
@@ -118,10 +160,18 @@ class StreamingScorer:
     """
 
     def __init__(
-        self, model: Model, scaler: FeatureScaler | None = None, *, threads: int | None = 1
+        self,
+        model: Model,
+        scaler: FeatureScaler | None = None,
+        *,
+        threads: int | None = 1,
+        calibration: tuple[float, float] | None = None,
     ) -> None:
         self.model = model
         self.scaler = scaler
+        #: The deployment protocol's ``(scale, shift)``: then :meth:`update` returns the
+        #: calibrated logit ``scale·z + shift`` (thresholded in logit space), not σ(z).
+        self.calibration = calibration
         self.threads = threads
         self.window = model.window
         if isinstance(model, WindowModel):
@@ -160,7 +210,7 @@ class StreamingScorer:
             self.reset()
             self._segment = segment
         if self._fast is not None:
-            return float(probability(self._fast.step(row)))
+            return self._score(self._fast.step(row))
         self._rows.append(row)
         window = np.zeros((1, self.window, len(row)), dtype=np.float32)
         window[0, self.window - len(self._rows) :] = np.stack(self._rows)
@@ -168,4 +218,11 @@ class StreamingScorer:
             return float(self.model.predict_proba(window)[0])
         with torch_threads(self.threads), torch.inference_mode():
             logit = float(self.model(torch.from_numpy(window).to(self._dtype))[0])
+        return self._score(logit)
+
+    def _score(self, logit: float) -> float:
+        """σ(logit), or the calibrated logit under the deployment protocol."""
+        if self.calibration is not None:
+            scale, shift = self.calibration
+            return float(scale * logit + shift)
         return float(probability(logit))

@@ -3,9 +3,11 @@
 ``spoofbench train`` and ``spoofbench ablate`` both run :func:`train_model` on a
 :class:`TrainJob`, so an ablation cell is trained by exactly the code path that trains a
 shipped checkpoint. A job names an architecture (:func:`~spoofbench.learned.models.
-architectures`), where the data come from (:data:`SOURCES`), the input set, the window
+architectures`), the protocol (:data:`PROTOCOLS`: ``deployment`` or ``paper``,
+docs/learned.md), where the data come from (:data:`SOURCES`), the input set, the window
 length and the hyper-parameters the command line exposes; ``hidden`` maps to each
-architecture's width (``d_h``, ``channels``, ``d_model`` or ``units``).
+architecture's width (``d_h``, ``channels``, ``d_model`` or ``units``). Options left
+unset take the protocol's defaults (:data:`PROTOCOL_DEFAULTS`).
 """
 
 from __future__ import annotations
@@ -17,9 +19,16 @@ from typing import Any
 
 from spoofbench.errors import ConfigError
 from spoofbench.evidence import ResidualNormalizer
-from spoofbench.learned.base import WindowModel
+from spoofbench.learned.base import MEMORIES, WindowModel
 from spoofbench.learned.baselines import SnapshotClassifier
-from spoofbench.learned.checkpoint import save_checkpoint
+from spoofbench.learned.checkpoint import PROTOCOLS, save_checkpoint
+from spoofbench.learned.deployment import (
+    DeploymentData,
+    DeploymentResult,
+    deployment_data,
+    fit_deployment,
+    fit_statistics,
+)
 from spoofbench.learned.features import FeatureScaler, InputSpec, get_input_spec
 from spoofbench.learned.models import architectures, build_model
 from spoofbench.learned.train import TrainResult, fit
@@ -31,6 +40,28 @@ from spoofbench.learned.training_data import (
     synthetic_data,
 )
 
+#: Each protocol's training options where a job leaves them unset.
+PROTOCOL_DEFAULTS: dict[str, dict[str, Any]] = {
+    "paper": {
+        "epochs": 30,
+        "batch_size": 256,
+        "lr": 1e-3,
+        "episodes": 40,
+        "val_episodes": 10,
+        "attacked_per_seed": 3,
+    },
+    # Batches are whole drives (sequences), not windows: 16 drives ≈ 14 000 rows.
+    "deployment": {
+        "epochs": 20,
+        "batch_size": 16,
+        "lr": 3e-3,
+        "episodes": 60,
+        "val_episodes": 15,
+        "attacked_per_seed": None,
+    },
+}
+#: The deployment protocol's memory per architecture (recurrent ones carry state).
+DEFAULT_MEMORY: dict[str, str] = {"liquid-ho": "stream", "lstm": "stream", "gru": "stream"}
 #: Where training data can come from.
 SOURCES: tuple[str, ...] = ("synthetic", "av-gps-2", "av-gps-1")
 #: The constructor keyword that ``hidden`` sets, per architecture.
@@ -56,25 +87,60 @@ class TrainJob:
     window: int = 10
     hidden: int | None = None
     tau_min: float | None = None
+    delta_l: float | None = None
     encoder: str | None = None
-    epochs: int = 30
-    batch_size: int = 256
-    lr: float = 1e-3
+    epochs: int | None = None
+    batch_size: int | None = None
+    lr: float | None = None
     patience: int = 5
     seed: int = 0
-    episodes: int = 40
-    val_episodes: int = 10
-    attacked_per_seed: int = 3
+    episodes: int | None = None
+    val_episodes: int | None = None
+    attacked_per_seed: int | None = None
+    protocol: str = "paper"
+    memory: str | None = None
 
     def __post_init__(self) -> None:
         known = architectures()
         if self.arch not in known:
             raise ConfigError(f"unknown model {self.arch!r}; known: {', '.join(known)}")
+        if self.protocol not in PROTOCOLS:
+            raise ConfigError(
+                f"unknown protocol {self.protocol!r} (--protocol); choose {' or '.join(PROTOCOLS)}"
+            )
+        if self.protocol == "deployment":
+            if self.attacked_per_seed is not None:
+                raise ConfigError(
+                    "--attacked-per-seed is the paper protocol's; the deployment protocol "
+                    "draws its own clean/attacked mix (docs/learned.md)"
+                )
+            if self.on != "synthetic":
+                raise ConfigError(
+                    f"--on {self.on}: the deployment protocol trains on synthetic drives "
+                    "(it needs the truth offset of every attacked row); use --on synthetic"
+                )
+            if self.arch.startswith("snapshot-"):
+                raise ConfigError(
+                    f"{self.arch} is trained on the fly by the results scripts, not by "
+                    "spoofbench train"
+                )
+        elif self.memory not in (None, "window"):
+            raise ConfigError(
+                "--memory stream is the deployment protocol's; use --protocol deployment"
+            )
+        if self.memory is not None and self.memory not in MEMORIES:
+            raise ConfigError(f"--memory {self.memory!r}: choose {' or '.join(MEMORIES)}")
+        for name, value in PROTOCOL_DEFAULTS[self.protocol].items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, value)
         if self.on not in SOURCES:
             raise ConfigError(f"--on {self.on!r}: give one of {', '.join(SOURCES)}")
         get_input_spec(self.inputs)
-        if self.arch != "liquid-ho" and (self.tau_min is not None or self.encoder is not None):
-            raise ConfigError(f"--tau-min and --encoder apply to liquid-ho only, not {self.arch}")
+        liquid_only = (self.tau_min, self.encoder, self.delta_l)
+        if self.arch != "liquid-ho" and any(v is not None for v in liquid_only):
+            raise ConfigError(
+                f"--tau-min, --delta-l and --encoder apply to liquid-ho only, not {self.arch}"
+            )
         if self.hidden is not None and self.arch not in WIDTH_PARAM:
             raise ConfigError(f"--hidden does not apply to {self.arch}")
 
@@ -89,8 +155,12 @@ class TrainJob:
             out[WIDTH_PARAM[self.arch]] = self.hidden
         if self.tau_min is not None:
             out["tau_min"] = self.tau_min
+        if self.delta_l is not None:
+            out["delta_l"] = self.delta_l
         if self.encoder is not None:
             out["encoder"] = self.encoder
+        if self.protocol == "deployment":
+            out["memory"] = self.memory or DEFAULT_MEMORY.get(self.arch, "window")
         return out
 
     def with_options(self, **changes: Any) -> TrainJob:
@@ -106,7 +176,7 @@ class TrainedModel:
     normalizer: ResidualNormalizer
     scaler: FeatureScaler
     rate_hz: float
-    result: TrainResult
+    result: TrainResult | DeploymentResult
     data_info: dict[str, Any]
 
     def save(self, path: str | Path) -> Path:
@@ -124,6 +194,10 @@ class TrainedModel:
             rate_hz=self.rate_hz,
             provenance=provenance,
             train_result=self.result,
+            protocol=self.job.protocol,
+            calibration=None
+            if not isinstance(self.result, DeploymentResult)
+            else (self.result.calibration["scale"], self.result.calibration["shift"]),
         )
 
 
@@ -135,15 +209,18 @@ def command_line(job: TrainJob, out: str | Path | None = None) -> str:
     """The ``spoofbench train`` command that runs ``job`` (options at their default left
     out), so a checkpoint records a command that retrains it exactly."""
     words = ["spoofbench", "train", job.arch]
-    defaults = TrainJob(job.arch)
+    defaults = TrainJob(job.arch, protocol=job.protocol)
     for name in (
         "on",
+        "protocol",
         *_SYNTHETIC_ONLY,
         "inputs",
         "window",
         "hidden",
         "tau_min",
+        "delta_l",
         "encoder",
+        "memory",
         "epochs",
         "batch_size",
         "lr",
@@ -153,7 +230,7 @@ def command_line(job: TrainJob, out: str | Path | None = None) -> str:
         value = getattr(job, name)
         if (
             value is None
-            or (value == getattr(defaults, name) and name != "on")
+            or (value == getattr(defaults, name) and name not in ("on", "protocol"))
             or (name in _SYNTHETIC_ONLY and job.on != "synthetic")
         ):
             continue
@@ -172,9 +249,21 @@ def load_data(
     data_dir: str | Path | None = None,
     cache_dir: str | Path | None = None,
     progress: bool = False,
-) -> LabelledData:
-    """The labelled tables a job trains on (blind copies for a quality-blind input set)."""
+) -> LabelledData | DeploymentData:
+    """The labelled tables a job trains on (blind copies for a quality-blind input set);
+    the deployment protocol's episodes (with their truth) for a deployment job."""
     blind = job.spec.quality_blind
+    if job.protocol == "deployment":
+        return deployment_data(
+            job.env,
+            profile=job.profile,
+            episodes=job.episodes,
+            val_episodes=job.val_episodes,
+            seed=job.seed,
+            blind=blind,
+            cache_dir=cache_dir,
+            progress=progress,
+        )
     if job.on == "synthetic":
         return synthetic_data(
             job.env,
@@ -199,6 +288,8 @@ def train_model(
     threads: int | None = 1,
 ) -> TrainedModel:
     """Train ``job``'s model on ``data`` (``windows``: already prepared for its spec and L)."""
+    if isinstance(data, DeploymentData):
+        return _train_deployment(job, data, progress=progress, threads=threads)
     prepared = windows or prepare_windows(data, job.spec, job.window)
     model = build_model(job.arch, job.spec, job.window, seed=job.seed, **job.hparams())
     result = fit(
@@ -217,3 +308,32 @@ def train_model(
     return TrainedModel(
         job, model, prepared.normalizer, prepared.scaler, data.rate_hz, result, info
     )
+
+
+def _train_deployment(
+    job: TrainJob, data: DeploymentData, *, progress: bool, threads: int | None
+) -> TrainedModel:
+    """The deployment protocol's path (docs/learned.md, 'Deployment protocol')."""
+    if job.protocol != "deployment":
+        raise ConfigError(f"deployment data given to a {job.protocol} job")
+    normalizer, scaler = fit_statistics(data, job.spec)
+    model = build_model(job.arch, job.spec, job.window, seed=job.seed, **job.hparams())
+    assert isinstance(model, WindowModel)
+    result = fit_deployment(
+        model,
+        data,
+        normalizer,
+        scaler,
+        epochs=job.epochs,
+        batch_size=job.batch_size,
+        lr=job.lr,
+        patience=job.patience,
+        seed=job.seed,
+        progress=progress,
+        threads=threads,
+    )
+    info = {
+        **data.info,
+        "windows": {"train": result.n_train_rows, "val": sum(map(len, data.val_attacked))},
+    }
+    return TrainedModel(job, model, normalizer, scaler, data.rate_hz, result, info)

@@ -54,7 +54,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from spoofbench.errors import ConfigError
-from spoofbench.learned.base import WindowModel, positive
+from spoofbench.learned.base import WindowModel, check_memory, positive
 from spoofbench.learned.features import InputSpec
 
 ENCODERS = ("liquid", "lstm", "gru")
@@ -118,11 +118,23 @@ class LiquidHO(WindowModel):
         tau_min: float = 0.10,
         delta_l: float = 1.0,
         encoder: str = "liquid",
+        memory: str = "window",
     ) -> None:
         d_f = d_h if d_f is None else d_f
+        # memory joins the recorded hparams only when it is not the paper's, so the
+        # paper checkpoints' configs stay as they were written.
+        extra = {} if memory == "window" else {"memory": memory}
         super().__init__(
-            spec, window, d_h=d_h, d_f=d_f, tau_min=tau_min, delta_l=delta_l, encoder=encoder
+            spec,
+            window,
+            d_h=d_h,
+            d_f=d_f,
+            tau_min=tau_min,
+            delta_l=delta_l,
+            encoder=encoder,
+            **extra,
         )
+        self.memory = check_memory(self.arch, memory, streams=encoder == "liquid")
         positive("d_h", d_h, integer=True)
         positive("d_f", d_f, integer=True)
         positive("tau_min", tau_min)
@@ -485,13 +497,24 @@ class LiquidHO(WindowModel):
         f = self.fuse(self._states(windows, sequence=True))  # (d_f, L·B)
         return f.view(self.d_f, length, batch).permute(2, 1, 0)
 
+    def sequence_logits(self, rows: torch.Tensor) -> torch.Tensor:
+        """Stream memory: the logit ρ_ψ(F_t) at every row of segments ``(B, T, F)``, the
+        encoders run once over each segment from a zero state (Eqs. 11–15 unchanged, the
+        window is the segment so far)."""
+        if self.memory != "stream":
+            return super().sequence_logits(rows)
+        f = self.fused_sequence(rows)  # (B, T, d_f)
+        return self.readout(f)[..., 0]
+
     def streamer(self) -> LiquidStream | None:
         """A fast exact streaming evaluator (liquid encoder only; None otherwise)."""
         return LiquidStream(self) if self.encoder == "liquid" else None
 
 
 class LiquidStream:
-    """Scores a stream frame by frame, exactly as independent zero-state windows would.
+    """Scores a stream frame by frame, exactly as independent zero-state windows would
+    (window memory), or as :meth:`LiquidHO.sequence_logits` would (stream memory: one
+    state carried from the segment start, a step is one position of a batch of 1).
 
     The L windows that are in progress at any time advance together: each new row is one
     batched liquid step over L states (column i has consumed i rows), the column holding
@@ -528,8 +551,10 @@ class LiquidStream:
                 for layer in (model.coupling1, model.coupling2, model.fusion, model.readout)
             ]
         self.dtype = self.w_rec.dtype
-        h = np.zeros((3, model.window, d_h), dtype=self.dtype)
-        for _ in range(model.window - 1):
+        self.carry = model.memory == "stream"
+        lanes = 1 if self.carry else model.window
+        h = np.zeros((3, lanes, d_h), dtype=self.dtype)
+        for _ in range(lanes - 1):
             h, _ = self._advance(np.zeros(n_features, dtype=self.dtype), h)
         self._padded = h
         self.reset()
@@ -554,6 +579,8 @@ class LiquidStream:
         np.exp(np.divide(-model.delta_l, keep, out=keep), out=keep)  # 1 − λ
         cand = np.tanh(z[..., d_h:])
         new = cand + keep * (h - cand)
+        if self.carry:
+            return new, new[:, -1]
         shifted = np.empty_like(new)
         shifted[:, 0] = 0.0
         shifted[:, 1:] = new[:, :-1]

@@ -129,7 +129,7 @@ def fit(
         )
     if not isinstance(model, WindowModel):
         raise ConfigError(f"cannot train a {type(model).__name__}; build it with build_model")
-    with torch_threads(threads), _deterministic(), torch.random.fork_rng(devices=[]):
+    with torch_threads(threads), deterministic(), torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(np.random.SeedSequence(seed).generate_state(1)[0]))
         return _fit_torch(
             model, train, val, epochs, batch_size, lr, patience, seed, progress, pos_weight, start
@@ -207,7 +207,7 @@ def _fit_torch(
 
 
 @contextmanager
-def _deterministic() -> Iterator[None]:
+def deterministic() -> Iterator[None]:
     """Turn on torch's deterministic algorithms for a block, then restore the setting."""
     before = torch.are_deterministic_algorithms_enabled()
     torch.use_deterministic_algorithms(True)
