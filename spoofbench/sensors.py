@@ -25,9 +25,10 @@ frame (the models and every figure: docs/sensors.md, 'Sensors'):
 - **Onboard heading**: a filterpy :class:`~filterpy.kalman.KalmanFilter` on
   ``[ψ, gyro bias]`` integrates the gyro and is corrected by a magnetometer (compass)
   heading (filterpy gives the gains, which do not depend on the data; the state
-  recursion is replayed on floats, bit for bit, see :class:`_HeadingFilter`). The compass is independent of GNSS on purpose: a heading from a GNSS/INS
-  fusion would follow the spoofer's fake course, and the motion reference that residual
-  detectors compare GNSS against would then be spoofed too. A real car's AHRS (gyro +
+  recursion is replayed on floats, bit for bit, see :class:`_HeadingFilter`). The
+  compass is independent of GNSS on purpose: a heading from a GNSS/INS fusion would
+  follow the spoofer's fake course, and the motion reference that residual detectors
+  compare GNSS against would then be spoofed too. A real car's AHRS (gyro +
   magnetometer) is not moved by a GNSS spoofer, so neither is this one.
 
 Reproducibility: every noise stream has its own child of ``SeedSequence(seed)``, so
@@ -42,6 +43,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -502,16 +504,20 @@ class _Gains:
         self.kf = kf
         self.k0: list[float] = []
         self.k1: list[float] = []
+        self._lock = threading.Lock()  # suites in several threads share one table
 
     def upto(self, n: int) -> tuple[list[float], list[float]]:
         """The gain ``(K_ψ, K_bias)`` of the first ``n`` updates (at least)."""
-        kf = self.kf
-        while len(self.k0) < n:
-            kf.predict(u=0.0)
-            kf.update(0.0)
-            self.k0.append(float(kf.K[0, 0]))
-            self.k1.append(float(kf.K[1, 0]))
-        return self.k0, self.k1
+        if len(self.k0) >= n:
+            return self.k0, self.k1
+        with self._lock:
+            kf = self.kf
+            while len(self.k0) < n:
+                kf.predict(u=0.0)
+                kf.update(0.0)
+                self.k1.append(float(kf.K[1, 0]))
+                self.k0.append(float(kf.K[0, 0]))  # last: k0's length says k1 is there
+            return self.k0, self.k1
 
 
 #: Gain tables by ``(profile, dt)``, shared by every suite of this process.
