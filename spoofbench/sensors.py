@@ -781,7 +781,8 @@ class SensorSuite:
                 f"{steps[bad[0]]:g} s does not match policy_hz = "
                 f"{self.policy_hz:g}; use the scenario the trajectory came from"
             )
-        self.reset()
+        if self.frames_done:  # a suite that has made no frame is already as reset() leaves it
+            self.reset()
         k, r = (len(t) - 1) // self.ratio, self.ratio
         parts = [self._frames({c: v[:1, None] for c, v in cols.items()})]
         if k:
