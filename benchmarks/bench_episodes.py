@@ -60,7 +60,10 @@ t2 = time.perf_counter()
 built = build_many(recs, cache_dir=config.cache_dir, workers=config.workers)
 t3 = time.perf_counter()
 frames = sum(len(e) for e in built)
-print(json.dumps({"setup": t1 - t0, "preload": t2 - t1, "build": t3 - t2, "frames": frames}))
+print(json.dumps({
+    "setup": t1 - t0, "preload": t2 - t1, "build": t3 - t2, "frames": frames,
+    "where": runner.__file__.rsplit("/", 1)[0],
+}))
 """
 
 
@@ -74,6 +77,7 @@ def run_phase(cache: Path | None, out: Path) -> dict[str, float]:
         env=env,
         capture_output=True,
         text=True,
+        cwd=out.parent,  # not a checkout: ``-m`` puts the working folder before PYTHONPATH
     )
     if done.returncode:
         sys.exit(f"spoofbench run failed ({done.returncode}):\n{done.stderr}")
@@ -86,7 +90,12 @@ def run_parts(cache: Path | None) -> dict[str, float]:
     if cache is not None:
         env["SPOOFBENCH_CACHE"] = str(cache)
     done = subprocess.run(
-        [sys.executable, "-c", PARTS], env=env, check=True, capture_output=True, text=True
+        [sys.executable, "-c", PARTS],
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+        cwd=tempfile.gettempdir(),  # ``-c`` too puts the working folder first
     )
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -103,9 +112,8 @@ def main() -> None:
     args = parser.parse_args()
     print(reference_line())
     rate = lstm_reference_rate(1024)
-    import spoofbench
-
-    print(f"cores: {os.cpu_count()}; spoofbench from {Path(spoofbench.__file__).parent}")
+    print(f"cores: {os.cpu_count()}; spoofbench from {run_parts(args.cache)['where']}")
+    print("(timings under a neighbour's load are noisy, the reference's too: compare best-of)")
     print(f"command: spoofbench {' '.join(COMMAND)}")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
