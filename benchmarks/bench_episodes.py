@@ -10,7 +10,9 @@ its two parts as the runner runs them: the libraries it imports once for its for
 workers (``runner._preload``) and ``recipes.build_many`` over the run's recipes.
 
 Goal (issue 9's warm main job, the episodes phase): <= 1.5 s on a 2-core machine where the
-reference runs 230k windows/s, scaled by the reference measured here.
+reference runs 230k windows/s, scaled by the reference measured here (with torch's default
+threads, as ``bench_run.py`` scales; the 1-thread scaling is printed too, since a
+neighbour's load on a shared machine drags the 2-thread rate down far more).
 
 Usage: ``python benchmarks/bench_episodes.py [--repeats N] [--cache DIR] [--no-prime]``;
 ``PYTHONPATH=OTHER_CHECKOUT`` times another checkout with the same venv.
@@ -111,7 +113,7 @@ def main() -> None:
     parser.add_argument("--no-prime", action="store_true", help="the cache is known to be full")
     args = parser.parse_args()
     print(reference_line())
-    rate = lstm_reference_rate(1024)
+    rate, one = lstm_reference_rate(1024), lstm_reference_rate(1024, threads=1)
     print(f"cores: {os.cpu_count()}; spoofbench from {run_parts(args.cache)['where']}")
     print("(timings under a neighbour's load are noisy, the reference's too: compare best-of)")
     print(f"command: spoofbench {' '.join(COMMAND)}")
@@ -133,9 +135,10 @@ def main() -> None:
     print(f"episodes phase: {summary(phases)}")
     print(f"  preload:      {summary([p['preload'] for p in parts])}")
     print(f"  build_many:   {summary([p['build'] for p in parts])}")
-    goal = GOAL_S * REFERENCE_RATE / rate
     print(
-        f"goal here: <= {goal:.2f} s ({GOAL_S:g} s where the reference runs {REFERENCE_RATE:,.0f})"
+        f"goal here: <= {GOAL_S * REFERENCE_RATE / rate:.2f} s ({GOAL_S:g} s where the reference "
+        f"runs {REFERENCE_RATE:,.0f}; {rate:,.0f} now); by the 1-thread rate, which a "
+        f"neighbour's load disturbs less ({one:,.0f}): <= {GOAL_S * REFERENCE_RATE / one:.2f} s"
     )
 
 
