@@ -24,16 +24,7 @@ from bench_liquid import reference_line
 
 from spoofbench.detectors.check import DEFAULT_MAX_STEP_US, check_detector
 from spoofbench.detectors.curvy_road import handmade_episode
-from spoofbench.detectors.learned import LEARNED_DETECTORS
-
-
-def shipped_cases() -> list[tuple[str, dict, float]]:
-    """(detector name, params, rate) of every shipped checkpoint."""
-    names = [cls.name for cls in LEARNED_DETECTORS]
-    blind = [cls.name for cls in LEARNED_DETECTORS if cls.arch != "liquid-ho"]
-    return [(n, {}, r) for r in (10.0, 1.0) for n in names] + [
-        (n, {"inputs": "blind"}, 1.0) for n in blind
-    ]
+from spoofbench.detectors.learned import SHIPPED_CHECKPOINTS
 
 
 def latency_us(name: str, params: dict, rate_hz: float, rounds: int) -> float:
@@ -57,7 +48,7 @@ def main() -> int:
     print(f"cores: {os.cpu_count()}; load: {os.getloadavg()[0]:.2f}; {reference_line()}")
     print(f"{'checkpoint':<22} {'median µs/step':>15}  budget {DEFAULT_MAX_STEP_US:g} µs")
     over = 0
-    for name, params, rate in shipped_cases():
+    for name, params, rate in SHIPPED_CHECKPOINTS:
         label = f"{name}{'-' + params['inputs'] if params else ''} @{rate:g} Hz"
         us = latency_us(name, params, rate, args.rounds)
         ok = us <= DEFAULT_MAX_STEP_US

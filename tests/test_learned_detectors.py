@@ -1,7 +1,8 @@
 """The shipped checkpoints: every learned detector runs out of the box and is conformant.
 
-For each registered learned detector and each shipped rate (10 Hz highway, 1 Hz rover /
-AV-GPS), and for the quality-blind variants at 1 Hz: the conformance check passes on
+For each registered paper-protocol detector and each shipped rate (10 Hz highway, 1 Hz
+rover / AV-GPS), for the quality-blind variants at 1 Hz, and for every shipped
+deployment-protocol checkpoint (``SHIPPED_CHECKPOINTS``): the conformance check passes on
 short hand-made episodes at that rate; streaming through the gym wrapper equals the
 checkpoint's own float32 batch path to 1e-5; a checkpoint for another rate or input set
 is refused unless ``allow_mismatch``; and each file records the command that trained it.
@@ -18,8 +19,8 @@ from spoofbench.detectors.check import check_detector
 from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.detectors.learned import (
     CHECKPOINT_DIR,
-    LEARNED_DETECTORS,
     SCENARIO_AT_RATE,
+    SHIPPED_CHECKPOINTS,
     checkpoint_name,
     shipped_checkpoint,
 )
@@ -28,12 +29,7 @@ from spoofbench.errors import ConfigError
 from spoofbench.learned.checkpoint import load_checkpoint, read_config
 from spoofbench.runner import score_stack
 
-NAMES = [cls.name for cls in LEARNED_DETECTORS]
-#: Every shipped (detector name, params, rate): all names at both rates, plus the
-#: quality-blind sequence baselines at 1 Hz (the AV-GPS blind track).
-SHIPPED = [(name, {}, rate) for rate in (10.0, 1.0) for name in NAMES] + [
-    (cls.name, {"inputs": "blind"}, 1.0) for cls in LEARNED_DETECTORS if cls.arch != "liquid-ho"
-]
+SHIPPED = list(SHIPPED_CHECKPOINTS)
 
 
 def _id(case: tuple[str, dict, float]) -> str:
@@ -73,11 +69,14 @@ def test_streaming_the_wrapper_equals_the_float32_batch_path(case):
     episodes, fit = episodes_at(rate, seed=7)
     det = make_detector(name, **params).fit(fit)
     inputs = det.inputs
-    ck = load_checkpoint(shipped_checkpoint(det.arch, inputs, rate), rate_hz=rate, inputs=inputs)
+    ck = load_checkpoint(
+        shipped_checkpoint(det.arch, inputs, rate, det.protocol), rate_hz=rate, inputs=inputs
+    )
     for ep in episodes:
         stream = score_stack(ep, [det])[0][det.info_key]
         batch = ck.score_table(ep.observations())
-        assert np.all((stream > 0) & (stream < 1))
+        if det.protocol == "paper":  # a probability; a deployment score is a logit
+            assert np.all((stream > 0) & (stream < 1))
         np.testing.assert_allclose(stream, batch, atol=1e-5, rtol=0)
 
 
@@ -86,14 +85,14 @@ def test_a_checkpoint_for_another_rate_or_input_set_is_refused_unless_allowed():
     _, fit_10hz = episodes_at(10.0)
     ten = str(shipped_checkpoint("lstm", "full", 10.0))
     with pytest.raises(ConfigError, match="trained for 10 Hz data, these data are 1 Hz"):
-        make_detector("lstm", checkpoint=ten).fit(fit_1hz)
+        make_detector("lstm-paper", checkpoint=ten).fit(fit_1hz)
     with pytest.raises(ConfigError, match="input set 'full', not 'blind'"):
-        make_detector("lstm", checkpoint=ten, inputs="blind").fit(fit_10hz)
-    det = make_detector("lstm", checkpoint=ten, allow_mismatch=True).fit(fit_1hz)
+        make_detector("lstm-paper", checkpoint=ten, inputs="blind").fit(fit_10hz)
+    det = make_detector("lstm-paper", checkpoint=ten, allow_mismatch=True).fit(fit_1hz)
     assert det.rate_hz_ == 1.0 and det.checkpoint_.rate_hz == 10.0
     # by default the rate of the data picks the checkpoint: no mismatch to allow
-    assert make_detector("lstm").fit(fit_1hz).checkpoint_.rate_hz == 1.0
-    assert make_detector("lstm").fit(fit_10hz).checkpoint_.rate_hz == 10.0
+    assert make_detector("lstm-paper").fit(fit_1hz).checkpoint_.rate_hz == 1.0
+    assert make_detector("lstm-paper").fit(fit_10hz).checkpoint_.rate_hz == 10.0
 
 
 @pytest.mark.parametrize("case", SHIPPED, ids=_id)
@@ -101,15 +100,18 @@ def test_each_checkpoint_records_the_command_that_trained_it(case):
     name, params, rate = case
     det = make_detector(name, **params)
     inputs = det.inputs
-    path = shipped_checkpoint(det.arch, inputs, rate)
+    path = shipped_checkpoint(det.arch, inputs, rate, det.protocol)
     config = read_config(path)
+    assert config["protocol"] == det.protocol
     job = config["provenance"]["job"]
     assert (config["arch"], config["inputs"]["name"], config["rate_hz"]) == (det.arch, inputs, rate)
     assert (job["on"], job["env"], job["inputs"]) == ("synthetic", SCENARIO_AT_RATE[rate], inputs)
     command = config["provenance"]["train_command"]
-    assert command.startswith(f"spoofbench train {det.arch} --on synthetic")
+    assert command.startswith(
+        f"spoofbench train {det.arch} --on synthetic --protocol {det.protocol}"
+    )
     assert command.endswith(f"--out spoofbench/checkpoints/{path.name}")
-    assert path.name == checkpoint_name(det.arch, inputs, rate)
+    assert path.name == checkpoint_name(det.arch, inputs, rate, det.protocol)
     assert path.stat().st_size < 2_000_000  # small enough to ship in the package
 
 
@@ -117,5 +119,5 @@ def test_no_unexpected_file_is_shipped():
     expected = set()
     for name, params, rate in SHIPPED:
         det = make_detector(name, **params)
-        expected.add(checkpoint_name(det.arch, det.inputs, rate))
+        expected.add(checkpoint_name(det.arch, det.inputs, rate, det.protocol))
     assert {p.name for p in CHECKPOINT_DIR.glob("*.safetensors")} == expected

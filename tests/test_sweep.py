@@ -44,7 +44,7 @@ def test_packaged_suites_load_and_the_default_has_the_issues_rate_grid():
     assert len(smoke.scenarios) == 1 and smoke.episodes <= 3
     assert sum(len(a.rates) for a in smoke.attacks) == 2
     paper = load_suite("paper")
-    assert paper.threshold_rule == "gamma" and "liquid-ho" in paper.detectors
+    assert paper.threshold_rule == "gamma" and "liquid-ho-paper" in paper.detectors
     assert paper.scenarios[0].gnss_hz == 1
 
 

@@ -1,16 +1,23 @@
 """Learned detectors as gym wrappers: liquid-HO and the sequence baselines, from checkpoints.
 
-Each registered learned detector (``liquid-ho``, ``liquid-ho-blind``, ``lstm``, ``gru``,
-``tcn``, ``transformer``, ``cfc``) scores with a checkpoint written by ``spoofbench
-train``: the probability of attack at each frame's window, alarm at γ = 0.5
-(``score_kind = "probability"``, so the harness never re-thresholds it on test labels).
+Two protocols train them (docs/learned.md), and each registered name says which one its
+checkpoint came from:
+
+- **deployment** (the plain names: ``liquid-ho``, ``liquid-ho-blind``, ``lstm``, ``gru``,
+  …): a stream-memory model that carries its state over the whole segment, trained on
+  hours of clean driving per attacked one and selected at 1 false alarm per hour. Its
+  score is the calibrated logit (``score_kind = "statistic"``), thresholded at the run's
+  false-alarm rate like every classical detector; 0 is a calibrated P(attack) of 0.5.
+- **paper** (``liquid-ho-paper``, ``lstm-paper``, …): the paper's protocol reproduced,
+  the probability of attack at each frame's window of L rows, alarm at γ = 0.5
+  (``score_kind = "probability"``); kept for the reproduction tables.
 
 Which checkpoint: ``checkpoint=PATH``, or by default the one shipped in
-``spoofbench/checkpoints/`` for the architecture, the input set and the *sensor rate of
-the data*. The rate is read from the clean calibration tables the harness always hands
-to :meth:`LearnedDetector.fit` (median time step inside segments), so one registered
-name serves the 10 Hz highway scenarios and the 1 Hz rover / AV-GPS data alike. A
-checkpoint trained for another rate or input set is refused unless
+``spoofbench/checkpoints/`` for the architecture, the input set, the protocol and the
+*sensor rate of the data*. The rate is read from the clean calibration tables the harness
+always hands to :meth:`LearnedDetector.fit` (median time step inside segments), so one
+registered name serves the 10 Hz highway scenarios and the 1 Hz rover / AV-GPS data
+alike. A checkpoint trained for another rate, input set or protocol is refused unless
 ``allow_mismatch=True``; a missing one is a one-line error that names the path and the
 ``spoofbench train`` command that makes it.
 
@@ -20,8 +27,10 @@ declare that they never read HDOP, satellites or the fix flag as a cue.
 
 Streaming (:meth:`LearnedDetector.update`) runs the fast
 :class:`~spoofbench.learned.inference.StreamingScorer`; :meth:`score_batch` scores all
-windows of a table in batches. Both run a float64 copy of the float32 weights, so they
-agree to float64 rounding (far below the conformance check's 1e-9), not just to 1e-5.
+windows (paper) or the whole segment's recurrence (deployment) of a table at once, and a
+deployment detector's ``score_many`` steps every segment of many tables together. Both
+paths run a float64 copy of the float32 weights, so they agree to float64 rounding (far
+below the conformance check's 1e-9), not just to 1e-5.
 
 The GPS-IDS snapshot classifiers (scikit-learn MLP and random forest) are *not*
 registered: a scikit-learn model persists only as a pickle, which spoofbench refuses to
@@ -79,23 +88,30 @@ def sampling_rate(tables: Sequence[pd.DataFrame]) -> float:
     return float(f"{1.0 / float(np.median(dt)):.6g}")
 
 
-def checkpoint_name(arch: str, inputs: str, rate_hz: float) -> str:
-    """The file name of a shipped checkpoint, e.g. ``liquid-ho-full-10hz.safetensors``."""
-    return f"{arch}-{inputs}-{rate_hz:g}hz.safetensors"
+def checkpoint_name(arch: str, inputs: str, rate_hz: float, protocol: str = "paper") -> str:
+    """The file name of a shipped checkpoint, e.g. ``liquid-ho-full-10hz.safetensors``
+    (paper) or ``liquid-ho-full-10hz-deployment.safetensors``."""
+    suffix = "" if protocol == "paper" else f"-{protocol}"
+    return f"{arch}-{inputs}-{rate_hz:g}hz{suffix}.safetensors"
 
 
-def shipped_checkpoint(arch: str, inputs: str, rate_hz: float) -> Path:
-    return CHECKPOINT_DIR / checkpoint_name(arch, inputs, rate_hz)
+def shipped_checkpoint(arch: str, inputs: str, rate_hz: float, protocol: str = "paper") -> Path:
+    return CHECKPOINT_DIR / checkpoint_name(arch, inputs, rate_hz, protocol)
 
 
 #: A catalog scenario at each rate the shipped checkpoints cover (for error messages).
 SCENARIO_AT_RATE: dict[float, str] = {10.0: "highway", 1.0: "rover"}
 
 
-def train_command(arch: str, inputs: str, rate_hz: float, out: Path | str) -> str:
+def train_command(
+    arch: str, inputs: str, rate_hz: float, out: Path | str, protocol: str = "paper"
+) -> str:
     """The ``spoofbench train`` command line that writes a checkpoint to ``out``."""
     env = SCENARIO_AT_RATE.get(rate_hz, f"SCENARIO_AT_{rate_hz:g}HZ")
-    return f"spoofbench train {arch} --on synthetic --env {env} --inputs {inputs} --out {out}"
+    return (
+        f"spoofbench train {arch} --on synthetic --env {env} --inputs {inputs} "
+        f"--protocol {protocol} --out {out}"
+    )
 
 
 class FeatureModelDetector(Detector):
@@ -150,6 +166,8 @@ class LearnedDetector(FeatureModelDetector):
     arch: ClassVar[str] = ""
     #: Default input set (``full`` or ``blind``); the ``inputs`` parameter overrides it.
     default_inputs: ClassVar[str] = "full"
+    #: The protocol its checkpoints were trained under (docs/learned.md).
+    protocol: ClassVar[str] = "paper"
     fit_hint = " (it picks the checkpoint)"
 
     def __init__(
@@ -182,7 +200,7 @@ class LearnedDetector(FeatureModelDetector):
         """``checkpoint`` if given, else the shipped one for this rate and input set."""
         if self.checkpoint is not None:
             return Path(self.checkpoint)
-        return shipped_checkpoint(self.arch, self.inputs, rate_hz)
+        return shipped_checkpoint(self.arch, self.inputs, rate_hz, self.protocol)
 
     def fit(self, clean: Sequence[pd.DataFrame]) -> LearnedDetector:
         """Read the sensor rate off the clean tables and load the matching checkpoint."""
@@ -196,9 +214,10 @@ class LearnedDetector(FeatureModelDetector):
                 if self.checkpoint
                 else (f" (none shipped for {self.inputs} inputs at {rate:g} Hz)")
             )
+            command = train_command(self.arch, self.inputs, rate, path, self.protocol)
             raise DataError(
                 f"detector {self.info_key!r}: no checkpoint at {path}{shipped}; "
-                f"make one with `{train_command(self.arch, self.inputs, rate, path)}`"
+                f"make one with `{command}`"
                 + ("" if self.checkpoint else " and pass checkpoint=PATH")
             )
         ck = load_checkpoint(
@@ -206,6 +225,7 @@ class LearnedDetector(FeatureModelDetector):
             arch=self.arch,
             rate_hz=rate,
             inputs=self._spec,
+            protocol=self.protocol,
             allow_mismatch=self.allow_mismatch,
         )
         ck.model.double()
@@ -220,12 +240,48 @@ class LearnedDetector(FeatureModelDetector):
         return ck.normalizer, ck.spec, ck.scaler
 
     def _score_segment(self, rows: np.ndarray, segment: np.ndarray) -> np.ndarray:
-        from spoofbench.learned.inference import score_rows, torch_threads
+        from spoofbench.learned.inference import torch_threads
 
         # One episode's windows are a small batch: a second torch thread costs more than it
         # saves (5x more when other processes share the cores).
         with torch_threads(1):
-            return score_rows(self.checkpoint_.model, rows, segment)
+            return self.checkpoint_.score_rows(rows, segment)
+
+
+class DeploymentDetector(LearnedDetector):
+    """A deployment-protocol checkpoint: the calibrated stream logit, thresholded at the
+    run's false-alarm rate (0 = calibrated P(attack) 0.5 when none is set)."""
+
+    protocol = "deployment"
+    score_kind = "statistic"
+    default_threshold = 0.0
+    #: One recurrent step per row (not L), every segment of a call stepped together.
+    relative_cost = 2.0
+
+    def score_many(self, tables: Sequence[pd.DataFrame]) -> list[np.ndarray]:
+        """Every segment of every table in one lockstep pass (the recurrence is causal and
+        starts from zero at each segment, so this equals :meth:`score_batch` per table)."""
+        from spoofbench.learned.inference import torch_threads
+
+        self._require_fitted()
+        self.begin_episode()
+        normalizer, spec, scaler = self._statistics()
+        prepared, pieces = [], []
+        for t in tables:
+            rows, bad = _finite_rows(build_features(t, normalizer, spec))
+            rows = scaler.transform(rows)
+            slices = [sl for _, sl in segment_slices(t["segment"].to_numpy())]
+            prepared.append((len(rows), bad, slices))
+            pieces += [rows[sl] for sl in slices]
+        with torch_threads(1):
+            flat = iter(self.checkpoint_.score_segments(pieces))
+        out = []
+        for n, bad, slices in prepared:
+            scores = np.empty(n, dtype=float)
+            for sl in slices:
+                scores[sl] = next(flat)
+            out.append(finish_batch(self, _poison(scores, bad)))
+        return out
 
 
 def per_segment(
@@ -263,41 +319,62 @@ def _poison(scores: np.ndarray, bad: int | None) -> np.ndarray:
     return scores
 
 
-def _learned(arch: str, name: str, inputs: str, what: str) -> type[LearnedDetector]:
+def _learned(
+    arch: str, name: str, inputs: str, what: str, base: type[LearnedDetector] = LearnedDetector
+) -> type[LearnedDetector]:
     spec = get_input_spec(inputs)
     blind = " quality-blind," if spec.quality_blind else ""
+    score = (
+        "calibrated stream logit at 1 FA/h (deployment checkpoint)"
+        if base.protocol == "deployment"
+        else "P(attack) per window, alarm at 0.5 (paper checkpoint)"
+    )
     return type(
         f"Learned_{name.replace('-', '_')}",
-        (LearnedDetector,),
+        (base,),
         {
-            "__doc__": f"{what} ({inputs} inputs) from a spoofbench checkpoint.",
+            "__doc__": f"{what} ({inputs} inputs) from a spoofbench {base.protocol} checkpoint.",
             "__module__": __name__,
             "name": name,
             "arch": arch,
             "default_inputs": inputs,
             "uses": spec.uses,
-            "description": f"{what},{blind} P(attack) per window, alarm at 0.5 (checkpoint)",
+            "description": f"{what},{blind} {score}",
         },
     )
 
 
-#: The registered learned detectors: liquid-HO (paper) and its comparisons.
-LiquidHODetector = _learned("liquid-ho", "liquid-ho", "full", "liquid-HO (paper)")
-LiquidHOBlindDetector = _learned("liquid-ho", "liquid-ho-blind", "blind", "liquid-HO (paper)")
-LSTMDetector = _learned("lstm", "lstm", "full", "LSTM baseline")
-GRUDetector = _learned("gru", "gru", "full", "GRU baseline")
-TCNDetector = _learned("tcn", "tcn", "full", "TCN baseline")
-TransformerDetector = _learned("transformer", "transformer", "full", "Transformer baseline")
-CfCDetector = _learned("cfc", "cfc", "full", "ncps CfC liquid baseline")
+#: (architecture, name, input set, what) of every learned detector; each is registered
+#: under its name (deployment protocol) and under ``NAME-paper`` (the paper's).
+_LEARNED: tuple[tuple[str, str, str, str], ...] = (
+    ("liquid-ho", "liquid-ho", "full", "liquid-HO"),
+    ("liquid-ho", "liquid-ho-blind", "blind", "liquid-HO"),
+    ("lstm", "lstm", "full", "LSTM baseline"),
+    ("gru", "gru", "full", "GRU baseline"),
+    ("tcn", "tcn", "full", "TCN baseline"),
+    ("transformer", "transformer", "full", "Transformer baseline"),
+    ("cfc", "cfc", "full", "ncps CfC liquid baseline"),
+)
+#: The paper-protocol detectors (the reproduction tables).
+PAPER_DETECTORS: tuple[type[LearnedDetector], ...] = tuple(
+    _learned(arch, f"{name}-paper", inputs, f"{what} (paper protocol)")
+    for arch, name, inputs, what in _LEARNED
+)
+#: The deployment-protocol detectors (the defaults).
+DEPLOYMENT_DETECTORS: tuple[type[LearnedDetector], ...] = tuple(
+    _learned(arch, name, inputs, what, DeploymentDetector) for arch, name, inputs, what in _LEARNED
+)
+LiquidHODetector = DEPLOYMENT_DETECTORS[0]
+LEARNED_DETECTORS: tuple[type[LearnedDetector], ...] = (*DEPLOYMENT_DETECTORS, *PAPER_DETECTORS)
 
-LEARNED_DETECTORS: tuple[type[LearnedDetector], ...] = (
-    LiquidHODetector,
-    LiquidHOBlindDetector,
-    LSTMDetector,
-    GRUDetector,
-    TCNDetector,
-    TransformerDetector,
-    CfCDetector,
+#: Every shipped checkpoint as (detector name, parameters, rate): each paper detector at
+#: 10 and 1 Hz, the quality-blind paper baselines at 1 Hz (the AV-GPS blind track), and
+#: the deployment checkpoints trained so far (docs/learned.md).
+SHIPPED_CHECKPOINTS: tuple[tuple[str, dict[str, str], float], ...] = (
+    *((cls.name, {}, rate) for rate in (10.0, 1.0) for cls in PAPER_DETECTORS),
+    *((cls.name, {"inputs": "blind"}, 1.0) for cls in PAPER_DETECTORS if cls.arch != "liquid-ho"),
+    ("liquid-ho", {}, 10.0),
+    ("liquid-ho", {}, 1.0),
 )
 
 
