@@ -9,7 +9,7 @@ the bound detects at least 95 % of the episodes:
 - liquid-HO (deployment) detects at least 95 % too;
 - its median delay is at most 1.5 × the bound's and at most 0.8 × cusum's.
 
-Writes ``results/learned/deployment-goals.{json,md}``: one row per family and rate with
+Writes ``results/learned/deployment-goals-VELOCITY.{json,md}``: one row per family and rate with
 each detector's detection rate and median delay and the goal's verdict where it applies.
 
 Run: ``python benchmarks/deployment_goals.py [--episodes N] [--velocity consistent]``
@@ -45,9 +45,17 @@ def run_family(family: str, rates: list[float], args: argparse.Namespace, folder
         "--episodes", str(args.episodes), "--no-progress", "--out", str(out),
         *[w for d in DETECTORS for w in ("--detector", d)],
     ]  # fmt: skip
-    subprocess.run(command, check=False, stdout=subprocess.DEVNULL)
+    if not (out / "metrics.json").is_file():  # a kept folder (--keep) is reused
+        subprocess.run(command, check=False, stdout=subprocess.DEVNULL)
     metrics = json.loads((out / "metrics.json").read_text())
-    return {"command": " ".join(command[2:]), "metrics": metrics}
+    shown = ["spoofbench", *command[3:]]
+    cut = shown.index("--out")
+    return {"command": " ".join(shown[:cut] + shown[cut + 2 :]), "metrics": metrics}
+
+
+def _num(value: float | None) -> float:
+    """A JSON number, NaN for a missing one (no event detected: no median delay)."""
+    return math.nan if value is None else float(value)
 
 
 def verdict(row: dict[str, dict]) -> str:
@@ -69,18 +77,19 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--velocity", default="consistent", choices=("consistent", "truthful"))
+    parser.add_argument("--keep", default=None, help="keep the run folders here")
     args = parser.parse_args()
     rows, commands = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         for family, rates in FAMILIES.items():
-            got = run_family(family, rates, args, Path(tmp))
+            got = run_family(family, rates, args, Path(args.keep or tmp))
             commands[family] = got["command"]
             for entry in got["metrics"]["rates"]:
                 by = {d["name"]: d for d in entry["detectors"]}
                 row = {
                     name: {
-                        "detection_rate": by[name]["events"].get("detection_rate", math.nan),
-                        "median_delay_s": by[name]["events"].get("median_delay_s", math.nan),
+                        "detection_rate": _num(by[name]["events"].get("detection_rate")),
+                        "median_delay_s": _num(by[name]["events"].get("median_delay_s")),
                         "false_alarms_per_hour": by[name]["false_alarms_per_hour"],
                         "error": by[name]["error"],
                     }
@@ -90,7 +99,8 @@ def main() -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     record = {"velocity": args.velocity, "episodes": args.episodes, "commands": commands}
     atomic.write_text(
-        OUT / "deployment-goals.json", atomic.dumps_json({**record, "rows": rows}) + "\n"
+        OUT / f"deployment-goals-{args.velocity}.json",
+        atomic.dumps_json({**record, "rows": rows}) + "\n",
     )
     head = "| family | rate | " + " | ".join(f"{d} det / delay s" for d in DETECTORS) + " | goal |"
     lines = [head, "|" + "---|" * (3 + len(DETECTORS))]
@@ -107,13 +117,13 @@ def main() -> int:
             f"{args.episodes} paired episodes per rate, 1 FA/h); nproc {os.cpu_count()}. "
             "Commands:",
             "",
-            *[f"- `spoofbench {c}`" for c in commands.values()],
+            *[f"- `{c}`" for c in commands.values()],
             "",
             *lines,
             "",
         ]
     )
-    atomic.write_text(OUT / "deployment-goals.md", text)
+    atomic.write_text(OUT / f"deployment-goals-{args.velocity}.md", text)
     print(text)
     return 0
 

@@ -375,6 +375,8 @@ SHIPPED_CHECKPOINTS: tuple[tuple[str, dict[str, str], float], ...] = (
     *((cls.name, {"inputs": "blind"}, 1.0) for cls in PAPER_DETECTORS if cls.arch != "liquid-ho"),
     ("liquid-ho", {}, 10.0),
     ("liquid-ho", {}, 1.0),
+    ("lstm", {}, 10.0),
+    ("gru", {}, 10.0),
 )
 
 

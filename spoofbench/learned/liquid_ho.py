@@ -206,11 +206,17 @@ class LiquidHO(WindowModel):
         return cand - keep * cand if h is None else torch.addcmul(cand, keep, h - cand)
 
     def _liquid_states(self, windows: torch.Tensor, sequence: bool) -> torch.Tensor:
-        if sequence or torch.is_grad_enabled():
+        if torch.is_grad_enabled():
             return self._reference_states(
                 self.fused_weights(), self.stream_inputs(windows), sequence
             )
-        return self._final_state_inplace(windows)
+        if not sequence:
+            return self._final_state_inplace(windows)
+        batch, length, _ = windows.shape
+        record = windows.new_empty(length, 3, self.d_h, batch)
+        self._final_state_inplace(windows, record)
+        # (L, 3, d_h, B) -> (3, d_h, L·B), column = position · B + window
+        return record.permute(1, 2, 0, 3).reshape(3, self.d_h, length * batch)
 
     def _reference_states(self, w: torch.Tensor, x: torch.Tensor, sequence: bool) -> torch.Tensor:
         """The recurrence as written (autograd-friendly): final or all states."""
@@ -228,8 +234,12 @@ class LiquidHO(WindowModel):
         length, batch = len(x), x.shape[-1]
         return torch.stack(states).permute(1, 2, 0, 3).reshape(3, self.d_h, length * batch)
 
-    def _final_state_inplace(self, windows: torch.Tensor) -> torch.Tensor:
-        """The inference path: the same steps in place in two buffers (no autograd).
+    def _final_state_inplace(
+        self, windows: torch.Tensor, record: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The inference path: the same steps in place in two buffers (no autograd);
+        ``record`` ``(L, 3, d_h, B)``, if given, receives the state after every position
+        (the stream memory's whole sequence).
 
         The state lives inside the GEMM's input ``s = [h; 1; ξ; 0…]``, whose ξ rows each
         position copies straight from the transposed windows, and the GEMM writes
@@ -244,7 +254,10 @@ class LiquidHO(WindowModel):
         d_h, d_x = self.d_h, self.d_x
         batch, length, _ = windows.shape
         w = self._fast_weights()[0]
-        unsafe = self._may_overflow(windows)
+        # A whole segment (record) is never routed: which path a row takes would depend on
+        # rows after it. Its τ is logaddexp(τ_min, a'), which cannot overflow.
+        unsafe = None if record is not None else self._may_overflow(windows)
+        tau_min = torch.tensor(self.tau_min, dtype=windows.dtype)
         rows = windows.permute(1, 2, 0).contiguous()  # (L, F, B)
         columns = [
             (k, idx, d_h + 1 + len(idx)) for k, idx in enumerate(self.stream_columns()) if len(idx)
@@ -261,9 +274,14 @@ class LiquidHO(WindowModel):
                 torch.bmm(w[:, :, d_h:], s[:, d_h:], out=z)
             else:
                 torch.bmm(w, s, out=z)
-            keep.exp_().add_(math.exp(self.tau_min)).log_()  # τ
+            if record is None:
+                keep.exp_().add_(math.exp(self.tau_min)).log_()  # τ
+            else:
+                torch.logaddexp(keep, tau_min, out=keep)  # τ, overflow-free
             torch.div(minus_delta, keep, out=keep).exp_()  # 1 − λ
             torch.lerp(cand.tanh_(), h, keep, out=h)  # c + (1−λ)(h − c)
+            if record is not None:
+                record[pos].copy_(h)
         if unsafe is not None and unsafe.any():
             h[:, :, unsafe] = self._reference_states(
                 self.fused_weights(), self.stream_inputs(windows[unsafe]), sequence=False
