@@ -4,8 +4,9 @@ The model of :mod:`spoofbench.detectors.bound`, written the plain way: each fram
 its F, G Q Gᵀ (an einsum over G), H, z, R and the candidates' signals d, and the
 candidates live in arrays that grow by one each frame and are pruned by
 :func:`~spoofbench.detectors.bound.keep_candidate` and the window. The detector's batch
-and streaming paths compute the same model in blocks and fixed slots; they must give
-these scores to the bit.
+and streaming paths compute the same model in blocks and fixed slots, with whitened
+innovations and one map for every candidate; they must give these scores to rounding
+(tests/test_bound.py, ``assert_scores_match``).
 """
 
 from __future__ import annotations

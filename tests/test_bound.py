@@ -7,7 +7,7 @@ variance on every channel; the log-likelihood ratio of a known onset equals the
 difference of two plain Kalman filter runs (on the attacked episode and on its clean
 twin); streaming equals batch to the bit; and the batch path's blocks and candidate slots
 give the scores of a plain frame-by-frame implementation of the model
-(tests/bound_reference.py) to the bit.
+(tests/bound_reference.py) to within :data:`RTOL` (:func:`assert_scores_match`).
 """
 
 from __future__ import annotations
@@ -22,6 +22,20 @@ from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.errors import ConfigError
 from spoofbench.recipes import build_many, recipe
 from spoofbench.world import load_scenario
+
+#: The bound and the reference compute the same model in different (equivalent) orders of
+#: floating-point operations (whitened innovations and one map for every candidate, against
+#: a 7×7 inverse and products per candidate), so their scores agree to rounding, not to the
+#: bit: within RTOL relative, or ATOL absolute for scores near 0, where Σρν/S − ½ Σρ²/S
+#: cancels (1e-9 of a log-likelihood ratio whose threshold is ~10). The diffuse start of
+#: the position (DIFFUSE_M) already costs either ~1e-10 of the filter's precision.
+RTOL = ATOL = 1e-9
+
+
+def assert_scores_match(got: np.ndarray, want: np.ndarray) -> None:
+    """``got`` equals ``want`` to :data:`RTOL` / :data:`ATOL`, and is zero where it is."""
+    np.testing.assert_allclose(got, want, rtol=RTOL, atol=ATOL)
+    assert np.array_equal(got == 0, want == 0)
 
 
 @pytest.fixture(scope="module")
@@ -123,7 +137,7 @@ BOUNDS = [
 
 
 @pytest.mark.parametrize("params", BOUNDS, ids=lambda p: p.get("attack", {}).get("family", "ramp"))
-def test_lockstep_scores_are_the_frame_by_frame_models_to_the_bit(highway, params):
+def test_lockstep_scores_are_the_frame_by_frame_models(highway, params):
     """17 episodes in lockstep (numpy's batched products see many rows, and one candidate
     at first), with late fixes, non-finite fixes and Doppler gaps."""
     eps = build_many([recipe(highway, s) for s in (1, 2)], progress=False)
@@ -131,15 +145,15 @@ def test_lockstep_scores_are_the_frame_by_frame_models_to_the_bit(highway, param
     got = Bound(**params).score_many(tables)
     want = reference_scores(Bound(**params), tables)
     for g, w in zip(got, want, strict=True):
-        assert np.array_equal(g, w)
+        assert_scores_match(g, w)
     assert max(g.max() for g in got) > 0
 
 
 def test_blocks_carry_the_filter_and_the_candidates_exactly():
     """A 200 s hand-made episode (no Doppler, a GNSS outage at the start) fed in uneven
-    blocks gives the scores of one block and of the reference, and at every frame the
-    candidates that score are the reference's (thinned geometrically, and by a 30 s window
-    that ends even the coarsest)."""
+    blocks gives the scores of one block (to the bit) and of the reference, and at every
+    frame the candidates that score are the reference's (thinned geometrically, and by a
+    30 s window that ends even the coarsest)."""
     table = handmade_episode(3, duration_s=200.0, attack="ramp", rate=0.2, outage=(0.0, 4.0))
     table = table.observations()
     params = {"window_s": 30.0, "attack": {"family": "ramp", "rate": 0.2}}
@@ -156,7 +170,7 @@ def test_blocks_carry_the_filter_and_the_candidates_exactly():
         assert np.array_equal(part, whole[a:b])
         for k in range(a, b):
             dt = ref_bound._dt if k == 0 else float(t[k] - t[k - 1])
-            assert np.array_equal(ref.step({c: v[k] for c, v in cols.items()}, t[k], dt), whole[k])
+            assert_scores_match(whole[k], ref.step({c: v[k] for c, v in cols.items()}, t[k], dt))
         assert np.array_equal(np.sort(run.candidates()[0]), np.sort(ref.scored))
     # The window has ended the candidate of frame 0, which thinning never drops.
     assert 0 not in ref.scored and t[-1] - t[ref.scored.min()] <= 30.0

@@ -10,7 +10,7 @@ frames, never ``info``.
 no spoofer reaches: speed s^r integrated from the longitudinal accelerometer (started at
 the first wheel speed), course c^r = ψ̂ + β^m (the onboard heading plus the slip angle of
 the measured steering, β = atan(½ tan δ)), position p^r integrated from them. The errors
-of that reference, and every sensor's own error, are the 13 states x:
+of that reference, and every sensor's own error, are the 14 states x:
 
 ====  ========================================================================
 e_p   p − p^r, east and north (m): grows with the reference's speed and heading errors
@@ -21,9 +21,9 @@ b_a   longitudinal accelerometer turn-on bias (m/s²)
 e_ψ   ψ̂ − ψ (rad): its change is the known ψ̂ step minus the gyro's, plus gyro errors
 b_to  gyro turn-on bias (rad/s);  g: gyro Gauss–Markov bias (rad/s)
 β_c   compass bias (rad)
+b_l   lateral accelerometer turn-on bias (m/s²)
 η_β   β − β^m this frame (white: steering noise / 2)
 η_g   gyro white noise this frame (white; the lateral accelerometer reads it too)
-b_l   lateral accelerometer turn-on bias (m/s²)
 ====  ========================================================================
 
 The kinematics are highway-env's own with one simulation step per frame: p_k = p_{k−1} +
@@ -38,7 +38,7 @@ measurements, each linear in x to first order in the (sub-degree, sub-m/s) error
   the compass, so the compass is recovered exactly from the heading and gyro columns;
 - lateral accelerometer − s^r·gyro = σ·gyro + b_l − s^r (b_to + g + η_g) + white.
 
-**The test.** A Kalman filter of this model (scalar updates, one per measurement) turns
+**The test.** A Kalman filter of this model (one joint update of the 7 measurements) turns
 the frames into white innovations ν with variances S. An attack with onset t0 adds a
 known signal D to the measurements: m(τ)·u to the GNSS position and, when its velocity is
 consistent, ṁ(τ)·u to the Doppler velocity, τ = t − t0, with m the attack's own capped
@@ -60,9 +60,15 @@ gives ``magnitude``); nominal receiver quality. Otherwise the detector still run
 ``score_batch`` is one of them), a block of frames at a time (:class:`_Run`): what does not
 depend on the filter's state is computed for the whole block, the per-frame loop holds only
 the Kalman recursion and the candidates' signatures, and the candidates live in fixed slots.
-Every value is computed with the floating-point operations, in the order, of the plain
-frame-by-frame recursion (tests/bound_reference.py), so the scores are the same to the bit
-for any block size, and streaming (blocks of one frame) equals batch.
+Per frame the innovations are whitened (one Cholesky factor for the 7 measurements), and
+every candidate's signature, whitened trace and Σρν/S go through one linear map in one
+matrix product (:class:`_Run`). A frame's arithmetic does not depend on the block it is in,
+so the scores are the same to the bit for any block size, and streaming (blocks of one
+frame) equals batch. The plain frame-by-frame recursion (tests/bound_reference.py, a 7×7
+inverse and products per candidate) gives the same scores to rounding (1e-9); where the
+diffuse position meets its first fix the update takes Joseph's form, which keeps digits the
+plain P − K S Kᵀ loses (an 80-bit evaluation agrees with the bound to ~1e-12, with the
+plain recursion to ~1e-9).
 """
 
 from __future__ import annotations
@@ -102,8 +108,11 @@ COLUMNS: tuple[str, ...] = (
 #: Columns the bound reads where they exist (data without Doppler has no velocity fix).
 OPTIONAL: tuple[str, ...] = ("gnss_speed", "gnss_course")
 #: State indices (module docstring).
-EP, BG, SIG, BA, EPS, EPSI, BTO, GM, BC, ETA_B, ETA_G, BL = 0, 2, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13
+EP, BG, SIG, BA, EPS, EPSI, BTO, GM, BC, BL, ETA_B, ETA_G = 0, 2, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13
 N_STATE = 14
+#: The states a candidate's signature carries from frame to frame: all but the white η_β,
+#: η_g (the last two), which F's columns never pass on (:class:`_Run`).
+_CAND = 12
 #: Measurements per frame (see :meth:`_Run._prepare`).
 N_MEAS = 7
 MEASUREMENTS: tuple[str, ...] = (
@@ -122,9 +131,8 @@ FINE = 8
 #: Frames × episodes of one block of the batch path (:meth:`_Run.feed`): bounds its memory
 #: (a few kB a cell) while keeping numpy's per-call cost small against the work.
 BLOCK_CELLS = 2048
-#: Up to this many episodes, the compass recursion runs on Python floats (:meth:`_Run._compass`)
-#: and the attack's signal is added to the innovations' traces in one product.
-_FLOAT_LOOP_EPISODES = _FEW_EPISODES = 8
+#: Up to this many episodes, the compass recursion runs on Python floats (:meth:`_Run._compass`).
+_FLOAT_LOOP_EPISODES = 8
 #: F's entries (row, column) that vary by frame (the others: :class:`_Run`'s ``_mats``).
 _F_VARY = (
     (EP, EP + 1, EP, EP + 1, SIG, EPSI, EPSI),
@@ -145,10 +153,24 @@ _H_AT = (
 )
 #: The same entries as flat indices into F (N_STATE²), Fᵀ, H (N_MEAS × N_STATE) and Hᵀ.
 _F_FLAT = np.array(_F_VARY[0]) * N_STATE + np.array(_F_VARY[1])
-_F_FLAT_T = np.array(_F_VARY[1]) * N_STATE + np.array(_F_VARY[0])
-_Q_FLAT = np.array(_Q_AT[0]) * N_STATE + np.array(_Q_AT[1])
+_Q_FLAT = np.array(_Q_AT[0]) * (N_STATE + 1) + np.array(_Q_AT[1])
 _H_FLAT = np.array(_H_AT[0]) * N_STATE + np.array(_H_AT[1])
 _H_FLAT_T = np.array(_H_AT[1]) * N_MEAS + np.array(_H_AT[0])
+#: Widths of the per-frame map's operands (:class:`_Run`): W's right operand [H F, 0, the
+#: signal's rows, H P⁻, H x − z], a candidate's input [−μ, Σρν/S, d] and output [−μ',
+#: Σρν/S, ρ̃/√2].
+_IN = _CAND + 1 + 4
+_LHS = _IN + N_STATE + 1
+_OUT = _CAND + 1 + N_MEAS
+_EYE_MEAS = np.eye(N_MEAS)
+#: F's varying entries as flat indices into [Fᵀ 0; 0 1] (all are the candidates' states).
+_F_FLAT_T = np.array(_F_VARY[1]) * (N_STATE + 1) + np.array(_F_VARY[0])
+#: The map's entries (flat, in :class:`_Run`'s ``lin``) that F and the passed-on sum add:
+#: F's diagonal on the candidates' states, the sum's own, then F's varying entries.
+_LIN_AT = np.concatenate(
+    [np.arange(_CAND + 1) * (_IN + 1), np.array(_F_VARY[0]) * _IN + np.array(_F_VARY[1])]
+)
+assert max(_F_VARY[0] + _F_VARY[1]) < _CAND
 #: Attack methods a family may override and still be modelled exactly (d = m(τ)·u).
 _MODELLED_METHODS = frozenset({"__init__", "magnitude", "magnitude_rate"})
 
@@ -329,26 +351,65 @@ class _Block:
     )
 
 
-def _times(
-    stack: np.ndarray, right: np.ndarray, out: np.ndarray | None = None, lone: Any = None
-) -> np.ndarray:
-    """``stack @ right`` for a stack of the covariance's N_STATE rows on the candidates' rows:
-    row for row what multiplying them apart gives (BLAS's matrix-matrix product rounds each
-    row alike whatever the row count), except that numpy multiplies a one-row matrix by
-    BLAS's matrix-vector product, which rounds differently: a lone candidate is multiplied
-    on its own, by ``lone`` (``right`` laid out as apart; default ``right``)."""
-    if stack.shape[1] != N_STATE + 1:
-        return np.matmul(stack, right, out=out)
-    if out is None:
-        out = np.empty((*stack.shape[:2], right.shape[2]))
-    np.matmul(stack[:, :N_STATE], right, out=out[:, :N_STATE])
-    np.matmul(stack[:, N_STATE:], right if lone is None else lone, out=out[:, N_STATE:])
-    return out
+def _whiten(s: np.ndarray, w: np.ndarray, minus_w_t: np.ndarray, aug: np.ndarray) -> None:
+    """``w`` ← W = L⁻¹ (E, 7, 7), L the Cholesky factor of the innovation covariances S
+    (E, 7, 7), so that Wᵀ W = S⁻¹ and W ν has unit covariance; ``minus_w_t`` ← −Wᵀ.
+
+    One LAPACK call, on ``aug`` (E, 14, 14) = [[·, I], [I, c I]]: the Cholesky factor of
+    [[S, I], [I, c I]] has L⁻ᵀ below L (whatever c, as long as the whole is positive
+    definite: c is huge). numpy's per-matrix inverse costs several times more. Where LAPACK
+    refuses (an S not positive definite, e.g. NaN in one episode), the row reduction of
+    [S | I] by L⁻¹, [Lᵀ | L⁻¹], episode by episode in effect (NaN stays in its episode).
+    """
+    aug[:, :N_MEAS, :N_MEAS] = s
+    try:
+        low = np.linalg.cholesky(aug)[:, N_MEAS:, :N_MEAS]
+    except np.linalg.LinAlgError:
+        pass
+    else:
+        w[...] = low.transpose(0, 2, 1)
+        np.negative(low, out=minus_w_t)
+        return
+    n = s.shape[0]
+    a = np.empty((N_MEAS, 2 * N_MEAS, n))
+    a[:, :N_MEAS] = s.transpose(1, 2, 0)
+    a[:, N_MEAS:] = _EYE_MEAS[:, :, None]
+    for j in range(N_MEAS):  # row j of L⁻¹ is zero beyond column j
+        row = a[j, j + 1 : N_MEAS + j + 1]
+        row /= np.sqrt(a[j, j])
+        if j < N_MEAS - 1:
+            a[j + 1 :, j + 1 : N_MEAS + j + 1] -= row[: N_MEAS - 1 - j, None] * row[None, :]
+    w[...] = a[:, N_MEAS:].transpose(2, 0, 1)
+    np.negative(a[:, N_MEAS:].transpose(2, 1, 0), out=minus_w_t)
+
+
+def _joseph(px: np.ndarray, w: np.ndarray, h: np.ndarray, w_hpx: np.ndarray, r: np.ndarray) -> None:
+    """[P | x] ← [(I − K H) P (I − K H)ᵀ + K R Kᵀ | x + B ν̃], K = B W, from W's product
+    ``w_hpx`` = [Bᵀ, −ν̃] (E, 7, 15) and the innovations' R (E, 7).
+
+    P − B Bᵀ loses the digits of the diffuse prior (DIFFUSE_M², against metres² after
+    the first fix: ~1e-10 of the filter's precision, and of the scores); Joseph's form keeps
+    them. Used on the frames where a diffuse position meets its first fix."""
+    b = w_hpx[:, :, :N_STATE].transpose(0, 2, 1)
+    gain = b @ w  # K (E, 14, 7)
+    a = np.eye(N_STATE) - gain @ h
+    p = a @ px[:, :, :N_STATE] @ a.transpose(0, 2, 1)
+    p += (gain * r[:, None, :]) @ gain.transpose(0, 2, 1)
+    px[:, :, N_STATE] -= np.einsum("eim,em->ei", b, w_hpx[:, :, N_STATE])
+    px[:, :, :N_STATE] = p
+
+
+def _augmented(n: int) -> np.ndarray:
+    """[[0, I], [I, c I]] (n, 14, 14) for :func:`_whiten`, c far above any 1/λ(S)."""
+    aug = np.zeros((n, 2 * N_MEAS, 2 * N_MEAS))
+    aug[:, :N_MEAS, N_MEAS:] = aug[:, N_MEAS:, :N_MEAS] = _EYE_MEAS
+    aug[:, N_MEAS:, N_MEAS:] = 1e100 * _EYE_MEAS
+    return aug
 
 
 def _transposed(a: np.ndarray) -> np.ndarray:
     """``a`` with its last two axes swapped, in memory: numpy's matmul takes a transposed
-    view by a slower loop (two to three times slower here), and a copy gives the same bits."""
+    view by a slower loop."""
     return np.ascontiguousarray(np.swapaxes(a, -1, -2))
 
 
@@ -356,8 +417,18 @@ class _Run:
     """The filter and the candidates of E episodes in lockstep, fed a block of frames at a
     time (:meth:`feed`): a block's data-only quantities are vectorised (:class:`_Block`),
     the per-frame loop keeps only the filter's recursion, and the candidates live in fixed
-    slots (no array grows or shrinks per frame). Every value is what one frame at a time
-    gives, to the bit, so streaming (blocks of one frame) equals batch."""
+    slots (no array grows or shrinks per frame). Each frame's arithmetic does not depend on
+    how the frames were cut into blocks, so streaming (blocks of one frame) equals batch to
+    the bit.
+
+    Per frame, with W = L⁻¹ the whitener of the innovations (:func:`_whiten`), G = W H F
+    and B = P⁻ Hᵀ Wᵀ (so the gain is B W and P = P⁻ − B Bᵀ), a candidate's whitened
+    innovation trace ρ̃ = W ρ = W d − G μ, its next signature μ' = F μ + B ρ̃ and its
+    Σρν/S + ρ̃·ν̃ (ν̃ = W ν) are one linear map of [−μ, Σρν/S, d]: every candidate of an
+    episode goes through it in one matrix product, and Σρ²/S is Σ |ρ̃|². Building the map
+    costs a few 7×14 products an episode. A signature's white states (η_β, η_g) never
+    reach the next frame (F's columns for them are zero), so candidates carry the others.
+    """
 
     def __init__(self, bound: Bound, n_episodes: int, record: bool = False) -> None:
         self.b = bound
@@ -370,10 +441,7 @@ class _Run:
         self.quad: list[np.ndarray] = []
         self.last_t = math.nan
         n = self.n
-        self.x = np.zeros((n, N_STATE))
-        self._st = np.zeros((n, N_STATE, N_STATE))  # covariance, then −μ (see _feed_block)
-        self._spare = np.zeros((n, N_STATE, N_STATE))
-        self._work = tuple(np.empty((n, N_STATE, c)) for c in (N_MEAS, N_MEAS, N_STATE))
+        self.px = np.zeros((n, N_STATE, N_STATE + 1))  # [P | x]: one product moves both
         self.s_ref = np.zeros(n)
         self.p_ref = np.zeros((n, 2))
         self.anchored = np.zeros(n, dtype=bool)
@@ -382,19 +450,44 @@ class _Run:
         # Per slot: its occupant's onset time, and whether the window has ended it.
         self.slot_t0 = np.zeros(0)
         self.slot_over = np.zeros(0, dtype=bool)
-        self.vsum = np.zeros((n, 0))
-        self.qsum = np.zeros((n, 0))
-        self.units = np.zeros((2, n, 0))  # east, north of each slot's candidate's direction
+        self.half_q = np.zeros((n, 0))  # ½ Σρ²/S of each slot's candidate
+        # East, north, east, north of each slot's candidate's direction (d's four rows).
+        self.units = np.zeros((n, 4, 0))
+        # Per slot (a column), the map's input [−μ, Σρν/S, d] (the first _IN rows) and,
+        # after the map, its output [−μ', Σρν/S, ρ̃/√2]: two buffers, used in turn.
+        self.cand = (np.zeros((n, _OUT, 0)), np.zeros((n, _OUT, 0)))
         self._alive = np.zeros(0, dtype=bool)
-        # F, Fᵀ, H and Hᵀ of the frame (each laid out in memory: see _transposed), their
-        # constant entries set: the identity, but the GNSS bias and gyro Gauss–Markov decays
-        # and zero for the white η_β, η_g.
+        # The frame's matrices, their constant entries set (the others: _F_VARY, _H_AT).
+        # F: the identity, but the GNSS bias and gyro Gauss–Markov decays and zero for the
+        # white η_β, η_g; [Fᵀ 0; 0 1] moves [F P | F x] to [F P Fᵀ | F x]. Transposes are laid
+        # out in memory (numpy multiplies by a transposed view more slowly).
         f = np.broadcast_to(np.eye(N_STATE), (n, N_STATE, N_STATE)).copy()
         f[:, BG, BG] = f[:, BG + 1, BG + 1] = self.m.phi_g
         f[:, GM, GM] = self.m.phi_gyro
         f[:, ETA_B, ETA_B] = f[:, ETA_G, ETA_G] = 0.0
+        f_t = np.zeros((n, N_STATE + 1, N_STATE + 1))
+        f_t[:, :N_STATE, :N_STATE] = f
+        f_t[:, N_STATE, N_STATE] = 1.0
         h = np.zeros((n, N_MEAS, N_STATE))
-        self._mats = (f, f.copy(), h, _transposed(h))
+        # W's operand [H F (the candidates' columns), 0, the signal's rows, H P, H x − z],
+        # and the map's left factor: rows −B (the candidates' states), ν̃ᵀ and I/√2.
+        lhs = np.zeros((n, N_MEAS, _LHS))
+        lhs[:, :, _CAND + 1 : _IN] = np.eye(N_MEAS)[:, :4]
+        rhs = np.zeros((n, _OUT, N_MEAS))
+        rhs[:, _CAND + 1 :] = np.eye(N_MEAS) * math.sqrt(0.5)
+        self._mats = (f, f_t, h, _transposed(h), lhs, rhs)
+        # What the map adds to rhs @ (W's product): F on the candidates' states, and the
+        # sum passed on (:data:`_LIN_AT`): the constant entries, then F's varying ones.
+        self._lin_add = np.concatenate([np.diagonal(f[0])[:_CAND], [1.0]])
+
+    @property
+    def cov(self) -> np.ndarray:
+        """The filter's covariance (E, N_STATE, N_STATE)."""
+        return self.px[:, :, :N_STATE]
+
+    @cov.setter
+    def cov(self, value: np.ndarray) -> None:
+        self.px[:, :, :N_STATE] = value
 
     def candidates(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Onset frames (C,), Σρν/S (E, C) and Σρ²/S (E, C) of the candidates of the last
@@ -403,7 +496,7 @@ class _Run:
         period, first = _SLOT_PERIOD[used], _SLOT_FIRST[used]
         last = self.k - 1
         onset = first + (last - first) // period * period
-        return onset, self.vsum[:, used], self.qsum[:, used]
+        return onset, self.cand[0][:, _CAND, used], 2.0 * self.half_q[:, used]
 
     # -- a block ----------------------------------------------------------------------------
     def feed(self, t: np.ndarray, cols: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -422,112 +515,108 @@ class _Run:
         k0 = self.k
         blk = self._prepare(t, cols)
         new_slot, n_after, alive = self._schedule(t, blk)
-        idx = np.arange(N_MEAS)
-        scores = np.empty((n_frames, n))
-        # ``st`` stacks the covariance (the first N_STATE rows) on the candidates' signatures,
-        # negated (−μ, a row per slot): each product by F, H, S⁻¹ or the gain is one matmul
-        # for both (row for row the same arithmetic as two), and −μ Hᵀ is ρ but for d.
-        x, st, spare, vsum, qsum = self.x, self._st, self._spare, self.vsum, self.qsum
-        units = self.units
-        units_t = units.transpose(1, 2, 0)  # (E, S, 2)
-        f, f_t, h, h_t = self._mats
-        work = self._work  # the products' outputs, reused frame after frame (no allocation)
+        px, half_q, units = self.px, self.half_q, self.units
+        slots = units.shape[2]  # every slot of the block (those not yet used stay zero)
+        cand, spare = self.cand
+        f, f_t, h, h_t, lhs, rhs = self._mats
         # Each frame sets only the entries that vary, through flat views (the fastest way
-        # numpy sets scattered entries).
-        f_flat, f_t_flat = f.reshape(n, -1), f_t.reshape(n, -1)
+        # numpy sets scattered entries); the other operands are views of reused buffers.
+        f_flat, f_t_flat, px_flat = f.reshape(n, -1), f_t.reshape(n, -1), px.reshape(n, -1)
         h_flat, h_t_flat = h.reshape(n, -1), h_t.reshape(n, -1)
-        cov_flat = {id(a): a[:, :N_STATE].reshape(n, -1) for a in (st, spare)}
-        rows_before = N_STATE + (int(_slots_in_use(k0 - 1)) if k0 else 0)
+        s_flat = np.empty((n, N_MEAS * N_MEAS))
+        s_mat = s_flat.reshape(n, N_MEAS, N_MEAS)
+        w, minus_w_t = np.empty((n, N_MEAS, N_MEAS)), np.empty((n, N_MEAS, N_MEAS))
+        aug = _augmented(n)
+        lin = np.empty((n, _OUT, _IN))
+        lin_flat = lin.reshape(n, -1)
+        lin_add = np.empty((n_frames, n, len(_LIN_AT)))
+        lin_add[:, :, : _CAND + 1] = self._lin_add
+        lin_add[:, :, _CAND + 1 :] = blk.f
+        if k0 == 0:  # frame 0 has no F (its candidate has μ = 0)
+            lin_add[0, :, _CAND + 1 :] = 0.0
+        work = np.empty((n, N_STATE, N_STATE + 1))
+        lam = np.empty((n_frames, n, slots))  # Σρν/S − ½ Σρ²/S after each frame
+        lhs_hf, lhs_hpx = lhs[:, :, :_CAND], lhs[:, :, _IN:]
+        lhs_hp, minus_nu = lhs_hpx[:, :, :N_STATE], lhs[:, :, -1]
+        w_lhs = np.empty((n, N_MEAS, _LHS))
+        w_signal, lin_in = w_lhs[:, :, _CAND + 1 : _IN], w_lhs[:, :, :_IN]
+        w_hpx, minus_nu_w = w_lhs[:, :, _IN:], w_lhs[:, :, -1]
+        b_t = w_hpx[:, :, :N_STATE]
+        minus_b, nu_w_row = rhs[:, :_CAND, :N_MEAS], rhs[:, _CAND, :N_MEAS]
+        f_cand, hp_cand_t = f[:, :, :_CAND], lhs_hp[:, :, :_CAND].transpose(0, 2, 1)
+        signal_in = (
+            cand[:, _CAND + 1 : _IN].reshape(n, -1),
+            spare[:, _CAND + 1 : _IN].reshape(n, -1),
+        )
+        # d's rows at each frame: magnitude, magnitude, rate, rate of each slot (× units).
+        signal = blk.signal[[0, 0, 1, 1]].transpose(1, 0, 2).reshape(n_frames, 1, -1)
+        present = ~blk.absent[:, :, None, :4]  # (K, E, 1, 4)
         for i in range(n_frames):
-            if k0 + i:
+            if k0 + i:  # frame 0 starts the filter (and its one candidate has μ = 0)
                 f_flat[:, _F_FLAT] = f_t_flat[:, _F_FLAT_T] = blk.f[i]
-                x = np.einsum("eij,ej->ei", f, x)
-                x[:, EPSI] += blk.dpsi[i]
-                np.matmul(f, st[:, :N_STATE], out=st[:, :N_STATE])
-                _times(st[:, :rows_before], f_t, spare[:, :rows_before], f.transpose(0, 2, 1))
-                st, spare = spare, st
-                flat = cov_flat[id(st)]
-                flat[:, _Q_FLAT] += blk.q[i]  # F P Fᵀ + G Q Gᵀ
+                np.matmul(np.matmul(f, px, out=work), f_t, out=px)
+                px_flat[:, _Q_FLAT] += blk.q[i]  # F P Fᵀ + G Q Gᵀ
+                px[:, EPSI, -1] += blk.dpsi[i]
             slot = new_slot[i]
-            st[:, N_STATE + slot] = 0.0
-            vsum[:, slot] = 0.0
-            qsum[:, slot] = 0.0
-            units[0][:, slot], units[1][:, slot] = blk.unit[0][i], blk.unit[1][i]
+            cand[:, : _CAND + 1, slot] = 0.0
+            half_q[:, slot] = 0.0
+            units[:, :, slot] = blk.unit[i]
             if blk.shifted[i]:  # the position reference starts at the first fix
-                x[:, EP : EP + 2] -= blk.shift[i]
-            used = int(n_after[i])
-            rows = rows_before = N_STATE + used
-            # One joint Kalman update, and the candidates' signatures through the same gain.
+                px[:, EP : EP + 2, -1] -= blk.shift[i]
+            # The map (class docstring).
             h_flat[:, _H_FLAT] = h_t_flat[:, _H_FLAT_T] = blk.h[i]
-            both = _times(st[:, :rows], h_t, work[0][:, :rows], h.transpose(0, 2, 1))
-            ph, rho = both[:, :N_STATE], both[:, N_STATE:]  # P Hᵀ, −μ Hᵀ
-            s_mat = h @ ph
-            s_mat.reshape(n, -1)[:, :: N_MEAS + 1] += blk.r_add[i]  # + R on the diagonal
-            s_inv = np.linalg.inv(s_mat)
-            # ρ = d − μ Hᵀ: d is magnitude·u on the position rows, rate·u on the velocity
-            # rows (zero where a row is absent), nothing on the others.
-            if n > _FEW_EPISODES:  # row by row: long loops for numpy
-                for row, (a, b) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1))):
-                    d = blk.signal[a][i, :used] * units[b][:, :used]
-                    if blk.gap[i]:
-                        d *= ~blk.absent[i, :, row, None]
-                    rho[:, :, row] += d
-            else:  # all four rows at once: fewer numpy calls
-                d = blk.signal[:, i, :used].T[None, :, :, None] * units_t[:, :used, None, :]
-                d = d.reshape(n, used, 4)
-                if blk.gap[i]:
-                    d *= ~blk.absent[i, :, None, :4]
-                rho[:, :, :4] += d
-            by_s_inv = _times(both, s_inv, work[1][:, :rows])  # [gain; ρ S⁻¹]
-            gain = by_s_inv[:, :N_STATE]
-            nu = blk.z[i] - np.einsum("emi,ei->em", h, x)
-            w = np.einsum("emn,en->em", s_inv, nu)
+            np.matmul(h, f_cand, out=lhs_hf)
+            np.matmul(h, px, out=lhs_hpx)  # [H P, H x]
+            np.matmul(lhs_hp, h_t, out=s_mat)
+            s_flat[:, :: N_MEAS + 1] += blk.r_add[i]  # + R on the diagonal
+            minus_nu -= blk.z[i]
+            _whiten(s_mat, w, minus_w_t, aug)
+            np.matmul(w, lhs, out=w_lhs)  # [G, 0, W's signal columns, Bᵀ, −ν̃]
+            if blk.gap[i]:  # an absent position or velocity row carries no signal
+                w_signal *= present[i]
+            np.matmul(hp_cand_t, minus_w_t, out=minus_b)  # −B's candidates' rows: −P Hᵀ Wᵀ
+            np.negative(minus_nu_w, out=nu_w_row)
+            np.matmul(rhs, lin_in, out=lin)
+            lin_flat[:, _LIN_AT] += lin_add[i]
             if self.nis is not None:
-                self.nis.append(np.where(blk.absent[i], np.nan, nu**2 / s_mat[:, idx, idx]))
-                self.quad.append(np.einsum("em,em->e", nu, w))
-            x += np.einsum("eim,em->ei", gain, nu)
-            gain_t = _transposed(gain)
-            lone = np.ascontiguousarray(gain).transpose(0, 2, 1) if used == 1 else None
-            by_gain = _times(both, gain_t, work[2][:, :rows], lone)  # [P Hᵀ gainᵀ; ρ gainᵀ]
-            cov = st[:, :N_STATE] - by_gain[:, :N_STATE].transpose(0, 2, 1)
-            st[:, :N_STATE] = 0.5 * (cov + cov.transpose(0, 2, 1))
-            st[:, N_STATE:rows] -= by_gain[:, N_STATE:]
-            v_now, q_now = vsum[:, :used], qsum[:, :used]
-            v_now += np.einsum("ecm,em->ec", rho, w)
-            q_now += np.einsum("ecm,ecm->ec", by_s_inv[:, N_STATE:], rho)
-            glr = (v_now - 0.5 * q_now).max(axis=1, initial=0.0, where=alive[i, :used])
-            scores[i] = np.maximum(0.0, glr)
-        self.x, self._st, self._spare = x, st, spare
+                s_diag = s_flat[:, :: N_MEAS + 1]
+                self.nis.append(np.where(blk.absent[i], np.nan, minus_nu**2 / s_diag))
+                self.quad.append(np.einsum("em,em->e", minus_nu_w, minus_nu_w))
+            if k0 + i == 0 or blk.shifted[i]:  # the diffuse position meets its first fix
+                _joseph(px, w, h, w_hpx, blk.r_add[i])
+            else:
+                px -= np.matmul(b_t.transpose(0, 2, 1), w_hpx, out=work)  # P − B Bᵀ, x + B ν̃
+            # Every candidate through the map: d is the magnitude·u on the position rows
+            # and the rate·u on the velocity rows.
+            np.multiply(units.reshape(n, -1), signal[i], out=signal_in[0])
+            # Over the slots in use only: BLAS rounds alike for the same sizes, so the
+            # arithmetic of a frame does not depend on the block's size.
+            used = int(n_after[i])
+            np.matmul(lin, cand[:, :_IN, :used], out=spare[:, :, :used])
+            rho = spare[:, _CAND + 1 :, :used]
+            half_q[:, :used] += np.einsum("emc,emc->ec", rho, rho)
+            np.subtract(spare[:, _CAND, :used], half_q[:, :used], out=lam[i, :, :used])
+            cand, spare = spare, cand
+            signal_in = signal_in[::-1]
+        self.cand = (cand, spare)
         self.k = k0 + n_frames
         self.last_t = float(t[-1])
         self._alive = alive[-1]
-        return scores
-
-    @property
-    def cov(self) -> np.ndarray:
-        """The filter's covariance (E, N_STATE, N_STATE)."""
-        return self._st[:, :N_STATE]
-
-    @cov.setter
-    def cov(self, value: np.ndarray) -> None:
-        self._st[:, :N_STATE] = value
+        glr = lam[:, :, : alive.shape[1]].max(axis=2, initial=0.0, where=alive[:, None, :])
+        return np.maximum(0.0, glr)
 
     def _grow(self, slots: int) -> None:
-        """Room for ``slots`` candidate slots (new ones zero, and pruned)."""
-        have = self.vsum.shape[1]
-        if slots <= have:
+        """Room for exactly ``slots`` candidate slots (new ones zero, and pruned): the
+        frame loop runs over every slot."""
+        more = slots - self.half_q.shape[1]
+        if more <= 0:
             return
-        more = max(slots, 2 * have) - have
-        n = self.n
 
-        def pad(a: np.ndarray, *tail: int) -> np.ndarray:
-            return np.concatenate([a, np.zeros((n, more, *tail))], axis=1)
+        def pad(a: np.ndarray) -> np.ndarray:
+            return np.concatenate([a, np.zeros((*a.shape[:-1], more))], axis=-1)
 
-        self._st, self._spare = pad(self._st, N_STATE), pad(self._spare, N_STATE)
-        rows = self._st.shape[1]
-        self._work = tuple(np.empty((n, rows, c)) for c in (N_MEAS, N_MEAS, N_STATE))
-        self.vsum, self.qsum = pad(self.vsum), pad(self.qsum)
-        self.units = np.concatenate([self.units, np.zeros((2, n, more))], axis=2)
+        self.cand = (pad(self.cand[0]), pad(self.cand[1]))
+        self.half_q, self.units = pad(self.half_q), pad(self.units)
         self.slot_t0 = np.concatenate([self.slot_t0, np.zeros(more)])
         self.slot_over = np.concatenate([self.slot_over, np.ones(more, dtype=bool)])
 
@@ -645,11 +734,12 @@ class _Run:
         blk.z, blk.r_add = z, r
         # The direction of the offset of a candidate starting at each frame.
         if self.b.direction_kind == "lateral":
-            blk.unit = (-np.sin(heading), np.cos(heading))
+            ue, un = -np.sin(heading), np.cos(heading)
         elif self.b.direction_kind == "longitudinal":
-            blk.unit = (np.cos(heading), np.sin(heading))
+            ue, un = np.cos(heading), np.sin(heading)
         else:
-            blk.unit = tuple(np.full((n_frames, n), c) for c in self.b.fixed_unit)
+            ue, un = (np.full((n_frames, n), c) for c in self.b.fixed_unit)
+        blk.unit = np.stack([ue, un, ue, un], axis=-1)  # (K, E, 4): as d's rows
         return blk
 
     def _compass(self, heading: np.ndarray, psi_prev: np.ndarray, gyro: np.ndarray) -> np.ndarray:
