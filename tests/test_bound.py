@@ -17,7 +17,15 @@ import pytest
 from bound_reference import ReferenceRun, reference_scores
 
 from spoofbench.attacks import Attack, make_attack, register_attack
-from spoofbench.detectors.bound import COLUMNS, MEASUREMENTS, Bound, _column, _Run, keep_candidate
+from spoofbench.detectors.bound import (
+    COLUMNS,
+    MEASUREMENTS,
+    N_MEAS,
+    Bound,
+    _column,
+    _Run,
+    keep_candidate,
+)
 from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.errors import ConfigError
 from spoofbench.recipes import build_many, recipe
@@ -147,6 +155,63 @@ def test_lockstep_scores_are_the_frame_by_frame_models(highway, params):
     for g, w in zip(got, want, strict=True):
         assert_scores_match(g, w)
     assert max(g.max() for g in got) > 0
+
+
+class ExtendedRun(ReferenceRun):
+    """The reference's update in 80-bit extended precision (``np.longdouble``), a 7×7
+    Gauss–Jordan inverse for numpy's float64-only one: the model's arithmetic with about
+    1e-19 rounding instead of 1e-16."""
+
+    def _update(self, z: np.ndarray, h: np.ndarray, r: np.ndarray, d: np.ndarray) -> None:
+        ext = np.longdouble
+        absent = ~np.isfinite(r)
+        h = np.where(absent[:, :, None], 0.0, h).astype(ext)
+        z = np.where(absent, 0.0, z).astype(ext)
+        d = np.where(absent[:, None, :], 0.0, d).astype(ext)
+        self.cov, self.x, self.mu = (a.astype(ext) for a in (self.cov, self.x, self.mu))
+        ph = self.cov @ h.transpose(0, 2, 1)
+        s = h @ ph
+        idx = np.arange(N_MEAS)
+        s[:, idx, idx] += np.where(absent, 1.0, r).astype(ext)
+        a = np.concatenate([s, np.broadcast_to(np.eye(N_MEAS, dtype=ext), s.shape)], axis=2)
+        for j in range(N_MEAS):  # S is positive definite: no pivoting needed
+            a[:, j] /= a[:, j, j, None].copy()
+            for i in range(N_MEAS):
+                if i != j:
+                    a[:, i] -= a[:, i, j, None] * a[:, j]
+        s_inv = a[:, :, N_MEAS:]
+        gain = ph @ s_inv
+        nu = z - np.einsum("emi,ei->em", h, self.x)
+        self.x = self.x + np.einsum("eim,em->ei", gain, nu)
+        self.cov = self.cov - gain @ ph.transpose(0, 2, 1)
+        self.cov = (self.cov + self.cov.transpose(0, 2, 1)) / 2
+        rho = d - self.mu @ h.transpose(0, 2, 1)
+        self.mu = self.mu + rho @ gain.transpose(0, 2, 1)
+        self.vsum = self.vsum + np.einsum("ecm,em->ec", rho, np.einsum("emn,en->em", s_inv, nu))
+        self.qsum = self.qsum + np.einsum("ecm,ecm->ec", rho @ s_inv, rho)
+
+
+@pytest.mark.parametrize("params", [BOUNDS[0], BOUNDS[2]], ids=["ramp", "step"])
+def test_scores_are_the_models_in_extended_precision(highway, params):
+    """The bound's scores are the model's evaluated in 80-bit arithmetic to 1e-10 (they
+    agree to ~1e-12): the diffuse start (DIFFUSE_M) costs the plain float64 update, P − K S
+    Kᵀ, ~1e-9 at the first fix, which the bound's Joseph form there does not lose. 22 s
+    from the start, with a late first fix, where that loss shows."""
+    eps = build_many([recipe(highway, s) for s in (1, 2)], progress=False)
+    tables = _variants([e.observations().iloc[:220] for e in eps], 17)
+    got = Bound(**params).score_many(tables)
+    bound = Bound(**params)
+    t = tables[0]["t"].to_numpy(dtype=float)
+    cols = {c: np.stack([_column(tb, c) for tb in tables], axis=1) for c in COLUMNS}
+    bound._set_rate(float(t[1] - t[0]))
+    run = ExtendedRun(bound, len(tables))
+    want = np.zeros((len(t), len(tables)))
+    for k in range(len(t)):
+        dt = bound._dt if k == 0 else float(t[k] - t[k - 1])
+        want[k] = run.step({c: v[k] for c, v in cols.items()}, float(t[k]), dt).astype(float)
+    want[0] = 0.0
+    np.testing.assert_allclose(np.stack(got, axis=1), want, rtol=1e-10, atol=1e-10)
+    assert want.max() > 1.0
 
 
 def test_blocks_carry_the_filter_and_the_candidates_exactly():
