@@ -408,8 +408,8 @@ def _augmented(n: int) -> np.ndarray:
 
 
 def _transposed(a: np.ndarray) -> np.ndarray:
-    """``a`` with its last two axes swapped, in memory: numpy's matmul takes a transposed
-    view by a slower loop."""
+    """``a`` with its last two axes swapped, in memory: numpy's matmul multiplies by a
+    transposed view (as its second operand) several times more slowly."""
     return np.ascontiguousarray(np.swapaxes(a, -1, -2))
 
 
