@@ -45,6 +45,15 @@ def parse_grid(items: list[str]) -> dict[str, list]:
     return grid
 
 
+def _merged(path: Path, new: list[dict], names: list[str]) -> list[dict]:
+    """The table at ``path`` with ``new`` rows added, a row of the same options replaced
+    (so grids run one at a time build one table)."""
+    old = json.loads(path.read_text()) if path.is_file() else []
+    keys = {tuple(sorted((k, r[k]) for k in names)) for r in new}
+    kept = [r for r in old if tuple(sorted((k, r.get(k)) for k in names)) not in keys]
+    return kept + new
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--arch", default="liquid-ho")
@@ -70,14 +79,28 @@ def main() -> int:
         }
         rows.append(row)
         print(json.dumps(row))
-    rows.sort(key=lambda r: r["censored_delay_s"])
     OUT.mkdir(parents=True, exist_ok=True)
+    rows = _merged(OUT / f"deployment-tuning-{args.arch}.json", rows, list(grid))
+    rows.sort(key=lambda r: r["censored_delay_s"])
     atomic.write_text(OUT / f"deployment-tuning-{args.arch}.json", atomic.dumps_json(rows) + "\n")
-    cols = [*grid, "censored_delay_s", "detection_rate", "median_delay_s", "best_epoch", "train_s"]
+    options = [
+        k for k in ("memory", "window", "delta_l", "hidden", "tau_min") if any(k in r for r in rows)
+    ]
+    cols = [
+        *options,
+        "censored_delay_s",
+        "detection_rate",
+        "median_delay_s",
+        "best_epoch",
+        "train_s",
+    ]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += [
         "| "
-        + " | ".join(f"{r[c]:.3g}" if isinstance(r[c], float) else str(r[c]) for c in cols)
+        + " | ".join(
+            f"{r.get(c, '-'):.3g}" if isinstance(r.get(c), float) else str(r.get(c, "-"))
+            for c in cols
+        )
         + " |"
         for r in rows
     ]

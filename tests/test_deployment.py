@@ -116,6 +116,10 @@ def test_platt_recovers_a_known_calibration():
     assert shift == pytest.approx(-1.0, abs=0.05)
     with pytest.raises(DataError, match="do not rank attacked rows above clean ones"):
         dep.platt(z, 1.0 - y, np.ones_like(z))
+    # Separable rows: the plain fit's scale would grow without end; Platt's smoothed
+    # targets keep it finite and modest.
+    scale, shift = dep.platt(z, (z > 0).astype(float), np.ones_like(z))
+    assert 1.0 < scale < 1000.0 and abs(shift) < 1.0
 
 
 # -- a tiny end-to-end run -------------------------------------------------------------------

@@ -373,10 +373,9 @@ LEARNED_DETECTORS: tuple[type[LearnedDetector], ...] = (*DEPLOYMENT_DETECTORS, *
 SHIPPED_CHECKPOINTS: tuple[tuple[str, dict[str, str], float], ...] = (
     *((cls.name, {}, rate) for rate in (10.0, 1.0) for cls in PAPER_DETECTORS),
     *((cls.name, {"inputs": "blind"}, 1.0) for cls in PAPER_DETECTORS if cls.arch != "liquid-ho"),
-    ("liquid-ho", {}, 10.0),
-    ("liquid-ho", {}, 1.0),
-    ("lstm", {}, 10.0),
-    ("gru", {}, 10.0),
+    *((name, {}, rate) for rate in (10.0, 1.0) for name in ("liquid-ho", "liquid-ho-blind")),
+    *((name, {}, rate) for rate in (10.0, 1.0) for name in ("lstm", "gru")),
+    *((name, {"inputs": "blind"}, 1.0) for name in ("lstm", "gru")),
 )
 
 

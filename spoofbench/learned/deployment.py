@@ -391,21 +391,41 @@ def validate(
 
 
 def platt(logits: np.ndarray, targets: np.ndarray, weights: np.ndarray) -> tuple[float, float]:
-    """``(scale, shift)`` of the weighted logistic fit σ(scale·z + shift) ≈ target, by
-    Newton's method (two parameters, convex); scale stays positive so no alarm moves."""
+    """``(scale, shift)`` of the weighted logistic fit σ(scale·z + shift) ≈ target; scale
+    must come out positive, so no alarm moves.
+
+    Platt's smoothed targets, (W₁ + 1)/(W₁ + 2) for the attack rows and 1/(W₀ + 2) for
+    the clean ones (W: the classes' total weight), keep the fit finite when the
+    validation rows are separable. The fit is Newton's method with a backtracking line
+    search on z standardised (the problem is convex; the plain step can overshoot)."""
     z = np.asarray(logits, dtype=np.float64)
     y, w = np.asarray(targets, dtype=np.float64), np.asarray(weights, dtype=np.float64)
-    a, b = 1.0, 0.0
-    for _ in range(50):
-        p = 1.0 / (1.0 + np.exp(-(a * z + b)))
-        g = np.array([np.sum(w * (p - y) * z), np.sum(w * (p - y))])
-        s = w * p * (1 - p)
-        h = np.array([[np.sum(s * z * z), np.sum(s * z)], [np.sum(s * z), np.sum(s)]])
-        h += 1e-9 * np.eye(2) * max(1.0, float(np.trace(h)))
-        step = np.linalg.solve(h, g)
-        a, b = a - step[0], b - step[1]
-        if np.max(np.abs(step)) < 1e-10:
+    pos = y > 0.5
+    w1, w0 = float(w[pos].sum()), float(w[~pos].sum())
+    y = np.where(pos, (w1 + 1.0) / (w1 + 2.0), 1.0 / (w0 + 2.0))
+    mean, std = float(np.average(z, weights=w)), float(np.sqrt(np.cov(z, aweights=w)))
+    if not std > 0:
+        raise DataError("calibration failed: the validation logits are constant")
+    u = (z - mean) / std
+
+    def cost(theta: np.ndarray) -> float:
+        t = theta[0] * u + theta[1]
+        return float(np.sum(w * (np.logaddexp(0.0, t) - y * t)))
+
+    theta = np.zeros(2)
+    for _ in range(100):
+        p = 1.0 / (1.0 + np.exp(-(theta[0] * u + theta[1])))
+        g = np.array([np.sum(w * (p - y) * u), np.sum(w * (p - y))])
+        q = w * p * (1 - p)
+        h = np.array([[np.sum(q * u * u), np.sum(q * u)], [np.sum(q * u), np.sum(q)]])
+        step = np.linalg.solve(h + 1e-12 * np.trace(h) * np.eye(2), g)
+        size, now = 1.0, cost(theta)
+        while cost(theta - size * step) > now and size > 1e-8:
+            size /= 2.0
+        theta = theta - size * step
+        if np.max(np.abs(size * step)) < 1e-12:
             break
+    a, b = theta[0] / std, theta[1] - theta[0] * mean / std
     if not (math.isfinite(a) and math.isfinite(b)) or a <= 0:
         raise DataError(
             "calibration failed: the validation logits do not rank attacked rows above "

@@ -263,6 +263,9 @@ def command_text(
     """The ``spoofbench ablate`` command that regenerates a result folder."""
     words = shlex.split(command_line(base))
     words[1:3] = ["ablate"]
+    if "--protocol" in words:  # an ablation always trains under the paper's protocol
+        at = words.index("--protocol")
+        del words[at : at + 2]
     if tuple(tables) != TABLES:
         for t in tables:
             words += ["--table", t]
