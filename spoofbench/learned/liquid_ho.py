@@ -521,8 +521,46 @@ class LiquidHO(WindowModel):
         window is the segment so far)."""
         if self.memory != "stream":
             return super().sequence_logits(rows)
+        if rows.dtype == torch.float64 and not torch.is_grad_enabled() and self.encoder == "liquid":
+            return self._sequence_g_space(rows)
         f = self.fused_sequence(rows)  # (B, T, d_f)
         return self.readout(f)[..., 0]
+
+    def _sequence_g_space(self, rows: torch.Tensor, block: int = 32) -> torch.Tensor:
+        """:meth:`sequence_logits` for inference in float64, in g-space as
+        :meth:`_run_g_space` runs windows: one GEMM and a few in-place passes a row for the
+        whole batch, and the coupling, fusion and readout run every ``block`` rows on the
+        states just recorded (still in cache). τ is logaddexp(τ_min, a'): no overflow, so
+        no row is routed by other rows (causal bit for bit)."""
+        batch, length, _ = rows.shape
+        d_h, d_x = self.d_h, self.d_x
+        first, step, head = self._g_space_weights()
+        inputs = self.stream_inputs(rows)  # (T, 3, d_x, B)
+        tau_min = torch.tensor(self.tau_min, dtype=rows.dtype)
+        minus_delta = torch.tensor(-self.delta_l, dtype=rows.dtype)
+        half = torch.tensor(0.5, dtype=rows.dtype)  # g of the zero state
+        s = rows.new_empty(3, d_h + d_x, batch)
+        z = rows.new_empty(3, 2 * d_h, batch)
+        g, x = s[:, :d_h], s[:, d_h:]
+        keep, cand = z[:, :d_h], z[:, d_h:]
+        record = rows.new_empty(3, d_h, block, batch)
+        out = rows.new_empty(length, batch)
+        for pos in range(length):
+            x.copy_(inputs[pos])
+            if pos == 0:  # the zero state: no recurrent term
+                torch.bmm(first, x, out=z)
+            else:
+                torch.bmm(step, s, out=z)
+            torch.logaddexp(keep, tau_min, out=keep)  # τ
+            torch.div(minus_delta, keep, out=keep).exp_()  # 1 − λ
+            torch.lerp(cand.sigmoid_(), half if pos == 0 else g, keep, out=g)
+            slot = pos % block
+            record[:, :, slot].copy_(g)
+            if slot == block - 1 or pos == length - 1:
+                n = slot + 1
+                states = record[:, :, :n].reshape(3, d_h, n * batch)
+                out[pos - slot : pos + 1] = _g_space_head(head, states).view(n, batch)
+        return out.T.contiguous()
 
     def streamer(self) -> LiquidStream | None:
         """A fast exact streaming evaluator (liquid encoder only; None otherwise)."""
