@@ -34,7 +34,9 @@ from __future__ import annotations
 
 import functools
 import gzip
+import hashlib
 import io
+import json
 import math
 import os
 import re
@@ -69,7 +71,7 @@ from spoofbench.evaluation import (
 from spoofbench.evaluation.compare import bound_beaten, span
 from spoofbench.harm import OFF_ROAD_M
 from spoofbench.parallel import fork_map
-from spoofbench.provenance import plugin_versions, provenance
+from spoofbench.provenance import code_fingerprint, plugin_versions, provenance
 from spoofbench.recipes import EpisodeRecipe, as_attack, build_many, recipe
 from spoofbench.run_config import (
     CALIBRATION_SEED_BASE,
@@ -83,7 +85,7 @@ from spoofbench.run_config import (
     say_seconds,
 )
 from spoofbench.scoring import CONFIDENCE, resolves
-from spoofbench.world import load_scenario
+from spoofbench.world import load_scenario, trajectory_cache_dir
 
 __all__ = [
     "CALIBRATION_SEED_BASE",
@@ -423,7 +425,11 @@ def run(
         clock = time.perf_counter()
         _preload()
         if preflight == "quick":
-            preflight = functools.partial(quick_check_uncertified, rate_hz=float(scenario.gnss_hz))
+            preflight = functools.partial(
+                quick_check_uncertified,
+                rate_hz=float(scenario.gnss_hz),
+                cache_dir=config.cache_dir,
+            )
         seeds = list(range(config.seed, config.seed + config.episodes))
 
         # One attacked episode per seed and rate, one clean twin per seed: every rate's
@@ -582,16 +588,58 @@ def _crashed(det: Detector, test: TestSet, reason: str) -> DetectorResult:
     )
 
 
-def quick_check_uncertified(det: Detector, *, rate_hz: float) -> str | None:
+def quick_check_uncertified(
+    det: Detector, *, rate_hz: float, cache_dir: str | Path | None = None
+) -> str | None:
     """:func:`~spoofbench.detectors.check.quick_check`, except for a built-in detector
     with its default parameters: the test suite certifies exactly that object with the
     full conformance check (``tests/test_check.py``), so checking it again would only cost
     the run time. A plugin, or a built-in given other parameters (``--param``, a bound's
-    attack shape), is checked."""
+    attack shape), is checked; a built-in's verdict is cached (:func:`_cached_check`)."""
     cls = type(det)
-    if cls.__module__.startswith("spoofbench.") and _scoring_params(det) == _scoring_params(cls()):
+    if not cls.__module__.startswith("spoofbench."):
+        return quick_check(det, rate_hz=rate_hz)
+    if _scoring_params(det) == _scoring_params(cls()):
         return None
-    return quick_check(det, rate_hz=rate_hz)
+    return _cached_check(det, rate_hz, cache_dir)
+
+
+def _cached_check(det: Detector, rate_hz: float, cache_dir: str | Path | None) -> str | None:
+    """A built-in's quick-check verdict, kept under the cache folder's ``checks/`` keyed
+    by spoofbench's code fingerprint, the class, its parameters and the rate: the same
+    code and parameters check the same way, so a second run need not spend the second
+    again (any code edit re-checks; a plugin's code is not fingerprinted: never cached)."""
+    cls = type(det)
+    key = atomic.dumps_json(
+        [code_fingerprint(), cls.__module__, cls.__qualname__, _jsonable(det.get_params()), rate_hz]
+    )
+    path = (
+        trajectory_cache_dir(cache_dir).parent
+        / "checks"
+        / f"{hashlib.sha256(key.encode()).hexdigest()[:24]}.json"
+    )
+    try:
+        return json.loads(path.read_text())["verdict"]
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    verdict = quick_check(det, rate_hz=rate_hz)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic.write_text(path, atomic.dumps_json({"key": key, "verdict": verdict}))
+    except OSError:  # a read-only cache only costs the check next time
+        pass
+    return verdict
+
+
+def _jsonable(value: Any) -> Any:
+    """Parameters as JSON values (others by their repr) for a cache key."""
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    return repr(value)
 
 
 def _scoring_params(det: Detector) -> dict[str, Any]:

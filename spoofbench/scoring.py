@@ -533,6 +533,23 @@ def attack_events(
     return events
 
 
+#: The dtype of each :data:`EVENT_COLUMNS` column (nullable integers where a missed event
+#: has no value).
+_EVENT_DTYPES: dict[str, str] = {
+    "segment": "int64",
+    "onset_row": "int64",
+    "stop_row": "int64",
+    "onset_s": "float64",
+    "detected": "bool",
+    "detection_row": "Int64",
+    "detection_s": "float64",
+    "delay_steps": "Int64",
+    "delay_s": "float64",
+    "offset_at_detection_m": "float64",
+    "alarms_before_onset": "int64",
+}
+
+
 def event_metrics(
     labels: ArrayLike,
     alarms: ArrayLike,
@@ -581,21 +598,14 @@ def event_metrics(
                 "alarms_before_onset": int(onsets[ev.normal_start : ev.start].sum()),
             }
         )
-    table = pd.DataFrame(rows, columns=list(EVENT_COLUMNS))
-    return table.astype(
+    # Columns built in their dtypes at once: DataFrame(rows).astype(...) cost ~1.5 ms per
+    # call, paid per episode and detector in every run.
+    return pd.DataFrame(
         {
-            "segment": "int64",
-            "onset_row": "int64",
-            "stop_row": "int64",
-            "onset_s": "float64",
-            "detected": "bool",
-            "detection_row": "Int64",
-            "detection_s": "float64",
-            "delay_steps": "Int64",
-            "delay_s": "float64",
-            "offset_at_detection_m": "float64",
-            "alarms_before_onset": "int64",
-        }
+            name: pd.array([r[name] for r in rows], dtype=dtype)
+            for name, dtype in _EVENT_DTYPES.items()
+        },
+        columns=list(EVENT_COLUMNS),
     )
 
 
