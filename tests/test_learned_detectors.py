@@ -77,7 +77,9 @@ def test_streaming_the_wrapper_equals_the_float32_batch_path(case):
         batch = ck.score_table(ep.observations())
         if det.protocol == "paper":  # a probability; a deployment score is a logit
             assert np.all((stream > 0) & (stream < 1))
-        np.testing.assert_allclose(stream, batch, atol=1e-5, rtol=0)
+        # float32 against float64: a logit of ~80 carries float32's ~1e-7 relative error
+        rtol = 0 if det.protocol == "paper" else 1e-5
+        np.testing.assert_allclose(stream, batch, atol=1e-5, rtol=rtol)
 
 
 def test_a_checkpoint_for_another_rate_or_input_set_is_refused_unless_allowed():

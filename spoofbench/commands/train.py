@@ -250,7 +250,8 @@ def run(args: argparse.Namespace) -> int:
     if job.protocol == "deployment":
         best = r.best
         print(
-            f"trained {job.arch} ({job.inputs} inputs, stream memory) under the deployment "
+            f"trained {job.arch} ({job.inputs} inputs, {trained.model.memory} memory) under the "
+            "deployment "
             f"protocol at {data.rate_hz:g} Hz: {r.n_train_sequences} training drives "
             f"({r.n_train_rows} rows)"
         )

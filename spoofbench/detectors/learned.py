@@ -367,15 +367,16 @@ DEPLOYMENT_DETECTORS: tuple[type[LearnedDetector], ...] = tuple(
 LiquidHODetector = DEPLOYMENT_DETECTORS[0]
 LEARNED_DETECTORS: tuple[type[LearnedDetector], ...] = (*DEPLOYMENT_DETECTORS, *PAPER_DETECTORS)
 
-#: Every shipped checkpoint as (detector name, parameters, rate): each paper detector at
-#: 10 and 1 Hz, the quality-blind paper baselines at 1 Hz (the AV-GPS blind track), and
-#: the deployment checkpoints trained so far (docs/learned.md).
-SHIPPED_CHECKPOINTS: tuple[tuple[str, dict[str, str], float], ...] = (
-    *((cls.name, {}, rate) for rate in (10.0, 1.0) for cls in PAPER_DETECTORS),
-    *((cls.name, {"inputs": "blind"}, 1.0) for cls in PAPER_DETECTORS if cls.arch != "liquid-ho"),
-    *((name, {}, rate) for rate in (10.0, 1.0) for name in ("liquid-ho", "liquid-ho-blind")),
-    *((name, {}, rate) for rate in (10.0, 1.0) for name in ("lstm", "gru")),
-    *((name, {"inputs": "blind"}, 1.0) for name in ("lstm", "gru")),
+#: Every shipped checkpoint as (detector name, parameters, rate), for both protocols alike:
+#: each detector at 10 and 1 Hz, and the quality-blind baselines at 1 Hz (the AV-GPS blind
+#: track; liquid-HO's blind variant is a detector of its own).
+SHIPPED_CHECKPOINTS: tuple[tuple[str, dict[str, str], float], ...] = tuple(
+    case
+    for detectors in (PAPER_DETECTORS, DEPLOYMENT_DETECTORS)
+    for case in (
+        *((cls.name, {}, rate) for rate in (10.0, 1.0) for cls in detectors),
+        *((cls.name, {"inputs": "blind"}, 1.0) for cls in detectors if cls.arch != "liquid-ho"),
+    )
 )
 
 
