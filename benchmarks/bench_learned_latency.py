@@ -46,14 +46,14 @@ def main() -> int:
     parser.add_argument("--rounds", type=int, default=3, help="best of this many checks")
     args = parser.parse_args()
     print(f"cores: {os.cpu_count()}; load: {os.getloadavg()[0]:.2f}; {reference_line()}")
-    print(f"{'checkpoint':<22} {'median µs/step':>15}  budget {DEFAULT_MAX_STEP_US:g} µs")
+    print(f"{'checkpoint':<30} {'median µs/step':>15}  budget {DEFAULT_MAX_STEP_US:g} µs")
     over = 0
     for name, params, rate in SHIPPED_CHECKPOINTS:
         label = f"{name}{'-' + params['inputs'] if params else ''} @{rate:g} Hz"
         us = latency_us(name, params, rate, args.rounds)
         ok = us <= DEFAULT_MAX_STEP_US
         over += not ok
-        print(f"{label:<22} {us:>15,.1f}  {'ok' if ok else 'OVER'}")
+        print(f"{label:<30} {us:>15,.1f}  {'ok' if ok else 'OVER'}")
     return 1 if over else 0
 
 
