@@ -261,27 +261,21 @@ class DeploymentDetector(LearnedDetector):
     def score_many(self, tables: Sequence[pd.DataFrame]) -> list[np.ndarray]:
         """Every segment of every table in one lockstep pass (the recurrence is causal and
         starts from zero at each segment, so this equals :meth:`score_batch` per table)."""
-        from spoofbench.learned.inference import torch_threads
+        from spoofbench.learned.inference import score_by_segment, torch_threads
 
         self._require_fitted()
         self.begin_episode()
         normalizer, spec, scaler = self._statistics()
-        prepared, pieces = [], []
-        for t in tables:
-            rows, bad = _finite_rows(build_features(t, normalizer, spec))
-            rows = scaler.transform(rows)
-            slices = [sl for _, sl in segment_slices(t["segment"].to_numpy())]
-            prepared.append((len(rows), bad, slices))
-            pieces += [rows[sl] for sl in slices]
+        finite = [_finite_rows(build_features(t, normalizer, spec)) for t in tables]
         with torch_threads(1):
-            flat = iter(self.checkpoint_.score_segments(pieces))
-        out = []
-        for n, bad, slices in prepared:
-            scores = np.empty(n, dtype=float)
-            for sl in slices:
-                scores[sl] = next(flat)
-            out.append(finish_batch(self, _poison(scores, bad)))
-        return out
+            scores = score_by_segment(
+                self.checkpoint_.score_segments,
+                [scaler.transform(rows) for rows, _ in finite],
+                [t["segment"].to_numpy() for t in tables],
+            )
+        return [
+            finish_batch(self, _poison(s, bad)) for s, (_, bad) in zip(scores, finite, strict=True)
+        ]
 
 
 def per_segment(

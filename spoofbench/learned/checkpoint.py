@@ -31,7 +31,6 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save
 
 from spoofbench import atomic
-from spoofbench.episode import segment_slices
 from spoofbench.errors import ConfigError, DataError, SpoofbenchError
 from spoofbench.evidence import ResidualNormalizer
 from spoofbench.learned.base import WindowModel
@@ -45,6 +44,7 @@ from spoofbench.learned.features import (
 from spoofbench.learned.inference import (
     StreamingScorer,
     is_stream,
+    score_by_segment,
     score_logits,
     score_rows,
     stream_logits,
@@ -96,11 +96,7 @@ class Checkpoint:
                 return score_rows(self.model, rows, segment)
             scale, shift = self.calibration
             return scale * score_logits(self.model, rows, segment) + shift
-        slices = [sl for _, sl in segment_slices(np.asarray(segment))]
-        out = np.empty(len(rows), dtype=np.float64)
-        for sl, z in zip(slices, self.score_segments([rows[sl] for sl in slices]), strict=True):
-            out[sl] = z
-        return out
+        return score_by_segment(self.score_segments, [rows], [segment])[0]
 
     def score_segments(self, segments: list[np.ndarray]) -> list[np.ndarray]:
         """Calibrated logits of scaled segments (deployment): a stream model's segments

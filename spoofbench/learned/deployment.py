@@ -62,7 +62,7 @@ from spoofbench.evaluation import CalibrationSet, TargetFalseAlarmRate, TestSet,
 from spoofbench.evidence import ResidualNormalizer
 from spoofbench.learned.base import WindowModel, positive
 from spoofbench.learned.features import FeatureScaler, InputSpec, build_features
-from spoofbench.learned.inference import stream_logits, torch_threads
+from spoofbench.learned.inference import score_by_segment, stream_logits, torch_threads
 from spoofbench.learned.train import deterministic
 from spoofbench.learned.training_data import (
     DIRECTIONS,
@@ -335,18 +335,11 @@ class ModelScorer:
 
     def score_many(self, tables: Sequence[pd.DataFrame]) -> list[np.ndarray]:
         rows = model_rows(tables, self.normalizer, self.spec, self.scaler)
-        slices = [[sl for _, sl in segment_slices(t["segment"].to_numpy())] for t in tables]
-        flat = stream_logits(
-            self.model, [r[sl] for r, sls in zip(rows, slices, strict=True) for sl in sls]
+        return score_by_segment(
+            lambda segs: stream_logits(self.model, segs),
+            rows,
+            [t["segment"].to_numpy() for t in tables],
         )
-        out, k = [], 0
-        for r, sls in zip(rows, slices, strict=True):
-            scores = np.empty(len(r))
-            for sl in sls:
-                scores[sl] = flat[k]
-                k += 1
-            out.append(scores)
-        return out
 
 
 @dataclass
@@ -550,7 +543,7 @@ def fit_deployment(
                 {
                     "epoch": epoch,
                     "train_loss": total / math.ceil(len(order) / batch_size),
-                    **{k: v for k, v in asdict(val).items()},
+                    **asdict(val),
                     "seconds": time.perf_counter() - t0,
                 }
             )

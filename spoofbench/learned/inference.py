@@ -15,7 +15,7 @@ float64 copy, ``model.double()``, so that batch and streaming agree to float64 r
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
 import numpy as np
@@ -115,10 +115,8 @@ def stream_logits(model: WindowModel, segments: list[np.ndarray]) -> list[np.nda
     was_training = model.training
     model.eval()
     dtype = model_dtype(model)
-    out: list[np.ndarray] = [np.empty(0)] * len(segments)
+    out = [np.empty(0, dtype=np.float64) for _ in segments]
     live = [i for i, seg in enumerate(segments) if len(seg)]
-    for i in set(range(len(segments))) - set(live):
-        out[i] = np.empty(0, dtype=np.float64)
     if not live:
         return out
     longest = max(len(segments[i]) for i in live)
@@ -132,6 +130,25 @@ def stream_logits(model: WindowModel, segments: list[np.ndarray]) -> list[np.nda
         model.train(was_training)
     for j, i in enumerate(live):
         out[i] = logits[j, : len(segments[i])].copy()
+    return out
+
+
+def score_by_segment(
+    score: Callable[[list[np.ndarray]], list[np.ndarray]],
+    rows: Sequence[np.ndarray],
+    segments: Sequence[np.ndarray],
+) -> list[np.ndarray]:
+    """``score`` (segments in, one score array per segment out) handed every segment of
+    every table ``rows[i]`` (segment ids ``segments[i]``) in one call, the results put back
+    table by table: how many tables' segments are stepped together."""
+    slices = [[sl for _, sl in segment_slices(np.asarray(seg))] for seg in segments]
+    flat = iter(score([r[sl] for r, sls in zip(rows, slices, strict=True) for sl in sls]))
+    out = []
+    for r, sls in zip(rows, slices, strict=True):
+        scores = np.empty(len(r), dtype=np.float64)
+        for sl in sls:
+            scores[sl] = next(flat)
+        out.append(scores)
     return out
 
 
