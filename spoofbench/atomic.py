@@ -101,12 +101,13 @@ def write_with(target: str | Path, writer: Callable[[Path], None], suffix: str =
         writer(tmp)
 
 
-def write_csv_gz(target: str | Path, frame: pd.DataFrame, *, header_name: str = "") -> None:
-    """``frame`` as gzip-compressed CSV, atomically and reproducibly: the gzip header
+def write_gz_text(
+    target: str | Path, fill: Callable[[io.TextIOWrapper], None], *, header_name: str = ""
+) -> None:
+    """Text written by ``fill`` as gzip, atomically and reproducibly: the gzip header
     holds no timestamp and no file name but ``header_name`` (never the temporary one), so
-    the same table and name always give the same bytes. A run folder's scores.csv.gz
-    names its run there (:class:`RunFolderWriter`), leaving the CSV itself as it was.
-    Level 1: a third of the default level's time for nearly the same size."""
+    the same writes and name always give the same bytes. Level 1: a third of the default
+    level's time for nearly the same size."""
 
     def write(tmp: Path) -> None:
         with (
@@ -116,9 +117,16 @@ def write_csv_gz(target: str | Path, frame: pd.DataFrame, *, header_name: str = 
             ) as gz,
             io.TextIOWrapper(gz, encoding="utf-8", newline="") as text,
         ):
-            frame.to_csv(text, index=False)
+            fill(text)
 
     write_with(target, write)
+
+
+def write_csv_gz(target: str | Path, frame: pd.DataFrame, *, header_name: str = "") -> None:
+    """``frame`` as gzip-compressed CSV by :func:`write_gz_text`. A run folder's
+    scores.csv.gz names its run in the gzip header (:class:`RunFolderWriter`), leaving the
+    CSV itself as it was."""
+    write_gz_text(target, lambda text: frame.to_csv(text, index=False), header_name=header_name)
 
 
 def _finite(obj: Any) -> Any:

@@ -33,7 +33,6 @@ by name and step without touching the others' numbers.
 from __future__ import annotations
 
 import functools
-import gzip
 import hashlib
 import io
 import json
@@ -831,18 +830,11 @@ def write_scores(path: Path, table: pd.DataFrame, run_id: str) -> None:
         atomic.write_csv_gz(path, table, header_name=header_name)
         return
 
-    def write(tmp: Path) -> None:
-        with (
-            open(tmp, "wb") as raw,
-            gzip.GzipFile(
-                filename=header_name, mode="wb", fileobj=raw, compresslevel=1, mtime=0
-            ) as gz,
-            io.TextIOWrapper(gz, encoding="utf-8", newline="") as text,
-        ):
-            for row in rows:
-                text.write(row)
+    def fill(text: io.TextIOWrapper) -> None:
+        for row in rows:  # one write per row, as pandas' writer makes them
+            text.write(row)
 
-    atomic.write_with(path, write)
+    atomic.write_gz_text(path, fill, header_name=header_name)
 
 
 #: A column name or text cell that CSV writes as it is (no quoting, nothing to escape).
