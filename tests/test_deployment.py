@@ -218,3 +218,48 @@ def test_bad_protocol_options_are_one_line_errors(tiny):
     with pytest.raises(DataError, match=r"h cannot resolve 1 false alarm\(s\) per hour") as err:
         dep.fit_deployment(model, data, normalizer, scaler, epochs=1, progress=False)
     assert "\n" not in str(err.value) and "--val-episodes >=" in str(err.value)
+
+
+@pytest.mark.parametrize("kind", ["rf", "mlp"])
+def test_a_snapshot_classifier_under_the_deployment_protocol_reports_a_calibrated_logit(tiny, kind):
+    from spoofbench.detectors.learned import TrainedSnapshot, snapshot_detector
+    from spoofbench.learned.baselines import LOGIT_LIMIT
+
+    data, _, _ = tiny
+    job = TrainJob(f"snapshot-{kind}", protocol="deployment", env="highway")
+    assert "memory" not in job.hparams()
+
+    def train():
+        normalizer, scaler = dep.fit_statistics(data, job.spec)
+        classifier = build_model(job.arch, job.spec, job.window, seed=0, **job.hparams())
+        params = {"n_estimators": 20} if kind == "rf" else {"max_iter": 30}
+        classifier.params.update(params)
+        result = dep.fit_deployment_snapshot(
+            classifier, data, normalizer, scaler, per_hour=PER_HOUR
+        )
+        return classifier, normalizer, scaler, result
+
+    classifier, normalizer, scaler, result = train()
+    # Attacked rows with no offset yet are neither class; every other row is a sample.
+    rows = sum(len(ep) for ep in data.train)
+    undemanded = sum(
+        int(((ep.labels == 1) & (dep.detectability(ep) == 0)).sum()) for ep in data.train
+    )
+    assert result.n_train_rows == rows - undemanded
+    assert result.calibration["scale"] > 0 and result.best_epoch == result.epochs_run == 1
+    assert train()[3].calibration == result.calibration  # seeded: the same fit again
+    calibration = (result.calibration["scale"], result.calibration["shift"])
+    trained = TrainedSnapshot(classifier, normalizer, scaler, data.rate_hz, calibration=calibration)
+    cls = snapshot_detector(f"snapshot-{kind}-dep", trained)
+    assert cls.score_kind == "statistic" and trained.protocol == "deployment"
+    clean = [ep.observations() for ep in data.val_clean[:4]]
+    ep = data.val_attacked[0]
+    det = cls().fit(clean)
+    scores = det.score_batch(ep.observations())
+    raw = dep.ModelScorer(classifier, normalizer, job.spec, scaler).score_batch(ep.observations())
+    assert np.all(np.abs(raw) <= LOGIT_LIMIT + 1e-9) and np.isfinite(raw).all()
+    np.testing.assert_allclose(scores, calibration[0] * raw + calibration[1], rtol=0, atol=1e-12)
+    streamed = score_stack(ep, [det])[0][det.info_key]
+    np.testing.assert_allclose(streamed, scores, atol=1e-9, rtol=0)
+    report = check_detector(cls, episodes=[ep, data.val_twins[0]], fit_on=clean, max_step_us=None)
+    assert report.passed, str(report)

@@ -384,10 +384,17 @@ class TrainedSnapshot:
     scaler: FeatureScaler
     rate_hz: float
     provenance: dict[str, Any] = field(default_factory=dict)
+    #: The deployment protocol's ``(scale, shift)`` of the clipped log-odds; ``None``
+    #: under the paper protocol (the detector then reports P(attack)).
+    calibration: tuple[float, float] | None = None
 
     @property
     def spec(self) -> InputSpec:
         return self.classifier.spec
+
+    @property
+    def protocol(self) -> str:
+        return "paper" if self.calibration is None else "deployment"
 
 
 class SnapshotDetector(FeatureModelDetector):
@@ -430,7 +437,9 @@ class SnapshotDetector(FeatureModelDetector):
         from spoofbench.learned.inference import StreamingScorer
 
         self._features = FeatureStream(trained.normalizer, trained.spec)
-        self._scorer = StreamingScorer(trained.classifier, trained.scaler)
+        self._scorer = StreamingScorer(
+            trained.classifier, trained.scaler, calibration=trained.calibration
+        )
         self.rate_hz_ = rate
         return self
 
@@ -439,7 +448,11 @@ class SnapshotDetector(FeatureModelDetector):
         return trained.normalizer, trained.spec, trained.scaler
 
     def _score_segment(self, rows: np.ndarray, segment: np.ndarray) -> np.ndarray:
-        return self._trained.classifier.predict_proba(rows[:, None, :])
+        trained = self._trained
+        if trained.calibration is None:
+            return trained.classifier.predict_proba(rows[:, None, :])
+        scale, shift = trained.calibration
+        return scale * trained.classifier.logit(rows[:, None, :]) + shift
 
 
 def snapshot_detector(name: str, trained: TrainedSnapshot) -> type[SnapshotDetector]:
@@ -447,6 +460,7 @@ def snapshot_detector(name: str, trained: TrainedSnapshot) -> type[SnapshotDetec
     by name, e.g. ``register_detector(name, cls)`` before ``spoofbench.runner.run``)."""
     kind = trained.classifier.kind.upper()
     blind = " quality-blind," if trained.spec.quality_blind else ""
+    calibrated = trained.calibration is not None
     return type(
         f"Snapshot_{name.replace('-', '_')}",
         (SnapshotDetector,),
@@ -455,6 +469,9 @@ def snapshot_detector(name: str, trained: TrainedSnapshot) -> type[SnapshotDetec
             "name": name,
             "trained": trained,
             "uses": trained.spec.uses,
-            "description": f"GPS-IDS-style {kind} snapshot classifier,{blind} trained on the fly",
+            # Deployment: a calibrated logit, thresholded at the target FA/h like a statistic.
+            "score_kind": "statistic" if calibrated else "probability",
+            "description": f"GPS-IDS-style {kind} snapshot classifier,{blind} trained on the "
+            f"fly ({trained.protocol} protocol)",
         },
     )

@@ -284,11 +284,22 @@ class SnapshotClassifier:
         options = {"n_estimators": 200, "min_samples_leaf": 2, "n_jobs": 1, **self.params}
         return make_pipeline(RandomForestClassifier(random_state=self.seed, **options))
 
-    def fit(self, windows: np.ndarray, labels: np.ndarray) -> SnapshotClassifier:
+    def fit(
+        self,
+        windows: np.ndarray,
+        labels: np.ndarray,
+        sample_weight: np.ndarray | None = None,
+    ) -> SnapshotClassifier:
+        """Fit on each window's endpoint frame; ``sample_weight`` weighs rows (the
+        deployment protocol's detectability weights)."""
         labels = np.asarray(labels)
         if len(np.unique(labels)) < 2:
             raise DataError("snapshot classifier needs both normal and attack windows")
-        self.model_ = self._estimator().fit(np.asarray(windows)[:, -1, :], labels)
+        estimator = self._estimator()
+        options = {}
+        if sample_weight is not None:
+            options[f"{estimator.steps[-1][0]}__sample_weight"] = np.asarray(sample_weight)
+        self.model_ = estimator.fit(np.asarray(windows)[:, -1, :], labels, **options)
         return self
 
     def predict_proba(self, windows: np.ndarray) -> np.ndarray:
@@ -298,7 +309,23 @@ class SnapshotClassifier:
         rows = np.asarray(windows)[:, -1, :]
         if self.kind == "rf":
             return _forest_proba(self.model_[-1], rows)
-        return self.model_.predict_proba(rows)[:, 1]
+        # In float64: float32 products round differently for one row and for many (BLAS
+        # blocks them), and streaming must equal the batch path.
+        return self.model_.predict_proba(rows.astype(np.float64))[:, 1]
+
+    def logit(self, windows: np.ndarray) -> np.ndarray:
+        """log-odds of :meth:`predict_proba`, clipped to ±:data:`LOGIT_LIMIT`.
+
+        A forest's vote share is often exactly 0 or 1; the clip keeps such a row finite,
+        so the deployment protocol's calibration and its logit-space threshold see
+        numbers (tied rows stay tied: the clip moves no row past another)."""
+        p = np.clip(self.predict_proba(windows), _P_LIMIT, 1.0 - _P_LIMIT)
+        return np.log(p) - np.log1p(-p)
+
+
+#: The largest |logit| a snapshot classifier reports (P clipped to [σ(−12), σ(12)]).
+LOGIT_LIMIT = 12.0
+_P_LIMIT = 1.0 / (1.0 + np.exp(LOGIT_LIMIT))
 
 
 def _forest_proba(forest: RandomForestClassifier, rows: np.ndarray) -> np.ndarray:

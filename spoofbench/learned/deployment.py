@@ -61,6 +61,7 @@ from spoofbench.errors import ConfigError, DataError
 from spoofbench.evaluation import CalibrationSet, TargetFalseAlarmRate, TestSet, judge
 from spoofbench.evidence import ResidualNormalizer
 from spoofbench.learned.base import WindowModel, positive
+from spoofbench.learned.baselines import SnapshotClassifier
 from spoofbench.learned.features import FeatureScaler, InputSpec, build_features
 from spoofbench.learned.inference import score_by_segment, stream_logits, torch_threads
 from spoofbench.learned.train import deterministic
@@ -307,7 +308,7 @@ class ModelScorer:
 
     def __init__(
         self,
-        model: WindowModel,
+        model: WindowModel | SnapshotClassifier,
         normalizer: ResidualNormalizer,
         spec: InputSpec,
         scaler: FeatureScaler,
@@ -335,6 +336,8 @@ class ModelScorer:
 
     def score_many(self, tables: Sequence[pd.DataFrame]) -> list[np.ndarray]:
         rows = model_rows(tables, self.normalizer, self.spec, self.scaler)
+        if isinstance(self.model, SnapshotClassifier):  # a frame alone: no segments to keep
+            return [self.model.logit(r[:, None, :]) for r in rows]
         return score_by_segment(
             lambda segs: stream_logits(self.model, segs),
             rows,
@@ -443,6 +446,22 @@ def calibrate_logits(scorer: ModelScorer, data: DeploymentData) -> tuple[float, 
 
 
 # -- training -------------------------------------------------------------------------------
+def _check_validation_hours(data: DeploymentData, per_hour: float) -> None:
+    """Refuse clean validation data too short to resolve ``per_hour`` (one line)."""
+    positive("per_hour", per_hour)
+    if not data.val_clean or not data.val_attacked:
+        raise DataError("the deployment protocol needs clean and attacked validation drives")
+    hours = sum(len(ep) for ep in data.val_clean) / data.rate_hz / 3600.0
+    if hours * per_hour < 1.0:
+        per_seed = VAL_CLEAN_PER_SEED * len(data.val_clean[0]) / data.rate_hz / 3600.0
+        need = math.ceil(1.0 / per_hour / per_seed)
+        raise DataError(
+            f"clean validation data: {hours:.2f} h cannot resolve {per_hour:g} false "
+            f"alarm(s) per hour (it needs >= {1 / per_hour:g} h); give --val-episodes "
+            f">= {need} ({per_seed:.2f} clean h per validation traffic seed)"
+        )
+
+
 @dataclass
 class DeploymentResult:
     """What :func:`fit_deployment` did: the selected epoch and its validation."""
@@ -486,23 +505,13 @@ def fit_deployment(
     on validation data."""
     if not isinstance(model, WindowModel):
         raise ConfigError(
-            f"the deployment protocol trains torch models, not {type(model).__name__}"
+            f"fit_deployment trains torch models, not {type(model).__name__}; a snapshot "
+            "classifier is fitted by fit_deployment_snapshot"
         )
     for name, value in (("epochs", epochs), ("batch_size", batch_size), ("patience", patience)):
         positive(name, value, integer=True)
     positive("lr", lr)
-    if not data.val_clean or not data.val_attacked:
-        raise DataError("the deployment protocol needs clean and attacked validation drives")
-    hours = sum(len(ep) for ep in data.val_clean) / data.rate_hz / 3600.0
-    positive("per_hour", per_hour)
-    if hours * per_hour < 1.0:
-        per_seed = VAL_CLEAN_PER_SEED * len(data.val_clean[0]) / data.rate_hz / 3600.0
-        need = math.ceil(1.0 / per_hour / per_seed)
-        raise DataError(
-            f"clean validation data: {hours:.2f} h cannot resolve {per_hour:g} false "
-            f"alarm(s) per hour (it needs >= {1 / per_hour:g} h); give --val-episodes "
-            f">= {need} ({per_seed:.2f} clean h per validation traffic seed)"
-        )
+    _check_validation_hours(data, per_hour)
     spec = model.spec
     train = sequences(data.train, normalizer, spec, scaler)
     if not train.clean.any() or not any(w.any() for w in train.weight):
@@ -567,6 +576,50 @@ def fit_deployment(
         n_train_rows=int(sum(len(r) for r in train.rows)),
         seconds=time.perf_counter() - start,
         history=history,
+    )
+
+
+def fit_deployment_snapshot(
+    classifier: SnapshotClassifier,
+    data: DeploymentData,
+    normalizer: ResidualNormalizer,
+    scaler: FeatureScaler,
+    *,
+    per_hour: float = TARGET_FA_PER_H,
+) -> DeploymentResult:
+    """The deployment protocol for a scikit-learn snapshot classifier of one frame.
+
+    The same data, targets and calibration as :func:`fit_deployment`, within what a
+    classifier of one frame can take: every training row is a sample (clean rows as 0,
+    attacked rows as 1 weighted by their detectability, the drives' own clean-to-attacked
+    mix as the prior, never re-balanced); there is no per-drive peak penalty (the
+    classifier sees no drive) and no epoch to select (one fit; its validation delay is
+    reported). Its clipped log-odds (:meth:`SnapshotClassifier.logit`) are Platt-scaled
+    on the validation rows like a torch model's logit."""
+    if not isinstance(classifier, SnapshotClassifier):
+        raise ConfigError(f"fit_deployment_snapshot fits snapshot classifiers, not {classifier!r}")
+    _check_validation_hours(data, per_hour)
+    train = sequences(data.train, normalizer, classifier.spec, scaler)
+    rows = np.concatenate(train.rows)
+    weight = np.concatenate(train.weight).astype(np.float64)
+    attacked = np.concatenate(train.attacked)
+    keep = ~attacked | (weight > 0)  # an attacked row with no offset yet is neither class
+    labels = (weight > 0).astype(np.int64)
+    start = time.perf_counter()
+    classifier.fit(rows[keep, None, :], labels[keep], np.where(labels == 1, weight, 1.0)[keep])
+    scorer = ModelScorer(classifier, normalizer, classifier.spec, scaler)
+    val = validate(scorer, data, per_hour)
+    scale, shift = calibrate_logits(scorer, data)
+    return DeploymentResult(
+        best_epoch=1,
+        best=asdict(val),
+        calibration={"scale": scale, "shift": shift},
+        epochs_run=1,
+        stopped_early=False,
+        n_train_sequences=len(train),
+        n_train_rows=int(keep.sum()),
+        seconds=time.perf_counter() - start,
+        history=[{"epoch": 1, **asdict(val)}],
     )
 
 

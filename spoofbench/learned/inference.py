@@ -191,6 +191,9 @@ class StreamingScorer:
         self.calibration = calibration
         self.threads = threads
         self.window = model.window
+        # A snapshot classifier's batch path scales float64 feature rows to float32 once;
+        # casting the raw row to float32 first would round twice.
+        self._row_dtype = np.float64 if isinstance(model, SnapshotClassifier) else np.float32
         if isinstance(model, WindowModel):
             model.eval()
             self._dtype = model_dtype(model)
@@ -209,7 +212,7 @@ class StreamingScorer:
             self._fast.reset()
 
     def update(self, row: np.ndarray, segment: object = 0) -> float:
-        row = np.asarray(row, dtype=np.float32)
+        row = np.asarray(row, dtype=self._row_dtype)
         if row.shape != (self.model.spec.n_features,):
             raise ConfigError(
                 f"{self.model.arch}: expected a feature row of "
@@ -232,6 +235,8 @@ class StreamingScorer:
         window = np.zeros((1, self.window, len(row)), dtype=np.float32)
         window[0, self.window - len(self._rows) :] = np.stack(self._rows)
         if isinstance(self.model, SnapshotClassifier):
+            if self.calibration is not None:
+                return self._score(float(self.model.logit(window)[0]))
             return float(self.model.predict_proba(window)[0])
         with torch_threads(self.threads), torch.inference_mode():
             logit = float(self.model(torch.from_numpy(window).to(self._dtype))[0])

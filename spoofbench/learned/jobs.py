@@ -27,6 +27,7 @@ from spoofbench.learned.deployment import (
     DeploymentResult,
     deployment_data,
     fit_deployment,
+    fit_deployment_snapshot,
     fit_statistics,
 )
 from spoofbench.learned.features import FeatureScaler, InputSpec, get_input_spec
@@ -119,10 +120,9 @@ class TrainJob:
                     f"--on {self.on}: the deployment protocol trains on synthetic drives "
                     "(it needs the truth offset of every attacked row); use --on synthetic"
                 )
-            if self.arch.startswith("snapshot-"):
+            if self.arch.startswith("snapshot-") and self.memory is not None:
                 raise ConfigError(
-                    f"{self.arch} is trained on the fly by the results scripts, not by "
-                    "spoofbench train"
+                    f"--memory: {self.arch} classifies one frame and carries no memory"
                 )
         elif self.memory not in (None, "window"):
             raise ConfigError(
@@ -148,6 +148,11 @@ class TrainJob:
     def spec(self) -> InputSpec:
         return get_input_spec(self.inputs)
 
+    @property
+    def snapshot(self) -> bool:
+        """A scikit-learn snapshot classifier (trained on the fly, never persisted)."""
+        return self.arch.startswith("snapshot-")
+
     def hparams(self) -> dict[str, Any]:
         """Constructor keywords of the model (only those the job sets)."""
         out: dict[str, Any] = {}
@@ -159,7 +164,7 @@ class TrainJob:
             out["delta_l"] = self.delta_l
         if self.encoder is not None:
             out["encoder"] = self.encoder
-        if self.protocol == "deployment":
+        if self.protocol == "deployment" and not self.snapshot:
             out["memory"] = self.memory or DEFAULT_MEMORY.get(self.arch, "window")
         return out
 
@@ -318,20 +323,22 @@ def _train_deployment(
         raise ConfigError(f"deployment data given to a {job.protocol} job")
     normalizer, scaler = fit_statistics(data, job.spec)
     model = build_model(job.arch, job.spec, job.window, seed=job.seed, **job.hparams())
-    assert isinstance(model, WindowModel)
-    result = fit_deployment(
-        model,
-        data,
-        normalizer,
-        scaler,
-        epochs=job.epochs,
-        batch_size=job.batch_size,
-        lr=job.lr,
-        patience=job.patience,
-        seed=job.seed,
-        progress=progress,
-        threads=threads,
-    )
+    if isinstance(model, SnapshotClassifier):
+        result = fit_deployment_snapshot(model, data, normalizer, scaler)
+    else:
+        result = fit_deployment(
+            model,
+            data,
+            normalizer,
+            scaler,
+            epochs=job.epochs,
+            batch_size=job.batch_size,
+            lr=job.lr,
+            patience=job.patience,
+            seed=job.seed,
+            progress=progress,
+            threads=threads,
+        )
     info = {
         **data.info,
         "windows": {"train": result.n_train_rows, "val": sum(map(len, data.val_attacked))},
