@@ -153,3 +153,48 @@ def test_bad_window_requests_are_one_line_errors():
     feats[2, 1] = np.nan
     with pytest.raises(DataError, match="feature row 2"):
         make_windows(feats, seg, 2)
+
+
+def test_the_velocity_cue_is_the_receivers_velocity_against_the_wheels(highway_short, cache_dir):
+    from spoofbench.attacks import make_attack
+    from spoofbench.recipes import build, recipe
+
+    spec = INPUT_SPECS["velocity"]
+    assert {"gnss_speed", "gnss_course"} <= set(spec.uses)
+    assert set(INPUT_SPECS["full"].columns) < set(spec.columns)
+    assert INPUT_SPECS["velocity-blind"].quality_blind
+    tables = {}
+    for velocity in ("consistent", "truthful"):
+        attack = make_attack("ramp", rate=1.0, onset_fraction=0.5, velocity=velocity)
+        ep = build(recipe(highway_short, 3, attack=attack), cache_dir=cache_dir)
+        tables[velocity] = (ep, ep.observations())
+    ep, obs = tables["consistent"]
+    obs = obs.copy()
+    obs.loc[5:9, "gnss_valid"] = 0.0  # no fix: no velocity evidence
+    obs.loc[5:9, ["gnss_speed", "gnss_course"]] = np.nan
+    norm = fitted_normalizer()
+    x = build_features(obs, norm, spec)
+    col = spec.columns.index
+    ve = obs["gnss_speed"] * np.cos(obs["gnss_course"]) - obs["speed"] * np.cos(obs["heading"])
+    vn = obs["gnss_speed"] * np.sin(obs["gnss_course"]) - obs["speed"] * np.sin(obs["heading"])
+    ok = obs["gnss_valid"].to_numpy() > 0.5
+    np.testing.assert_allclose(x[ok, col("vel_res_e")], ve[ok], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(x[ok, col("vel_res_n")], vn[ok], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(
+        x[:, col("vel_res_norm")],
+        np.hypot(x[:, col("vel_res_e")], x[:, col("vel_res_n")]),
+        rtol=1e-6,
+        atol=1e-6,
+    )
+    assert np.all(x[~ok][:, [col(c) for c in ("vel_res_e", "vel_res_n", "vel_res_norm")]] == 0)
+    stream = FeatureStream(norm, spec)
+    rows = np.stack([stream.update(frame) for frame in obs.to_dict("records")])
+    np.testing.assert_allclose(rows, x, rtol=1e-5, atol=1e-6)
+    # A consistent spoofer moves the receiver's velocity by its rate; a truthful one not.
+    for velocity, step in (("consistent", 1.0), ("truthful", 0.0)):
+        ep, obs = tables[velocity]
+        x = build_features(obs, norm, spec)
+        on = ep.labels == 1
+        before = x[~on, col("vel_res_norm")].mean()
+        after = x[on, col("vel_res_norm")].mean()
+        assert abs(after - before - step) < 0.35, (velocity, before, after)

@@ -29,7 +29,10 @@ the paper's nested ablations ``aux-only`` (context only: no η^(k) nor its norm 
 stream), ``level-only`` (adds η^(0)), ``level+first`` (adds η^(1); the full model adds
 η^(2)), each also as ``…-blind``; ``eta-only`` (η^(k) and norms, no χ: the authors'
 public code); ``behaviour`` / ``behaviour-blind``: GPS-IDS-style per-frame vehicle
-behaviour for the snapshot classifiers.
+behaviour for the snapshot classifiers; ``velocity`` / ``velocity-blind``: ``full`` /
+``blind`` with the velocity cue in χ^(1) (``vel_res_e``, ``vel_res_n``, ``vel_res_norm``:
+the receiver's reported velocity minus the wheels' speed along the heading), for data
+that record the receiver's velocity (synthetic episodes; AV-GPS does not).
 
 The scaler standardises each column with mean and standard deviation estimated on
 training rows; it is stored in checkpoints so that inference uses the training statistics.
@@ -47,18 +50,44 @@ import pandas as pd
 from spoofbench.errors import ConfigError, DataError
 from spoofbench.evidence import FEATURES, EvidenceStream, ResidualNormalizer, compute_evidence
 
-#: Columns computed from the observation table itself: name → (observation column, map).
-#: One definition serves the batch path (arrays) and the streaming path (scalars).
-OBS_FEATURES: dict[str, tuple[str, Callable[[Any], Any]]] = {
-    "speed": ("speed", lambda v: v),
-    "yaw_rate": ("yaw_rate", lambda v: v),
-    "abs_yaw_rate": ("yaw_rate", np.abs),
-    "accel_long": ("accel_long", lambda v: v),
-    "abs_accel_long": ("accel_long", np.abs),
-    "accel_lat": ("accel_lat", lambda v: v),
-    "steering": ("steering", lambda v: v),
-    "hdop": ("gnss_hdop", lambda v: v),
-    "sats": ("gnss_sats", lambda v: v),
+
+def _velocity_residual(axis: int) -> Callable[..., Any]:
+    """East (0) or north (1) component of the receiver's velocity (``gnss_speed`` along
+    ``gnss_course``) minus the onboard one (wheel ``speed`` along ``heading``); 0 without
+    a fix or a reported velocity, like the availability flags' missing evidence."""
+    trig = (np.cos, np.sin)[axis]
+
+    def residual(gnss_speed, gnss_course, speed, heading, valid):
+        value = gnss_speed * trig(gnss_course) - speed * trig(heading)
+        return np.where((valid > 0.5) & np.isfinite(value), value, 0.0)
+
+    return residual
+
+
+def _velocity_residual_norm(gnss_speed, gnss_course, speed, heading, valid):
+    parts = [_velocity_residual(k)(gnss_speed, gnss_course, speed, heading, valid) for k in (0, 1)]
+    return np.hypot(*parts)
+
+
+_VELOCITY_SOURCES = ("gnss_speed", "gnss_course", "speed", "heading", "gnss_valid")
+#: Columns computed from the observation table itself: name → (observation columns, map
+#: of their values). One definition serves the batch path (arrays) and the streaming
+#: path (scalars).
+OBS_FEATURES: dict[str, tuple[tuple[str, ...], Callable[..., Any]]] = {
+    "speed": (("speed",), lambda v: v),
+    "yaw_rate": (("yaw_rate",), lambda v: v),
+    "abs_yaw_rate": (("yaw_rate",), np.abs),
+    "accel_long": (("accel_long",), lambda v: v),
+    "abs_accel_long": (("accel_long",), np.abs),
+    "accel_lat": (("accel_lat",), lambda v: v),
+    "steering": (("steering",), lambda v: v),
+    "hdop": (("gnss_hdop",), lambda v: v),
+    "sats": (("gnss_sats",), lambda v: v),
+    # The velocity cue (docs/learned.md, 'Inputs'): a spoofer whose velocity is consistent
+    # with its offset steps the receiver's velocity away from the wheels' at the onset.
+    "vel_res_e": (_VELOCITY_SOURCES, _velocity_residual(0)),
+    "vel_res_n": (_VELOCITY_SOURCES, _velocity_residual(1)),
+    "vel_res_norm": (_VELOCITY_SOURCES, _velocity_residual_norm),
 }
 #: Every column name an :class:`InputSpec` may use.
 KNOWN_COLUMNS: tuple[str, ...] = (*FEATURES, *OBS_FEATURES)
@@ -107,7 +136,7 @@ class InputSpec:
     def uses(self) -> tuple[str, ...]:
         """Observation columns read (for the quality-blind track's audit)."""
         used = {"t", "segment", "gnss_e", "gnss_n", "gnss_valid", "speed", "heading"}
-        used.update(OBS_FEATURES[c][0] for c in self.columns if c in OBS_FEATURES)
+        used.update(src for c in self.columns if c in OBS_FEATURES for src in OBS_FEATURES[c][0])
         return tuple(sorted(used))
 
     def to_dict(self) -> dict[str, Any]:
@@ -147,6 +176,16 @@ def _nested(name: str, orders: int, blind: bool) -> InputSpec:
     return InputSpec(name, (eta[0] + chi0, eta[1] + chi1, eta[2]))
 
 
+_VELOCITY = ("vel_res_e", "vel_res_n", "vel_res_norm")
+
+
+def _with_velocity(name: str, base: InputSpec) -> InputSpec:
+    """``base`` with the velocity cue in χ^(1): the receiver's velocity against the
+    wheels' says how fast the fix is being pulled, the rate-of-change stream's business."""
+    s0, s1, s2 = base.streams
+    return InputSpec(name, (s0, s1 + _VELOCITY, s2))
+
+
 INPUT_SPECS: dict[str, InputSpec] = {
     "full": _nested("full", 3, blind=False),
     "blind": _nested("blind", 3, blind=True),
@@ -154,6 +193,8 @@ INPUT_SPECS: dict[str, InputSpec] = {
     "behaviour": InputSpec("behaviour", (_BEHAVIOUR + ("hdop", "sats"), (), ())),
     "behaviour-blind": InputSpec("behaviour-blind", (_BEHAVIOUR, (), ())),
 }
+INPUT_SPECS["velocity"] = _with_velocity("velocity", INPUT_SPECS["full"])
+INPUT_SPECS["velocity-blind"] = _with_velocity("velocity-blind", INPUT_SPECS["blind"])
 for _name, _orders in (("aux-only", 0), ("level-only", 1), ("level+first", 2)):
     INPUT_SPECS[_name] = _nested(_name, _orders, blind=False)
     INPUT_SPECS[f"{_name}-blind"] = _nested(f"{_name}-blind", _orders, blind=True)
@@ -178,8 +219,8 @@ def build_features(
     out = np.empty((len(obs), spec.n_features), dtype=np.float32)
     for j, col in enumerate(spec.columns):
         if col in OBS_FEATURES:
-            source, fn = OBS_FEATURES[col]
-            out[:, j] = fn(obs[source].to_numpy(dtype=float))
+            sources, fn = OBS_FEATURES[col]
+            out[:, j] = fn(*(obs[c].to_numpy(dtype=float) for c in sources))
         else:
             out[:, j] = evidence[:, FEATURES.index(col)]
     return out
@@ -208,8 +249,8 @@ class FeatureStream:
         row = np.empty(self.spec.n_features, dtype=np.float32)
         for j, (from_obs, obs_feature, k) in enumerate(self._plan):
             if from_obs:
-                source, fn = obs_feature
-                row[j] = fn(float(frame[source]))
+                sources, fn = obs_feature
+                row[j] = fn(*(float(frame[c]) for c in sources))
             else:
                 row[j] = evidence[k]
         return row
