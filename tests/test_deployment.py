@@ -220,6 +220,7 @@ def test_bad_protocol_options_are_one_line_errors(tiny):
     assert "\n" not in str(err.value) and "--val-episodes >=" in str(err.value)
 
 
+@pytest.mark.filterwarnings("ignore:Stochastic Optimizer")  # a 30-iteration MLP, on purpose
 @pytest.mark.parametrize("kind", ["rf", "mlp"])
 def test_a_snapshot_classifier_under_the_deployment_protocol_reports_a_calibrated_logit(tiny, kind):
     from spoofbench.detectors.learned import TrainedSnapshot, snapshot_detector
@@ -241,11 +242,18 @@ def test_a_snapshot_classifier_under_the_deployment_protocol_reports_a_calibrate
 
     classifier, normalizer, scaler, result = train()
     # Attacked rows with no offset yet are neither class; every other row is a sample.
-    rows = sum(len(ep) for ep in data.train)
-    undemanded = sum(
-        int(((ep.labels == 1) & (dep.detectability(ep) == 0)).sum()) for ep in data.train
-    )
-    assert result.n_train_rows == rows - undemanded
+    # One row per SNAPSHOT_ROW_SPACING_S of each segment is a sample, unless it is an
+    # attacked row with no offset yet (neither class).
+    from spoofbench.episode import segment_slices
+
+    stride = round(dep.SNAPSHOT_ROW_SPACING_S * data.rate_hz)
+    assert stride == 10
+    expected = 0
+    for ep in data.train:
+        undemanded = (ep.labels == 1) & (dep.detectability(ep) == 0)
+        for _, sl in segment_slices(ep.frame["segment"].to_numpy()):
+            expected += int((~undemanded[sl][::stride]).sum())
+    assert result.n_train_rows == expected
     assert result.calibration["scale"] > 0 and result.best_epoch == result.epochs_run == 1
     assert train()[3].calibration == result.calibration  # seeded: the same fit again
     calibration = (result.calibration["scale"], result.calibration["shift"])

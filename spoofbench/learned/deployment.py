@@ -83,6 +83,10 @@ TARGET_FA_PER_H = 1.0
 DETECTABLE_OFFSET_M = 2.0
 #: Weight of the per-clean-drive maximum-logit penalty against the per-row losses.
 QUIET_WEIGHT = 1.0
+#: A snapshot classifier trains on one row per this many seconds of each drive: frames
+#: a tenth of a second apart are near copies to a classifier of one frame, and a forest on
+#: every 10 Hz row takes half an hour on one core.
+SNAPSHOT_ROW_SPACING_S = 1.0
 #: Clean and attacked drives per training traffic seed (about 4 clean hours per attacked).
 CLEAN_PER_SEED = 4
 ATTACKED_PER_SEED = 2
@@ -590,7 +594,8 @@ def fit_deployment_snapshot(
     """The deployment protocol for a scikit-learn snapshot classifier of one frame.
 
     The same data, targets and calibration as :func:`fit_deployment`, within what a
-    classifier of one frame can take: every training row is a sample (clean rows as 0,
+    classifier of one frame can take: a training row every
+    :data:`SNAPSHOT_ROW_SPACING_S` is a sample (clean rows as 0,
     attacked rows as 1 weighted by their detectability, the drives' own clean-to-attacked
     mix as the prior, never re-balanced); there is no per-drive peak penalty (the
     classifier sees no drive) and no epoch to select (one fit; its validation delay is
@@ -600,9 +605,12 @@ def fit_deployment_snapshot(
         raise ConfigError(f"fit_deployment_snapshot fits snapshot classifiers, not {classifier!r}")
     _check_validation_hours(data, per_hour)
     train = sequences(data.train, normalizer, classifier.spec, scaler)
-    rows = np.concatenate(train.rows)
-    weight = np.concatenate(train.weight).astype(np.float64)
-    attacked = np.concatenate(train.attacked)
+    stride = max(1, round(SNAPSHOT_ROW_SPACING_S * data.rate_hz))
+    thin = [np.arange(len(r)) % stride == 0 for r in train.rows]
+    rows = np.concatenate([r[k] for r, k in zip(train.rows, thin, strict=True)])
+    weight = np.concatenate([w[k] for w, k in zip(train.weight, thin, strict=True)])
+    attacked = np.concatenate([a[k] for a, k in zip(train.attacked, thin, strict=True)])
+    weight = weight.astype(np.float64)
     keep = ~attacked | (weight > 0)  # an attacked row with no offset yet is neither class
     labels = (weight > 0).astype(np.int64)
     start = time.perf_counter()

@@ -40,6 +40,7 @@ training rows; it is stored in checkpoints so that inference uses the training s
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -47,6 +48,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from spoofbench.episode import OPTIONAL_OBS_COLUMNS
 from spoofbench.errors import ConfigError, DataError
 from spoofbench.evidence import FEATURES, EvidenceStream, ResidualNormalizer, compute_evidence
 
@@ -211,6 +213,14 @@ def get_input_spec(name: str | InputSpec) -> InputSpec:
         ) from None
 
 
+def _column(obs: pd.DataFrame, name: str) -> np.ndarray:
+    """An observation column as floats; an optional one the data do not record (AV-GPS
+    has no receiver velocity) is all NaN, i.e. no evidence, as streaming reads it."""
+    if name not in obs and name in OPTIONAL_OBS_COLUMNS:
+        return np.full(len(obs), math.nan)
+    return obs[name].to_numpy(dtype=float)
+
+
 def build_features(
     obs: pd.DataFrame, normalizer: ResidualNormalizer, spec: InputSpec
 ) -> np.ndarray:
@@ -220,7 +230,7 @@ def build_features(
     for j, col in enumerate(spec.columns):
         if col in OBS_FEATURES:
             sources, fn = OBS_FEATURES[col]
-            out[:, j] = fn(*(obs[c].to_numpy(dtype=float) for c in sources))
+            out[:, j] = fn(*(_column(obs, c) for c in sources))
         else:
             out[:, j] = evidence[:, FEATURES.index(col)]
     return out
@@ -250,7 +260,7 @@ class FeatureStream:
         for j, (from_obs, obs_feature, k) in enumerate(self._plan):
             if from_obs:
                 sources, fn = obs_feature
-                row[j] = fn(*(float(frame[c]) for c in sources))
+                row[j] = fn(*(float(frame.get(c, math.nan)) for c in sources))
             else:
                 row[j] = evidence[k]
         return row
