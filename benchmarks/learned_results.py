@@ -6,14 +6,16 @@ Writes ``results/learned/results.json`` and ``README.md`` (issue 5, §7). Two se
    ``highway`` scenario, one run per attack preset (ramp, drift, meander), on traffic
    seeds 0…N−1. The learned models never saw those seeds: ``spoofbench train`` draws
    training traffic from seed 100 000 on and validation from 200 000
-   (:mod:`spoofbench.learned.training_data`). The runs use the ``gamma`` threshold rule
-   (docs/evaluation.md, 'Threshold rules'): statistic detectors (cusum) are thresholded on
-   the run's clean calibration episodes (same traffic, fresh sensor seeds from 1 000 000);
-   probabilities alarm at γ = 0.5, and every learned model appears a second time as an
-   ``@cal`` row whose probability is thresholded like a statistic (γ = 0.5 fires hundreds
-   of times an hour on clean driving, so only a common false-alarm rate makes delays
-   comparable). Per detector: detection rate, median delay, false
-   alarms per hour of the paired clean episodes, per-step F1 and ROC-AUC.
+   (:mod:`spoofbench.learned.training_data`). Every model appears under both training
+   protocols (docs/learned.md): the deployment model (``lstm``; a calibrated logit) and
+   the paper model (``lstm-paper``; P(attack)). The runs use the ``gamma`` threshold rule
+   (docs/evaluation.md, 'Threshold rules'): statistics (cusum, the bound, the deployment
+   models) are thresholded on the run's clean calibration episodes (same traffic, fresh
+   sensor seeds from 1 000 000); probabilities alarm at γ = 0.5, and every paper model
+   appears a second time as an ``@cal`` row whose probability is thresholded like a
+   statistic, so both protocols are compared at the same false-alarm rate. Per detector:
+   detection rate and median delay with 95 % intervals, false alarms per hour of the
+   paired clean episodes, per-step F1 and ROC-AUC; and a side-by-side table per attack.
 2. **av-gps** — :func:`spoofbench.datasets.protocol.evaluate_avgps` with protocol (b)
    (no D1) on D2 and D3: the learned models are the 1 Hz checkpoints trained on the
    synthetic ``rover`` scenario (a 1 Hz rover, like AV-GPS's), so no AV-GPS row trained
@@ -25,8 +27,8 @@ Writes ``results/learned/results.json`` and ``README.md`` (issue 5, §7). Two se
 The liquid-HO and sequence baselines load the shipped checkpoints in
 ``spoofbench/checkpoints/`` (one per architecture, input set and rate); the GPS-IDS
 snapshot classifiers (MLP, random forest) cannot be shipped (scikit-learn persists only
-as pickles), so this script trains them on the fly with the same :class:`TrainJob`
-defaults as the shipped checkpoints. Every model's training protocol (data, seeds,
+as pickles), so this script trains them on the fly, under each protocol, with the same
+:class:`TrainJob` defaults as the shipped checkpoints. Every model's training protocol (data, seeds,
 command, selection) goes into the outputs.
 
 Every row is judged by the evaluation core (:mod:`spoofbench.evaluation`, through ``run``
@@ -89,21 +91,25 @@ from spoofbench.learned.training_data import LOSS_OF_LOCK_SHARE
 from spoofbench.provenance import code_fingerprint, package_versions
 
 #: Bumped when the layout of a stored piece changes (old pieces are then recomputed).
-PIECE_FORMAT = 2
+PIECE_FORMAT = 3
 SYNTHETIC_ENV = "highway"
 AVGPS_ENV = "rover"
 ATTACKS: tuple[str, ...] = ("ramp", "drift", "meander")
 TRACKS: tuple[str, ...] = ("normal", "blind")
-#: Classical rows kept for reference: the floor and the best classical statistic.
+#: The training protocols, the shipped default first (docs/learned.md).
+PROTOCOLS: tuple[str, ...] = ("deployment", "paper")
+#: Classical rows kept for reference: the floor and the best classical statistic; the
+#: synthetic table also has the bound (it needs the attack's model, which AV-GPS lacks).
 REFERENCE: tuple[str, ...] = ("null", "cusum")
+SYNTHETIC_REFERENCE: tuple[str, ...] = (*REFERENCE, "bound")
 #: Architectures with shipped checkpoints (liquid-HO first: it is the model under test).
 SEQUENCE_ARCHS: tuple[str, ...] = ("liquid-ho", "lstm", "gru", "tcn", "transformer", "cfc")
 SNAPSHOT_ARCHS: tuple[str, ...] = ("snapshot-mlp", "snapshot-rf")
-#: Row-name suffix of a learned model thresholded like a statistic (see ``calibrated``).
+#: Row-name suffix of a paper model thresholded like a statistic (see ``calibrated``).
 CALIBRATED_SUFFIX = "@cal"
+#: Row-name suffix of the paper protocol's models (the registered ``NAME-paper``).
+PAPER_SUFFIX = "-paper"
 SYNTHETIC_COLUMNS: tuple[tuple[str, str, str], ...] = (
-    ("detection rate", "detection_rate", "{:.2f}"),
-    ("median delay (s)", "median_delay_s", "{:.1f}"),
     ("median offset (m)", "median_offset_m", "{:.2f}"),
     ("FA/h", "false_alarms_per_h", "{:.1f}"),
     ("F1", "f1", "{:.3f}"),
@@ -114,18 +120,19 @@ SYNTHETIC_COLUMNS: tuple[tuple[str, str, str], ...] = (
 # -- the rows ------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Row:
-    """One table row: a detector, the input set it reads and where its model comes from."""
+    """One table row: a detector, the input set it reads, the protocol that trained it."""
 
     name: str
     arch: str
     inputs: str | None = None  # None: a classical detector
-    #: Thresholded like a statistic (on clean calibration data, to the target FA/h)
-    #: instead of at γ = 0.5.
+    protocol: str | None = None  # None: a classical detector
+    #: A paper model's probability thresholded like a statistic (on clean calibration
+    #: data, to the target FA/h) instead of at γ = 0.5.
     calibrated: bool = False
 
     @property
     def base(self) -> str:
-        """The row name of the same model at γ = 0.5."""
+        """The row name of the same model without the ``@cal`` threshold."""
         return self.name.removesuffix(CALIBRATED_SUFFIX)
 
     @property
@@ -136,31 +143,41 @@ class Row:
     def snapshot(self) -> bool:
         return self.arch in SNAPSHOT_ARCHS
 
+    @property
+    def registered(self) -> str:
+        """The registered detector that scores a sequence model's row (``inputs`` is its
+        parameter, except for the registered ``liquid-ho-blind`` variants)."""
+        if self.base in DETECTORS:
+            return self.base
+        return self.arch + (PAPER_SUFFIX if self.protocol == "paper" else "")
 
-def learned_row(arch: str, inputs: str, calibrated: bool = False) -> Row:
-    """``liquid-ho`` / ``liquid-ho-blind`` are registered names; others get ``-blind``."""
+
+def learned_row(arch: str, inputs: str, protocol: str, calibrated: bool = False) -> Row:
+    """``lstm`` (deployment), ``lstm-paper``, ``lstm-paper@cal``; ``-blind`` before the
+    protocol suffix for the quality-blind models (``liquid-ho-blind-paper``)."""
     name = arch if inputs == "full" else f"{arch}-{inputs}"
-    return Row(name + (CALIBRATED_SUFFIX if calibrated else ""), arch, inputs, calibrated)
+    name += PAPER_SUFFIX if protocol == "paper" else ""
+    return Row(name + (CALIBRATED_SUFFIX if calibrated else ""), arch, inputs, protocol, calibrated)
 
 
-def section_rows(inputs: Sequence[str]) -> list[Row]:
-    """The reference rows, then every learned model for each input set at γ = 0.5, then
-    the same models thresholded on clean calibration data."""
+def section_rows(
+    inputs: Sequence[str], reference: Sequence[str] = REFERENCE, keep=lambda arch, i: True
+) -> list[Row]:
+    """The reference rows; every deployment model (a calibrated logit, thresholded at the
+    target FA/h); every paper model at γ = 0.5; the paper models thresholded at the
+    target FA/h (``@cal``), so both protocols meet at a matched false-alarm rate."""
+    archs = [(a, i) for a in (*SEQUENCE_ARCHS, *SNAPSHOT_ARCHS) for i in inputs if keep(a, i)]
     return [
-        *(Row(n, n) for n in REFERENCE),
-        *(
-            learned_row(a, i, cal)
-            for cal in (False, True)
-            for a in (*SEQUENCE_ARCHS, *SNAPSHOT_ARCHS)
-            for i in inputs
-        ),
+        *(Row(n, n) for n in reference),
+        *(learned_row(a, i, "deployment") for a, i in archs),
+        *(learned_row(a, i, "paper", cal) for cal in (False, True) for a, i in archs),
     ]
 
 
 #: The synthetic table: full-input models and liquid-HO's quality-blind variant.
-SYNTHETIC_ROWS: list[Row] = [
-    r for r in section_rows(("full", "blind")) if r.inputs != "blind" or r.arch == "liquid-ho"
-]
+SYNTHETIC_ROWS: list[Row] = section_rows(
+    ("full", "blind"), SYNTHETIC_REFERENCE, lambda a, i: i == "full" or a == "liquid-ho"
+)
 AVGPS_ROWS: dict[str, list[Row]] = {
     "normal": section_rows(("full",)),
     "blind": section_rows(("blind",)),
@@ -168,12 +185,10 @@ AVGPS_ROWS: dict[str, list[Row]] = {
 
 
 def checkpoint_path(row: Row, rate_hz: float) -> Path:
-    path = shipped_checkpoint(row.arch, row.inputs or "", rate_hz)
+    path = shipped_checkpoint(row.arch, row.inputs or "", rate_hz, row.protocol or "paper")
     if not path.is_file():
-        raise DataError(
-            f"row {row.name!r}: no checkpoint {path}; train it with "
-            f"`{train_command(row.arch, row.inputs or '', rate_hz, path)}`"
-        )
+        command = train_command(row.arch, row.inputs or "", rate_hz, path, row.protocol or "paper")
+        raise DataError(f"row {row.name!r}: no checkpoint {path}; train it with `{command}`")
     return path
 
 
@@ -183,43 +198,51 @@ def file_sha256(path: Path) -> str:
 
 # -- snapshot classifiers, trained on the fly ----------------------------------------------
 class Snapshots:
-    """Trains each (kind, scenario, input set) once per process, sharing the data."""
+    """Trains each (kind, scenario, input set, protocol) once per process, sharing the
+    data between the kinds."""
 
     def __init__(self, cache_dir: str | None, progress: bool) -> None:
         self.cache_dir = cache_dir
         self.progress = progress
-        self._data: dict[tuple[str, str], Any] = {}
-        self._models: dict[tuple[str, str, str], TrainedSnapshot] = {}
+        self._data: dict[tuple[str, str, str], Any] = {}
+        self._models: dict[tuple[str, str, str, str], TrainedSnapshot] = {}
 
     @staticmethod
-    def job(arch: str, env: str, inputs: str):
+    def job(arch: str, env: str, inputs: str, protocol: str):
         from spoofbench.learned.jobs import TrainJob
 
-        return TrainJob(arch, env=env, inputs=inputs)
+        return TrainJob(arch, env=env, inputs=inputs, protocol=protocol)
 
-    def get(self, arch: str, env: str, inputs: str) -> TrainedSnapshot:
+    def get(self, arch: str, env: str, inputs: str, protocol: str) -> TrainedSnapshot:
+        from spoofbench.learned.deployment import DeploymentResult
         from spoofbench.learned.jobs import load_data, train_model
 
-        key = (arch, env, inputs)
+        key = (arch, env, inputs, protocol)
         if key not in self._models:
-            job = self.job(arch, env, inputs)
-            if (env, inputs) not in self._data:
-                self._data[(env, inputs)] = load_data(
+            job = self.job(arch, env, inputs, protocol)
+            if key[1:] not in self._data:
+                self._data[key[1:]] = load_data(
                     job, cache_dir=self.cache_dir, progress=self.progress
                 )
-            trained = train_model(job, self._data[(env, inputs)], progress=self.progress)
-            result = trained.result.to_dict()
-            model = trained.model
+            trained = train_model(job, self._data[key[1:]], progress=self.progress)
+            result = trained.result
+            calibration = None
+            if isinstance(result, DeploymentResult):
+                calibration = (result.calibration["scale"], result.calibration["shift"])
+                train = {"best": result.best, "n_train": result.n_train_rows}
+            else:
+                train = {"best_val_f1": result.best_val_f1, "n_train": result.n_train}
             self._models[key] = TrainedSnapshot(
-                model,
+                trained.model,
                 trained.normalizer,
                 trained.scaler,
                 trained.rate_hz,
                 provenance={
                     "job": asdict(job),
                     "data": trained.data_info,
-                    "train": {k: result[k] for k in ("best_val_f1", "n_train", "n_val", "seconds")},
+                    "train": {**train, "seconds": result.seconds},
                 },
+                calibration=calibration,
             )
         return self._models[key]
 
@@ -228,9 +251,12 @@ class Snapshots:
 def row_fingerprint(row: Row, env: str, rate_hz: float) -> dict[str, Any]:
     """What determines a row's scores: its checkpoint file, its training job, or its name."""
     if row.snapshot:
-        return {"row": row.name, "job": asdict(Snapshots.job(row.arch, env, row.inputs))}
+        return {
+            "row": row.name,
+            "job": asdict(Snapshots.job(row.arch, env, row.inputs, row.protocol)),
+        }
     if row.learned:
-        path = shipped_checkpoint(row.arch, row.inputs or "", rate_hz)
+        path = shipped_checkpoint(row.arch, row.inputs or "", rate_hz, row.protocol)
         if not path.is_file():  # reported in the row (see `buildable`)
             return {"row": row.name, "missing": path.name}
         return {"row": row.name, "sha256": file_sha256(path)}
@@ -246,6 +272,27 @@ def model_protocol(row: Row, env: str, rate_hz: float, snapshots: Snapshots) -> 
         return {"row": label, "kind": "error", "error": str(exc)}
 
 
+#: How each protocol selects and thresholds (the models table's last column).
+HOW = {
+    "paper": "weighted BCE on windows of L rows; the epoch with the best validation F1 "
+    "at γ = 0.5 kept; reports P(attack)",
+    "deployment": "hours of clean driving per attacked one, detectability-weighted "
+    "targets and a clean-peak penalty; the epoch with the shortest validation delay at "
+    "1 FA/h kept; reports a Platt-calibrated logit",
+}
+
+
+def selection(protocol: str, train: dict[str, Any]) -> str:
+    """The validation figure the protocol selected on."""
+    if protocol == "paper":
+        return f"F1 {train['best_val_f1']:.4f} at γ = 0.5"
+    best = train["best"]
+    return (
+        f"delay {best['censored_delay_s']:.1f} s (censored), detected "
+        f"{best['detection_rate']:.2f} at 1 FA/h"
+    )
+
+
 def _model_protocol(row: Row, env: str, rate_hz: float, snapshots: Snapshots) -> dict[str, Any]:
     label = f"{row.base} @ {rate_hz:g} Hz" if row.learned else row.name
     if not row.learned:
@@ -255,18 +302,20 @@ def _model_protocol(row: Row, env: str, rate_hz: float, snapshots: Snapshots) ->
             "protocol": "no training; fit (Σ) and threshold on clean calibration data",
         }
     if row.snapshot:
-        info = snapshots.get(row.arch, env, row.inputs).provenance
+        info = snapshots.get(row.arch, env, row.inputs, row.protocol).provenance
         return {
             "row": label,
             "kind": "snapshot",
             "arch": row.arch,
             "inputs": row.inputs,
             "rate_hz": rate_hz,
+            "training_protocol": row.protocol,
             "job": info["job"],
             "data": info["data"],
-            "best_val_f1": info["train"]["best_val_f1"],
+            "selection": selection(row.protocol, info["train"]),
             "protocol": f"trained on the fly by this script: TrainJob({row.arch!r}, "
-            f"env={env!r}, inputs={row.inputs!r}) defaults; not persisted",
+            f"env={env!r}, inputs={row.inputs!r}, protocol={row.protocol!r}) defaults; "
+            "not persisted",
         }
     from spoofbench.learned.checkpoint import read_config
 
@@ -279,19 +328,19 @@ def _model_protocol(row: Row, env: str, rate_hz: float, snapshots: Snapshots) ->
         "arch": row.arch,
         "inputs": row.inputs,
         "rate_hz": config["rate_hz"],
+        "training_protocol": row.protocol,
         "checkpoint": path.name,
         "sha256": file_sha256(path),
         "command": prov["train_command"],
         "job": prov["job"],
         "data": prov["data"],
-        "best_val_f1": train["best_val_f1"],
+        "selection": selection(row.protocol, train),
         "best_epoch": train["best_epoch"],
         "epochs_run": train["epochs_run"],
         "train_seconds": train["seconds"],
         "hparams": config["hparams"],
         "window": config["window"],
-        "protocol": "spoofbench train (weighted BCE, "
-        "Adam, epoch with the best validation F1 at γ = 0.5)",
+        "protocol": f"spoofbench train, {row.protocol} protocol: {HOW[row.protocol]}",
     }
 
 
@@ -313,9 +362,9 @@ def detector_class(row: Row, env: str, snapshots: Snapshots) -> type[Detector]:
     calibrated row a subclass whose probability the harness thresholds like a statistic
     (on clean calibration data to the target false-alarm rate, never on test labels)."""
     if row.snapshot:
-        cls = snapshot_detector(row.base, snapshots.get(row.arch, env, row.inputs))
+        cls = snapshot_detector(row.base, snapshots.get(row.arch, env, row.inputs, row.protocol))
     else:
-        cls = DETECTORS.get(row.base if row.base in DETECTORS else row.arch)
+        cls = DETECTORS.get(row.registered)
     if not row.calibrated:
         return cls
     return type(
@@ -495,10 +544,18 @@ def _num(value: Any, fmt: str) -> str:
 
 
 def trained_on(model: dict[str, Any]) -> str:
-    """``rover`` (av-gps-rover): 160 train episodes, traffic 100000–100039; 40 val, …"""
+    """Where a model's training data came from, in either protocol's record."""
     data = model["data"]
-    train, val = data["train"], data["val"]
     blind = "; quality-blind copies" if data.get("blind") else ""
+    if data.get("protocol") == "deployment":
+        eps = data["episodes"]
+        lo, hi = data["traffic_seeds"]["train"]
+        return (
+            f"`{data['scenario']}` ({data['profile']}): {eps['train']} train drives "
+            f"(traffic {lo}–{hi}); val {eps['val_clean']} clean + {eps['val_attacked']} "
+            f"attacked{blind}"
+        )
+    train, val = data["train"], data["val"]
     return (
         f"`{train['scenario']}` ({train['profile']}): {train['episodes']} train episodes, "
         f"traffic {'–'.join(map(str, train['traffic_seeds']))}; {val['episodes']} val, "
@@ -509,32 +566,32 @@ def trained_on(model: dict[str, Any]) -> str:
 def models_table(models: list[dict[str, Any]]) -> list[str]:
     headings = [
         "row",
+        "protocol",
         "model",
         "inputs",
         "rate",
         "trained on (synthetic)",
-        "val F1",
+        "selected on validation",
         "best epoch (run)",
         "how",
     ]
     rows = []
     for m in models:
-        if m["kind"] == "classical":
-            rows.append([m["row"], "classical", "—", "—", "—", "—", "—", m["protocol"]])
-            continue
-        if m["kind"] == "error":
-            rows.append([m["row"], "—", "—", "—", "—", "—", "—", "error: " + m["error"]])
+        if m["kind"] in ("classical", "error"):
+            how = m["protocol"] if m["kind"] == "classical" else "error: " + m["error"]
+            rows.append([m["row"], "—", m["kind"], "—", "—", "—", "—", "—", how])
             continue
         epoch = f"{m['best_epoch']} ({m['epochs_run']})" if "best_epoch" in m else "1"
         how = f"`{m['command']}`" if m["kind"] == "checkpoint" else m["protocol"]
         rows.append(
             [
                 m["row"],
+                m["training_protocol"],
                 m["arch"],
                 m["inputs"],
                 f"{m['rate_hz']:g} Hz",
                 trained_on(m),
-                _num(m.get("best_val_f1"), "{:.4f}"),
+                m["selection"],
                 epoch,
                 how,
             ]
@@ -542,17 +599,81 @@ def models_table(models: list[dict[str, Any]]) -> list[str]:
     return render_markdown(headings, rows)
 
 
+def with_interval(d: dict[str, Any], key: str, fmt: str) -> str:
+    """``0.95 [0.76, 0.99]``: the value and its 95 % interval (Wilson for rates, the
+    bootstrap for medians; docs/scoring.md)."""
+    value = _num(d.get(key), fmt)
+    low, high = d.get(f"{key}_low"), d.get(f"{key}_high")
+    if value == "–" or _num(low, fmt) == "–":
+        return value
+    return f"{value} [{_num(low, fmt)}, {_num(high, fmt)}]"
+
+
+def protocol_of(name: str) -> str:
+    row = next((r for r in SYNTHETIC_ROWS if r.name == name), None)
+    if row is None or row.protocol is None:
+        return "—"
+    return f"{row.protocol} @γ" if row.protocol == "paper" and not row.calibrated else row.protocol
+
+
 def synthetic_table(piece: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
-    headings = ["detector", "kind", "threshold", *(h for h, _, _ in SYNTHETIC_COLUMNS)]
+    headings = [
+        "detector",
+        "protocol",
+        "kind",
+        "threshold",
+        "detection rate [95 % CI]",
+        "median delay (s) [95 % CI]",
+        *(h for h, _, _ in SYNTHETIC_COLUMNS),
+    ]
     rows = [
         [
             d["detector"],
+            protocol_of(d["detector"]),
             d["score_kind"],
             _num(d["threshold"], "{:.4g}"),
+            with_interval(d, "detection_rate", "{:.2f}"),
+            with_interval(d, "median_delay_s", "{:.1f}"),
             *(_num(d[key], fmt) for _, key, fmt in SYNTHETIC_COLUMNS),
         ]
         for d in piece["detectors"]
     ]
+    return headings, rows
+
+
+def side_by_side(piece: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
+    """Each model under both protocols at the same false-alarm target: the deployment
+    row against the paper model thresholded on the same clean calibration hours."""
+    by_name = {d["detector"]: d for d in piece["detectors"]}
+    headings = [
+        "model",
+        "deployment: detected [CI]",
+        "delay (s) [CI]",
+        "FA/h",
+        "paper @cal: detected [CI]",
+        "delay (s) [CI]",
+        "FA/h",
+        "paper @γ FA/h",
+    ]
+    rows = []
+    for row in SYNTHETIC_ROWS:
+        if row.protocol != "deployment":
+            continue
+        paper = learned_row(row.arch, row.inputs or "full", "paper")
+        dep, cal = by_name.get(row.name, {}), by_name.get(paper.name + CALIBRATED_SUFFIX, {})
+        gamma = by_name.get(paper.name, {})
+        rows.append(
+            [
+                row.name,
+                with_interval(dep, "detection_rate", "{:.2f}"),
+                with_interval(dep, "median_delay_s", "{:.1f}"),
+                _num(dep.get("false_alarms_per_h"), "{:.1f}"),
+                with_interval(cal, "detection_rate", "{:.2f}"),
+                with_interval(cal, "median_delay_s", "{:.1f}"),
+                _num(cal.get("false_alarms_per_h"), "{:.1f}"),
+                _num(gamma.get("false_alarms_per_h"), "{:.0f}"),
+            ]
+        )
     return headings, rows
 
 
@@ -592,26 +713,36 @@ def format_markdown(report: dict[str, Any]) -> str:
             "benchmarks/learned_results.py",
             report["command"],
         ),
-        "- **liquid-HO and the sequence baselines** (LSTM, GRU, TCN, Transformer, CfC) "
-        "score with the checkpoints shipped in `spoofbench/checkpoints/`, each trained by "
-        "the `spoofbench train` command recorded in it (table below): synthetic episodes "
-        "with a mixture of ramp / drift / meander / step attacks ("
-        f"{LOSS_OF_LOCK_SHARE:.1%} of them with loss of lock), weighted BCE, the epoch "
-        "with the best validation F1 at γ = 0.5 kept. "
-        "10 Hz checkpoints come from the `highway` scenario, 1 Hz ones from `rover`.",
+        "- **Two training protocols, side by side** (docs/learned.md). *Deployment* "
+        "(the shipped default, the plain names `liquid-ho`, `lstm`, …): hours of clean "
+        "driving for every attacked one, memory over the whole drive, targets weighted by "
+        "how detectable the attack is, a penalty on the largest clean logit, the epoch "
+        "with the shortest validation delay at 1 FA/h kept, and a Platt-calibrated logit "
+        "as the score, thresholded like a statistic. *Paper* (`NAME-paper`): the "
+        "paper's weighted BCE on windows of L = 10 rows ("
+        f"{LOSS_OF_LOCK_SHARE:.1%} of the attacked episodes with loss of lock), the "
+        "epoch with the best validation F1 at γ = 0.5 kept, P(attack) as the score.",
+        "- **Sequence models** (liquid-HO, LSTM, GRU, TCN, Transformer, CfC) score with "
+        "the checkpoints shipped in `spoofbench/checkpoints/`, each trained by the "
+        "`spoofbench train` command recorded in it (table below). 10 Hz checkpoints come "
+        "from the `highway` scenario, 1 Hz ones from `rover`.",
         "- **Snapshot classifiers** (GPS-IDS-style MLP and random forest of the current "
         "frame) cannot be shipped (scikit-learn persists only as pickles, which spoofbench "
-        "refuses to load); this script trains them on the fly with the same `TrainJob` "
-        "defaults, data and seeds as the checkpoints.",
-        "- **Classical rows** (`null`, `cusum`) are not trained: fitted and thresholded on "
-        "clean calibration data (1 false alarm per hour), never on test labels.",
-        "- **Thresholds of the learned rows**: a plain row is the paper's rule, P(attack) ≥ "
-        "γ = 0.5. Trained with the positive class weighted N0/N1, that rule fires far more "
-        "often than once an hour on clean driving, so detection rates and delays at γ say "
-        f"little on their own. The `{CALIBRATED_SUFFIX}` rows are the same models with "
-        "their probability thresholded like a statistic: on the clean calibration data, to "
-        "the same false-alarm target as `cusum` (never on test labels). Compare those "
-        "against `cusum`, or compare ROC-AUC, which needs no threshold.",
+        "refuses to load); this script trains them on the fly under each protocol with "
+        "the `TrainJob` defaults, data and seeds of the checkpoints (deployment: the "
+        "same rows and weights, one fit, no per-drive peak penalty).",
+        "- **Classical rows** (`null`, `cusum`, and on synthetic data the `bound`, told "
+        "the attack) are not trained: fitted and thresholded on clean calibration data, "
+        "never on test labels.",
+        "- **Thresholds, at a matched false-alarm rate**: every statistic — the classical "
+        "rows, the deployment models' calibrated logits and the paper models' `"
+        f"{CALIBRATED_SUFFIX}` rows (their probability thresholded like a statistic) — is "
+        "thresholded on the same clean calibration hours to the same target (1 false "
+        "alarm per hour unless the command says otherwise). A plain `-paper` row is the "
+        "paper's rule, P(attack) ≥ γ = 0.5, which fires far more often than once an "
+        "hour on clean driving; it is shown for the reproduction, not for comparison.",
+        "- **Intervals**: 95 %; Wilson's for detection rates, a seeded percentile "
+        "bootstrap over episodes for median delays (docs/scoring.md).",
         "- Nothing here trained on a test row: synthetic test traffic seeds are 0…N−1, "
         "training and validation traffic seeds start at 100 000 and 200 000; the AV-GPS "
         "models never saw AV-GPS data (protocol (b) without D1: trained on synthetic 1 Hz "
@@ -637,10 +768,17 @@ def format_markdown(report: dict[str, Any]) -> str:
         for attack in [a for a in ATTACKS if a in synthetic]:
             piece = synthetic[attack]
             headings, rows = synthetic_table(piece)
+            pair_headings, pairs = side_by_side(piece)
             lines += [
                 f"### {attack}",
                 "",
                 attack_caption(piece),
+                "",
+                "Both protocols at the same false-alarm target:",
+                "",
+                *render_markdown(pair_headings, pairs),
+                "",
+                "Every row:",
                 "",
                 *render_markdown(headings, rows),
                 "",

@@ -129,6 +129,17 @@ class DeploymentData:
     val_clean: list[Episode]
     rate_hz: float
     info: dict[str, Any] = field(default_factory=dict)
+    #: Each training and attacked validation drive's per-row detectability (the
+    #: targets); ``None``: the protocol's offset rule (:func:`detectability`). Another
+    #: rule can be set here (``benchmarks/deployment_velocity.py`` sets the bound's).
+    train_weight: list[np.ndarray] | None = None
+    val_weight: list[np.ndarray] | None = None
+
+    def weights(self, split: str) -> list[np.ndarray]:
+        """Detectability of each drive of ``split`` (``train`` or ``val_attacked``)."""
+        stored = self.train_weight if split == "train" else self.val_weight
+        episodes = self.train if split == "train" else self.val_attacked
+        return stored if stored is not None else [detectability(ep) for ep in episodes]
 
     def reference(self) -> list[pd.DataFrame]:
         """The clean training tables Σ is fitted on (never an attacked row)."""
@@ -274,12 +285,16 @@ def sequences(
     normalizer: ResidualNormalizer,
     spec: InputSpec,
     scaler: FeatureScaler,
+    weights: Sequence[np.ndarray],
 ) -> Sequences:
-    """Every segment of ``episodes`` as a training sequence."""
+    """Every segment of ``episodes`` as a training sequence (``weights``: each episode's
+    detectability)."""
     tables = [observed_table(ep, False).drop(columns="label") for ep in episodes]
     rows, weight, attacked, clean = [], [], [], []
-    for ep, r in zip(episodes, model_rows(tables, normalizer, spec, scaler), strict=True):
-        w, lab = detectability(ep), ep.labels == 1
+    for ep, r, w in zip(
+        episodes, model_rows(tables, normalizer, spec, scaler), weights, strict=True
+    ):
+        lab = ep.labels == 1
         for _, sl in segment_slices(ep.frame["segment"].to_numpy()):
             rows.append(r[sl])
             weight.append(w[sl].astype(np.float32))
@@ -438,10 +453,10 @@ def calibrate_logits(scorer: ModelScorer, data: DeploymentData) -> tuple[float, 
     """Platt scaling on the validation rows: clean drives as 0, attacked rows as 1 with
     their detectability weight (the same targets training used)."""
     eps = [*data.val_clean, *data.val_attacked]
+    demand = [*(np.zeros(len(ep)) for ep in data.val_clean), *data.weights("val_attacked")]
     scores = scorer.score_many([ep.observations() for ep in eps])
     z, y, w = [], [], []
-    for ep, s in zip(eps, scores, strict=True):
-        d = detectability(ep)
+    for ep, s, d in zip(eps, scores, demand, strict=True):
         pos = d > 0
         z += [s[~(ep.labels == 1)], s[pos]]
         y += [np.zeros((~(ep.labels == 1)).sum()), np.ones(pos.sum())]
@@ -517,7 +532,7 @@ def fit_deployment(
     positive("lr", lr)
     _check_validation_hours(data, per_hour)
     spec = model.spec
-    train = sequences(data.train, normalizer, spec, scaler)
+    train = sequences(data.train, normalizer, spec, scaler, data.weights("train"))
     if not train.clean.any() or not any(w.any() for w in train.weight):
         raise DataError("deployment training data need clean and attacked drives")
     start = time.perf_counter()
@@ -604,7 +619,7 @@ def fit_deployment_snapshot(
     if not isinstance(classifier, SnapshotClassifier):
         raise ConfigError(f"fit_deployment_snapshot fits snapshot classifiers, not {classifier!r}")
     _check_validation_hours(data, per_hour)
-    train = sequences(data.train, normalizer, classifier.spec, scaler)
+    train = sequences(data.train, normalizer, classifier.spec, scaler, data.weights("train"))
     stride = max(1, round(SNAPSHOT_ROW_SPACING_S * data.rate_hz))
     thin = [np.arange(len(r)) % stride == 0 for r in train.rows]
     rows = np.concatenate([r[k] for r, k in zip(train.rows, thin, strict=True)])
