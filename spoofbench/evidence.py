@@ -86,6 +86,92 @@ def raw_residuals(obs: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return r, avail, gd, md
 
 
+def doppler_residuals(obs: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The GNSS position against the GNSS's own Doppler velocity, frame to frame:
+    r_k = (g_k − g_{k−1}) − Δt·(v_k + v_{k−1})/2 per axis, v = gnss_speed·(cos, sin)(gnss_course)
+    (the ``doppler`` detector's residual and the learned detectors' Doppler cue).
+
+    ``(r, available, fix)`` of a table: r is ``(n, 2)`` (zero where unavailable),
+    ``available`` marks frames with a residual against the previous frame, ``fix`` frames
+    with a valid fix and a finite Doppler velocity (a run's anchor is a fix that is not
+    available)."""
+    n = len(obs)
+    if not all(c in obs for c in ("gnss_speed", "gnss_course")):
+        return np.zeros((n, 2)), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    t = obs["t"].to_numpy(float)
+    e, north = obs["gnss_e"].to_numpy(float), obs["gnss_n"].to_numpy(float)
+    s, c = obs["gnss_speed"].to_numpy(float), obs["gnss_course"].to_numpy(float)
+    with np.errstate(invalid="ignore"):
+        fix = (obs["gnss_valid"].to_numpy() > 0) & np.isfinite(e + north + s + c)
+    first = segment_starts(obs["segment"].to_numpy())
+    avail = np.zeros(n, dtype=bool)
+    avail[1:] = ~first[1:] & fix[1:] & fix[:-1]
+    r = np.zeros((n, 2))
+    if n > 1:
+        ve, vn = s * np.cos(c), s * np.sin(c)
+        dt = np.diff(t)
+        ok = avail[1:]
+        with np.errstate(invalid="ignore"):
+            r[1:, 0] = np.where(ok, (e[1:] - e[:-1]) - dt * (ve[1:] + ve[:-1]) / 2, 0.0)
+            r[1:, 1] = np.where(ok, (north[1:] - north[:-1]) - dt * (vn[1:] + vn[:-1]) / 2, 0.0)
+    return r, avail, fix
+
+
+#: Time constant (s) of the leaky sum of the Doppler residual (the learned Doppler cue):
+#: a truthful-velocity spoofer's ramp at c m/s adds c·Δt per frame, which the sum holds
+#: at about c·τ against the fix's white noise.
+DOPPLER_TAU_S = 10.0
+#: The Doppler cue's columns: the leaky sum (east, north) and its norm.
+DOPPLER_FEATURES: tuple[str, ...] = ("dop_acc_e", "dop_acc_n", "dop_acc_norm")
+
+
+def doppler_features(obs: pd.DataFrame) -> np.ndarray:
+    """``(n, 3)``: the leaky per-segment sum of :func:`doppler_residuals` (time constant
+    :data:`DOPPLER_TAU_S`, restarted at each segment) and its norm; 0 where the data
+    have no Doppler velocity (AV-GPS)."""
+    r, _, _ = doppler_residuals(obs)
+    t = obs["t"].to_numpy(float)
+    first = segment_starts(obs["segment"].to_numpy())
+    decay = np.ones(len(obs))
+    decay[1:] = np.exp(-np.diff(t) / DOPPLER_TAU_S)
+    acc = np.zeros((len(obs), 2))
+    run = np.zeros(2)
+    for i in range(len(obs)):
+        run = r[i] if first[i] else decay[i] * run + r[i]
+        acc[i] = run
+    return np.column_stack([acc, np.hypot(acc[:, 0], acc[:, 1])])
+
+
+class DopplerStream:
+    """Streaming twin of :func:`doppler_features`: one frame in, the same row out."""
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev: tuple[object, float, float, float, float, float, bool] | None = None
+        self._acc = np.zeros(2)
+
+    def update(self, frame: Mapping[str, float]) -> np.ndarray:
+        t, segment = float(frame["t"]), frame["segment"]
+        e, n = float(frame["gnss_e"]), float(frame["gnss_n"])
+        s, c = float(frame.get("gnss_speed", np.nan)), float(frame.get("gnss_course", np.nan))
+        fix = bool(frame["gnss_valid"] > 0) and bool(np.isfinite(e + n + s + c))
+        ve, vn = s * np.cos(c), s * np.sin(c)
+        prev = self._prev
+        r = np.zeros(2)
+        if prev is None or segment != prev[0]:
+            acc = r
+        else:
+            _, t0, e0, n0, ve0, vn0, fix0 = prev
+            if fix and fix0:
+                dt = t - t0
+                r = np.array([(e - e0) - dt * (ve + ve0) / 2, (n - n0) - dt * (vn + vn0) / 2])
+            acc = np.exp(-(t - t0) / DOPPLER_TAU_S) * self._acc + r
+        self._prev, self._acc = (segment, t, e, n, ve, vn, fix), acc
+        return np.array([acc[0], acc[1], np.hypot(acc[0], acc[1])])
+
+
 @dataclass
 class ResidualNormalizer:
     """Estimates Σ on normal reference data and whitens residuals with (Σ + εI)^{-1/2}.

@@ -11,9 +11,10 @@ from spoofbench.attacks import make_attack
 from spoofbench.detectors import make_detector
 from spoofbench.detectors.check import check_detector
 from spoofbench.detectors.curvy_road import handmade_episode
-from spoofbench.detectors.doppler import Doppler, _lifetimes, doppler_residuals
+from spoofbench.detectors.doppler import Doppler, _lifetimes
 from spoofbench.episode import Episode
 from spoofbench.errors import ConfigError, DetectorError
+from spoofbench.evidence import doppler_residuals
 from spoofbench.runner import RunConfig, run
 
 pytestmark = pytest.mark.filterwarnings("ignore::spoofbench.scoring.CalibrationWarning")

@@ -7,7 +7,7 @@ import pytest
 from learned_data import drive, fitted_normalizer
 
 from spoofbench.errors import ConfigError, DataError
-from spoofbench.evidence import FEATURES, compute_evidence
+from spoofbench.evidence import DOPPLER_TAU_S, FEATURES, compute_evidence
 from spoofbench.learned.features import (
     INPUT_SPECS,
     QUALITY_COLUMNS,
@@ -198,3 +198,10 @@ def test_the_velocity_cue_is_the_receivers_velocity_against_the_wheels(highway_s
         before = x[~on, col("vel_res_norm")].mean()
         after = x[on, col("vel_res_norm")].mean()
         assert abs(after - before - step) < 0.35, (velocity, before, after)
+        # The Doppler cue the other way round: a truthful spoofer's positions leave the
+        # receiver's own velocity behind, the leaky sum tending to rate × DOPPLER_TAU_S.
+        t = obs["t"].to_numpy()
+        lasted = t[on][-1] - t[on][0]
+        expected = (1.0 - step) * DOPPLER_TAU_S * (1.0 - np.exp(-lasted / DOPPLER_TAU_S))
+        noise = x[~on, col("dop_acc_norm")].max()
+        assert abs(x[on, col("dop_acc_norm")][-1] - expected) < noise, (velocity, noise)

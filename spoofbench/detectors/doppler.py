@@ -58,8 +58,8 @@ import pandas as pd
 from spoofbench.detectors.base import Detector
 from spoofbench.detectors.options import number_option
 from spoofbench.detectors.residual import finish_batch
-from spoofbench.episode import segment_starts
 from spoofbench.errors import DataError, DetectorError
+from spoofbench.evidence import doppler_residuals
 
 #: Observation columns the position-vs-Doppler residual is computed from.
 DOPPLER_INPUTS: tuple[str, ...] = (
@@ -85,33 +85,6 @@ class DopplerNoise(NamedTuple):
 
     white: float
     level: float
-
-
-def doppler_residuals(obs: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(r, available, fix)`` of a table: r is ``(n, 2)`` (zero where unavailable),
-    ``available`` marks frames with a residual against the previous frame, ``fix`` frames
-    with a valid fix and a finite Doppler velocity (a run's anchor is a fix that is not
-    available)."""
-    n = len(obs)
-    if not all(c in obs for c in ("gnss_speed", "gnss_course")):
-        return np.zeros((n, 2)), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
-    t = obs["t"].to_numpy(float)
-    e, north = obs["gnss_e"].to_numpy(float), obs["gnss_n"].to_numpy(float)
-    s, c = obs["gnss_speed"].to_numpy(float), obs["gnss_course"].to_numpy(float)
-    with np.errstate(invalid="ignore"):
-        fix = (obs["gnss_valid"].to_numpy() > 0) & np.isfinite(e + north + s + c)
-    first = segment_starts(obs["segment"].to_numpy())
-    avail = np.zeros(n, dtype=bool)
-    avail[1:] = ~first[1:] & fix[1:] & fix[:-1]
-    r = np.zeros((n, 2))
-    if n > 1:
-        ve, vn = s * np.cos(c), s * np.sin(c)
-        dt = np.diff(t)
-        ok = avail[1:]
-        with np.errstate(invalid="ignore"):
-            r[1:, 0] = np.where(ok, (e[1:] - e[:-1]) - dt * (ve[1:] + ve[:-1]) / 2, 0.0)
-            r[1:, 1] = np.where(ok, (north[1:] - north[:-1]) - dt * (vn[1:] + vn[:-1]) / 2, 0.0)
-    return r, avail, fix
 
 
 def _runs(avail: np.ndarray) -> list[tuple[int, int]]:

@@ -30,8 +30,10 @@ stream), ``level-only`` (adds η^(0)), ``level+first`` (adds η^(1); the full mo
 η^(2)), each also as ``…-blind``; ``eta-only`` (η^(k) and norms, no χ: the authors'
 public code); ``behaviour`` / ``behaviour-blind``: GPS-IDS-style per-frame vehicle
 behaviour for the snapshot classifiers; ``velocity`` / ``velocity-blind``: ``full`` /
-``blind`` with the velocity cue in χ^(1) (``vel_res_e``, ``vel_res_n``, ``vel_res_norm``:
-the receiver's reported velocity minus the wheels' speed along the heading), for data
+``blind`` with the velocity cues in χ^(1): ``vel_res_e``, ``vel_res_n``, ``vel_res_norm``
+(the receiver's reported velocity minus the wheels' speed along the heading) and
+``dop_acc_e``, ``dop_acc_n``, ``dop_acc_norm`` (a leaky sum of the GNSS position's change
+minus the Doppler velocity's, :func:`spoofbench.evidence.doppler_features`), for data
 that record the receiver's velocity (synthetic episodes; AV-GPS does not).
 
 The scaler standardises each column with mean and standard deviation estimated on
@@ -50,7 +52,15 @@ import pandas as pd
 
 from spoofbench.episode import OPTIONAL_OBS_COLUMNS
 from spoofbench.errors import ConfigError, DataError
-from spoofbench.evidence import FEATURES, EvidenceStream, ResidualNormalizer, compute_evidence
+from spoofbench.evidence import (
+    DOPPLER_FEATURES,
+    FEATURES,
+    DopplerStream,
+    EvidenceStream,
+    ResidualNormalizer,
+    compute_evidence,
+    doppler_features,
+)
 
 
 def _velocity_residual(axis: int) -> Callable[..., Any]:
@@ -92,7 +102,7 @@ OBS_FEATURES: dict[str, tuple[tuple[str, ...], Callable[..., Any]]] = {
     "vel_res_norm": (_VELOCITY_SOURCES, _velocity_residual_norm),
 }
 #: Every column name an :class:`InputSpec` may use.
-KNOWN_COLUMNS: tuple[str, ...] = (*FEATURES, *OBS_FEATURES)
+KNOWN_COLUMNS: tuple[str, ...] = (*FEATURES, *OBS_FEATURES, *DOPPLER_FEATURES)
 #: Columns that reveal the receiver's own quality report (excluded by the blind track).
 QUALITY_COLUMNS: frozenset[str] = frozenset({"hdop", "sats", "avail0", "avail1", "avail2"})
 
@@ -131,6 +141,11 @@ class InputSpec:
         return tuple(tuple(pos[c] for c in s) for s in self.streams)  # type: ignore[return-value]
 
     @property
+    def doppler(self) -> bool:
+        """Whether a column is the Doppler cue (computed only for such a set)."""
+        return any(c in DOPPLER_FEATURES for c in self.columns)
+
+    @property
     def quality_blind(self) -> bool:
         return not QUALITY_COLUMNS.intersection(self.columns)
 
@@ -139,6 +154,8 @@ class InputSpec:
         """Observation columns read (for the quality-blind track's audit)."""
         used = {"t", "segment", "gnss_e", "gnss_n", "gnss_valid", "speed", "heading"}
         used.update(src for c in self.columns if c in OBS_FEATURES for src in OBS_FEATURES[c][0])
+        if self.doppler:
+            used.update(("gnss_speed", "gnss_course"))
         return tuple(sorted(used))
 
     def to_dict(self) -> dict[str, Any]:
@@ -178,12 +195,14 @@ def _nested(name: str, orders: int, blind: bool) -> InputSpec:
     return InputSpec(name, (eta[0] + chi0, eta[1] + chi1, eta[2]))
 
 
-_VELOCITY = ("vel_res_e", "vel_res_n", "vel_res_norm")
+_VELOCITY = ("vel_res_e", "vel_res_n", "vel_res_norm", *DOPPLER_FEATURES)
 
 
 def _with_velocity(name: str, base: InputSpec) -> InputSpec:
-    """``base`` with the velocity cue in χ^(1): the receiver's velocity against the
-    wheels' says how fast the fix is being pulled, the rate-of-change stream's business."""
+    """``base`` with the velocity cues in χ^(1): the receiver's velocity against the
+    wheels' (a consistent spoofer steps it) and against the receiver's own positions (the
+    Doppler cue: a truthful spoofer's positions drift from it) say how fast the fix is
+    being pulled, the rate-of-change stream's business."""
     s0, s1, s2 = base.streams
     return InputSpec(name, (s0, s1 + _VELOCITY, s2))
 
@@ -226,11 +245,14 @@ def build_features(
 ) -> np.ndarray:
     """The ``(n, spec.n_features)`` float32 matrix of one observation table (batch path)."""
     evidence = compute_evidence(obs, normalizer)
+    doppler = doppler_features(obs) if spec.doppler else None
     out = np.empty((len(obs), spec.n_features), dtype=np.float32)
     for j, col in enumerate(spec.columns):
         if col in OBS_FEATURES:
             sources, fn = OBS_FEATURES[col]
             out[:, j] = fn(*(_column(obs, c) for c in sources))
+        elif col in DOPPLER_FEATURES:
+            out[:, j] = doppler[:, DOPPLER_FEATURES.index(col)]
         else:
             out[:, j] = evidence[:, FEATURES.index(col)]
     return out
@@ -242,25 +264,32 @@ class FeatureStream:
     def __init__(self, normalizer: ResidualNormalizer, spec: InputSpec) -> None:
         self.spec = spec
         self._evidence = EvidenceStream(normalizer)
+        self._doppler = DopplerStream() if spec.doppler else None
         self._plan = [
             (
                 col in OBS_FEATURES,
                 OBS_FEATURES.get(col),
                 FEATURES.index(col) if col in FEATURES else -1,
+                DOPPLER_FEATURES.index(col) if col in DOPPLER_FEATURES else -1,
             )
             for col in spec.columns
         ]
 
     def reset(self) -> None:
         self._evidence.reset()
+        if self._doppler is not None:
+            self._doppler.reset()
 
     def update(self, frame: Mapping[str, float]) -> np.ndarray:
         evidence = self._evidence.update(frame)
+        doppler = self._doppler.update(frame) if self._doppler is not None else None
         row = np.empty(self.spec.n_features, dtype=np.float32)
-        for j, (from_obs, obs_feature, k) in enumerate(self._plan):
+        for j, (from_obs, obs_feature, k, d) in enumerate(self._plan):
             if from_obs:
                 sources, fn = obs_feature
                 row[j] = fn(*(float(frame.get(c, math.nan)) for c in sources))
+            elif d >= 0:
+                row[j] = doppler[d]
             else:
                 row[j] = evidence[k]
         return row
