@@ -258,30 +258,20 @@ def load_data(
     """The labelled tables a job trains on (blind copies for a quality-blind input set);
     the deployment protocol's episodes (with their truth) for a deployment job."""
     blind = job.spec.quality_blind
-    if job.protocol == "deployment":
-        return deployment_data(
-            job.env,
-            profile=job.profile,
-            episodes=job.episodes,
-            val_episodes=job.val_episodes,
-            seed=job.seed,
-            blind=blind,
-            cache_dir=cache_dir,
-            progress=progress,
-        )
-    if job.on == "synthetic":
-        return synthetic_data(
-            job.env,
-            profile=job.profile,
-            episodes=job.episodes,
-            val_episodes=job.val_episodes,
-            attacked_per_seed=job.attacked_per_seed,
-            seed=job.seed,
-            blind=blind,
-            cache_dir=cache_dir,
-            progress=progress,
-        )
-    return avgps_data(job.on, data_dir=data_dir, blind=blind, seed=job.seed)
+    if job.on != "synthetic":
+        return avgps_data(job.on, data_dir=data_dir, blind=blind, seed=job.seed)
+    options = {
+        "profile": job.profile,
+        "episodes": job.episodes,
+        "val_episodes": job.val_episodes,
+        "seed": job.seed,
+        "blind": blind,
+        "cache_dir": cache_dir,
+        "progress": progress,
+    }
+    if job.protocol == "deployment":  # synthetic only (TrainJob refuses another source)
+        return deployment_data(job.env, **options)
+    return synthetic_data(job.env, attacked_per_seed=job.attacked_per_seed, **options)
 
 
 def train_model(
