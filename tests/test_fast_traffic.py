@@ -101,6 +101,64 @@ def test_clip_and_wrap_are_numpys():
         assert _bits(traffic._wrap_to_pi(x)) == _bits(highway_env.utils.wrap_to_pi(np.float64(x)))
 
 
+def test_power_of_an_integer_exponent_is_the_float_exponents():
+    """np.power(x, 2), as highway-env's IDM writes it, and np.power(x, 2.0), as the fast
+    IDM does: the integer converts to the float it equals and the same loop runs."""
+    rng = random.Random(3)
+    values = [rng.uniform(-50, 50) for _ in range(3000)] + [rng.uniform(0, 3) for _ in range(3000)]
+    values += [0.0, -0.0, 1e-300, 1e300, math.inf, -math.inf, math.nan, 2.0**-1074]
+    with np.errstate(all="ignore"):
+        for x in values:
+            assert _bits(np.power(x, 2.0)) == _bits(np.power(x, 2)), x
+            assert _bits(np.power(np.float64(x), 2.0)) == _bits(np.power(x, 2)), x
+
+
+def test_collision_pre_check_is_skipped_only_where_it_finds_the_pair_apart():
+    """_apart (the road's skip of handle_collisions) is True only where highway-env's
+    spherical pre-check also says apart, including pairs a few ulps from its threshold;
+    and it does skip most distant pairs."""
+    env = _network("highway-v0")
+    ego, other = env.road.vehicles[:2]
+    rng = random.Random(11)
+    skipped = 0
+    with np.errstate(all="ignore"):
+        for k in range(4000):
+            speed, dt = rng.choice([0.0, 20.0, -3.0, rng.uniform(-5, 40)]), 0.1
+            reach = (ego.diagonal + other.diagonal) / 2 + speed * dt
+            angle = rng.uniform(-np.pi, np.pi)
+            distance = reach * (1 + rng.choice([0.0, 1e-16, -1e-16, 1e-12, rng.uniform(-1, 3)]))
+            if k % 200 == 0:
+                distance = rng.choice([math.inf, math.nan, 1e200])
+            x, y = rng.uniform(-1e4, 1e4), rng.uniform(-20, 20)
+            ego.position = np.array([x, y])
+            other.position = ego.position + distance * np.array([np.cos(angle), np.sin(angle)])
+            ego.speed = speed
+            stock = bool(np.linalg.norm(other.position - ego.position) > reach)
+            apart = traffic._apart(x, y, ego.diagonal, speed * dt, other)
+            assert not apart or stock, (x, y, distance, speed)
+            skipped += apart
+    assert skipped > 400  # a fifth of the pairs are far from the threshold
+
+
+@pytest.mark.parametrize("env_id", ("highway-v0", "merge-generic-v1", "roundabout-generic-v1"))
+def test_lane_facts_are_the_lanes_own_values(env_id):
+    """LaneFacts' constants give what the lane's methods compute at any point: the heading
+    of a straight lane, after_end's threshold, on_lane(margin=1)."""
+    env = _network(env_id)
+    rng = random.Random(2)
+    for lane in env.road.network.lanes_list():
+        facts = traffic.LaneFacts(lane)
+        assert facts.half_width is not None and facts.end_s is not None
+        for x, y in _points_near(lane, rng, 100):
+            position = np.array([x, y])
+            s, lat = lane.local_coordinates(position)
+            if facts.heading is not None:
+                assert _bits(facts.heading) == _bits(lane.heading_at(s))
+            assert (s > facts.end_s) == lane.after_end(position)
+            on = abs(lat) <= facts.half_width and facts.low <= s < facts.high
+            assert on == lane.on_lane(position, s, lat, margin=1), (lane, s, lat)
+
+
 # --------------------------------------------------------------------------- lanes
 
 

@@ -5,7 +5,7 @@ IDM/MOBIL decision asks the road for its neighbours, which projects every other 
 onto the lane (O(N²) lane projections per simulation step), and its scalar maths goes
 through numpy calls on 0-d and 2-element arrays (an ``np.clip`` of a float costs ~2 µs).
 :class:`FastRoad` and :class:`FastIDMVehicle` compute exactly what ``Road`` and
-``IDMVehicle`` compute, by four means only (docs/sensors.md, 'Fast traffic'):
+``IDMVehicle`` compute, by five means only (docs/sensors.md, 'Fast traffic'):
 
 1. **Memoised lane projections.** Vehicles only move in ``Road.step``; during
    ``Road.act`` every position is fixed, so a vehicle's (longitudinal, lateral)
@@ -34,6 +34,10 @@ through numpy calls on 0-d and 2-element arrays (an ``np.clip`` of a float costs
    distance found (:func:`lane_bound_function`), and breaks ties by graph order, as
    ``np.argmin`` does; the neighbour search uses the same bound to skip lanes a vehicle
    cannot be on.
+5. **No call that provably does nothing or repeats** (:class:`LaneFacts`' per-lane
+   constants; ``change_lane_policy`` only when due; no rear-vehicle search for the IDM,
+   which ignores it; MOBIL's own-lane terms once per decision; no ``handle_collisions``
+   for a pair certainly apart, :func:`_apart`).
 
 Only classes highway-env drives with are replaced, and only on spoofbench's own env
 (:func:`install`, called by :mod:`spoofbench.world.drive` after each reset): its ``Road``
@@ -178,14 +182,21 @@ def _straight_coords(lane: StraightLane) -> Callable[[float, float], Coords]:
     s0, s1 = (float(v) for v in lane.start)
     u0, u1 = (float(v) for v in lane.direction)
     n0, n1 = (float(v) for v in lane.direction_lateral)
-    # Components 0 and ±1 make every product exact: then both dot forms are the plain one.
-    exact = all(v in (0.0, 1.0, -1.0) for v in (u0, u1, n0, n1))
-    dot = _plain_dot2 if exact else _dot2
+    # Components 0 and ±1 make every product exact: then both dot forms are the plain one,
+    # written out here (the same operations as _plain_dot2, without two calls).
+    if all(v in (0.0, 1.0, -1.0) for v in (u0, u1, n0, n1)):
+
+        def exact_coords(x: float, y: float) -> Coords:
+            d0 = x - s0
+            d1 = y - s1
+            return 0.0 + ((0.0 + d0 * u0) + d1 * u1), 0.0 + ((0.0 + d0 * n0) + d1 * n1)
+
+        return exact_coords
 
     def coords(x: float, y: float) -> Coords:
         d0 = x - s0
         d1 = y - s1
-        return dot(d0, d1, u0, u1), dot(d0, d1, n0, n1)
+        return _dot2(d0, d1, u0, u1), _dot2(d0, d1, n0, n1)
 
     return coords
 
@@ -278,6 +289,14 @@ def lane_bound_function(lane: AbstractLane) -> Callable[[float, float], float] |
 
 #: The lane classes with a fast projection (the packaged scenarios use only these).
 _KNOWN_LANES = (StraightLane, SineLane, CircularLane)
+_power = np.power
+_arcsin = np.arcsin
+_arctan = np.arctan
+_tan = np.tan
+_sin = np.sin
+_cos = np.cos
+_QUARTER_PI = _PI / 4
+_MINUS_QUARTER_PI = -_PI / 4
 
 
 def _plain_on_lane(lane: AbstractLane) -> bool:
@@ -294,6 +313,34 @@ def _on_lane(lane: AbstractLane, position: np.ndarray, s: float, lat: float, mar
     )
 
 
+class LaneFacts:
+    """A lane's constants that the per-step loops read, taken once per reset (the network
+    is fixed by then): the very values highway-env derives from the lane's attributes on
+    every call, or None where the lane's class computes them its own way."""
+
+    __slots__ = ("end_s", "half_width", "heading", "high", "lane", "length", "low")
+
+    def __init__(self, lane: AbstractLane) -> None:
+        kind = type(lane)
+        self.lane = lane
+        #: ``lane.length`` (as a float: the same number, cheaper arithmetic).
+        self.length = float(lane.length)
+        #: ``heading_at(s)`` for every s: a StraightLane's one heading; else None.
+        self.heading = float(lane.heading) if kind is StraightLane else None
+        #: ``after_end``'s threshold ``length − VEHICLE_LENGTH / 2``, if it is AbstractLane's.
+        self.end_s: Any = None
+        if kind.after_end is AbstractLane.after_end:
+            self.end_s = lane.length - lane.VEHICLE_LENGTH / 2
+        #: ``on_lane(margin=1)``'s limits, |lateral| ≤ width / 2 + 1 and low ≤ s < high, for
+        #: the known lane classes (a constant ``width_at``) that keep AbstractLane's on_lane.
+        self.half_width: Any = None
+        self.low = self.high = 0.0
+        if kind in _KNOWN_LANES and _plain_on_lane(lane):
+            self.half_width = lane.width / 2 + 1
+            self.low = -lane.VEHICLE_LENGTH
+            self.high = lane.length + lane.VEHICLE_LENGTH
+
+
 # --------------------------------------------------------------------------- the road
 
 
@@ -306,7 +353,7 @@ class FastRoad(Road):
     """
 
     _in_act: bool = False
-    _lane_table: list[tuple[LaneIndex, AbstractLane, Callable[..., Coords], Any]] | None = None
+    _lane_table: list[tuple[LaneIndex, AbstractLane, Any, Any, LaneFacts]] | None = None
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -317,13 +364,15 @@ class FastRoad(Road):
         the memos."""
         self._lanes: dict[Any, AbstractLane] = {}
         self._coords_fn: dict[AbstractLane, Callable[[float, float], Coords]] = {}
+        self._facts: dict[AbstractLane, LaneFacts] = {}
+        self._facts_at: dict[Any, LaneFacts] = {}
         table = []
         graph = self.network.graph if self.network is not None else {}
         for _from, to_dict in graph.items():
             for _to, lanes in to_dict.items():
                 for _id, lane in enumerate(lanes):
                     fn, bound = self.coords_function(lane), lane_bound_function(lane)
-                    table.append(((_from, _to, _id), lane, fn, bound))
+                    table.append(((_from, _to, _id), lane, fn, bound, self.facts(lane)))
         # The closest-lane search in graph order, as RoadNetwork.get_closest_lane_index
         # does it; only over lane classes whose distance the fast search repeats exactly.
         exact = all(type(entry[1]) in _KNOWN_LANES for entry in table)
@@ -332,19 +381,23 @@ class FastRoad(Road):
         self._offsets: dict[tuple[Any, bool], list[tuple[AbstractLane, Any]]] = {}
         self._reaches: dict[AbstractLane, tuple[Any, float]] = {}
         self._other_coords: dict[int, dict[AbstractLane, Coords]] = {}
-        self._entries: dict[Any, list[tuple[RoadObject, float]]] = {}
+        self._entries: dict[Any, tuple[AbstractLane, list[tuple[RoadObject, float]]]] = {}
+        self._search: dict[Any, list[tuple[Any, ...]]] = {}
         self._in_act = False
 
     #: The memos and tables that prepare_fast builds (not pickled: they hold closures).
     _MEMOS = (
         "_lanes",
         "_coords_fn",
+        "_facts",
+        "_facts_at",
         "_lane_table",
         "_lane_position",
         "_offsets",
         "_reaches",
         "_other_coords",
         "_entries",
+        "_search",
         "_in_act",
     )
 
@@ -362,6 +415,20 @@ class FastRoad(Road):
         if lane is None:
             lane = self._lanes[index] = self.network.get_lane(index)
         return lane
+
+    def facts(self, lane: AbstractLane) -> LaneFacts:
+        """The lane's :class:`LaneFacts`, memoised."""
+        found = self._facts.get(lane)
+        if found is None:
+            found = self._facts[lane] = LaneFacts(lane)
+        return found
+
+    def facts_at(self, index: Any) -> LaneFacts:
+        """The :class:`LaneFacts` of ``network.get_lane(index)``, memoised by index."""
+        found = self._facts_at.get(index)
+        if found is None:
+            found = self._facts_at[index] = self.facts(self.lane(index))
+        return found
 
     def coords_function(self, lane: AbstractLane) -> Callable[[float, float], Coords]:
         fn = self._coords_fn.get(lane)
@@ -383,7 +450,9 @@ class FastRoad(Road):
         if not self._in_act:
             x, y = obj.position.tolist()
             return self.coords_function(lane)(x, y)
-        cache = self._cache_of(obj)
+        cache = getattr(obj, "_lane_coords", None)
+        if cache is None:
+            cache = self._cache_of(obj)
         found = cache.get(lane)
         if found is None:
             x, y = obj.position.tolist()
@@ -409,19 +478,37 @@ class FastRoad(Road):
 
     def step(self, dt: float) -> None:
         """``Road.step``, skipping the collision checks that are no-ops by highway-env's
-        own first test (neither object checks collisions); the others run in the same order."""
+        own first tests (neither object checks collisions, or their spheres are certainly
+        apart: :func:`_apart`); the others run in the same order."""
         for vehicle in self.vehicles:
             vehicle.step(dt)
         stock = RoadObject.handle_collisions
         vehicles, objects = self.vehicles, self.objects
         for i, vehicle in enumerate(vehicles):
-            if type(vehicle).handle_collisions is stock and not vehicle.check_collisions:
+            kind = type(vehicle)
+            if kind.handle_collisions is not stock:
+                for other in vehicles[i + 1 :]:
+                    vehicle.handle_collisions(other, dt)
+                for other in objects:
+                    vehicle.handle_collisions(other, dt)
+            elif not vehicle.check_collisions:
                 for other in vehicles[i + 1 :]:
                     if other.check_collisions:
                         vehicle.handle_collisions(other, dt)
                 for other in objects:
                     if other.check_collisions:
                         vehicle.handle_collisions(other, dt)
+            elif kind._is_colliding is FastIDMVehicle._is_colliding and vehicle.collidable:
+                # handle_collisions(other) of a vehicle that checks: it returns at once if
+                # `other` is not collidable, and after the spherical pre-check if apart.
+                x, y = vehicle.position.tolist()
+                diagonal, travel = vehicle.diagonal, vehicle.speed * dt
+                for other in vehicles[i + 1 :]:
+                    if other.collidable and _apart(x, y, diagonal, travel, other):
+                        continue
+                    vehicle.handle_collisions(other, dt)
+                for other in objects:
+                    vehicle.handle_collisions(other, dt)
             else:
                 for other in vehicles[i + 1 :]:
                     vehicle.handle_collisions(other, dt)
@@ -455,26 +542,37 @@ class FastRoad(Road):
         self._offsets[key] = lanes_offsets
         return lanes_offsets
 
-    def _lane_entries(self, lane_index: LaneIndex, lane: AbstractLane) -> list[tuple[Any, float]]:
-        """Every vehicle and object ``neighbour_vehicles`` would consider on this lane, in
-        road order, with its longitudinal coordinate in the lane's frame (the first search
-        lane it is on wins, as in highway-env). A vehicle whose distance bound
-        (:func:`lane_bound_function`) exceeds what ``on_lane`` allows is not on the lane,
-        and is not projected onto it."""
-        entries = self._entries.get(lane_index)
-        if entries is not None:
-            return entries
-        search = [
-            (search_lane, offset, self._reach(search_lane))
-            for search_lane, offset in self._search_lanes(lane_index, lane)
-        ]
+    def _lane_entries(
+        self, lane_index: LaneIndex
+    ) -> tuple[AbstractLane, list[tuple[RoadObject, float]]]:
+        """The lane at ``lane_index`` and every vehicle and object ``neighbour_vehicles``
+        would consider on it, in road order, with its longitudinal coordinate in the lane's
+        frame (the first search lane it is on wins, as in highway-env). A vehicle whose
+        distance bound (:func:`lane_bound_function`) exceeds what ``on_lane`` allows is
+        not on the lane, and is not projected onto it."""
+        found = self._entries.get(lane_index)
+        if found is not None:
+            return found
+        lane = self.lane(lane_index)
+        key = (lane_index, self.neighbour_vehicles_connected_lanes)
+        search = self._search.get(key)
+        if search is None:
+            search = self._search[key] = [
+                (search_lane, offset, *self._reach(search_lane), *self._on_lane_limits(search_lane))
+                for search_lane, offset in self._search_lanes(lane_index, lane)
+            ]
         entries = []
         for v in self.vehicles + self.objects:
-            if isinstance(v, Landmark):
+            landmark = _IS_LANDMARK.get(v.__class__)
+            if landmark is None:
+                landmark = _is_landmark(v)
+            if landmark:
                 continue
-            cache = self._cache_of(v)
+            cache = getattr(v, "_lane_coords", None)
+            if cache is None:
+                cache = self._cache_of(v)
             here, finite = None, False
-            for search_lane, offset, (bound, reach) in search:
+            for search_lane, offset, bound, reach, half_width, low, high in search:
                 found = cache.get(search_lane)
                 if found is None:
                     if here is None:
@@ -484,12 +582,20 @@ class FastRoad(Road):
                         continue
                     found = cache[search_lane] = self.coords_function(search_lane)(*here)
                 s_v, lat_v = found
-                if not _on_lane(search_lane, v.position, s_v, lat_v, 1):
+                if half_width is not None:  # on_lane(margin=1), written out
+                    if not (abs(lat_v) <= half_width and low <= s_v < high):
+                        continue
+                elif not _on_lane(search_lane, v.position, s_v, lat_v, 1):
                     continue
                 entries.append((v, s_v + offset))
                 break
-        self._entries[lane_index] = entries
-        return entries
+        found = self._entries[lane_index] = (lane, entries)
+        return found
+
+    def _on_lane_limits(self, lane: AbstractLane) -> tuple[Any, float, float]:
+        """``LaneFacts``' limits of ``on_lane(margin=1)``: (half width + 1, low, high)."""
+        facts = self.facts(lane)
+        return facts.half_width, facts.low, facts.high
 
     def _reach(self, lane: AbstractLane) -> tuple[Any, float]:
         """A lane's distance bound and the most that ``on_lane(margin=1)`` allows of it:
@@ -511,11 +617,12 @@ class FastRoad(Road):
             return None, None
         if not self._in_act or lane_index[2] is None:
             return super().neighbour_vehicles(vehicle, lane_index)
-        lane = self.lane(lane_index)
+        found = self._entries.get(lane_index)
+        lane, entries = found if found is not None else self._lane_entries(lane_index)
         s = self.coords(lane, vehicle)[0]
         s_front = s_rear = None
         v_front = v_rear = None
-        for v, s_v in self._lane_entries(lane_index, lane):
+        for v, s_v in entries:
             if v is vehicle:
                 continue
             if s <= s_v and (s_front is None or s_v <= s_front):
@@ -526,6 +633,36 @@ class FastRoad(Road):
                 v_rear = v
         return v_front, v_rear
 
+    def front_vehicle(self, vehicle: Any, lane_index: LaneIndex | None = None) -> Any:
+        """``neighbour_vehicles(vehicle, lane_index)[0]``: the IDM in ``act`` reads only
+        the front vehicle, so the rear one is not searched for."""
+        lane_index = lane_index or vehicle.lane_index
+        if not self._in_act or not lane_index or lane_index[2] is None:
+            return self.neighbour_vehicles(vehicle, lane_index)[0]
+        found = self._entries.get(lane_index)
+        lane, entries = found if found is not None else self._lane_entries(lane_index)
+        s = self.coords(lane, vehicle)[0]
+        s_front = v_front = None
+        for v, s_v in entries:
+            if s <= s_v and (s_front is None or s_v <= s_front) and v is not vehicle:
+                s_front = s_v
+                v_front = v
+        return v_front
+
+
+def _apart(x: float, y: float, diagonal: float, travel: float, other: Any) -> bool:
+    """Whether ``_is_colliding``'s spherical pre-check of a vehicle at (x, y) certainly
+    finds ``other`` apart: ``norm2(d) > (diagonal + other.diagonal) / 2 + travel``, decided
+    on the plain-arithmetic norm (within a few ulps of norm2) with a margin 10⁶ times
+    wider. A NaN or infinite distance is never called apart: such pairs, and every pair
+    this cannot decide, go through highway-env's check."""
+    ox, oy = other.position.tolist()
+    dx = ox - x
+    dy = oy - y
+    distance = math.sqrt(dx * dx + dy * dy)
+    reach = (diagonal + other.diagonal) / 2 + travel
+    return distance - reach > 1e-9 * (distance + abs(reach)) and distance < _HUGE
+
 
 # --------------------------------------------------------------------------- the vehicles
 
@@ -533,6 +670,7 @@ class FastRoad(Road):
 _IS_VEHICLE: dict[type, bool] = {}
 _IS_FAST: dict[type, bool] = {}
 _IS_CONTROLLED: dict[type, bool] = {}
+_IS_LANDMARK: dict[type, bool] = {}
 
 
 def _is_vehicle(obj: Any) -> bool:
@@ -553,6 +691,15 @@ def _is_controlled(obj: Any) -> bool:
     return found
 
 
+def _is_landmark(obj: Any) -> bool:
+    """``isinstance(obj, Landmark)``, remembered per class."""
+    kind = type(obj)
+    found = _IS_LANDMARK.get(kind)
+    if found is None:
+        found = _IS_LANDMARK[kind] = isinstance(obj, Landmark)
+    return found
+
+
 def _is_fast(obj: Any) -> bool:
     """``isinstance(obj, FastIDMVehicle)``, remembered per class."""
     kind = type(obj)
@@ -562,26 +709,22 @@ def _is_fast(obj: Any) -> bool:
     return found
 
 
-def _direction(v: Any) -> tuple[Any, Any]:
-    """``v.direction`` as two floats; a fast vehicle keeps it until its heading changes."""
+def _motion(v: Any) -> tuple[Any, Any, Any, Any]:
+    """``(*v.direction, *v.velocity)`` as four Python floats: (cos ψ, sin ψ, v cos ψ,
+    v sin ψ), the same numbers (the dot product's many operations run ~3× faster on
+    floats than on numpy scalars). A fast vehicle keeps them until its heading or speed
+    is another object (the memo holds the old ones, so their ids cannot be reused)."""
     if _is_fast(v):
-        heading = v.heading
-        if v._direction_of is heading:
-            return v._direction
-        found = v._direction = (np.cos(heading), np.sin(heading))
-        v._direction_of = heading
+        heading, speed = v.heading, v.speed
+        if v._motion_heading is heading and v._motion_speed is speed:
+            return v._motion
+        c, s = float(_cos(heading)), float(_sin(heading))
+        found = v._motion = (c, s, float(speed * c), float(speed * s))
+        v._motion_heading, v._motion_speed = heading, speed
         return found
     d0, d1 = v.direction.tolist()
-    return d0, d1
-
-
-def _velocity(v: Any) -> tuple[Any, Any]:
-    """``v.velocity`` (speed × direction) as two floats."""
-    if _is_fast(v):
-        c, s = _direction(v)
-        return v.speed * c, v.speed * s
     w0, w1 = v.velocity.tolist()
-    return w0, w1
+    return d0, d1, w0, w1
 
 
 class FastIDMVehicle(IDMVehicle):
@@ -591,14 +734,18 @@ class FastIDMVehicle(IDMVehicle):
     ``change_lane_policy``, ``lane_distance_to`` and the collision pre-check. The rare
     branches (``mobil``, the next lane at a lane's end) are highway-env's own code, which
     calls the fast methods. A subclass must not override ``direction`` or ``velocity``
-    (the IDM reads them from the heading and speed)."""
+    (the IDM reads them from the heading and speed), and its ``acceleration`` gets no
+    ``rear_vehicle`` from ``act`` (highway-env's IDM ignores it)."""
 
     #: Lane → coordinates at ``_coords_at`` (the position after the last step); None on a
     #: road that is not a :class:`FastRoad`.
     _lane_coords: dict[AbstractLane, Coords] | None = None
     _coords_at: list[float] | None = None
-    _direction_of: Any = None
-    _direction: tuple[Any, Any] = (0.0, 0.0)
+    #: The own lane's MOBIL terms of the decision under way in ``act`` (see ``mobil``).
+    _own_lane_terms: dict[str, Any] | None = None
+    _motion_heading: Any = None
+    _motion_speed: Any = None
+    _motion: tuple[Any, Any, Any, Any] = (0.0, 0.0, 0.0, 0.0)
     #: The closest-lane search prunes with bounds on networks of more lanes than this; on
     #: fewer, every lane is computed (and memoised for the act phase) more cheaply.
     PRUNE_ABOVE_LANES = 8
@@ -607,13 +754,35 @@ class FastIDMVehicle(IDMVehicle):
         """Start with empty memos (called by :func:`install` on every fast vehicle)."""
         self._lane_coords = {} if isinstance(self.road, FastRoad) else None
         self._coords_at = None
-        self._direction_of = None
+        self._motion_heading = self._motion_speed = None
 
     def _coords(self, lane: AbstractLane, obj: RoadObject) -> Coords:
         road = self.road
         if road.__class__ is FastRoad:
             return road.coords(lane, obj)
         return lane.local_coordinates(obj.position)
+
+    def _own_coords(self, lane: AbstractLane) -> Coords:
+        """``lane.local_coordinates(self.position)``, from the act phase's memo if any."""
+        road = self.road
+        if road.__class__ is FastRoad:
+            cache = self._lane_coords
+            if road._in_act and cache is not None:
+                found = cache.get(lane)
+                if found is None:
+                    x, y = self.position.tolist()
+                    found = cache[lane] = road.coords_function(lane)(x, y)
+                return found
+            return road.coords(lane, self)
+        return lane.local_coordinates(self.position)
+
+    def _facts(self, index: Any) -> LaneFacts:
+        """The :class:`LaneFacts` of the lane at ``index``."""
+        road = self.road
+        if road.__class__ is FastRoad:
+            found = road._facts_at.get(index)
+            return found if found is not None else road.facts_at(index)
+        return LaneFacts(road.network.get_lane(index))
 
     def _lane(self, index: Any) -> AbstractLane:
         road = self.road
@@ -624,39 +793,56 @@ class FastIDMVehicle(IDMVehicle):
     # ------------------------------------------------------------------ decisions (act)
 
     def act(self, action: dict | str | None = None) -> None:
-        """``IDMVehicle.act`` (``np.clip`` of floats as min/max)."""
+        """``IDMVehicle.act`` (``np.clip`` of floats as min/max): the same calls in the same
+        order, less those that provably do nothing (``change_lane_policy`` between its
+        decisions, the rear-vehicle search that the IDM ignores)."""
         if self.crashed:
             return
-        action = {}
         # Lateral: MOBIL
         self.follow_road()
-        if self.enable_lane_change:
-            self.change_lane_policy()
-        action["steering"] = self.steering_control(self.target_lane_index)
-        action["steering"] = _clip(
-            action["steering"], -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE
-        )
+        terms: dict[str, Any] = {}
+        if self.enable_lane_change and (
+            self.lane_index != self.target_lane_index or self.timer > self.LANE_CHANGE_DELAY
+        ):  # otherwise change_lane_policy returns at once
+            self._own_lane_terms = terms
+            try:
+                self.change_lane_policy()
+            finally:
+                self._own_lane_terms = None
+        limit = self.MAX_STEERING_ANGLE
+        steering = min(max(self.steering_control(self.target_lane_index), -limit), limit)
         # Longitudinal: IDM
-        front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.lane_index)
-        action["acceleration"] = self.acceleration(
-            ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle
-        )
-        if self.lane_index != self.target_lane_index:
-            front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.target_lane_index)
-            target_idm_acceleration = self.acceleration(
-                ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle
-            )
-            action["acceleration"] = min(action["acceleration"], target_idm_acceleration)
-        action["acceleration"] = _clip(action["acceleration"], -self.ACC_MAX, self.ACC_MAX)
-        Vehicle.act(self, action)
+        road = self.road
+        fast = road.__class__ is FastRoad
+        lane_index = self.lane_index
+        acceleration = terms.get("self_a")  # MOBIL's acceleration(self, own front vehicle)
+        if acceleration is None:
+            if fast:
+                front_vehicle = road.front_vehicle(self, lane_index)
+            else:
+                front_vehicle = road.neighbour_vehicles(self, lane_index)[0]
+            acceleration = self.acceleration(self, front_vehicle)
+        target_lane_index = self.target_lane_index
+        if lane_index != target_lane_index:
+            if fast:
+                front_vehicle = road.front_vehicle(self, target_lane_index)
+            else:
+                front_vehicle = road.neighbour_vehicles(self, target_lane_index)[0]
+            acceleration = min(acceleration, self.acceleration(self, front_vehicle))
+        acc_max = self.ACC_MAX
+        # Vehicle.act stores the (non-empty) action
+        self.action = {
+            "steering": steering,
+            "acceleration": min(max(acceleration, -acc_max), acc_max),
+        }
 
     def follow_road(self) -> None:
         """``ControlledVehicle.follow_road`` with the memoised projection."""
-        lane = self._lane(self.target_lane_index)
-        if type(lane).after_end is AbstractLane.after_end:
-            end = self._coords(lane, self)[0] > lane.length - lane.VEHICLE_LENGTH / 2
+        facts = self._facts(self.target_lane_index)
+        if facts.end_s is not None:
+            end = self._own_coords(facts.lane)[0] > facts.end_s
         else:
-            end = lane.after_end(self.position)
+            end = facts.lane.after_end(self.position)
         if end:
             self.target_lane_index = self.road.network.next_lane(
                 self.target_lane_index,
@@ -696,7 +882,7 @@ class FastIDMVehicle(IDMVehicle):
             if type(lane).is_reachable_from is AbstractLane.is_reachable_from:
                 if lane.forbidden:
                     continue
-                longitudinal, lateral = self._coords(lane, self)
+                longitudinal, lateral = self._own_coords(lane)
                 if not (
                     abs(lateral) <= 2 * lane.width_at(longitudinal)
                     and 0 <= longitudinal < lane.length + lane.VEHICLE_LENGTH
@@ -711,53 +897,117 @@ class FastIDMVehicle(IDMVehicle):
             if self.mobil(lane_index):
                 self.target_lane_index = lane_index
 
+    def mobil(self, lane_index: LaneIndex) -> bool:
+        """``IDMVehicle.mobil``: the same tests on the same accelerations, in the same order.
+        Inside ``act`` the own lane's terms (its neighbours and their accelerations, which
+        do not depend on the candidate lane) are computed once per decision, for every
+        candidate lane, and ``act``'s IDM reuses ``self_a``: positions, speeds and targets
+        do not change while a vehicle decides."""
+        road = self.road
+        # Is the maneuver unsafe for the new following vehicle?
+        new_preceding, new_following = road.neighbour_vehicles(self, lane_index)
+        new_following_a = self.acceleration(new_following, new_preceding)
+        new_following_pred_a = self.acceleration(new_following, self)
+        if new_following_pred_a < -self.LANE_CHANGE_MAX_BRAKING_IMPOSED:
+            return False
+        # Do I have a planned route for a specific lane which is safe for me to access?
+        terms = self._own_lane_terms
+        if terms is None:
+            terms = {}
+        if "old" not in terms:
+            terms["old"] = road.neighbour_vehicles(self)
+        old_preceding, old_following = terms["old"]
+        self_pred_a = self.acceleration(self, new_preceding)
+        route = self.route
+        if route and route[0][2] is not None:
+            target = self.target_lane_index[2]
+            wrong_direction = np.sign(lane_index[2] - target) != np.sign(route[0][2] - target)
+            if wrong_direction or self_pred_a < -self.LANE_CHANGE_MAX_BRAKING_IMPOSED:
+                return False  # wrong direction, or unsafe braking required
+        # Is there an acceleration advantage for me and/or my followers to change lane?
+        else:
+            if "self_a" not in terms:
+                terms["self_a"] = self.acceleration(self, old_preceding)
+                terms["old_following_a"] = self.acceleration(old_following, self)
+                terms["old_following_pred_a"] = self.acceleration(old_following, old_preceding)
+            jerk = (
+                self_pred_a
+                - terms["self_a"]
+                + self.POLITENESS
+                * (
+                    new_following_pred_a
+                    - new_following_a
+                    + terms["old_following_pred_a"]
+                    - terms["old_following_a"]
+                )
+            )
+            if jerk < self.LANE_CHANGE_MIN_ACC_GAIN:
+                return False
+        # All clear, let's go!
+        return True
+
     def steering_control(self, target_lane_index: LaneIndex) -> float:
-        """``ControlledVehicle.steering_control``, the same operations in the same order."""
-        target_lane = self._lane(target_lane_index)
-        lane_coords = self._coords(target_lane, self)
-        lane_next_coords = lane_coords[0] + self.speed * self.TAU_PURSUIT
-        lane_future_heading = target_lane.heading_at(lane_next_coords)
-        # Lateral position control
-        lateral_speed_command = -self.KP_LATERAL * lane_coords[1]
-        # Lateral speed to heading
+        """``ControlledVehicle.steering_control``, the same operations in the same order
+        (a straight lane's heading is one number, wherever it is asked)."""
+        facts = self._facts(target_lane_index)
+        target_lane = facts.lane
+        longitudinal, lateral = self._own_coords(target_lane)
         speed = self.speed
+        lane_future_heading = facts.heading
+        if lane_future_heading is None:
+            lane_future_heading = target_lane.heading_at(longitudinal + speed * self.TAU_PURSUIT)
+        # Lateral position control
+        lateral_speed_command = -self.KP_LATERAL * lateral
+        # Lateral speed to heading
         not_zero_speed = speed if abs(speed) > 1e-2 else (1e-2 if speed >= 0 else -1e-2)
-        heading_command = np.arcsin(min(max(lateral_speed_command / not_zero_speed, -1.0), 1.0))
-        heading_ref = lane_future_heading + min(max(heading_command, -_PI / 4), _PI / 4)
+        heading_command = _arcsin(min(max(lateral_speed_command / not_zero_speed, -1.0), 1.0))
+        heading_ref = lane_future_heading + min(
+            max(heading_command, _MINUS_QUARTER_PI), _QUARTER_PI
+        )
         # Heading control
         heading_rate_command = self.KP_HEADING * (
             ((heading_ref - self.heading + _PI) % _TWO_PI) - _PI
         )
         # Heading rate to steering angle
-        slip_angle = np.arcsin(
+        slip_angle = _arcsin(
             min(max(self.LENGTH / 2 / not_zero_speed * heading_rate_command, -1.0), 1.0)
         )
-        steering_angle = np.arctan(2 * np.tan(slip_angle))
+        steering_angle = _arctan(2 * _tan(slip_angle))
         limit = self.MAX_STEERING_ANGLE
         return float(min(max(steering_angle, -limit), limit))
 
     def acceleration(
         self, ego_vehicle: Any, front_vehicle: Any = None, rear_vehicle: Any = None
     ) -> float:
-        """``IDMVehicle.acceleration`` (numpy's power, as highway-env calls it)."""
+        """``IDMVehicle.acceleration`` (numpy's power, as highway-env calls it: an integer
+        exponent is converted to the float it equals before numpy's float loop runs), with
+        ``desired_gap`` written out unless a subclass overrides it."""
         if not ego_vehicle or not _is_vehicle(ego_vehicle):
             return 0
         ego_target_speed = getattr(ego_vehicle, "target_speed", 0)
-        if ego_vehicle.lane and ego_vehicle.lane.speed_limit is not None:
-            ego_target_speed = _clip(ego_target_speed, 0, ego_vehicle.lane.speed_limit)
-        acceleration = self.COMFORT_ACC_MAX * (
-            1
-            - np.power(
-                max(ego_vehicle.speed, 0) / abs(_not_zero(ego_target_speed)),
-                self.DELTA,
-            )
-        )
-        if front_vehicle:
-            d = ego_vehicle.lane_distance_to(front_vehicle)
-            acceleration -= self.COMFORT_ACC_MAX * np.power(
-                self.desired_gap(ego_vehicle, front_vehicle) / _not_zero(d), 2
-            )
-        return acceleration
+        lane = ego_vehicle.lane
+        if lane and lane.speed_limit is not None:
+            ego_target_speed = min(max(ego_target_speed, 0), lane.speed_limit)
+        if not abs(ego_target_speed) > 1e-2:  # utils.not_zero
+            ego_target_speed = 1e-2 if ego_target_speed >= 0 else -1e-2
+        comfort = self.COMFORT_ACC_MAX
+        speed = ego_vehicle.speed
+        acceleration = comfort * (1 - _power(max(speed, 0) / abs(ego_target_speed), self.DELTA))
+        if not front_vehicle:
+            return acceleration
+        d = ego_vehicle.lane_distance_to(front_vehicle)
+        if not abs(d) > 1e-2:  # utils.not_zero
+            d = 1e-2 if d >= 0 else -1e-2
+        if self.__class__.desired_gap is not _FAST_DESIRED_GAP:
+            gap = self.desired_gap(ego_vehicle, front_vehicle)
+        else:  # desired_gap(ego_vehicle, front_vehicle, projected=True)
+            c, s, e0, e1 = _motion(ego_vehicle)
+            f0, f1 = _motion(front_vehicle)[2:]
+            dv = _dot2(e0 - f0, e1 - f1, c, s)
+            ab = -comfort * self.COMFORT_ACC_MIN
+            root = math.sqrt(ab) if ab >= 0 else np.sqrt(ab)
+            gap = self.DISTANCE_WANTED + speed * self.TIME_WANTED + speed * dv / (2 * root)
+        return acceleration - comfort * _power(gap / d, 2.0)
 
     def desired_gap(
         self, ego_vehicle: Any, front_vehicle: Any = None, projected: bool = True
@@ -766,15 +1016,15 @@ class FastIDMVehicle(IDMVehicle):
         d0 = self.DISTANCE_WANTED
         tau = self.TIME_WANTED
         ab = -self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN
+        speed = ego_vehicle.speed
         if projected:
-            e0, e1 = _velocity(ego_vehicle)
-            f0, f1 = _velocity(front_vehicle)
-            c, s = _direction(ego_vehicle)
+            c, s, e0, e1 = _motion(ego_vehicle)
+            f0, f1 = _motion(front_vehicle)[2:]
             dv = _dot2(e0 - f0, e1 - f1, c, s)
         else:
-            dv = ego_vehicle.speed - front_vehicle.speed
+            dv = speed - front_vehicle.speed
         root = math.sqrt(ab) if ab >= 0 else np.sqrt(ab)
-        return d0 + ego_vehicle.speed * tau + ego_vehicle.speed * dv / (2 * root)
+        return d0 + speed * tau + speed * dv / (2 * root)
 
     def lane_distance_to(self, other: Any, lane: AbstractLane | None = None) -> float:
         """``RoadObject.lane_distance_to`` with the memoised projections."""
@@ -783,29 +1033,47 @@ class FastIDMVehicle(IDMVehicle):
         if not lane:
             assert self.lane is not None
             lane = self.lane
-        return self._coords(lane, other)[0] - self._coords(lane, self)[0]
+        road = self.road
+        if road.__class__ is FastRoad:
+            return road.coords(lane, other)[0] - road.coords(lane, self)[0]
+        return lane.local_coordinates(other.position)[0] - lane.local_coordinates(self.position)[0]
 
     # ------------------------------------------------------------------ dynamics (step)
 
     def step(self, dt: float) -> None:
-        """``IDMVehicle.step`` and ``Vehicle.step``: the kinematic bicycle on floats."""
+        """``IDMVehicle.step`` and ``Vehicle.step``: ``clip_actions`` (written out unless a
+        subclass overrides it) and the kinematic bicycle on floats."""
         self.timer += dt
-        self.clip_actions()
-        delta_f = self.action["steering"]
-        beta = np.arctan(1 / 2 * np.tan(delta_f))
+        action = self.action
         speed = self.speed
+        if self.__class__.clip_actions is not _STOCK_CLIP_ACTIONS:
+            self.clip_actions()
+            action = self.action
+            steering, acceleration = action["steering"], action["acceleration"]
+        else:  # Vehicle.clip_actions
+            if self.crashed:
+                action["steering"] = 0
+                action["acceleration"] = -1.0 * speed
+            steering = action["steering"] = float(action["steering"])
+            acceleration = float(action["acceleration"])
+            if speed > self.MAX_SPEED:
+                acceleration = min(acceleration, 1.0 * (self.MAX_SPEED - speed))
+            elif speed < self.MIN_SPEED:
+                acceleration = max(acceleration, 1.0 * (self.MIN_SPEED - speed))
+            action["acceleration"] = acceleration
+        beta = _arctan(1 / 2 * _tan(steering))
         heading = self.heading
         # Vehicle.step: position += (speed * [cos, sin](heading + beta)) * dt
         position = self.position
         x, y = position.tolist()
-        position[0] = x + speed * np.cos(heading + beta) * dt
-        position[1] = y + speed * np.sin(heading + beta) * dt
+        position[0] = x + speed * _cos(heading + beta) * dt
+        position[1] = y + speed * _sin(heading + beta) * dt
         if self.impact is not None:
             self.position += self.impact
             self.crashed = True
             self.impact = None
-        self.heading = heading + speed * np.sin(beta) / (self.LENGTH / 2) * dt
-        self.speed = speed + self.action["acceleration"] * dt
+        self.heading = heading + speed * _sin(beta) / (self.LENGTH / 2) * dt
+        self.speed = speed + acceleration * dt
         self.on_state_update()
 
     def on_state_update(self) -> None:
@@ -839,25 +1107,28 @@ class FastIDMVehicle(IDMVehicle):
         if road.record_history:
             self.history.appendleft(self.create_from(self))
 
-    def _lane_distance(
-        self, lane: AbstractLane, fn: Callable[[float, float], Coords], x: float, y: float
-    ) -> tuple[Coords, Any]:
-        """``lane.local_coordinates`` and ``lane.distance_with_heading`` (weight 1)."""
-        s, r = found = fn(x, y)
-        angle = abs(_wrap_to_pi(self.heading - lane.heading_at(s)))
-        return found, abs(r) + max(s - lane.length, 0) + max(0 - s, 0) + 1.0 * angle
+    def _lane_distance(self, facts: LaneFacts, s: float, r: float) -> Any:
+        """``lane.distance_with_heading`` (weight 1) from the lane's coordinates (s, r)."""
+        lane_heading = facts.heading
+        if lane_heading is None:
+            lane_heading = facts.lane.heading_at(s)
+        angle = abs(((self.heading - lane_heading + _PI) % _TWO_PI) - _PI)  # wrap_to_pi
+        over, under = s - facts.length, 0 - s  # max(x, 0): x unless 0 > x
+        return abs(r) + (0 if over < 0 else over) + (0 if under < 0 else under) + 1.0 * angle
 
     def _closest_lane(
         self, table: list[Any], first: int, x: float, y: float, coords: dict[AbstractLane, Coords]
     ) -> tuple[LaneIndex, AbstractLane] | None:
         """The pruned search; None if a distance is NaN (then only graph order decides)."""
-        index, lane, fn, _ = table[first]
-        coords[lane], best_distance = self._lane_distance(lane, fn, x, y)
+        index, lane, fn, _, facts = table[first]
+        s, r = coords[lane] = fn(x, y)
+        best_distance = self._lane_distance(facts, s, r)
         best, best_position = (index, lane), first
-        for position, (index, lane, fn, bound) in enumerate(table):
+        for position, (index, lane, fn, bound, facts) in enumerate(table):
             if position == first or (bound is not None and bound(x, y) > best_distance):
                 continue
-            coords[lane], distance = self._lane_distance(lane, fn, x, y)
+            s, r = coords[lane] = fn(x, y)
+            distance = self._lane_distance(facts, s, r)
             if distance < best_distance or (distance == best_distance and position < best_position):
                 best, best_distance, best_position = (index, lane), distance, position
             elif distance != distance:
@@ -867,10 +1138,20 @@ class FastIDMVehicle(IDMVehicle):
     def _closest_lane_in_order(
         self, table: list[Any], x: float, y: float, coords: dict[AbstractLane, Coords]
     ) -> tuple[LaneIndex, AbstractLane]:
-        """Every lane in graph order: the first minimum, or the first NaN (np.argmin)."""
+        """Every lane in graph order: the first minimum, or the first NaN (np.argmin).
+        ``_lane_distance`` is written out: this runs for every car after every step."""
         best = best_distance = None
-        for index, lane, fn, _ in table:
-            coords[lane], distance = self._lane_distance(lane, fn, x, y)
+        heading = float(self.heading)  # the same number; float arithmetic is cheaper
+        for index, lane, fn, _, facts in table:
+            s, r = coords[lane] = fn(x, y)
+            lane_heading = facts.heading
+            if lane_heading is None:
+                lane_heading = lane.heading_at(s)
+            angle = abs(((heading - lane_heading + _PI) % _TWO_PI) - _PI)
+            over, under = s - facts.length, 0 - s
+            distance = (
+                abs(r) + (0 if over < 0 else over) + (0 if under < 0 else under) + 1.0 * angle
+            )
             first_nan = distance != distance and best_distance == best_distance
             if best is None or distance < best_distance or first_nan:
                 best, best_distance = (index, lane), distance
@@ -884,6 +1165,10 @@ class FastIDMVehicle(IDMVehicle):
         if norm2(ox - x, oy - y) > (self.diagonal + other.diagonal) / 2 + self.speed * dt:
             return False, False, np.zeros(2)
         return super()._is_colliding(other, dt)
+
+
+_STOCK_CLIP_ACTIONS = Vehicle.clip_actions
+_FAST_DESIRED_GAP = FastIDMVehicle.desired_gap
 
 
 def install(env: Any) -> bool:
@@ -906,4 +1191,11 @@ def install(env: Any) -> bool:
     return True
 
 
-__all__ = ["DOT_FLAVOUR", "FastIDMVehicle", "FastRoad", "install", "lane_coords_function"]
+__all__ = [
+    "DOT_FLAVOUR",
+    "FastIDMVehicle",
+    "FastRoad",
+    "LaneFacts",
+    "install",
+    "lane_coords_function",
+]
