@@ -7,6 +7,7 @@ a private cache, and every catalog test reads from that cache.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -254,6 +255,43 @@ def test_same_seed_is_bit_identical_and_other_seeds_differ(tiny):
     a, b, c = simulate(tiny, 7), simulate(tiny, 7), simulate(tiny, 8)
     assert a.to_numpy().tobytes() == b.to_numpy().tobytes()
     assert not np.array_equal(a[["true_e", "true_n"]], c[["true_e", "true_n"]])
+
+
+def test_a_drive_on_a_reused_env_is_the_drive_on_a_new_one(tiny, monkeypatch):
+    """A closed drive leaves its env for the next drive of the same config; that drive
+    is bit for bit the drive on a new env, after any earlier drive (another seed, a
+    reference drive, another env id). An env whose config was changed is not reused."""
+    from spoofbench.world import drive as world_drive
+
+    roundabout = dataclasses.replace(load_scenario("roundabout"), duration_s=3.0)
+    made = []
+    make = world_drive.gym.make
+    monkeypatch.setattr(world_drive.gym, "make", lambda *a, **k: made.append(a[0]) or make(*a, **k))
+
+    def fresh(scenario, seed, reference=False):
+        world_drive._SPARE_ENVS.envs = {}
+        return simulate(scenario, seed, reference=reference).to_numpy().tobytes()
+
+    want = {(sc.name, seed): fresh(sc, seed) for sc in (tiny, roundabout) for seed in (4, 5)}
+    world_drive._SPARE_ENVS.envs = {}
+    made.clear()
+    for scenario, seed, reference in [
+        (tiny, 5, False),
+        (tiny, 4, True),
+        (roundabout, 4, False),
+        (tiny, 4, False),
+        (roundabout, 5, False),
+        (tiny, 5, False),
+    ]:
+        got = simulate(scenario, seed, reference=reference).to_numpy().tobytes()
+        assert got == want[(scenario.name, seed)], (scenario.name, seed, reference)
+    assert made == ["highway-v0", "roundabout-generic-v1"]  # one env per config
+    drive = Drive(tiny, 4)
+    drive.reset()
+    drive.env.config["vehicles_count"] = 1
+    drive.close()
+    assert simulate(tiny, 4).to_numpy().tobytes() == want[("tiny", 4)]
+    assert made[-1] == "highway-v0"  # the changed env was dropped, a new one made
 
 
 def test_ego_replaces_the_controlled_vehicle_and_is_stepped_once_per_sim_step(

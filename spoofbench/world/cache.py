@@ -122,12 +122,25 @@ def load_trajectories(
                 frames[seed] = _build(scenario, seed, root)
                 bar.update()
         else:
+            _preload_simulator()
             with ProcessPoolExecutor(max_workers=n_workers) as pool:
                 futures = {pool.submit(_build, scenario, seed, root): seed for seed in missing}
                 for future in as_completed(futures):
                     frames[futures[future]] = future.result()
                     bar.update()
     return [frames[seed] for seed in seeds]
+
+
+def _preload_simulator() -> None:
+    """Import highway-env and the fast traffic classes here, before the pool starts: its
+    workers fork from this process and share what it has imported, where each would
+    otherwise spend ~1 s of CPU importing them (matplotlib included). The wall time is
+    the same on an idle machine (the workers' imports run side by side); on a shared one
+    it is a second of CPU less per extra worker. Under a start method that does not fork
+    it changes nothing."""
+    import highway_env  # noqa: F401
+
+    from spoofbench.world import ego, traffic  # noqa: F401
 
 
 def _build(scenario: Scenario, seed: int, cache_dir: str | Path | None) -> pd.DataFrame:

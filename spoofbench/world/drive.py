@@ -19,6 +19,9 @@ them, and the default ``Kinematics`` observation costs about twice the physics. 
 reset the road and its IDM cars become :mod:`spoofbench.world.traffic`'s fast classes,
 which compute highway-env's arithmetic bit for bit in a fraction of the time;
 ``reference=True`` keeps highway-env's own classes (the reference they are tested against).
+A closed drive leaves its env to the next drive of the same env id and config in its
+thread: a reset rebuilds the road and vehicles from the seed, and ``gym.make`` costs
+~10 ms a drive (docs/sensors.md, 'Fast traffic').
 
 **Truth rows** (:data:`TRAJ_COLUMNS`) come at ``policy_hz``, ``t`` from 0. East = x, north = y,
 heading wrapped to (−π, π]. Steering δ and longitudinal acceleration are the commands the
@@ -29,7 +32,9 @@ ego applied over the last simulation step; yaw rate is the kinematic bicycle's
 from __future__ import annotations
 
 import copy
+import json
 import math
+import threading
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
@@ -60,6 +65,48 @@ TRAJ_COLUMNS: tuple[str, ...] = (
 )
 #: Salt that separates the ego's speed-plan random stream from any other stream of `seed`.
 _EGO_STREAM_SALT = 0x5B0E60
+
+
+#: highway-env envs that closed drives left, for the next drive of the same env id and
+#: config in this thread (see :func:`_take_env`).
+_SPARE_ENVS = threading.local()
+
+
+def _env_key(env_id: str, config: dict[str, Any]) -> str:
+    return json.dumps([env_id, config], sort_keys=True, default=repr)
+
+
+def _take_env(env_id: str, config: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
+    """An unwrapped ``gym.make(env_id, config=config)`` and a copy of its resolved config:
+    a spare one that a closed drive left in this thread, if its config is unchanged, else
+    a new one.
+
+    ``env.reset(seed=s)`` reseeds the env and rebuilds its road, vehicles and spaces from
+    its config and that seed alone, so a drive on a reused env is the drive on a new one,
+    bit for bit (``tests/test_world.py``); making one costs ~10 ms, 2 % of a drive.
+    """
+    spare = getattr(_SPARE_ENVS, "envs", None)
+    found = spare.pop(_env_key(env_id, config), None) if spare else None
+    if found is not None:
+        env, resolved = found
+        if env.config == resolved:
+            return env, resolved
+        env.close()
+    import highway_env  # noqa: F401  (registers its envs; loaded only to simulate)
+
+    env = gym.make(env_id, config=config, render_mode=None).unwrapped
+    return env, copy.deepcopy(env.config)
+
+
+def _give_back_env(key: str, env: Any, resolved: dict[str, Any]) -> None:
+    """Keep a closed drive's env for this thread's next drive of its key (one per key)."""
+    spare = getattr(_SPARE_ENVS, "envs", None)
+    if spare is None:
+        spare = _SPARE_ENVS.envs = {}
+    old = spare.pop(key, None)
+    if old is not None and old[0] is not env:
+        old[0].close()
+    spare[key] = (env, resolved)
 
 
 def _check_seed(seed: Any) -> int:
@@ -111,9 +158,8 @@ class Drive:
         if self._env is None:
             config = copy.deepcopy(self.scenario.env_config)
             config.update(policy_frequency=self.scenario.policy_hz, offscreen_rendering=True)
-            import highway_env  # noqa: F401  (registers its envs; loaded only to simulate)
-
-            self._env = gym.make(self.scenario.env_id, config=config, render_mode=None).unwrapped
+            self._env_key = _env_key(self.scenario.env_id, config)
+            self._env, self._resolved = _take_env(self.scenario.env_id, config)
         self._env.reset(seed=self.seed)
         self._speed_rng = np.random.default_rng([_EGO_STREAM_SALT, self.seed])
         self._ego = self._install_ego(self._draw_speed())
@@ -128,6 +174,10 @@ class Drive:
 
     def step(self) -> dict[str, float]:
         """Advance one policy step (``simulation_frequency / policy_hz`` simulation steps)."""
+        self._advance()
+        return self._row()
+
+    def _advance(self) -> None:
         if self._k < 0:
             raise RuntimeError("call Drive.reset() before Drive.step()")
         if self.done:
@@ -143,12 +193,16 @@ class Drive:
         self._env.steps += self._substeps
         self._env.time += 1.0 / self.scenario.policy_hz
         self._k += 1
-        return self._row()
 
     def close(self) -> None:
+        """End the drive. Its env is kept for this thread's next drive of the same env id
+        (a reset rebuilds it from the seed), unless its config was changed."""
         if self._env is not None:
-            self._env.close()
-            self._env = None
+            env, self._env = self._env, None
+            if env.config == self._resolved:
+                _give_back_env(self._env_key, env, self._resolved)
+            else:
+                env.close()
 
     def _draw_speed(self) -> float:
         return float(self._speed_rng.uniform(*self.scenario.ego["speed_range"]))
@@ -208,6 +262,10 @@ class Drive:
                 )
 
     def _row(self) -> dict[str, float]:
+        return dict(zip(TRAJ_COLUMNS, self._values(), strict=True))
+
+    def _values(self) -> tuple[float, ...]:
+        """The truth row now, in :data:`TRAJ_COLUMNS` order."""
         from spoofbench.world.ego import _wrap_angle
 
         ego = self._ego
@@ -215,48 +273,58 @@ class Drive:
         speed = float(ego.speed)
         beta = math.atan(0.5 * math.tan(steering))
         yaw_rate = speed * math.sin(beta) / (ego.LENGTH / 2)
-        return {
-            "t": self._k / self.scenario.policy_hz,
-            "true_e": float(ego.position[0]),
-            "true_n": float(ego.position[1]),
-            "true_heading": _wrap_angle(float(ego.heading)),
-            "true_speed": speed,
-            "yaw_rate": yaw_rate,
-            "accel_long": float(ego.action["acceleration"]),
-            "accel_lat": speed * yaw_rate,
-            "steering": steering,
-            **_lane_truth(ego),
-            "crashed": float(ego.crashed),
-        }
+        x, y = ego.position.tolist()
+        return (
+            self._k / self.scenario.policy_hz,
+            x,
+            y,
+            _wrap_angle(float(ego.heading)),
+            speed,
+            yaw_rate,
+            float(ego.action["acceleration"]),
+            speed * yaw_rate,
+            steering,
+            *_lane_truth(ego),
+            float(ego.crashed),
+        )
 
 
-def _lane_truth(ego: EgoHabits) -> dict[str, float]:
+def _lane_truth(ego: EgoHabits) -> tuple[float, float, float]:
     """Where the true car is in the lane highway-env assigns it now (``ego.lane``, its
     closest lane, updated after every simulation step): highway-env's own lateral
-    coordinate, width and heading at the car's longitudinal position.
+    coordinate, width and heading at the car's longitudinal position, as
+    (``lane_lateral``, ``lane_width``, ``lane_heading``).
 
     highway-env measures ``lateral`` along the lane's left normal (−sin θ, cos θ) in
     (x, y) = (east, north), the direction of an attack's ``lateral`` offset (checked in
-    tests/test_world.py), so harm can add the two (see :mod:`spoofbench.harm`).
+    tests/test_world.py), so harm can add the two (see :mod:`spoofbench.harm`). On fast
+    traffic the coordinates are the fast road's projection, ``lane.local_coordinates``
+    bit for bit (docs/sensors.md, 'Fast traffic').
     """
     from spoofbench.world.ego import _wrap_angle
+    from spoofbench.world.traffic import FastRoad
 
     lane = ego.lane
-    longitudinal, lateral = lane.local_coordinates(ego.position)
-    return {
-        "lane_lateral": float(lateral),
-        "lane_width": float(lane.width_at(longitudinal)),
-        "lane_heading": _wrap_angle(float(lane.heading_at(longitudinal))),
-    }
+    road = ego.road
+    if road.__class__ is FastRoad:
+        longitudinal, lateral = road.coords(lane, ego)
+    else:
+        longitudinal, lateral = lane.local_coordinates(ego.position)
+    return (
+        float(lateral),
+        float(lane.width_at(longitudinal)),
+        _wrap_angle(float(lane.heading_at(longitudinal))),
+    )
 
 
 def simulate(scenario: Scenario, seed: int, *, reference: bool = False) -> pd.DataFrame:
     """Run one Drive to the end; a crash is recorded in ``crashed``, not raised.
     ``reference=True`` drives highway-env's own classes (bit-identical, and slower)."""
     drive = Drive(scenario, seed, reference=reference)
-    rows = [drive.reset()]
+    drive.reset()
+    rows = [drive._values()]
     while not drive.done:
-        rows.append(drive.step())
+        drive._advance()
+        rows.append(drive._values())
     drive.close()
-    data = np.array([[row[c] for c in TRAJ_COLUMNS] for row in rows], dtype=np.float64)
-    return pd.DataFrame(data, columns=list(TRAJ_COLUMNS))
+    return pd.DataFrame(np.array(rows, dtype=np.float64), columns=list(TRAJ_COLUMNS))
