@@ -7,20 +7,29 @@ trajectory cache builds it) with spoofbench's fast traffic classes and, with
 ``--reference``, with highway-env's own classes, interleaved seed by seed so a
 neighbour's load biases both alike. CPU seconds of this process are printed beside wall
 seconds: on a shared machine they are the steadier figure. With ``--reference`` each pair
-of drives is also compared bit for bit (docs/sensors.md, 'Fast traffic').
+of drives is also compared bit for bit (docs/sensors.md, 'Fast traffic'). ``--pool``
+also times the main job's cold episodes build: ``load_trajectories`` of highway seeds
+0–19 and 10⁶ + 0–79 into a fresh cache on two workers, with the CPU seconds of every
+process (the parent and its workers).
 
     python benchmarks/bench_world.py --reference --seeds 3
+    python benchmarks/bench_world.py --scenario highway --pool
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
+import tempfile
 import time
 
 from bench_liquid import reference_line
 
-from spoofbench.world import load_scenario, scenario_names, simulate
+from spoofbench.world import load_scenario, load_trajectories, scenario_names, simulate
+
+#: The main job's seeds: 20 test episodes and 80 calibration episodes.
+MAIN_JOB_SEEDS = list(range(20)) + [1_000_000 + i for i in range(80)]
 
 
 def timed_drive(scenario, seed: int, reference: bool) -> tuple[float, float, bytes]:
@@ -28,6 +37,23 @@ def timed_drive(scenario, seed: int, reference: bool) -> tuple[float, float, byt
     wall, cpu = time.perf_counter(), time.process_time()
     frame = simulate(scenario, seed, reference=reference)
     return time.perf_counter() - wall, time.process_time() - cpu, frame.to_numpy().tobytes()
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU seconds of this process and its waited-for children."""
+    own, children = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def timed_pool(workers: int = 2) -> tuple[float, float]:
+    """Wall and CPU seconds (all processes) of the main job's cold trajectory build."""
+    with tempfile.TemporaryDirectory() as cache:
+        wall, cpu = time.perf_counter(), _cpu_seconds()
+        load_trajectories(load_scenario("highway"), MAIN_JOB_SEEDS, cache, workers=workers)
+        return time.perf_counter() - wall, _cpu_seconds() - cpu
 
 
 def main() -> None:
@@ -38,8 +64,18 @@ def main() -> None:
     parser.add_argument(
         "--reference", action="store_true", help="also time highway-env's own classes"
     )
+    parser.add_argument(
+        "--pool", action="store_true", help="time the main job's cold build of 100 drives first"
+    )
     args = parser.parse_args()
     print(reference_line())
+    if args.pool:
+        wall, cpu = timed_pool()
+        print(
+            f"main job's 100 highway drives, empty cache, 2 workers: {wall:.1f} s wall, "
+            f"{cpu:.1f} s CPU (all processes)",
+            flush=True,
+        )
     kinds = [("fast", False)] + ([("stock", True)] if args.reference else [])
     print(f"seconds per drive, median of {args.seeds} seeds (wall / CPU of this process):")
     for name in args.scenario or scenario_names():
