@@ -361,16 +361,25 @@ DEPLOYMENT_DETECTORS: tuple[type[LearnedDetector], ...] = tuple(
 LiquidHODetector = DEPLOYMENT_DETECTORS[0]
 LEARNED_DETECTORS: tuple[type[LearnedDetector], ...] = (*DEPLOYMENT_DETECTORS, *PAPER_DETECTORS)
 
-#: Every shipped checkpoint as (detector name, parameters, rate), for both protocols alike:
+#: Every shipped checkpoint as (detector name, parameters, rate). For both protocols alike:
 #: each detector at 10 and 1 Hz, and the quality-blind baselines at 1 Hz (the AV-GPS blind
-#: track; liquid-HO's blind variant is a detector of its own).
-SHIPPED_CHECKPOINTS: tuple[tuple[str, dict[str, str], float], ...] = tuple(
-    case
-    for detectors in (PAPER_DETECTORS, DEPLOYMENT_DETECTORS)
-    for case in (
-        *((cls.name, {}, rate) for rate in (10.0, 1.0) for cls in detectors),
-        *((cls.name, {"inputs": "blind"}, 1.0) for cls in detectors if cls.arch != "liquid-ho"),
-    )
+#: track; liquid-HO's blind variant is a detector of its own). For the deployment protocol
+#: also the ``velocity`` input set at 10 Hz (docs/learned.md, 'The velocity cues'; AV-GPS
+#: records no receiver velocity, so there is none at 1 Hz).
+SHIPPED_CHECKPOINTS: tuple[tuple[str, dict[str, str], float], ...] = (
+    *(
+        case
+        for detectors in (PAPER_DETECTORS, DEPLOYMENT_DETECTORS)
+        for case in (
+            *((cls.name, {}, rate) for rate in (10.0, 1.0) for cls in detectors),
+            *((cls.name, {"inputs": "blind"}, 1.0) for cls in detectors if cls.arch != "liquid-ho"),
+        )
+    ),
+    *(
+        (cls.name, {"inputs": "velocity"}, 10.0)
+        for cls in DEPLOYMENT_DETECTORS
+        if cls.default_inputs == "full"
+    ),
 )
 
 
