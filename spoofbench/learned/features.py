@@ -95,8 +95,8 @@ OBS_FEATURES: dict[str, tuple[tuple[str, ...], Callable[..., Any]]] = {
     "steering": (("steering",), lambda v: v),
     "hdop": (("gnss_hdop",), lambda v: v),
     "sats": (("gnss_sats",), lambda v: v),
-    # The velocity cue (docs/learned.md, 'The velocity cues'): a spoofer whose velocity is consistent
-    # with its offset steps the receiver's velocity away from the wheels' at the onset.
+    # The velocity cue (docs/learned.md, 'The velocity cues'): a spoofer whose velocity is
+    # consistent with its offset steps the receiver's velocity away from the wheels'.
     "vel_res_e": (_VELOCITY_SOURCES, _velocity_residual(0)),
     "vel_res_n": (_VELOCITY_SOURCES, _velocity_residual(1)),
     "vel_res_norm": (_VELOCITY_SOURCES, _velocity_residual_norm),
