@@ -212,6 +212,8 @@ def test_bad_protocol_options_are_one_line_errors(tiny):
         TrainJob("lstm", protocol="deployment", attacked_per_seed=2)
     with pytest.raises(ConfigError, match="--memory stream is the deployment protocol's"):
         TrainJob("lstm", memory="stream")
+    with pytest.raises(ConfigError, match="snapshot-rf classifies one frame and carries no"):
+        TrainJob("snapshot-rf", protocol="deployment", memory="window")
     job = TrainJob("gru", protocol="deployment", hidden=4)
     model = build_model("gru", job.spec, 10, **job.hparams())
     normalizer, scaler = dep.fit_statistics(data, job.spec)
