@@ -667,46 +667,24 @@ def _apart(x: float, y: float, diagonal: float, travel: float, other: Any) -> bo
 # --------------------------------------------------------------------------- the vehicles
 
 
-_IS_VEHICLE: dict[type, bool] = {}
-_IS_FAST: dict[type, bool] = {}
-_IS_CONTROLLED: dict[type, bool] = {}
-_IS_LANDMARK: dict[type, bool] = {}
+def _class_check(base: type) -> tuple[Callable[[Any], bool], dict[type, bool]]:
+    """``isinstance(obj, base)`` remembered per class (an ABC's check is slow), and the
+    memo itself, for a hot loop that reads it inline."""
+    memo: dict[type, bool] = {}
+
+    def check(obj: Any) -> bool:
+        kind = type(obj)
+        found = memo.get(kind)
+        if found is None:
+            found = memo[kind] = isinstance(obj, base)
+        return found
+
+    return check, memo
 
 
-def _is_vehicle(obj: Any) -> bool:
-    """``isinstance(obj, Vehicle)``, remembered per class (an ABC's check is slow)."""
-    kind = type(obj)
-    found = _IS_VEHICLE.get(kind)
-    if found is None:
-        found = _IS_VEHICLE[kind] = isinstance(obj, Vehicle)
-    return found
-
-
-def _is_controlled(obj: Any) -> bool:
-    """``isinstance(obj, ControlledVehicle)``, remembered per class."""
-    kind = type(obj)
-    found = _IS_CONTROLLED.get(kind)
-    if found is None:
-        found = _IS_CONTROLLED[kind] = isinstance(obj, ControlledVehicle)
-    return found
-
-
-def _is_landmark(obj: Any) -> bool:
-    """``isinstance(obj, Landmark)``, remembered per class."""
-    kind = type(obj)
-    found = _IS_LANDMARK.get(kind)
-    if found is None:
-        found = _IS_LANDMARK[kind] = isinstance(obj, Landmark)
-    return found
-
-
-def _is_fast(obj: Any) -> bool:
-    """``isinstance(obj, FastIDMVehicle)``, remembered per class."""
-    kind = type(obj)
-    found = _IS_FAST.get(kind)
-    if found is None:
-        found = _IS_FAST[kind] = isinstance(obj, FastIDMVehicle)
-    return found
+_is_vehicle, _ = _class_check(Vehicle)
+_is_controlled, _ = _class_check(ControlledVehicle)
+_is_landmark, _IS_LANDMARK = _class_check(Landmark)
 
 
 def _motion(v: Any) -> tuple[Any, Any, Any, Any]:
@@ -1165,6 +1143,9 @@ class FastIDMVehicle(IDMVehicle):
         if norm2(ox - x, oy - y) > (self.diagonal + other.diagonal) / 2 + self.speed * dt:
             return False, False, np.zeros(2)
         return super()._is_colliding(other, dt)
+
+
+_is_fast, _ = _class_check(FastIDMVehicle)
 
 
 _STOCK_CLIP_ACTIONS = Vehicle.clip_actions
