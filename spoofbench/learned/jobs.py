@@ -168,6 +168,16 @@ class TrainJob:
             out["memory"] = self.memory or DEFAULT_MEMORY.get(self.arch, "window")
         return out
 
+    def fit_options(self) -> dict[str, Any]:
+        """The optimiser's options, as either protocol's fit takes them."""
+        return {
+            "epochs": self.epochs,
+            "batch_size": self.batch_size,
+            "lr": self.lr,
+            "patience": self.patience,
+            "seed": self.seed,
+        }
+
     def with_options(self, **changes: Any) -> TrainJob:
         return replace(self, **changes)
 
@@ -291,11 +301,7 @@ def train_model(
         model,
         prepared.train,
         prepared.val,
-        epochs=job.epochs,
-        batch_size=job.batch_size,
-        lr=job.lr,
-        patience=job.patience,
-        seed=job.seed,
+        **job.fit_options(),
         progress=progress,
         threads=threads,
     )
@@ -317,17 +323,7 @@ def _train_deployment(
         result = fit_deployment_snapshot(model, data, normalizer, scaler)
     else:
         result = fit_deployment(
-            model,
-            data,
-            normalizer,
-            scaler,
-            epochs=job.epochs,
-            batch_size=job.batch_size,
-            lr=job.lr,
-            patience=job.patience,
-            seed=job.seed,
-            progress=progress,
-            threads=threads,
+            model, data, normalizer, scaler, **job.fit_options(), progress=progress, threads=threads
         )
     info = {
         **data.info,
