@@ -76,9 +76,12 @@ def _velocity_residual(axis: int) -> Callable[..., Any]:
     return residual
 
 
+_VEL_RES_E, _VEL_RES_N = _velocity_residual(0), _velocity_residual(1)
+
+
 def _velocity_residual_norm(gnss_speed, gnss_course, speed, heading, valid):
-    parts = [_velocity_residual(k)(gnss_speed, gnss_course, speed, heading, valid) for k in (0, 1)]
-    return np.hypot(*parts)
+    args = (gnss_speed, gnss_course, speed, heading, valid)
+    return np.hypot(_VEL_RES_E(*args), _VEL_RES_N(*args))
 
 
 _VELOCITY_SOURCES = ("gnss_speed", "gnss_course", "speed", "heading", "gnss_valid")
@@ -97,8 +100,8 @@ OBS_FEATURES: dict[str, tuple[tuple[str, ...], Callable[..., Any]]] = {
     "sats": (("gnss_sats",), lambda v: v),
     # The velocity cue (docs/learned.md, 'The velocity cues'): a spoofer whose velocity is
     # consistent with its offset steps the receiver's velocity away from the wheels'.
-    "vel_res_e": (_VELOCITY_SOURCES, _velocity_residual(0)),
-    "vel_res_n": (_VELOCITY_SOURCES, _velocity_residual(1)),
+    "vel_res_e": (_VELOCITY_SOURCES, _VEL_RES_E),
+    "vel_res_n": (_VELOCITY_SOURCES, _VEL_RES_N),
     "vel_res_norm": (_VELOCITY_SOURCES, _velocity_residual_norm),
 }
 #: Every column name an :class:`InputSpec` may use.
