@@ -54,20 +54,6 @@ ARCHS = ("liquid-ho", "lstm", "gru", "tcn", "transformer", "cfc")
 def bound_weights(data: dep.DeploymentData, job: TrainJob) -> None:
     """Set the bound's detectability on every attacked training and validation drive."""
     scenario = load_scenario(job.env)
-    # The protocol's attack draws, replayed in deployment_data's order (seeded).
-    attacks: dict[str, list] = {"train": [], "val_attacked": []}
-    for split, n, clean in (
-        ("train", job.episodes, dep.CLEAN_PER_SEED),
-        ("val", job.val_episodes, dep.VAL_CLEAN_PER_SEED),
-    ):
-        rng = np.random.default_rng(np.random.SeedSequence([job.seed, dep._SALT[split]]))
-        for _ in range(n):
-            for k in range(clean + dep.ATTACKED_PER_SEED):
-                attack = dep.draw_attack(rng) if k >= clean else None
-                if split == "train":
-                    attacks["train"].append(attack)
-                elif attack is not None:
-                    attacks["val_attacked"].append(attack)
     context = Bound.params_for_context(scenario, data.info["profile"])
     clean_tables = [ep.observations() for ep in data.val_clean[:2]]
     threshold = math.log(3600.0 * data.rate_hz)  # Lorden: 1 false alarm an hour
@@ -81,9 +67,9 @@ def bound_weights(data: dep.DeploymentData, job: TrainJob) -> None:
         peak = np.maximum.accumulate(np.maximum(score, 0.0))
         return np.where(on, np.minimum(1.0, peak / threshold), 0.0)
 
-    data.train_weight = [weight(e, a) for e, a in zip(data.train, attacks["train"], strict=True)]
+    data.train_weight = [weight(e, a) for e, a in zip(data.train, data.train_attacks, strict=True)]
     data.val_weight = [
-        weight(e, a) for e, a in zip(data.val_attacked, attacks["val_attacked"], strict=True)
+        weight(e, a) for e, a in zip(data.val_attacked, data.val_attacks, strict=True)
     ]
 
 

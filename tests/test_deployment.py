@@ -152,6 +152,13 @@ def test_the_data_hold_hours_of_clean_driving_per_attacked_one(tiny):
     assert clean >= 3 * attacked
     assert len(data.val_attacked) == len(data.val_twins) == 2 * dep.ATTACKED_PER_SEED
     assert len(data.val_clean) == 2 * dep.VAL_CLEAN_PER_SEED
+    # The drawn attacks are kept beside their drives (for other detectability rules).
+    assert [a is None for a in data.train_attacks] == [not ep.labels.any() for ep in data.train]
+    assert len(data.val_attacks) == len(data.val_attacked) and all(data.val_attacks)
+    for ep, attack in zip(data.val_attacked, data.val_attacks, strict=True):
+        # The episode's record adds what applying resolved (the direction at the onset).
+        drawn = {k: v for k, v in attack.describe().items() if v is not None}
+        assert drawn.items() <= ep.meta["attack"].items()
     for ep in data.train:
         w = dep.detectability(ep)
         norm = np.hypot(ep.frame["offset_e"], ep.frame["offset_n"]).to_numpy()

@@ -134,6 +134,10 @@ class DeploymentData:
     #: rule can be set here (``benchmarks/deployment_velocity.py`` sets the bound's).
     train_weight: list[np.ndarray] | None = None
     val_weight: list[np.ndarray] | None = None
+    #: The attack of each training drive (``None``: clean) and of each attacked
+    #: validation drive, as drawn (truth: for training targets only).
+    train_attacks: list[Attack | None] = field(default_factory=list)
+    val_attacks: list[Attack] = field(default_factory=list)
 
     def weights(self, split: str) -> list[np.ndarray]:
         """Detectability of each drive of ``split`` (``train`` or ``val_attacked``)."""
@@ -215,6 +219,8 @@ def deployment_data(
         out["val_clean"],
         float(scenario.gnss_hz),
         info,
+        train_attacks=[r.attack for r in recipes["train"]],
+        val_attacks=[r.attack for r in recipes["val_attacked"]],
     )
 
 
