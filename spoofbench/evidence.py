@@ -19,8 +19,10 @@ gym wrappers); the tests hold them equal.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -142,6 +144,38 @@ def doppler_features(obs: pd.DataFrame) -> np.ndarray:
     return np.column_stack([acc, np.hypot(acc[:, 0], acc[:, 1])])
 
 
+#: One frame's fix for the Doppler residual: ``(t, e, n, v_e, v_n)``.
+DopplerFix = tuple[float, float, float, float, float]
+
+
+def doppler_fix(frame: Mapping[str, Any]) -> DopplerFix | None:
+    """``(t, e, n, v_e, v_n)`` of a frame with a valid fix and a finite Doppler velocity,
+    else ``None`` (the streaming form of :func:`doppler_residuals`' ``fix``)."""
+    speed, course = frame.get("gnss_speed"), frame.get("gnss_course")
+    if speed is None or course is None or not frame["gnss_valid"] > 0:
+        return None
+    if not math.isfinite(frame["gnss_e"] + frame["gnss_n"] + speed + course):
+        return None
+    return (
+        float(frame["t"]),
+        float(frame["gnss_e"]),
+        float(frame["gnss_n"]),
+        float(speed * np.cos(course)),
+        float(speed * np.sin(course)),
+    )
+
+
+def doppler_residual(prev: DopplerFix, now: DopplerFix) -> np.ndarray:
+    """One frame's :func:`doppler_residuals` row from two consecutive fixes."""
+    dt = now[0] - prev[0]
+    return np.array(
+        [
+            (now[1] - prev[1]) - dt * (now[3] + prev[3]) / 2,
+            (now[2] - prev[2]) - dt * (now[4] + prev[4]) / 2,
+        ]
+    )
+
+
 class DopplerStream:
     """Streaming twin of :func:`doppler_features`: one frame in, the same row out."""
 
@@ -149,26 +183,19 @@ class DopplerStream:
         self.reset()
 
     def reset(self) -> None:
-        self._prev: tuple[object, float, float, float, float, float, bool] | None = None
+        self._prev: tuple[object, float, DopplerFix | None] | None = None  # segment, t, fix
         self._acc = np.zeros(2)
 
-    def update(self, frame: Mapping[str, float]) -> np.ndarray:
-        t, segment = float(frame["t"]), frame["segment"]
-        e, n = float(frame["gnss_e"]), float(frame["gnss_n"])
-        s, c = float(frame.get("gnss_speed", np.nan)), float(frame.get("gnss_course", np.nan))
-        fix = bool(frame["gnss_valid"] > 0) and bool(np.isfinite(e + n + s + c))
-        ve, vn = s * np.cos(c), s * np.sin(c)
+    def update(self, frame: Mapping[str, Any]) -> np.ndarray:
+        t, segment, now = float(frame["t"]), frame["segment"], doppler_fix(frame)
         prev = self._prev
-        r = np.zeros(2)
         if prev is None or segment != prev[0]:
-            acc = r
+            acc = np.zeros(2)
         else:
-            _, t0, e0, n0, ve0, vn0, fix0 = prev
-            if fix and fix0:
-                dt = t - t0
-                r = np.array([(e - e0) - dt * (ve + ve0) / 2, (n - n0) - dt * (vn + vn0) / 2])
+            _, t0, fix0 = prev
+            r = doppler_residual(fix0, now) if now is not None and fix0 is not None else 0.0
             acc = np.exp(-(t - t0) / DOPPLER_TAU_S) * self._acc + r
-        self._prev, self._acc = (segment, t, e, n, ve, vn, fix), acc
+        self._prev, self._acc = (segment, t, now), acc
         return np.array([acc[0], acc[1], np.hypot(acc[0], acc[1])])
 
 

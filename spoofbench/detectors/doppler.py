@@ -48,7 +48,6 @@ residual: the score is 0 there.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, NamedTuple
 
@@ -59,7 +58,7 @@ from spoofbench.detectors.base import Detector
 from spoofbench.detectors.options import number_option
 from spoofbench.detectors.residual import finish_batch
 from spoofbench.errors import DataError, DetectorError
-from spoofbench.evidence import doppler_residuals
+from spoofbench.evidence import doppler_fix, doppler_residual, doppler_residuals
 
 #: Observation columns the position-vs-Doppler residual is computed from.
 DOPPLER_INPUTS: tuple[str, ...] = (
@@ -212,24 +211,11 @@ class Doppler(Detector):
         self._q = np.zeros(0)
 
     def update(self, frame: Mapping[str, float]) -> float:
-        speed, course = frame.get("gnss_speed"), frame.get("gnss_course")
-        fix = (
-            speed is not None
-            and course is not None
-            and frame["gnss_valid"] > 0
-            and math.isfinite(frame["gnss_e"] + frame["gnss_n"] + speed + course)
-        )
-        if not fix:
+        now = doppler_fix(frame)
+        if now is None:
             self._prev = None
             return 0.0
-        t = float(frame["t"])
-        now = (
-            t,
-            float(frame["gnss_e"]),
-            float(frame["gnss_n"]),
-            float(speed * np.cos(course)),
-            float(speed * np.sin(course)),
-        )
+        t = now[0]
         prev, self._prev = self._prev, now
         if prev is None:  # a run's anchor: y = 0, the level a = 0 ± σ_w (set at its first use)
             self._clear_candidates()
@@ -238,12 +224,7 @@ class Doppler(Detector):
             return 0.0
         noise = self._noise()
         dt = t - prev[0]
-        r = np.array(
-            [
-                (now[1] - prev[1]) - dt * (now[3] + prev[3]) / 2,
-                (now[2] - prev[2]) - dt * (now[4] + prev[4]) / 2,
-            ]
-        )
+        r = doppler_residual(prev, now)
         self._y = self._y + r
         prior = (noise.white if self._p is None else self._p) + noise.level * dt
         f = prior + noise.white
