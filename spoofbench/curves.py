@@ -66,6 +66,21 @@ CURVE_COLUMNS: tuple[str, ...] = (
     "offset_q75_m",
     "false_alarms_per_h",
     "threshold",
+    "before_harm",
+    "before_harm_low",
+    "before_harm_high",
+    "median_harm_margin_s",
+)
+#: The harm the ``before_harm`` columns time alarms against (a key of the core's
+#: ``HARMS``): the offset reaching 0.895 m, known for every synthetic episode (docs/
+#: scoring.md, 'Harm'; in closed loop the real car's deviation, docs/closed-loop.md).
+CURVE_HARM = "off_road"
+#: Columns a curve written before they existed may lack; read back as NaN.
+LATER_COLUMNS: tuple[str, ...] = (
+    "before_harm",
+    "before_harm_low",
+    "before_harm_high",
+    "median_harm_margin_s",
 )
 
 #: Text columns: empty text, never NaN, where there is nothing to say.
@@ -81,7 +96,7 @@ def _quartiles(values: Sequence[float]) -> tuple[float, float]:
 
 
 def _row(rate: float, result: DetectorResult, horizon_s: float) -> dict[str, Any]:
-    ev = result.events
+    ev, harm = result.events, result.harm
     records = result.event_records
     detected = [r for r in records if r.get("detected")]
     delays = [float(r["delay_s"]) for r in detected if r.get("delay_s") is not None]
@@ -118,6 +133,10 @@ def _row(rate: float, result: DetectorResult, horizon_s: float) -> dict[str, Any
         "offset_q75_m": offset_q75,
         "false_alarms_per_h": float(result.false_alarms_per_hour),
         "threshold": float(result.threshold),
+        "before_harm": float(harm.get(f"before_{CURVE_HARM}", math.nan)),
+        "before_harm_low": float(harm.get(f"before_{CURVE_HARM}_low", math.nan)),
+        "before_harm_high": float(harm.get(f"before_{CURVE_HARM}_high", math.nan)),
+        "median_harm_margin_s": float(harm.get(f"median_margin_{CURVE_HARM}_s", math.nan)),
     }
 
 
@@ -177,7 +196,8 @@ def minimum_detectable_rate(
 def read_curve(path: str | Path) -> pd.DataFrame:
     """A curve CSV written by :func:`spoofbench.figures.plot_curve` (or a sweep) read
     back exactly as :func:`curve_rows` gave it (floats round-trip, text columns empty
-    rather than NaN); extra leading columns (a sweep's coordinates) are kept."""
+    rather than NaN); extra leading columns (a sweep's coordinates) are kept. A curve
+    from before the :data:`LATER_COLUMNS` existed reads them as NaN."""
     path = Path(path)
     try:
         frame = pd.read_csv(
@@ -187,6 +207,9 @@ def read_curve(path: str | Path) -> pd.DataFrame:
         )
     except (OSError, ValueError) as exc:
         raise DataError(f"{path}: not a readable curve CSV ({exc}); rewrite it") from None
+    for col in LATER_COLUMNS:
+        if col not in frame:
+            frame[col] = math.nan
     missing = [c for c in CURVE_COLUMNS if c not in frame]
     if missing:
         raise DataError(f"{path}: lacks curve column(s) {', '.join(missing)}; not a curve CSV")

@@ -84,6 +84,12 @@ def _row(name: str, family: str, velocity: str, rate: float, share: float, delay
         "offset_q75_m": 1.2 * rate * delay if found else nan,
         "false_alarms_per_h": 0.5,
         "threshold": 1.0,
+        # Alarmed before harm: one event in four of the detected ones came too late; the
+        # margin shrinks as the rate grows (harm comes sooner).
+        "before_harm": 0.75 * detected / EVENTS,
+        "before_harm_low": 0.5 * detected / EVENTS,
+        "before_harm_high": min(1.0, detected / EVENTS),
+        "median_harm_margin_s": 1.0 / rate if found else nan,
     }
 
 

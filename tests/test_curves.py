@@ -48,6 +48,10 @@ SPEC_COLUMNS = [
     "offset_q75_m",
     "false_alarms_per_h",
     "threshold",
+    "before_harm",
+    "before_harm_low",
+    "before_harm_high",
+    "median_harm_margin_s",
 ]
 
 
@@ -235,3 +239,30 @@ def test_bad_figure_requests_are_one_line(tmp_path):
     with pytest.raises(ConfigError, match="lacks column"):
         plot_curve(_curve().drop(columns="threshold"), "delay", tmp_path / "x.png", "t")
     assert not (tmp_path / "x.png").exists()
+
+
+def test_curve_rows_carry_the_cores_harm_share_and_margin_and_old_curves_read_them_as_nan(
+    tmp_path,
+):
+    from spoofbench.curves import CURVE_HARM
+    from spoofbench.evaluation.judge import HARMS
+
+    assert CURVE_HARM in HARMS
+    result = _result("cusum", [3.0, None])
+    result.harm = {
+        "before_off_road": 0.5,
+        "before_off_road_low": 0.1,
+        "before_off_road_high": 0.9,
+        "median_margin_off_road_s": 4.25,
+        "before_lane_exit": 0.0,  # another harm: not the curve's
+    }
+    row = curve_rows({0.2: [result]}, horizon_s=DEFAULT_HORIZON_S).iloc[0]
+    assert (row["before_harm"], row["before_harm_low"], row["before_harm_high"]) == (0.5, 0.1, 0.9)
+    assert row["median_harm_margin_s"] == 4.25
+    old = curve_rows({0.2: [result]}, horizon_s=DEFAULT_HORIZON_S).drop(
+        columns=["before_harm", "before_harm_low", "before_harm_high", "median_harm_margin_s"]
+    )
+    old.to_csv(tmp_path / "old.csv", index=False)
+    back = read_curve(tmp_path / "old.csv")
+    assert list(back.columns) == list(CURVE_COLUMNS)
+    assert back[["before_harm", "median_harm_margin_s"]].isna().all().all()

@@ -167,6 +167,12 @@ def test_harm_shares_count_alarms_strictly_before_each_harm(highway_short, cache
     harm = result.harm
     assert harm["before_off_road"] == pytest.approx(1 / 3)
     assert (harm["before_off_road_low"], harm["before_off_road_high"]) == wilson_interval(1, 3)
+    # The margin: only episode 0 was alarmed before an off-road that happened, by ~2.5 s.
+    margins = [r["margin_off_road_s"] for r in records]
+    assert margins[1:] == [None, None]
+    assert margins[0] == pytest.approx(records[0]["off_road_s"] - records[0]["detection_s"])
+    assert margins[0] == pytest.approx(OFF_ROAD_M / rate - 2.0, abs=0.21)
+    assert harm["median_margin_off_road_s"] == margins[0]
     # Lane exit from highway-env's lane geometry, the same event definition.
     exits = [harm_times(ep.frame.iloc[ep.labels.argmax() :]).lane_exit_s for ep in attacked]
     want = [

@@ -91,6 +91,28 @@ def test_entries_hold_the_sweeps_numbers(board):
         assert validate_entry(entry, "test") == entry
 
 
+def test_detection_before_harm_is_a_column_read_at_the_delays_rate(board):
+    sweep_dir, results, published = board
+    sweep = read_sweep(sweep_dir)
+    cusum = json.loads(published.entries["cusum"].read_text())["synthetic"]["ramp"]
+    rows = sweep.curves[
+        (sweep.curves["detector"] == "cusum")
+        & (sweep.curves["family"] == "ramp")
+        & (sweep.curves["velocity"] == "consistent")
+    ]
+    got = {float(r): v for r, v in cusum["before_harm_at"].items()}
+    assert got == dict(zip(rows["rate"], rows["before_harm"], strict=True))
+    score = published.board.rank_of("cusum").families["ramp"]
+    at = rows[rows["rate"] == score.delay_rate].iloc[0]
+    assert score.before_harm == at["before_harm"]
+    assert score.harm_margin_s == at["median_harm_margin_s"]
+    text = (results / "leaderboard.md").read_text()
+    head = next(line for line in text.splitlines() if line.startswith("| rank"))
+    assert "ramp before harm" in head
+    row = next(line for line in text.splitlines() if "[cusum]" in line)
+    assert f"{100 * at['before_harm']:.0f} % (+{at['median_harm_margin_s']:.1f} s)" in row
+
+
 def test_null_mdr_ranks_last_and_shows_beyond_the_grid(board):
     _, results, published = board
     null = published.board.rank_of("null")

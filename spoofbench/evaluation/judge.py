@@ -540,7 +540,9 @@ def _harm_fields(ep: Episode, start: int, stop: int, detection_s: float | None) 
     """Per harm of :data:`HARMS`: its first time within the event's rows (``off_road_s``;
     None when it does not happen) and whether the event was alarmed before it
     (``before_off_road``: detected, and strictly before the harm or with no harm during
-    the event; None when the episode lacks the truth to tell)."""
+    the event; None when the episode lacks the truth to tell), and the margin: how many
+    seconds the alarm came before the harm (``margin_off_road_s``; None unless the event
+    was alarmed before a harm that happened)."""
     times = harm_times(ep.frame.iloc[start:stop])
     out: dict[str, Any] = {}
     for harm, attr in HARMS.items():
@@ -549,12 +551,15 @@ def _harm_fields(ep: Episode, start: int, stop: int, detection_s: float | None) 
         out[f"{harm}_s"] = _none_if_nan(when) if known else None
         before = detection_s is not None and (math.isnan(when) or detection_s < when)
         out[f"before_{harm}"] = before if known else None
+        timed = known and before and not math.isnan(when)
+        out[f"margin_{harm}_s"] = float(when - detection_s) if timed else None
     return out
 
 
 def _harm_summary(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Share of events alarmed before each harm, with its Wilson 95 % interval, over the
-    events whose episode can tell (NaN when none can)."""
+    events whose episode can tell (NaN when none can), and the median margin in seconds
+    over the events alarmed before a harm that happened."""
     out: dict[str, Any] = {"off_road_m": OFF_ROAD_M}
     for harm in HARMS:
         known = [r[f"before_{harm}"] for r in records if r[f"before_{harm}"] is not None]
@@ -564,6 +569,8 @@ def _harm_summary(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
         out[f"before_{harm}_low"], out[f"before_{harm}_high"] = low, high
         out[f"n_before_{harm}"], out[f"n_{harm}_known"] = k, n
         out[f"n_{harm}"] = sum(r[f"{harm}_s"] is not None for r in records)
+        margins = [r[f"margin_{harm}_s"] for r in records if r.get(f"margin_{harm}_s") is not None]
+        out[f"median_margin_{harm}_s"] = float(np.median(margins)) if margins else math.nan
     return out
 
 

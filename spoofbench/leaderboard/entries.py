@@ -69,6 +69,8 @@ MDR_COLUMNS = ("scenario", "profile", "family", "velocity", "detector", "mdr", "
 AV_GPS_TRACKS = {"normal": "normal", "quality-blind": "blind"}
 VELOCITY_TRACKS = ("consistent", "truthful")
 TRAINING_PROTOCOLS = (None, "paper", "deployment")
+#: Per-rate keys an entry written before they existed may lack (read as missing).
+LATER_KEYS = ("before_harm_at", "harm_margin_s_at")
 #: The AV-GPS metrics an entry keeps per dataset (the rest stay in results.json).
 AV_GPS_METRICS = ("f1", "far", "fnr", "accuracy", "precision", "recall", "roc_auc", "pr_auc")
 #: The hand-made episode the per-step latency is measured on (as benchmarks/
@@ -262,21 +264,25 @@ def _pooled(rows: pd.DataFrame, column: str, weights: np.ndarray) -> float | Non
 
 def synthetic_metrics(sweep: Sweep, name: str, velocity: str) -> dict[str, Any]:
     """Per attack family of the sweep: the MDR, and per rate the median delay, the
-    detection rate and the share detected within the horizon, on ``velocity``'s cells."""
+    detection rate, the share detected within the horizon, the share alarmed before harm
+    and the median margin before it, on ``velocity``'s cells."""
     rows = sweep.curves[(sweep.curves["detector"] == name) & (sweep.curves["velocity"] == velocity)]
     mdr = sweep.mdr[(sweep.mdr["detector"] == name) & (sweep.mdr["velocity"] == velocity)]
     out: dict[str, Any] = {}
     for family in dict.fromkeys(rows["family"]):
         fam = rows[rows["family"] == family]
-        delay, detection, within = {}, {}, {}
+        delay, detection, within, before, margin = {}, {}, {}, {}, {}
         for rate in sorted(set(fam["rate"])):
             at = fam[fam["rate"] == rate]
             events = at["n_events"].to_numpy(dtype=float)
             detected = events * np.nan_to_num(at["detection_rate"].to_numpy(dtype=float))
+            ahead = events * np.nan_to_num(at["before_harm"].to_numpy(dtype=float))
             key = rate_key(rate)
             delay[key] = _pooled(at, "median_delay_s", detected)
             detection[key] = _pooled(at, "detection_rate", events)
             within[key] = _pooled(at, "detected_within_horizon", events)
+            before[key] = _pooled(at, "before_harm", events)
+            margin[key] = _pooled(at, "median_harm_margin_s", ahead)
         fam_mdr = mdr[mdr["family"] == family]
         settings = sorted(
             {f"{s}/{p}" for s, p in zip(fam["scenario"], fam["profile"], strict=True)}
@@ -288,6 +294,8 @@ def synthetic_metrics(sweep: Sweep, name: str, velocity: str) -> dict[str, Any]:
             "median_delay_s_at": delay,
             "detection_rate_at": detection,
             "detected_within_horizon_at": within,
+            "before_harm_at": before,
+            "harm_margin_s_at": margin,
             "settings": settings,
             "errors": sorted({e for e in fam["error"] if e}),
         }
@@ -673,8 +681,8 @@ def validate_entry(entry: Any, where: str) -> dict[str, Any]:
         mdr = metrics.get("mdr")
         if mdr is not None and not (isinstance(mdr, int | float) and mdr > 0):
             raise bad(f"synthetic.{family}.mdr", f"is {mdr!r}")
-        for key in ("median_delay_s_at", "detection_rate_at"):
-            at = metrics.get(key)
+        for key in ("median_delay_s_at", "detection_rate_at", *LATER_KEYS):
+            at = metrics.get(key, {} if key in LATER_KEYS else None)
             if not isinstance(at, dict):
                 raise bad(f"synthetic.{family}.{key}", "is missing")
             for rate, value in at.items():

@@ -39,6 +39,9 @@ class FamilyScore:
     grid: int
     delay_rate: float | None
     delay_s: float | None
+    #: At ``delay_rate`` too: the share alarmed before harm and the median margin (s).
+    before_harm: float | None = None
+    harm_margin_s: float | None = None
 
 
 @dataclass
@@ -109,8 +112,12 @@ def _score(entry: Mapping[str, Any], family: str, grid: list[float]) -> FamilySc
     mdr = metrics["mdr"]
     missed = len(grid) if mdr is None else sum(1 for r in grid if r < mdr)
     at = mdr if mdr is not None else (max(grid) if grid else None)
-    delay = None if at is None else metrics["median_delay_s_at"].get(rate_key(at))
-    return FamilyScore(mdr, missed, len(grid), at, delay)
+    key = None if at is None else rate_key(at)
+    delay = None if key is None else metrics["median_delay_s_at"].get(key)
+    # Entries written before the harm columns existed have neither: shown as missing.
+    before = None if key is None else metrics.get("before_harm_at", {}).get(key)
+    margin = None if key is None else metrics.get("harm_margin_s_at", {}).get(key)
+    return FamilyScore(mdr, missed, len(grid), at, delay, before, margin)
 
 
 def rank_entries(entries: Iterable[Mapping[str, Any]]) -> Board:

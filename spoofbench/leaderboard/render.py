@@ -83,6 +83,14 @@ def _delay_cell(score: FamilyScore) -> Cell:
     return Cell(f"{score.delay_s:.1f} @{_g(score.delay_rate)}", score.delay_s)
 
 
+def _harm_cell(score: FamilyScore) -> Cell:
+    """The share alarmed before harm at the delay's rate, and the median margin."""
+    if score.before_harm is None:
+        return Cell("–", None)
+    margin = "" if score.harm_margin_s is None else f" (+{score.harm_margin_s:.1f} s)"
+    return Cell(f"{100 * score.before_harm:.0f} %{margin}", score.before_harm)
+
+
 def _av_gps_cell(entry: dict[str, Any], dataset: str) -> Cell:
     metrics = (entry["av_gps"] or {}).get(dataset)
     f1 = None if metrics is None else metrics.get("f1")
@@ -99,7 +107,11 @@ def columns(board: Board, units: dict[str, str] | None = None) -> list[str]:
     head = ["rank", "detector"]
     for family in board.families:
         unit = _unit(family, units)
-        head += [f"{family} MDR ({unit})" if unit else f"{family} MDR", f"{family} delay (s)"]
+        head += [
+            f"{family} MDR ({unit})" if unit else f"{family} MDR",
+            f"{family} delay (s)",
+            f"{family} before harm",
+        ]
     head += ["grid missed", "FA/h", "step µs", "check"]
     head += [f"AV-GPS {d} F1" for d in _datasets(board)]
     return [*head, "flags"]
@@ -112,7 +124,7 @@ def cells(board: Board, row: Row) -> list[Cell]:
     out = [rank, Cell(entry["name"], entry["name"])]
     for family in board.families:
         score = row.families[family]
-        out += [_mdr_cell(score, board.grids[family]), _delay_cell(score)]
+        out += [_mdr_cell(score, board.grids[family]), _delay_cell(score), _harm_cell(score)]
     out.append(Cell(f"{100 * row.missed_share:.0f} %", row.missed_share))
     fa = entry["false_alarms_per_h"]
     out.append(Cell("–" if fa is None else f"{fa:.2g}" if fa < 10 else f"{fa:.0f}", fa))
