@@ -39,7 +39,7 @@ import numpy as np
 from spoofbench.errors import DataError
 
 #: Segments per bounding block of the projection search (see the module doc).
-_BLOCK = 16
+_BLOCK = 8
 #: Query rows per chunk of the projection (bounds the rows × blocks temporary arrays).
 _CHUNK = 2048
 #: Tolerance of a given ``s`` against the arc length of the points (metres).
@@ -476,19 +476,18 @@ class RoadMap:
         seg = self._segments
         order = np.lexsort((block, query))
         query, block = query[order], block[order]
-        offsets = np.arange(_BLOCK)
-        valid = offsets[None, :] < seg.block_size[block][:, None]
-        index = seg.block_start[block][:, None] + np.where(valid, offsets[None, :], 0)
-        q = np.broadcast_to(query[:, None], index.shape)
-        distance = np.where(valid, _distance(seg, index, e[q], n[q]), np.inf)
-        pick = np.argmin(distance, axis=1)
-        pair_d = distance[np.arange(len(pick)), pick]
-        pair_i = index[np.arange(len(pick)), pick]
-        starts = np.searchsorted(query, np.arange(len(e)))
-        best_d = np.minimum.reduceat(pair_d, starts)
-        winners = np.flatnonzero(pair_d == best_d[query])
-        first = winners[np.searchsorted(query[winners], np.arange(len(e)))]
-        return pair_i[first], best_d
+        sizes = seg.block_size[block]
+        first_of_pair = np.cumsum(sizes) - sizes
+        index = np.arange(int(sizes.sum())) + np.repeat(
+            seg.block_start[block] - first_of_pair, sizes
+        )
+        query = np.repeat(query, sizes)  # sorted by query, then segment index
+        distance = _distance(seg, index, e[query], n[query])
+        rows = np.arange(len(e))
+        best = np.minimum.reduceat(distance, np.searchsorted(query, rows))
+        winners = np.flatnonzero(distance == best[query])
+        first = winners[np.searchsorted(query[winners], rows)]
+        return index[first], best
 
     def point_at(self, lane: Any, s: Any, lateral: Any = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(e, n) of the point at arc length ``s`` and ``lateral`` on lane index ``lane``

@@ -1,0 +1,196 @@
+"""The road map (spoofbench.roadmap) and its export from highway-env (world.roadmap_export)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from spoofbench.errors import ConfigError, DataError
+from spoofbench.roadmap import Lane, RoadMap
+from spoofbench.world import Drive, load_scenario, scenario_names
+from spoofbench.world.roadmap_export import export_road_map, road_map
+
+R = 20.0
+CENTRE = np.array([5.0, 7.0])
+
+
+def _toy_map() -> RoadMap:
+    """A half circle (counter-clockwise in (e, n), so left is inward) and a straight lane
+    running south from its end."""
+    phi = np.linspace(0.0, np.pi, 64)
+    arc = Lane(
+        "a>b:0",
+        CENTRE + R * np.stack((np.cos(phi), np.sin(phi)), axis=1),
+        4.0,
+        headings=phi + np.pi / 2,
+    )
+    straight = Lane("b>c:0", np.array([[-15.0, 7.0], [-15.0, -100.0]]), 3.5)
+    return RoadMap("toy", (arc, straight))
+
+
+def test_arc_is_exact_whatever_the_sampling() -> None:
+    rng = np.random.default_rng(0)
+    phi = rng.uniform(0.01, np.pi - 0.01, 2000)
+    radius = R + rng.uniform(-1.8, 1.8, 2000)
+    match = _toy_map().project(CENTRE[0] + radius * np.cos(phi), CENTRE[1] + radius * np.sin(phi))
+    assert (match.lane == 0).all()
+    np.testing.assert_allclose(match.lateral, R - radius, atol=1e-12)  # inward = left
+    np.testing.assert_allclose(match.s, R * phi, atol=1e-11)
+    np.testing.assert_allclose(np.cos(match.heading), np.cos(phi + np.pi / 2), atol=1e-12)
+    assert (match.width == 4.0).all()
+    assert _toy_map().lanes[0].length == pytest.approx(np.pi * R, abs=1e-12)
+
+
+def test_project_point_at_round_trip_and_lateral_sign() -> None:
+    road = _toy_map()
+    rng = np.random.default_rng(1)
+    lane = rng.integers(0, 2, 500)
+    s = rng.uniform(0.5, 60.0, 500)
+    lateral = rng.uniform(-1.5, 1.5, 500)
+    e, n = road.point_at(lane, s, lateral)
+    match = road.project(e, n)
+    np.testing.assert_array_equal(match.lane, lane)
+    np.testing.assert_allclose(match.s, s, atol=1e-9)
+    np.testing.assert_allclose(match.lateral, lateral, atol=1e-9)
+    # The straight lane runs south: its left is east.
+    e0, _ = road.point_at(1, 20.0)
+    e1, _ = road.point_at(1, 20.0, 1.0)
+    assert float(e1 - e0) == pytest.approx(1.0)
+    assert float(road.project(-14.0, -50.0).lateral) == pytest.approx(1.0)
+    assert float(road.heading_at(1, 3.0)) == pytest.approx(-np.pi / 2)
+
+
+def test_nan_in_nan_out_and_shapes() -> None:
+    road = _toy_map()
+    match = road.project(np.array([[np.nan, -15.0]]), np.array([[0.0, np.nan]]))
+    assert match.lane.shape == (1, 2) and (match.lane == -1).all()
+    assert np.isnan(match.s).all() and np.isnan(match.lateral).all()
+    e, n = road.point_at(np.array([-1, 0]), np.array([1.0, np.nan]))
+    assert np.isnan(e).all() and np.isnan(n).all()
+    scalar = road.project(5.0, 27.5)
+    assert int(scalar.lane) == 0 and float(scalar.lateral) == pytest.approx(-0.5)
+
+
+def test_past_the_ends_continues_along_the_tangent() -> None:
+    road = _toy_map()
+    match = road.project(-14.0, -110.0)  # 10 m past the straight lane's end
+    assert int(match.lane) == 1
+    assert float(match.s) == pytest.approx(117.0)
+    assert float(match.lateral) == pytest.approx(1.0)
+    e, n = road.point_at(1, 117.0, 1.0)
+    assert (float(e), float(n)) == pytest.approx((-14.0, -110.0))
+
+
+def test_json_round_trip_digest_and_equality() -> None:
+    road = _toy_map()
+    text = json.dumps(road.to_dict())
+    back = RoadMap.from_dict(json.loads(text))
+    assert back == road and back.digest() == road.digest() and hash(back) == hash(road)
+    assert back.lanes == road.lanes
+    other = RoadMap("toy", road.lanes[:1])
+    assert other != road
+    assert len(road.digest()) == 64 and road.lane_index("b>c:0") == 1
+
+
+@pytest.mark.parametrize(
+    ("build", "message"),
+    [
+        (lambda: RoadMap("empty", ()), "has no lanes"),
+        (lambda: Lane("x", np.zeros((1, 2)), 3.0), "k >= 2"),
+        (lambda: Lane("x", [[0, 0], [1, np.nan]], 3.0), "finite"),
+        (lambda: Lane("x", [[0, 0], [0, 0]], 3.0), "consecutive points are equal"),
+        (lambda: Lane("x", [[0, 0], [1, 0]], -1.0), "width"),
+        (lambda: Lane("x", [[0, 0], [1, 0]], 3.0, s=[0.0, 2.0]), "arc length"),
+        (lambda: Lane("x", [[0, 0], [1, 0]], 3.0, headings=[0.0, 0.0, 0.0]), "one value"),
+        (lambda: Lane("x", [[0, 0], [1, 0]], 3.0, headings=[2.0, 2.0]), "90°"),
+        (lambda: RoadMap.from_dict({"name": "m"}), "exactly 'name' and 'lanes'"),
+        (lambda: RoadMap.from_dict({"name": "m", "lanes": [{"lane_id": "a"}]}), "missing"),
+        (lambda: RoadMap("m", (_toy_map().lanes[0],) * 2), "repeat"),
+        (lambda: _toy_map().point_at(5, 1.0), "lane must be an index"),
+        (lambda: _toy_map().lane_index("nope"), "no lane"),
+    ],
+)
+def test_bad_maps_are_one_line_errors(build, message: str) -> None:
+    with pytest.raises(DataError, match=message) as caught:
+        build()
+    assert "\n" not in str(caught.value)
+
+
+def _drive_with_lanes(name: str) -> tuple[pd.DataFrame, np.ndarray, np.ndarray, np.ndarray]:
+    """Seed 0's truth, highway-env's lane of the ego at each row (``"from>to:index"``),
+    its lane class and whether the car is between the lane's ends."""
+    drive = Drive(load_scenario(name), 0)
+    rows, ids, kinds, within = [drive.reset()], [], [], []
+
+    def record() -> None:
+        ego = drive.vehicle
+        ids.append("{}>{}:{}".format(*ego.lane_index))
+        kinds.append(type(ego.lane).__name__)
+        s, _ = ego.lane.local_coordinates(ego.position)
+        within.append(0.0 <= s <= ego.lane.length)
+
+    record()
+    while not drive.done:
+        rows.append(drive.step())
+        record()
+    drive.close()
+    return pd.DataFrame(rows), np.array(ids), np.array(kinds), np.array(within)
+
+
+@pytest.mark.parametrize("name", sorted(scenario_names()))
+def test_truth_lane_lateral_is_the_map_lateral(name: str) -> None:
+    """Where the map's nearest lane is highway-env's lane of the ego, the truth columns are
+    the map's to 1e-9 m. The exceptions (counted, bounded): rows where highway-env keeps a
+    lane past its joint with the next one (its closest-lane search weighs heading, and a
+    circular lane continues as a circle past its end, the map along the tangent): under 2 %
+    of the rows of the racetracks; and the roundabout's sine entry lane, where highway-env
+    measures the lateral along the straight base line's normal, not the curve's (< 5 cm)."""
+    road = road_map(load_scenario(name))
+    truth, ids, kinds, within = _drive_with_lanes(name)
+    match = road.project(truth["true_e"].to_numpy(), truth["true_n"].to_numpy())
+    mapped = np.array([road.lane_ids[i] for i in match.lane])
+    same = (mapped == ids) & within
+    sine = kinds == "SineLane"
+    compared = same & ~sine
+    assert compared.mean() > 0.5
+    np.testing.assert_allclose(
+        match.lateral[compared], truth["lane_lateral"].to_numpy()[compared], rtol=0, atol=1e-9
+    )
+    np.testing.assert_array_equal(match.width[compared], truth["lane_width"].to_numpy()[compared])
+    heading_gap = np.angle(np.exp(1j * (match.heading - truth["lane_heading"].to_numpy())))
+    np.testing.assert_allclose(heading_gap[compared], 0.0, atol=1e-9)
+    assert (~same).mean() < 0.02
+    if sine.any():
+        gap = np.abs(match.lateral - truth["lane_lateral"].to_numpy())[same & sine]
+        assert gap.max() < 0.05
+
+
+@pytest.mark.parametrize("name", sorted(scenario_names()))
+def test_the_road_does_not_depend_on_the_seed(name: str) -> None:
+    scenario = load_scenario(name)
+    first = export_road_map(scenario, seed=0)
+    assert export_road_map(scenario, seed=12345) == first
+    assert road_map(scenario) is road_map(scenario)  # memoised
+    assert road_map(scenario) == first and first.name == name
+    ids = first.lane_ids
+    assert all(">" in i and ":" in i for i in ids)
+
+
+def test_curves_are_sampled_every_metre_at_most() -> None:
+    road = road_map(load_scenario("roundabout"))
+    steps = [np.diff(lane.s).max() for lane in road.lanes if len(lane.s) > 2]
+    assert steps and max(steps) <= 1.0 + 1e-9
+    assert all(len(lane.s) == 2 for lane in road_map(load_scenario("highway")).lanes)
+
+
+def test_a_scenario_without_a_road_is_a_one_line_config_error() -> None:
+    scenario = dataclasses.replace(
+        load_scenario("highway"), name="cartpole", env_id="CartPole-v1", env_config={}
+    )
+    with pytest.raises(ConfigError, match="'cartpole'.*cannot be exported") as caught:
+        road_map(scenario)
+    assert "\n" not in str(caught.value)
