@@ -66,6 +66,10 @@ BOUNDS: dict[str, tuple[float, float]] = {
     "steering": (-np.pi / 2, np.pi / 2),
     "gnss_speed": (0.0, 200.0),
     "gnss_course": (-2 * np.pi, 2 * np.pi),
+    "cam_lateral": (-100.0, 100.0),
+    "cam_heading": (-2 * np.pi, 2 * np.pi),
+    "cam_width": (0.0, 100.0),
+    "cam_conf": (0.0, 1.0),
 }
 
 

@@ -41,8 +41,13 @@ OBS_COLUMNS: tuple[str, ...] = (
     "accel_lat",
     "steering",
 )
-#: Observation columns an episode may add (GNSS-reported velocity and course).
-OPTIONAL_OBS_COLUMNS: tuple[str, ...] = ("gnss_speed", "gnss_course")
+#: The lane camera's observation columns (docs/sensors.md, 'Lane camera'): in every
+#: synthetic episode (``cam_conf = 0``, the others NaN, where no lane is seen, and on every
+#: row of a profile without a camera); AV-GPS has none.
+CAMERA_COLUMNS: tuple[str, ...] = ("cam_lateral", "cam_heading", "cam_width", "cam_conf")
+#: Observation columns an episode may add (GNSS-reported velocity and course, the lane
+#: camera).
+OPTIONAL_OBS_COLUMNS: tuple[str, ...] = ("gnss_speed", "gnss_course", *CAMERA_COLUMNS)
 #: Truth columns: scoring only, never passed to a detector. ``label`` is required.
 TRUTH_COLUMNS: tuple[str, ...] = (
     "label",
@@ -85,6 +90,8 @@ _RANGES: dict[str, tuple[float, float, str]] = {
     "label": (0, 1, "0 or 1"),
     "gnss_hdop": (0.0, 1000.0, "a dilution of precision"),
     "gnss_sats": (0, 200, "a satellite count"),
+    "cam_conf": (0.0, 1.0, "a confidence in [0, 1] (0 = no lane seen)"),
+    "cam_heading": (-2 * math.pi - 1e-6, 2 * math.pi + 1e-6, "radians (not degrees)"),
 }
 
 
@@ -308,6 +315,12 @@ def _validated(names: pd.Index, values: list[Any], n: int, source: str) -> pd.Da
         bad = np.flatnonzero(~np.isfinite(arrays[col]))
         if len(bad):
             raise _fail(source, col, bad, "missing or non-finite value", "fill or drop those rows")
+    if "cam_conf" in arrays:
+        bad = np.flatnonzero(~np.isfinite(arrays["cam_conf"]))
+        if len(bad):
+            raise _fail(
+                source, "cam_conf", bad, "missing or non-finite value", "use 0 for no lane seen"
+            )
     valid = arrays["gnss_valid"] > 0
     for col in ("gnss_e", "gnss_n"):
         bad = np.flatnonzero(valid & ~np.isfinite(arrays[col]))

@@ -19,6 +19,11 @@ frame (the models and every figure: docs/sensors.md, 'Sensors'):
   white noise of a density N has standard deviation N·√gnss_hz.
 - **Wheel speed**: mean true speed over the interval times a per-episode scale factor,
   plus white noise, quantised. **Steering**: truth plus small white noise.
+- **Lane camera** (profiles with ``lane_camera = 1``): the lateral offset in the lane,
+  the heading relative to the lane, the lane width and a confidence, from the truth of
+  the car in its lane plus noise, dropouts and low confidence around lane crossings
+  (:class:`_LaneCamera`; its own random stream). A profile without one sees no lane:
+  ``cam_conf = 0`` and NaN camera columns on every row, nothing drawn.
 - **Truth** rides along: the true position, heading and speed, and the true car's lane
   (``lane_lateral``, ``lane_width``, ``lane_heading``; NaN for a trajectory without them),
   all copied from the frame's last truth row.
@@ -52,6 +57,7 @@ import numpy as np
 import pandas as pd
 
 from spoofbench.episode import (
+    CAMERA_COLUMNS,
     OBS_COLUMNS,
     OPTIONAL_OBS_COLUMNS,
     TRUTH_COLUMNS,
@@ -84,7 +90,8 @@ TRUTH_INPUTS: tuple[str, ...] = (
 #: (NaN otherwise: a trajectory made by hand may have no lanes); see :mod:`spoofbench.harm`.
 LANE_INPUTS: tuple[str, ...] = ("lane_lateral", "lane_width", "lane_heading")
 #: Frame columns in the order :meth:`SensorSuite.step` returns them: every observation and
-#: truth column of the Episode schema.
+#: truth column of the Episode schema (the lane camera's too: a profile without a camera
+#: sees no lane, ``cam_conf = 0``).
 FRAME_COLUMNS: tuple[str, ...] = (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS, *TRUTH_COLUMNS)
 
 #: One independent random stream per noise source; append new ones at the end.
@@ -104,6 +111,7 @@ STREAMS: tuple[str, ...] = (
     "steering_white",
     "compass_white",
     "compass_bias",
+    "camera",
 )
 
 
@@ -154,8 +162,26 @@ class SensorProfile:
     steering_white_rad: float
     compass_white_rad: float
     compass_bias_rad: float
+    # The lane camera (docs/sensors.md, 'Lane camera'); the defaults are "no camera".
+    lane_camera: int = 0  # 1: the profile has a lane camera (a number, like every figure)
+    cam_lateral_white_m: float = 0.0
+    cam_lateral_bias_sigma_m: float = 0.0
+    cam_heading_white_rad: float = 0.0
+    cam_heading_bias_sigma_rad: float = 0.0
+    cam_bias_tau_s: float = 60.0
+    cam_width_white_m: float = 0.0
+    cam_dropout_rate_per_h: float = 0.0
+    cam_dropout_mean_s: float = 1.0
+    cam_crossing_s: float = 0.0
+    cam_conf_seen: float = 0.9
+    cam_conf_crossing: float = 0.3
 
     def __post_init__(self) -> None:
+        if isinstance(self.lane_camera, bool) or self.lane_camera not in (0, 1):
+            raise ConfigError(
+                f"sensor profile {self.name!r}: lane_camera must be 0 (none) or 1, "
+                f"got {self.lane_camera!r}"
+            )
         for f in dataclasses.fields(self):
             if f.name == "name":
                 continue
@@ -183,6 +209,17 @@ class SensorProfile:
                 f"sensor profile {self.name!r}: wheel_scale_max is a fraction "
                 f"(0.01 = 1 %), got {self.wheel_scale_max}"
             )
+        if not self.lane_camera:  # the figures of an absent camera are never used
+            return
+        for name in ("cam_bias_tau_s", "cam_dropout_mean_s"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"sensor profile {self.name!r}: {name} must be > 0")
+        for name in ("cam_conf_seen", "cam_conf_crossing"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ConfigError(
+                    f"sensor profile {self.name!r}: {name} = {getattr(self, name)!r} must "
+                    "be in (0, 1] (0 means no lane seen)"
+                )
 
     def replace(self, **changes: Any) -> SensorProfile:
         """A copy with some figures changed (validated like the original)."""
@@ -302,9 +339,27 @@ _AV_GPS_ROVER = SensorProfile(
     compass_bias_rad=0.5 * DEG,
 )
 
+#: The default profile with a lane camera: automotive GNSS, IMU and odometry, plus a
+#: lane-keeping camera (figures and sources: docs/sensors.md, 'Lane camera').
+_AUTOMOTIVE_LANE = _AUTOMOTIVE.replace(
+    name="automotive-lane",
+    lane_camera=1,
+    cam_lateral_white_m=0.08,
+    cam_lateral_bias_sigma_m=0.06,
+    cam_heading_white_rad=0.2 * DEG,
+    cam_heading_bias_sigma_rad=0.1 * DEG,
+    cam_bias_tau_s=60.0,
+    cam_width_white_m=0.05,
+    cam_dropout_rate_per_h=6.0,
+    cam_dropout_mean_s=2.0,
+    cam_crossing_s=1.0,
+    cam_conf_seen=0.9,
+    cam_conf_crossing=0.3,
+)
+
 #: The built-in sensor grades, by name.
 PROFILES: dict[str, SensorProfile] = {
-    p.name: p for p in (_CONSUMER, _AUTOMOTIVE, _RTK, _AV_GPS_ROVER)
+    p.name: p for p in (_CONSUMER, _AUTOMOTIVE, _RTK, _AV_GPS_ROVER, _AUTOMOTIVE_LANE)
 }
 
 
@@ -461,6 +516,124 @@ class _NoiseBank:
         if len(parts) == 1:
             return parts[0]
         return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+
+
+class _LaneCamera:
+    """The lane camera of one episode (docs/sensors.md, 'Lane camera').
+
+    It sees the lane, not the world position, so it reads only the truth of the car in
+    its lane (``lane_lateral``, ``lane_width``, ``lane_heading``, ``true_heading``) and
+    no attack can reach it. Its noise comes from its own stream (``camera``, a child of
+    the sensor seed like every other), drawn in blocks of :data:`BLOCK` frames, so a
+    profile with a camera leaves every other column as the same profile without one
+    makes it, and streaming and batch consume the same draws. The crossing detector keeps
+    the last truth row and the time of the last crossing across frames; everything else
+    is elementwise, so one frame at a time gives the bits of all at once.
+    """
+
+    def __init__(self, profile: SensorProfile, gnss_hz: float, rng: np.random.Generator) -> None:
+        self.p = profile
+        self.dt = 1.0 / gnss_hz
+        self.rng = rng
+        self._bias: np.ndarray | None = None
+        self._dropout = 0
+        self._block: dict[str, np.ndarray] = {}
+        self._pos = 0
+        self._prev_lateral = math.nan
+        self._last_crossing = -math.inf
+
+    def _draw_block(self) -> dict[str, np.ndarray]:
+        p, rng, n = self.p, self.rng, BLOCK
+        bias = _gauss_markov(
+            rng.standard_normal((n, 2)), 1.0, math.exp(-self.dt / p.cam_bias_tau_s), self._bias
+        )
+        self._bias = bias[-1]
+        white = rng.standard_normal((n, 3))
+        u = rng.random(n)
+        frames = np.maximum(
+            1.0, np.ceil(rng.standard_exponential(n) * (p.cam_dropout_mean_s / self.dt))
+        )
+        p_start = -math.expm1(-p.cam_dropout_rate_per_h * self.dt / 3600.0)
+        dropout, self._dropout = _outage_mask(u, frames, p_start, self._dropout)
+        return {
+            "lateral": p.cam_lateral_bias_sigma_m * bias[:, 0]
+            + p.cam_lateral_white_m * white[:, 0],
+            "heading": p.cam_heading_bias_sigma_rad * bias[:, 1]
+            + p.cam_heading_white_rad * white[:, 1],
+            "width": p.cam_width_white_m * white[:, 2],
+            "dropout": dropout,
+        }
+
+    def _take(self, n: int) -> dict[str, np.ndarray]:
+        parts: list[dict[str, np.ndarray]] = []
+        while n > 0:
+            if not self._block or self._pos == BLOCK:
+                self._block, self._pos = self._draw_block(), 0
+            k = min(n, BLOCK - self._pos)
+            parts.append({key: v[self._pos : self._pos + k] for key, v in self._block.items()})
+            self._pos += k
+            n -= k
+        if len(parts) == 1:
+            return parts[0]
+        return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+
+    def measure(self, rows: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The camera columns of ``(frames, rows)`` truth blocks (advances its state)."""
+        p = self.p
+        lateral_rows, width_rows = rows["lane_lateral"], rows["lane_width"]
+        # A crossing: the lateral jumps by more than half a lane between two truth rows,
+        # as highway-env's lane of the car changes (the lateral goes from ±w/2 to ∓w/2).
+        sequence = np.concatenate(([self._prev_lateral], lateral_rows.ravel()))
+        jump = np.abs(np.diff(sequence)) > 0.5 * width_rows.ravel()
+        crossed = jump.reshape(lateral_rows.shape).any(axis=1)
+        self._prev_lateral = float(lateral_rows[-1, -1])
+        t = rows["t"][:, -1]
+        times = np.where(crossed, t, -np.inf)
+        last = np.maximum.accumulate(np.concatenate(([self._last_crossing], times)))[1:]
+        self._last_crossing = float(last[-1])
+        recent = (t - last) < p.cam_crossing_s
+        noise = self._take(len(t))
+        lateral, width = lateral_rows[:, -1], width_rows[:, -1]
+        lane_heading = rows["lane_heading"][:, -1]
+        relative = wrap_angle(wrap_angle(rows["true_heading"][:, -1]) - lane_heading)
+        seen = (
+            np.isfinite(lateral)
+            & np.isfinite(width)
+            & np.isfinite(lane_heading)
+            & ~noise["dropout"]
+        )
+        return {
+            "cam_lateral": np.where(seen, lateral + noise["lateral"], np.nan),
+            "cam_heading": np.where(seen, wrap_angle(relative + noise["heading"]), np.nan),
+            "cam_width": np.where(seen, width + noise["width"], np.nan),
+            "cam_conf": np.where(seen, np.where(recent, p.cam_conf_crossing, p.cam_conf_seen), 0.0),
+        }
+
+
+def _check_lane_truth(
+    profile: SensorProfile,
+    truth_rows: pd.DataFrame | Sequence[Mapping[str, Any]],
+    where: str,
+    *,
+    whole: bool,
+) -> None:
+    """A lane camera needs the truth of the car's lane: a one-line error where there is
+    none (the lane columns absent, or, for a ``whole`` trajectory, NaN on every row; one
+    streamed interval may not know its lane for a moment)."""
+    if not profile.lane_camera:
+        return
+    if isinstance(truth_rows, pd.DataFrame):
+        lanes = all(c in truth_rows for c in LANE_INPUTS) and (
+            not whole or bool(np.isfinite(truth_rows["lane_lateral"].to_numpy(dtype=float)).any())
+        )
+    else:
+        lanes = bool(truth_rows) and all(c in truth_rows[0] for c in LANE_INPUTS)
+    if not lanes:
+        raise ConfigError(
+            f"sensor profile {profile.name!r} has a lane camera, but {where} has no lanes "
+            f"(no lane truth: {', '.join(LANE_INPUTS)}); use a scenario with lanes or a "
+            f"profile without a camera (e.g. {profile.name.removesuffix('-lane')!r})"
+        )
 
 
 def heading_model(
@@ -723,6 +896,11 @@ class SensorSuite:
         """Start a new episode: fresh noise streams from the seed, a fresh heading filter."""
         self._noise = _NoiseBank(self.profile, self.gnss_hz, self.seed)
         self._heading = _HeadingFilter(self.profile, 1.0 / self.gnss_hz)
+        self._camera = (
+            _LaneCamera(self.profile, self.gnss_hz, self._noise.rng["camera"])
+            if self.profile.lane_camera
+            else None
+        )
         self.frames_done = 0
 
     @property
@@ -736,12 +914,20 @@ class SensorSuite:
         cols = _measure(rows, self._noise.take(n), self.profile, self._noise.wheel_scale)
         gyro, compass = cols["yaw_rate"].tolist(), cols.pop("compass").tolist()
         cols["heading"] = self._heading.run(gyro, compass, start=self.frames_done == 0)
+        if self._camera is not None:
+            cols.update(self._camera.measure(rows))
+        else:  # no camera, no lane seen (and no draw from the camera's stream)
+            cols.update({c: np.full(n, np.nan) for c in CAMERA_COLUMNS})
+            cols["cam_conf"] = np.zeros(n)
         self.frames_done += n
         return {c: cols[c] for c in FRAME_COLUMNS}
 
     def step(self, truth_rows: pd.DataFrame | Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         """One frame from the truth rows of one GNSS interval (last row = frame instant)."""
         cols = _columns_of(truth_rows, "SensorSuite.step")
+        _check_lane_truth(
+            self.profile, truth_rows, "the truth rows given to SensorSuite.step", whole=False
+        )
         need = self.rows_needed
         if len(cols["t"]) != need:
             what = (
@@ -762,8 +948,11 @@ class SensorSuite:
         """
         return pd.DataFrame(self._run_columns(trajectory))
 
-    def _run_columns(self, trajectory: pd.DataFrame) -> dict[str, np.ndarray]:
+    def _run_columns(
+        self, trajectory: pd.DataFrame, where: str = "the trajectory"
+    ) -> dict[str, np.ndarray]:
         """:meth:`run` as named column arrays (what :func:`emulate` makes an episode of)."""
+        _check_lane_truth(self.profile, trajectory, where, whole=True)
         cols = _columns_of(trajectory, "trajectory")
         t = cols["t"]
         if len(t) == 0:
@@ -806,7 +995,7 @@ def emulate(
     """
     prof = get_profile(scenario.profile if profile is None else profile)
     suite = SensorSuite(prof, scenario.gnss_hz, scenario.policy_hz, seed)
-    columns = suite._run_columns(trajectory)
+    columns = suite._run_columns(trajectory, f"scenario {scenario.name!r}")
     meta = {
         "scenario": scenario.name,
         "seed": int(seed if traffic_seed is None else traffic_seed),

@@ -136,7 +136,7 @@ def stream(tr: pd.DataFrame, suite: SensorSuite, as_dicts: bool) -> pd.DataFrame
 
 # -- profiles ------------------------------------------------------------------------------
 def test_profiles_are_the_four_grades_with_sane_figures():
-    assert set(PROFILES) == {"consumer", "automotive", "rtk", "av-gps-rover"}
+    assert set(PROFILES) == {"consumer", "automotive", "rtk", "av-gps-rover", "automotive-lane"}
     for p in PROFILES.values():
         assert 1.0 <= p.gnss_bias_sigma_m <= 3.0 or p.name == "rtk"
         assert 0.2 <= p.gnss_white_m <= 0.5 or p.name == "rtk"
