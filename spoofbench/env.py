@@ -35,8 +35,10 @@ from spoofbench.attacks import Attack
 from spoofbench.env_ids import ENV_ID, FLAT_ENV_ID, register_envs
 from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError
+from spoofbench.roadmap import RoadMap
 from spoofbench.sensors import SensorSuite, get_profile
 from spoofbench.world import Drive, Scenario
+from spoofbench.world.roadmap_export import road_map
 
 __all__ = ["ENV_ID", "FLAT_ENV_ID", "MODES", "OBS_MODES", "SpoofEnv", "register_envs"]
 
@@ -235,6 +237,17 @@ class SpoofEnv(gym.Env):
         obs, info = self._emit(frame)
         terminated = self._index >= self._n - 1
         return obs, 0.0, terminated, False, info
+
+    @property
+    def road_map(self) -> RoadMap | None:
+        """The static road map of the current episode (read-only; docs/environment.md,
+        'The road map'): the scenario's in live mode, the episode's in replay (the given
+        episode's before the first reset; None for a recipe before it, and for an episode
+        without one, such as AV-GPS)."""
+        if self.mode == "live":
+            return road_map(self._recipe.scenario) if self._recipe is not None else None
+        episode = self.episode if self.episode is not None else self._fixed
+        return None if episode is None else episode.road_map
 
     # -- internals -----------------------------------------------------------------------
     def _draw_seed(self) -> int:

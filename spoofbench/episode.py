@@ -24,6 +24,7 @@ import pandas as pd
 
 from spoofbench import atomic
 from spoofbench.errors import ConfigError, DataError
+from spoofbench.roadmap import RoadMap
 
 #: Columns every episode has and a detector may see.
 OBS_COLUMNS: tuple[str, ...] = (
@@ -97,14 +98,21 @@ _RANGES: dict[str, tuple[float, float, str]] = {
 
 @dataclass
 class Episode:
-    """A validated episode table plus metadata (scenario, seeds, attack, rate, …)."""
+    """A validated episode table plus metadata (scenario, seeds, attack, rate, …) and the
+    static road map of its scenario (``road_map``; None where there is none, e.g. AV-GPS).
+
+    The map is what a detector may know of the road (docs/ARCHITECTURE.md, 'The road
+    map'); it is not written to an episode CSV.
+    """
 
     frame: pd.DataFrame
     meta: dict[str, Any] = field(default_factory=dict)
     source: str = "<episode>"
+    road_map: RoadMap | None = None
 
     def __post_init__(self) -> None:
         self.frame = validate_frame(self.frame, self.source)
+        _check_road_map(self.road_map, self.source)
 
     @classmethod
     def from_columns(
@@ -112,6 +120,7 @@ class Episode:
         columns: Mapping[str, Any],
         meta: dict[str, Any] | None = None,
         source: str = "<episode>",
+        road_map: RoadMap | None = None,
     ) -> Episode:
         """An episode from named column arrays, validated as its table would be
         (:func:`validate_columns`) without building that table first."""
@@ -119,6 +128,7 @@ class Episode:
         episode.frame = validate_columns(columns, source)
         episode.meta = {} if meta is None else meta
         episode.source = source
+        episode.road_map = _check_road_map(road_map, source)
         return episode
 
     # -- views -------------------------------------------------------------------------
@@ -127,8 +137,11 @@ class Episode:
         return [c for c in (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS) if c in self.frame]
 
     def observations(self) -> pd.DataFrame:
-        """What a detector may see: observation columns only, never truth."""
-        return self.frame[self.obs_columns]
+        """What a detector may see: observation columns only, never truth, and the road
+        map in the table's ``attrs["road_map"]`` (None where the episode has none)."""
+        obs = self.frame[self.obs_columns]
+        obs.attrs["road_map"] = self.road_map
+        return obs
 
     def truth(self) -> pd.DataFrame:
         return self.frame[[c for c in TRUTH_COLUMNS if c in self.frame]]
@@ -176,6 +189,15 @@ class Episode:
         except pd.errors.EmptyDataError:
             raise DataError(f"{path}: the episode CSV is empty; write it again") from None
         return cls(frame, read_meta(path), source=str(path))
+
+
+def _check_road_map(road_map: Any, source: str) -> RoadMap | None:
+    if road_map is not None and not isinstance(road_map, RoadMap):
+        raise DataError(
+            f"{source}: road_map must be a spoofbench.roadmap.RoadMap or None, got "
+            f"{type(road_map).__name__}"
+        )
+    return road_map
 
 
 def check_csv_target(path: str | Path) -> Path:

@@ -3,7 +3,9 @@
 Simulation is the slow stage, so trajectories come from the on-disk cache; sensor noise
 and the attack are cheap and applied afterwards. That makes *paired* episodes free: the
 same ``(scenario, seed, sensor_seed)`` with and without an attack differ only where the
-attack acts.
+attack acts. Every episode built here carries its scenario's road map
+(:func:`spoofbench.world.roadmap_export.road_map`, exported once per process), the clean
+one before the attack sees it and the attacked one after.
 """
 
 from __future__ import annotations
@@ -18,9 +20,11 @@ import pandas as pd
 
 from spoofbench.attacks import Attack, make_attack
 from spoofbench.episode import Episode
+from spoofbench.errors import ConfigError
 from spoofbench.parallel import fork_map
 from spoofbench.sensors import emulate, get_profile
 from spoofbench.world import Scenario, load_scenario, load_trajectories, load_trajectory
+from spoofbench.world.roadmap_export import road_map
 
 
 @dataclass(frozen=True)
@@ -54,7 +58,15 @@ def recipe(
 ) -> EpisodeRecipe:
     """Check every part of an episode recipe before any simulation is spent on it."""
     sc = as_scenario(scenario)
-    get_profile(profile or sc.profile)
+    prof = get_profile(profile or sc.profile)
+    if prof.lane_camera:
+        try:
+            road_map(sc)
+        except ConfigError:
+            raise ConfigError(
+                f"sensor profile {prof.name!r} has a lane camera, but scenario {sc.name!r} "
+                f"has no lanes to see; use a profile without a camera there"
+            ) from None
     if attack is not None:
         attack.reset(sc.duration_s)  # an onset past the episode end fails here
     return EpisodeRecipe(
@@ -76,7 +88,17 @@ def build(rec: EpisodeRecipe, trajectory=None, cache_dir: str | Path | None = No
     clean = emulate(
         traj, rec.scenario, profile=rec.profile, seed=rec.sensor_seed, traffic_seed=rec.seed
     )
-    return rec.attack.apply(clean) if rec.attack is not None else clean
+    clean.road_map = road_map(rec.scenario)
+    if rec.attack is None:
+        return clean
+    return _with_map(rec.attack.apply(clean), clean)
+
+
+def _with_map(episode: Episode, clean: Episode) -> Episode:
+    """``episode`` carrying the road map of the clean episode it was made from (an attack
+    changes observations, never the road)."""
+    episode.road_map = clean.road_map
+    return episode
 
 
 def make_episode(
@@ -118,6 +140,7 @@ def build_many(
         by_scenario.setdefault(rec.scenario.spec_hash, (rec.scenario, set()))[1].add(rec.seed)
     trajectories = {}
     for key, (sc, seeds) in by_scenario.items():
+        road_map(sc)  # exported once here, so that the forked workers inherit it
         ordered = sorted(seeds)
         trajs = load_trajectories(
             sc, ordered, cache_dir=cache_dir, workers=workers, progress=progress
@@ -159,9 +182,16 @@ def _build_group(
     episodes, given = [], False
     for rec in recs:
         if rec.attack is not None:
-            episodes.append(rec.attack.apply(clean))
+            episodes.append(_with_map(rec.attack.apply(clean), clean))
         elif given:
-            episodes.append(Episode(clean.frame.copy(), dict(clean.meta), source=clean.source))
+            episodes.append(
+                Episode(
+                    clean.frame.copy(),
+                    dict(clean.meta),
+                    source=clean.source,
+                    road_map=clean.road_map,
+                )
+            )
         else:
             episodes.append(clean)
             given = True

@@ -407,6 +407,14 @@ class RoadMap:
     def __repr__(self) -> str:
         return f"RoadMap({self.name!r}, {len(self.lanes)} lanes, digest {self._digest[:12]})"
 
+    def __copy__(self) -> RoadMap:
+        return self
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> RoadMap:
+        """The map itself: it is immutable (frozen, read-only arrays), and pandas deep-copies
+        a table's ``attrs``, where detectors find the map, on every operation."""
+        return self
+
     # ------------------------------------------------------------------ lookup
 
     @property

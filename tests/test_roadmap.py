@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from spoofbench.errors import ConfigError, DataError
+from spoofbench.detectors.base import Detector
+from spoofbench.env import SpoofEnv
+from spoofbench.episode import Episode
+from spoofbench.errors import ConfigError, DataError, DetectorError
+from spoofbench.evaluation.judge import _hand, _table
+from spoofbench.recipes import build_many, make_episode, recipe
 from spoofbench.roadmap import Lane, RoadMap
 from spoofbench.world import Drive, load_scenario, scenario_names
 from spoofbench.world.roadmap_export import export_road_map, road_map
@@ -194,3 +201,78 @@ def test_a_scenario_without_a_road_is_a_one_line_config_error() -> None:
     with pytest.raises(ConfigError, match="'cartpole'.*cannot be exported") as caught:
         road_map(scenario)
     assert "\n" not in str(caught.value)
+
+
+# --------------------------------------------------------------------------- the map channel
+
+
+class _MapLateral(Detector):
+    """Test detector: |lateral| of the GNSS fix on the map (0 without a fix)."""
+
+    uses = ("gnss_e", "gnss_n")
+
+    def update(self, frame) -> float:
+        lateral = float(self.require_road_map().project(frame["gnss_e"], frame["gnss_n"]).lateral)
+        return 0.0 if math.isnan(lateral) else abs(lateral)
+
+
+def test_recipes_attach_the_scenario_map_to_clean_and_attacked_episodes() -> None:
+    scenario = load_scenario("highway")
+    expected = road_map(scenario)
+    clean = make_episode("highway", 1)
+    attacked = make_episode("highway", 1, attack="ramp")
+    assert clean.road_map is expected and attacked.road_map is expected
+    built = build_many([recipe("highway", 1), recipe("highway", 1), recipe("merge", 2)], workers=1)
+    assert [ep.road_map for ep in built] == [expected, expected, road_map(load_scenario("merge"))]
+    assert clean.observations().attrs["road_map"] is expected
+    assert "road_map" not in clean.frame.attrs  # the table itself carries no map
+
+
+def test_a_detector_sees_the_map_in_batch_and_streaming() -> None:
+    episode = make_episode("highway-lane", 0, attack="ramp")
+    table = _table(episode)
+    handed = _hand(table)
+    assert handed.attrs["road_map"] is episode.road_map
+    det = _MapLateral()
+    batch = det.score_batch(handed)
+    assert det.road_map is episode.road_map and batch.max() > 1.0
+    env = _MapLateral().wrap(SpoofEnv(episode, truth_in_info=False))
+    assert env.unwrapped.road_map is episode.road_map
+    _, info = env.reset()
+    assert env.road_map is episode.road_map
+    streamed, done = [info["spoof_score"][env.info_key]], False
+    while not done:
+        _, _, done, _, info = env.step(0)
+        streamed.append(info["spoof_score"][env.info_key])
+    np.testing.assert_array_equal(np.array(streamed), batch)
+    live = SpoofEnv(scenario="highway", mode="live")
+    live.reset(seed=0)
+    assert live.road_map == road_map(load_scenario("highway"))
+
+
+def test_a_detector_that_needs_a_map_on_an_episode_without_one_is_a_one_line_error() -> None:
+    episode = make_episode("highway", 0)
+    bare = Episode(episode.frame, dict(episode.meta), source="bare.csv")  # e.g. read from CSV
+    assert bare.road_map is None and SpoofEnv(bare).road_map is None
+    with pytest.raises(DetectorError, match="needs a road map, but this episode has none") as e:
+        _MapLateral().score_batch(_hand(_table(bare)))
+    assert "\n" not in str(e.value)
+    with pytest.raises(DataError, match="road_map must be a spoofbench.roadmap.RoadMap"):
+        Episode(episode.frame, source="x", road_map={"name": "m"})
+
+
+def test_a_camera_profile_on_a_scenario_without_lanes_is_a_one_line_error() -> None:
+    scenario = dataclasses.replace(
+        load_scenario("highway"), name="cartpole", env_id="CartPole-v1", env_config={}
+    )
+    with pytest.raises(ConfigError, match="'automotive-lane'.*'cartpole'.*no lanes") as caught:
+        recipe(scenario, 0, profile="automotive-lane")
+    assert "\n" not in str(caught.value)
+
+
+def test_the_map_is_shared_not_copied() -> None:
+    road = _toy_map()
+    assert copy.deepcopy(road) is road and copy.copy(road) is road
+    table = pd.DataFrame({"a": [1.0, 2.0]})
+    table.attrs["road_map"] = road
+    assert table[["a"]].attrs["road_map"] is road

@@ -44,6 +44,7 @@ from gymnasium import spaces
 
 from spoofbench.errors import DetectorError
 from spoofbench.registry import Registry
+from spoofbench.roadmap import RoadMap
 
 ScoreKind = Literal["probability", "statistic"]
 SCORE_KEY = "spoof_score"
@@ -140,6 +141,10 @@ class Detector(gym.Wrapper, gym.utils.RecordConstructorArgs, metaclass=_Detector
     error_: DetectorError | None = None
     _segment: float | None = None
     _step: int = 0
+    #: The static road map of the episode being scored (docs/ARCHITECTURE.md, 'The road
+    #: map'): from the table's ``attrs["road_map"]`` in the batch path, from the env's
+    #: ``road_map`` at each reset in streaming; None where the episode has none (AV-GPS).
+    road_map: RoadMap | None = None
     _read: Callable[[Any], Frame] = staticmethod(_dict_frame)
     _action_space = None
     _observation_space = None
@@ -189,6 +194,17 @@ class Detector(gym.Wrapper, gym.utils.RecordConstructorArgs, metaclass=_Detector
     def update(self, frame: Mapping[str, float]) -> float:
         """Consume one observation frame (past and present only) and return its score."""
         raise NotImplementedError(f"{type(self).__name__} does not implement update(frame)")
+
+    def require_road_map(self) -> RoadMap:
+        """The episode's road map, for a detector that cannot work without one: a
+        one-line DetectorError where the episode has none."""
+        if self.road_map is None:
+            raise DetectorError(
+                f"detector {self.info_key!r} needs a road map, but this episode has none "
+                "(AV-GPS and hand-made episodes have no map); run it on a synthetic "
+                "scenario's episodes"
+            )
+        return self.road_map
 
     # -- derived -------------------------------------------------------------------------
     @property
@@ -330,12 +346,14 @@ class Detector(gym.Wrapper, gym.utils.RecordConstructorArgs, metaclass=_Detector
 
     def score_batch(self, obs: pd.DataFrame) -> np.ndarray:
         """Scores of a whole observation table (the batch path; equals streaming)."""
+        self.road_map = obs.attrs.get("road_map")
         self.begin_episode()
         return np.array([self.observe(f) for f in obs.to_dict("records")], dtype=float)
 
     # -- gymnasium plumbing --------------------------------------------------------------
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
+        self.road_map = getattr(self.env.unwrapped, "road_map", None)
         self.begin_episode()
         return obs, self._annotate(obs, info)
 

@@ -190,9 +190,11 @@ class _Failed(Exception):
 
 def _table(ep: Episode) -> pd.DataFrame:
     """``ep.observations()`` built as one block per dtype, its arrays made read-only: the
-    shared original every detector gets a view of (same values, same dtypes)."""
+    shared original every detector gets a view of (same values, same dtypes), with the
+    episode's road map in ``attrs["road_map"]`` (the handed copies keep it)."""
     obs = ep.observations()
     table = pd.DataFrame({c: obs[c].to_numpy() for c in obs.columns}, index=obs.index)
+    table.attrs["road_map"] = getattr(ep, "road_map", None)
     return _freeze(table)
 
 
