@@ -96,7 +96,7 @@ def test_import_spoofbench_registers_both_ids_and_stays_lazy(tmp_path) -> None:
         tmp_path,
     )
     assert got["heavy"] == []
-    assert got["dict"] == "Dict" and got["flat"] == ["Box", "float32", [15]]
+    assert got["dict"] == "Dict" and got["flat"] == ["Box", "float32", [19]]
     assert got["ids"] == [ENV_ID, FLAT_ENV_ID] == ["spoofbench/SpoofEnv-v0", FLAT_ENV_ID]
 
 
