@@ -101,3 +101,73 @@ def harm_times(frame: pd.DataFrame) -> HarmTimes:
 
 def _has_lanes(frame: pd.DataFrame) -> bool:
     return all(c in frame for c in LANE_COLUMNS)
+
+
+# -- closed loop: harm to the real car ------------------------------------------------------
+
+#: Truth column of a closed-loop episode: the real car's signed offset from the centre-line
+#: of the lane it keeps (spoofbench.closed_loop); ``lane_lateral`` stands in without it.
+KEPT_LATERAL = "kept_lateral"
+
+
+@dataclass(frozen=True)
+class ClosedLoopHarm:
+    """What a closed-loop attack did to the real car (docs/closed-loop.md, 'Harm').
+
+    Deviation is |kept_lateral| (|lane_lateral| without it): the real car's distance from
+    its lane's centre-line. ``lane_departure_s``: first ``t`` it reaches :data:`OFF_ROAD_M`
+    (FusionRipper's highway off-road/lane departure); ``wrong_way_s``: :data:`WRONG_WAY_M`
+    (its local-road wrong way); ``collision_s``: the ego's first crash; ``onset_s``: the
+    first attacked frame (``label`` 1); ``time_to_harm_s``: from onset to the first of lane
+    departure and collision; ``peak_deviation_m`` at ``peak_s``. NaN for what never happens.
+    """
+
+    onset_s: float
+    peak_deviation_m: float
+    peak_s: float
+    lane_departure_s: float
+    wrong_way_s: float
+    collision_s: float
+    time_to_harm_s: float
+
+
+def lateral_deviation(frame: pd.DataFrame) -> np.ndarray:
+    """|offset of the real car from its lane's centre-line| per row (see
+    :class:`ClosedLoopHarm`); NaN without lane truth (AV-GPS)."""
+    column = KEPT_LATERAL if KEPT_LATERAL in frame else "lane_lateral"
+    if column not in frame:
+        return np.full(len(frame), np.nan)
+    return np.abs(frame[column].to_numpy(dtype=float))
+
+
+def closed_loop_harm(frame: pd.DataFrame) -> ClosedLoopHarm:
+    """The :class:`ClosedLoopHarm` of one closed-loop episode's table, from truth alone."""
+    t = frame["t"].to_numpy(dtype=float)
+    deviation = lateral_deviation(frame)
+    label = frame["label"].to_numpy() > 0 if "label" in frame else np.zeros(len(t), dtype=bool)
+    onset = _first_time(t, label)
+    finite = np.isfinite(deviation)
+    if finite.any():
+        peak = int(np.argmax(np.where(finite, deviation, -np.inf)))
+        peak_m, peak_s = float(deviation[peak]), float(t[peak])
+    else:
+        peak_m = peak_s = math.nan
+    with np.errstate(invalid="ignore"):
+        departure = _first_time(t, deviation >= OFF_ROAD_M)
+        wrong_way = _first_time(t, deviation >= WRONG_WAY_M)
+    crashed = (
+        frame["crashed"].to_numpy(dtype=float) > 0
+        if "crashed" in frame
+        else np.zeros(len(t), dtype=bool)
+    )
+    collision = _first_time(t, crashed)
+    harm = float(np.fmin(departure, collision))  # the earlier of the two; NaN if neither
+    return ClosedLoopHarm(
+        onset_s=onset,
+        peak_deviation_m=peak_m,
+        peak_s=peak_s,
+        lane_departure_s=departure,
+        wrong_way_s=wrong_way,
+        collision_s=collision,
+        time_to_harm_s=harm - onset,
+    )

@@ -17,11 +17,22 @@ the ego drives use, stands on :class:`~spoofbench.world.traffic.FastIDMVehicle`;
 fast class is tested bit-identical to (``tests/test_fast_traffic.py``).
 
 How the ego is put on the road and stepped is :mod:`spoofbench.world.drive`'s job.
+
+**Closed loop** (:mod:`spoofbench.closed_loop`, docs/closed-loop.md): after
+:meth:`EgoHabits.close_loop` the ego's path following (``steering_control``, and
+``follow_road``, which picks the next lane to follow from where the car is) reads an
+:class:`EstimatedPose` that the loop sets once per sensor frame, never the simulator's
+position and heading; between frames the pose is dead-reckoned forward with its own
+speed and yaw rate. Lane changes are off: FusionRipper's setting is lane keeping, and a
+lateral error is then a deviation from one lane centre. Longitudinal control (IDM gaps,
+curve speed, giving way) still reads the simulator, as radar would. Open loop
+(``pose is None``) runs highway-env's code unchanged, bit for bit.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -29,6 +40,19 @@ from highway_env.road.lane import StraightLane
 from highway_env.vehicle.behavior import IDMVehicle
 
 from spoofbench.world.traffic import FastIDMVehicle, norm2
+
+
+@dataclass(frozen=True)
+class EstimatedPose:
+    """What a closed-loop ego believes about itself at one sensor frame: position (east,
+    north) [m], heading [rad], and the measured speed [m/s] and yaw rate [rad/s] it
+    dead-reckons the pose with until the next frame."""
+
+    e: float
+    n: float
+    heading: float
+    speed: float
+    yaw_rate: float
 
 
 class EgoHabits:
@@ -68,6 +92,12 @@ class EgoHabits:
     YIELD_LOOKBACK_M = 80.0
     STANDING_MPS = 0.5
 
+    #: The pose the ego steers by in closed loop (:meth:`close_loop`); None in open loop,
+    #: where highway-env's controller reads the true position and heading.
+    pose: EstimatedPose | None = None
+    #: Seconds simulated since :attr:`pose` was set (it is dead-reckoned over them).
+    pose_age_s: float = 0.0
+
     def configure(self, ego: dict[str, Any], desired_speed: float) -> EgoHabits:
         self.desired_speed = desired_speed
         self.POLITENESS = ego["politeness"]
@@ -89,6 +119,29 @@ class EgoHabits:
         self.yield_hold = 0.0
         self._feeder_cache: dict[tuple[str, str], dict[tuple[str, str], float]] = {}
         return self
+
+    def close_loop(self) -> None:
+        """Keep the current lane and steer by :meth:`set_pose` from now on (call before
+        the first step, then set a pose every sensor frame)."""
+        self.enable_lane_change = False
+
+    def set_pose(self, pose: EstimatedPose) -> None:
+        """The fused estimate of this sensor frame; the path following reads it."""
+        self.pose = pose
+        self.pose_age_s = 0.0
+
+    def pose_now(self) -> tuple[float, float, float]:
+        """``(e, n, heading)`` of :attr:`pose` dead-reckoned over :attr:`pose_age_s` (the
+        simulation steps since its frame), at its measured speed and yaw rate."""
+        p, age = self.pose, self.pose_age_s
+        if age == 0.0:
+            return p.e, p.n, p.heading
+        mid = p.heading + 0.5 * p.yaw_rate * age
+        return (
+            p.e + p.speed * age * math.cos(mid),
+            p.n + p.speed * age * math.sin(mid),
+            p.heading + p.yaw_rate * age,
+        )
 
     def settle_speed(self) -> None:
         """Start at the fastest speed up to the desired one at which the leader asks for
@@ -128,6 +181,8 @@ class EgoHabits:
             )
 
     def step(self, dt: float) -> None:
+        if self.pose is not None:
+            self.pose_age_s += dt
         self.yield_hold = max(self.yield_hold - dt, 0.0)
         if not self.crashed and self.speed >= 0:  # brakes stop a car; they do not reverse it
             self.action["acceleration"] = max(self.action["acceleration"], -self.speed / dt)
@@ -155,15 +210,55 @@ class EgoHabits:
         """IDM's lane-following steering, limited to ``lateral_accel_max``.
 
         highway-env's roads have corners where lanes meet (roundabout entries and exits);
-        unlimited, the controller turns through them at over 1 rad/s.
+        unlimited, the controller turns through them at over 1 rad/s. In closed loop the
+        same law reads the estimated pose (:meth:`_steer_by_pose`).
         """
-        steering = super().steering_control(target_lane_index)
-        speed = max(abs(self.speed), 1e-3)
+        if self.pose is None:
+            steering = super().steering_control(target_lane_index)
+            speed = max(abs(self.speed), 1e-3)
+        else:
+            steering = self._steer_by_pose(target_lane_index)
+            speed = max(abs(self.pose.speed), 1e-3)
         sin_beta = self.lateral_accel_max * self.LENGTH / (2 * speed * speed)  # a = v² sinβ/(L/2)
         if sin_beta >= 1:
             return steering
         limit = math.atan(2 * math.tan(math.asin(sin_beta)))
         return float(min(max(steering, -limit), limit))  # np.clip's value
+
+    def _steer_by_pose(self, target_lane_index: tuple[str, str, int]) -> float:
+        """highway-env's ``ControlledVehicle.steering_control`` with :meth:`pose_now` and
+        the measured speed in place of the true position, heading and speed: lateral P
+        control to a heading reference that looks ``TAU_PURSUIT`` ahead along the lane,
+        heading P control to a yaw rate, the kinematic bicycle's steering angle for it."""
+        e, n, heading = self.pose_now()
+        lane = self.road.network.get_lane(target_lane_index)
+        longitudinal, lateral = lane.local_coordinates(np.array([e, n]))
+        measured = self.pose.speed  # the wheel speed, not the simulator's
+        speed = measured if abs(measured) > 1e-2 else 1e-2  # highway-env's not_zero
+        future_heading = lane.heading_at(longitudinal + measured * self.TAU_PURSUIT)
+        heading_command = math.asin(min(max(-self.KP_LATERAL * lateral / speed, -1.0), 1.0))
+        heading_ref = future_heading + min(max(heading_command, -math.pi / 4), math.pi / 4)
+        rate_command = self.KP_HEADING * _wrap_angle(heading_ref - heading)
+        slip = math.asin(min(max(self.LENGTH / 2 / speed * rate_command, -1.0), 1.0))
+        limit = self.MAX_STEERING_ANGLE
+        return min(max(math.atan(2 * math.tan(slip)), -limit), limit)
+
+    def follow_road(self) -> None:
+        """highway-env's: at the end of the lane it follows, take the next one on the
+        route. In closed loop "the end" is where the estimated pose says the car is."""
+        if self.pose is None:
+            super().follow_road()
+            return
+        e, n, _ = self.pose_now()
+        position = np.array([e, n])
+        network = self.road.network
+        if network.get_lane(self.target_lane_index).after_end(position):
+            self.target_lane_index = network.next_lane(
+                self.target_lane_index,
+                route=self.route,
+                position=position,
+                np_random=self.road.np_random,
+            )
 
     def _curve_speed(self) -> float:
         """√(a_lat / κ_max) over the lanes the ego will drive in the next few seconds."""
