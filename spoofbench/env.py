@@ -33,10 +33,10 @@ from gymnasium import spaces
 from spoofbench import recipes
 from spoofbench.attacks import Attack
 from spoofbench.env_ids import ENV_ID, FLAT_ENV_ID, register_envs
-from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
+from spoofbench.episode import TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError
 from spoofbench.roadmap import RoadMap
-from spoofbench.sensors import SensorSuite, get_profile
+from spoofbench.sensors import SensorSuite, get_profile, observation_columns
 from spoofbench.world import Drive, Scenario
 from spoofbench.world.roadmap_export import road_map
 
@@ -174,7 +174,7 @@ class SpoofEnv(gym.Env):
                 profile=profile,
                 attack=recipes.as_attack(attack, **(attack_options or {})),
             )
-            names = (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS)
+            names = observation_columns(self._recipe.profile)
         else:
             self._recipe = None
             names = tuple(episode.obs_columns)

@@ -42,9 +42,9 @@ OBS_COLUMNS: tuple[str, ...] = (
     "accel_lat",
     "steering",
 )
-#: The lane camera's observation columns (docs/sensors.md, 'Lane camera'): in every
-#: synthetic episode (``cam_conf = 0``, the others NaN, where no lane is seen, and on every
-#: row of a profile without a camera); AV-GPS has none.
+#: The lane camera's observation columns (docs/sensors.md, 'Lane camera'): in the
+#: episodes of a profile with a camera (``cam_conf = 0``, the others NaN, where it sees no
+#: lane); a profile without one, and AV-GPS, have none.
 CAMERA_COLUMNS: tuple[str, ...] = ("cam_lateral", "cam_heading", "cam_width", "cam_conf")
 #: Observation columns an episode may add (GNSS-reported velocity and course, the lane
 #: camera).

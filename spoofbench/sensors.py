@@ -22,8 +22,8 @@ frame (the models and every figure: docs/sensors.md, 'Sensors'):
 - **Lane camera** (profiles with ``lane_camera = 1``): the lateral offset in the lane,
   the heading relative to the lane, the lane width and a confidence, from the truth of
   the car in its lane plus noise, dropouts and low confidence around lane crossings
-  (:class:`_LaneCamera`; its own random stream). A profile without one sees no lane:
-  ``cam_conf = 0`` and NaN camera columns on every row, nothing drawn.
+  (:class:`_LaneCamera`; its own random stream). A profile without one has no camera
+  columns, and nothing is drawn.
 - **Truth** rides along: the true position, heading and speed, and the true car's lane
   (``lane_lateral``, ``lane_width``, ``lane_heading``; NaN for a trajectory without them),
   all copied from the frame's last truth row.
@@ -90,9 +90,24 @@ TRUTH_INPUTS: tuple[str, ...] = (
 #: (NaN otherwise: a trajectory made by hand may have no lanes); see :mod:`spoofbench.harm`.
 LANE_INPUTS: tuple[str, ...] = ("lane_lateral", "lane_width", "lane_heading")
 #: Frame columns in the order :meth:`SensorSuite.step` returns them: every observation and
-#: truth column of the Episode schema (the lane camera's too: a profile without a camera
-#: sees no lane, ``cam_conf = 0``).
+#: truth column of the Episode schema, the lane camera's included (a profile without a
+#: camera leaves those out: :func:`frame_columns`).
 FRAME_COLUMNS: tuple[str, ...] = (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS, *TRUTH_COLUMNS)
+
+
+def frame_columns(profile: SensorProfile) -> tuple[str, ...]:
+    """The columns a profile's frames have: :data:`FRAME_COLUMNS`, less the camera's
+    where the profile has no camera (an episode carries only the sensors the car has)."""
+    if profile.lane_camera:
+        return FRAME_COLUMNS
+    return tuple(c for c in FRAME_COLUMNS if c not in CAMERA_COLUMNS)
+
+
+def observation_columns(profile: str | SensorProfile) -> tuple[str, ...]:
+    """The observation columns of a synthetic episode under ``profile``."""
+    columns = frame_columns(get_profile(profile))
+    return tuple(c for c in columns if c in (*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS))
+
 
 #: One independent random stream per noise source; append new ones at the end.
 STREAMS: tuple[str, ...] = (
@@ -896,6 +911,7 @@ class SensorSuite:
         """Start a new episode: fresh noise streams from the seed, a fresh heading filter."""
         self._noise = _NoiseBank(self.profile, self.gnss_hz, self.seed)
         self._heading = _HeadingFilter(self.profile, 1.0 / self.gnss_hz)
+        self._columns = frame_columns(self.profile)
         self._camera = (
             _LaneCamera(self.profile, self.gnss_hz, self._noise.rng["camera"])
             if self.profile.lane_camera
@@ -914,13 +930,10 @@ class SensorSuite:
         cols = _measure(rows, self._noise.take(n), self.profile, self._noise.wheel_scale)
         gyro, compass = cols["yaw_rate"].tolist(), cols.pop("compass").tolist()
         cols["heading"] = self._heading.run(gyro, compass, start=self.frames_done == 0)
-        if self._camera is not None:
+        if self._camera is not None:  # no camera: no camera columns, no draw from its stream
             cols.update(self._camera.measure(rows))
-        else:  # no camera, no lane seen (and no draw from the camera's stream)
-            cols.update({c: np.full(n, np.nan) for c in CAMERA_COLUMNS})
-            cols["cam_conf"] = np.zeros(n)
         self.frames_done += n
-        return {c: cols[c] for c in FRAME_COLUMNS}
+        return {c: cols[c] for c in self._columns}
 
     def step(self, truth_rows: pd.DataFrame | Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         """One frame from the truth rows of one GNSS interval (last row = frame instant)."""
@@ -976,7 +989,7 @@ class SensorSuite:
         parts = [self._frames({c: v[:1, None] for c, v in cols.items()})]
         if k:
             parts.append(self._frames({c: v[1 : 1 + k * r].reshape(k, r) for c, v in cols.items()}))
-        return {c: np.concatenate([part[c] for part in parts]) for c in FRAME_COLUMNS}
+        return {c: np.concatenate([part[c] for part in parts]) for c in self._columns}
 
 
 def emulate(

@@ -96,7 +96,7 @@ def test_import_spoofbench_registers_both_ids_and_stays_lazy(tmp_path) -> None:
         tmp_path,
     )
     assert got["heavy"] == []
-    assert got["dict"] == "Dict" and got["flat"] == ["Box", "float32", [19]]
+    assert got["dict"] == "Dict" and got["flat"] == ["Box", "float32", [15]]
     assert got["ids"] == [ENV_ID, FLAT_ENV_ID] == ["spoofbench/SpoofEnv-v0", FLAT_ENV_ID]
 
 
@@ -198,7 +198,10 @@ def test_the_flat_variant_is_a_float32_vector_in_the_documented_order() -> None:
     assert columns == tuple(sorted(OBS_COLUMNS)) == tuple(sorted(ep.obs_columns))
     assert columns == tuple(SpoofEnv(ep).observation_space.spaces)
     recipe_columns = SpoofEnv(scenario="highway", obs_mode="box").columns
-    assert recipe_columns == tuple(sorted((*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS)))
+    no_camera = [c for c in OPTIONAL_OBS_COLUMNS if not c.startswith("cam_")]
+    assert recipe_columns == tuple(sorted((*OBS_COLUMNS, *no_camera)))
+    camera_columns = SpoofEnv(scenario="highway-lane", obs_mode="box").columns
+    assert camera_columns == tuple(sorted((*OBS_COLUMNS, *OPTIONAL_OBS_COLUMNS)))
     space = flat.observation_space
     assert isinstance(space, gym.spaces.Box) and space.dtype == np.float32
     assert space.shape == (13,)

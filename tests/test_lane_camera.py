@@ -99,9 +99,8 @@ def _scenario(n: int, hz: int = 10, name: str = "straight-lane") -> types.Simple
 def test_existing_columns_are_bit_identical_to_before_the_camera(scenario, profile) -> None:
     ep = make_episode(scenario, 3, profile=profile, sensor_seed=5)
     assert _digest(ep.frame) == BEFORE[(scenario, profile)]
-    # No camera: no lane seen, and nothing drawn for it.
-    assert (ep.frame["cam_conf"] == 0).all()
-    assert ep.frame[["cam_lateral", "cam_heading", "cam_width"]].isna().all().all()
+    # No camera: no camera columns (and nothing drawn for it).
+    assert not set(CAMERA_COLUMNS) & set(ep.frame.columns)
 
 
 def test_the_camera_profile_leaves_every_other_column_as_automotive() -> None:
@@ -211,7 +210,7 @@ def test_streaming_equals_batch() -> None:
         np.testing.assert_array_equal(streamed[c].to_numpy(float), batch[c].to_numpy(float))
 
 
-def test_the_env_shows_no_lane_as_zero_and_live_equals_replay() -> None:
+def test_the_env_shows_no_lane_as_zero_and_live_equals_replay_and_no_camera_no_columns() -> None:
     from spoofbench.env import SpoofEnv
 
     replay, live = SpoofEnv(scenario="highway-lane"), SpoofEnv(scenario="highway-lane", mode="live")
@@ -227,7 +226,9 @@ def test_the_env_shows_no_lane_as_zero_and_live_equals_replay() -> None:
         obs_r, _, done, _, _ = replay.step(0)
         obs_l, _, _, _, _ = live.step(0)
         k += 1
-    assert SpoofEnv(scenario="highway").reset(seed=0)[0]["cam_conf"] == 0.0
+    # A car without a camera has no camera in its observation space either.
+    assert not set(CAMERA_COLUMNS) & set(SpoofEnv(scenario="highway").reset(seed=0)[0])
+    assert set(CAMERA_COLUMNS) <= set(replay.observation_space.spaces)
 
 
 # --------------------------------------------------------------------------- bad input

@@ -11,7 +11,13 @@ import pytest
 from conftest import short_spec
 
 from spoofbench import sensors
-from spoofbench.episode import OBS_COLUMNS, OPTIONAL_OBS_COLUMNS, TRUTH_COLUMNS, Episode
+from spoofbench.episode import (
+    CAMERA_COLUMNS,
+    OBS_COLUMNS,
+    OPTIONAL_OBS_COLUMNS,
+    TRUTH_COLUMNS,
+    Episode,
+)
 from spoofbench.errors import ConfigError, DataError
 from spoofbench.sensors import (
     BLOCK,
@@ -182,8 +188,11 @@ def test_emulate_returns_a_valid_clean_episode_with_metadata():
     tr = trajectory("s-curve", 60.0)
     ep = emulate(tr, scenario(60.0), seed=4, traffic_seed=9)
     assert isinstance(ep, Episode)
-    assert list(ep.frame.columns) == list(FRAME_COLUMNS)
-    assert set(OBS_COLUMNS) | set(OPTIONAL_OBS_COLUMNS) <= set(ep.frame.columns)
+    # The scenario's profile has no lane camera: its episodes carry no camera columns.
+    assert list(ep.frame.columns) == [c for c in FRAME_COLUMNS if c not in CAMERA_COLUMNS]
+    assert set(OBS_COLUMNS) | set(OPTIONAL_OBS_COLUMNS) - set(CAMERA_COLUMNS) <= set(
+        ep.frame.columns
+    )
     assert set(TRUTH_COLUMNS) <= set(ep.frame.columns)
     assert ep.meta == {
         "scenario": "synthetic",
@@ -275,7 +284,7 @@ def test_step_returns_python_scalars_with_every_frame_column():
     tr = trajectory("straight", 2.0)
     suite = SensorSuite("consumer", 10, 10, 0)
     frame = suite.step(tr.iloc[:1])
-    assert tuple(frame) == FRAME_COLUMNS
+    assert tuple(frame) == tuple(c for c in FRAME_COLUMNS if c not in CAMERA_COLUMNS)
     assert all(type(frame[c]) is int for c in ("segment", "gnss_valid", "gnss_sats", "label"))
     assert type(frame["gnss_e"]) is float and frame["t"] == 0.0
 
