@@ -263,6 +263,7 @@ class FusedEstimator:
         """Measure the camera against lane ``lane_id`` of the map from now on (the lane the
         car keeps, as its lane-keeping system knows it; None: the nearest lane)."""
         road = self.road
+        self._kept_road = None if lane_id is None else lane_id.split(":")[0]
         if road is None or lane_id is None:
             self._lane = road
             return
@@ -332,10 +333,14 @@ class FusedEstimator:
     ) -> bool:
         """Add the lane camera's measurements to ``rows``; whether it was fused.
 
-        The camera measures against the lane the car is in. When the car crosses a marking
-        its reading jumps by a lane width (from +w/2 to −w/2 going left): each jump of more
-        than half a lane between two readings counts a marking crossed, so the reading is
-        carried back to the kept lane, ``cam_lateral + markings · w``.
+        The camera measures against the lane the car is in. Across the road that is the
+        kept lane: when the car crosses a marking its reading jumps by a lane width (from
+        +w/2 to −w/2 going left), so each jump of more than half a lane between two
+        readings counts a marking crossed and the reading is carried back to the kept
+        lane, ``cam_lateral + markings · w``; a neighbour lane of the same road is never
+        matched, which a metre-level fix would otherwise do. Along the route, where the
+        map's nearest lane belongs to another road (a junction, a roundabout's entry),
+        that lane is the camera's.
         """
         lateral = float(frame.get("cam_lateral", math.nan))
         if not math.isfinite(lateral):
@@ -346,12 +351,17 @@ class FusedEstimator:
             self._markings += 1 if lateral < last else -1
         if float(frame.get("cam_conf", 0.0)) < CAMERA_MIN_CONF:
             return False
-        match = self._lane.project(e, n)
+        match, kept = self._lane.project(e, n), True
+        if self._kept_road is not None:
+            near = self.road.project(e, n)
+            lane = int(near.lane.reshape(-1)[0])
+            if lane >= 0 and self.road.lane_ids[lane].split(":")[0] != self._kept_road:
+                match, kept = near, False  # on another road (a junction): its lane
         theta = float(match.heading.reshape(-1)[0])
         on_map = float(match.lateral.reshape(-1)[0])
         if not math.isfinite(on_map):
             return False
-        if self._markings:
+        if self._markings and kept:
             lane_width = float(match.width.reshape(-1)[0])
             lateral += self._markings * (width if math.isfinite(width) else lane_width)
         normal = (-math.sin(theta), math.cos(theta), 0.0)

@@ -188,7 +188,7 @@ class ClosedLoop:
         from spoofbench.world.ego import EstimatedPose
 
         ego = self._drive.vehicle
-        ego.set_pose(EstimatedPose(est.e, est.n, est.heading, frame["speed"], frame["yaw_rate"]))
+        ego.set_pose(EstimatedPose(est.e, est.n, est.heading, frame["speed"]))
         lane = ego.road.network.get_lane(ego.target_lane_index)
         kept = float(lane.local_coordinates(ego.position)[1])
         est_kept = float(lane.local_coordinates(np.array([est.e, est.n]))[1])

@@ -22,11 +22,11 @@ How the ego is put on the road and stepped is :mod:`spoofbench.world.drive`'s jo
 :meth:`EgoHabits.close_loop` the ego's path following (``steering_control``, and
 ``follow_road``, which picks the next lane to follow from where the car is) reads an
 :class:`EstimatedPose` that the loop sets once per sensor frame, never the simulator's
-position and heading; between frames the pose is dead-reckoned forward with its own
-speed and yaw rate. Lane changes are off: FusionRipper's setting is lane keeping, and a
-lateral error is then a deviation from one lane centre. Longitudinal control (IDM gaps,
-curve speed, giving way) still reads the simulator, as radar would. Open loop
-(``pose is None``) runs highway-env's code unchanged, bit for bit.
+position and heading; between frames (1 Hz GNSS) the pose is dead-reckoned with the
+ego's own steering commands and the measured speed. Lane changes are off: FusionRipper's
+setting is lane keeping, and a lateral error is then a deviation from one lane centre.
+Longitudinal control (IDM gaps, curve speed, giving way) still reads the simulator, as
+radar would. Open loop (``pose is None``) runs highway-env's code unchanged, bit for bit.
 """
 
 from __future__ import annotations
@@ -45,14 +45,13 @@ from spoofbench.world.traffic import FastIDMVehicle, norm2
 @dataclass(frozen=True)
 class EstimatedPose:
     """What a closed-loop ego believes about itself at one sensor frame: position (east,
-    north) [m], heading [rad], and the measured speed [m/s] and yaw rate [rad/s] it
-    dead-reckons the pose with until the next frame."""
+    north) [m], heading [rad], and the measured (wheel) speed [m/s] it steers and
+    dead-reckons with until the next frame."""
 
     e: float
     n: float
     heading: float
     speed: float
-    yaw_rate: float
 
 
 class EgoHabits:
@@ -95,8 +94,8 @@ class EgoHabits:
     #: The pose the ego steers by in closed loop (:meth:`close_loop`); None in open loop,
     #: where highway-env's controller reads the true position and heading.
     pose: EstimatedPose | None = None
-    #: Seconds simulated since :attr:`pose` was set (it is dead-reckoned over them).
-    pose_age_s: float = 0.0
+    #: :attr:`pose` dead-reckoned to now, ``(e, n, heading)`` (see :meth:`pose_now`).
+    _reckoned: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def configure(self, ego: dict[str, Any], desired_speed: float) -> EgoHabits:
         self.desired_speed = desired_speed
@@ -128,19 +127,23 @@ class EgoHabits:
     def set_pose(self, pose: EstimatedPose) -> None:
         """The fused estimate of this sensor frame; the path following reads it."""
         self.pose = pose
-        self.pose_age_s = 0.0
+        self._reckoned = (pose.e, pose.n, pose.heading)
 
     def pose_now(self) -> tuple[float, float, float]:
-        """``(e, n, heading)`` of :attr:`pose` dead-reckoned over :attr:`pose_age_s` (the
-        simulation steps since its frame), at its measured speed and yaw rate."""
-        p, age = self.pose, self.pose_age_s
-        if age == 0.0:
-            return p.e, p.n, p.heading
-        mid = p.heading + 0.5 * p.yaw_rate * age
-        return (
-            p.e + p.speed * age * math.cos(mid),
-            p.n + p.speed * age * math.sin(mid),
-            p.heading + p.yaw_rate * age,
+        """``(e, n, heading)``: :attr:`pose`, dead-reckoned over the simulation steps since
+        its frame as high-rate odometry does, through the kinematic bicycle with the ego's
+        own steering commands and the frame's measured speed (:meth:`step`)."""
+        return self._reckoned
+
+    def _dead_reckon(self, dt: float) -> None:
+        e, n, heading = self._reckoned
+        speed = self.pose.speed
+        beta = math.atan(0.5 * math.tan(float(self.action["steering"])))
+        course = heading + beta
+        self._reckoned = (
+            e + speed * math.cos(course) * dt,
+            n + speed * math.sin(course) * dt,
+            heading + speed * math.sin(beta) / (self.LENGTH / 2) * dt,
         )
 
     def settle_speed(self) -> None:
@@ -182,7 +185,7 @@ class EgoHabits:
 
     def step(self, dt: float) -> None:
         if self.pose is not None:
-            self.pose_age_s += dt
+            self._dead_reckon(dt)
         self.yield_hold = max(self.yield_hold - dt, 0.0)
         if not self.crashed and self.speed >= 0:  # brakes stop a car; they do not reverse it
             self.action["acceleration"] = max(self.action["acceleration"], -self.speed / dt)
