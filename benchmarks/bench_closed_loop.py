@@ -72,7 +72,7 @@ def episode_costs(scenario, profile: str, seeds: int, rate: float) -> None:
 def camera_costs(scenario, profile: str, repeats: int) -> None:
     """Per-frame cost of the lane camera in the sensors and in the estimator."""
     with_cam = get_profile(profile)
-    without = with_cam.replace(name=f"{profile}-no-camera", lane_camera=False)
+    without = with_cam.replace(name=f"{profile}-no-camera", lane_camera=0)
     drive = Drive(scenario, 0)
     truth = [drive.reset()]
     while not drive.done:

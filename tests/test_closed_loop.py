@@ -213,6 +213,27 @@ def test_float_filter_is_filterpys(scenario):
     assert np.abs(states["float"] - states["filterpy"]).max() < 1e-9
 
 
+def test_straight_kept_lane_is_the_maps_projection():
+    """The camera's kept lane projects a straight lane in closed form; it is the road
+    map's own projection onto that lane (in front of, on and past the lane)."""
+    from spoofbench.closed_loop.estimator import _KeptLane
+    from spoofbench.roadmap import RoadMap
+    from spoofbench.world.roadmap_export import road_map
+
+    road = road_map(load_scenario("highway"))
+    rng = np.random.default_rng(0)
+    for lane_id in road.lane_ids:
+        kept = _KeptLane(road, lane_id)
+        assert kept.straight and not kept.others
+        single = RoadMap("one lane", (road.lanes[road.lane_index(lane_id)],))
+        for e, n in rng.uniform([-100.0, -10.0], [12000.0, 20.0], size=(50, 2)):
+            lateral, heading, width = kept.project(e, n)
+            match = single.project(e, n)
+            assert lateral == pytest.approx(float(match.lateral), abs=1e-9)
+            assert heading == pytest.approx(float(match.heading), abs=1e-12)
+            assert width == float(match.width)
+
+
 def test_harm_from_truth():
     """closed_loop_harm reads truth only: the deviation's threshold crossings, the crash,
     the onset from the label."""

@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -45,6 +46,9 @@ CAMERA_MIN_CONF = 0.5
 #: Cross-track process noise floor [m/√s]: what the kinematic motion model leaves out
 #: (tyre slip beyond the bicycle's, road camber), so the filter never becomes certain.
 CROSS_TRACK_RTS = 0.01
+#: Distance [m] from the kept lane's ends within which the camera may see another road's
+#: lane (see :class:`_KeptLane`).
+JUNCTION_M = 10.0
 #: Iterations of the heading filter's Riccati recursion to reach its steady state.
 _RICCATI_STEPS = 2000
 
@@ -250,8 +254,7 @@ class FusedEstimator:
         self.road = road
         self.backend = backend
         self._kf: _FloatEKF | _FilterpyEKF | None = None
-        self._lanes: dict[str, RoadMap] = {}
-        self._lane: RoadMap | None = road
+        self._lanes: dict[str, _KeptLane] = {}
         self.set_lane(lane_id)
 
     @property
@@ -263,14 +266,11 @@ class FusedEstimator:
         """Measure the camera against lane ``lane_id`` of the map from now on (the lane the
         car keeps, as its lane-keeping system knows it; None: the nearest lane)."""
         road = self.road
-        self._kept_road = None if lane_id is None else lane_id.split(":")[0]
-        if road is None or lane_id is None:
-            self._lane = road
-            return
-        if lane_id not in self._lanes:
-            lane = road.lanes[road.lane_index(lane_id)]
-            self._lanes[lane_id] = RoadMap(f"{road.name} {lane_id}", (lane,))
-        self._lane = self._lanes[lane_id]
+        self._kept: _KeptLane | None = None
+        if road is not None and lane_id is not None:
+            if lane_id not in self._lanes:
+                self._lanes[lane_id] = _KeptLane(road, lane_id)
+            self._kept = self._lanes[lane_id]
 
     def reset(self, frame: Mapping[str, float]) -> Estimate:
         """Start at the first frame: its fix (which must be there) and its AHRS heading."""
@@ -345,25 +345,26 @@ class FusedEstimator:
         lateral = float(frame.get("cam_lateral", math.nan))
         if not math.isfinite(lateral):
             return False
-        width = float(frame.get("cam_width", math.nan))
+        seen_width = float(frame.get("cam_width", math.nan))
         last, self._last_cam = self._last_cam, lateral
-        if math.isfinite(last) and math.isfinite(width) and abs(lateral - last) > 0.5 * width:
+        if (
+            math.isfinite(last)
+            and math.isfinite(seen_width)
+            and abs(lateral - last) > 0.5 * seen_width
+        ):
             self._markings += 1 if lateral < last else -1
         if float(frame.get("cam_conf", 0.0)) < CAMERA_MIN_CONF:
             return False
-        match, kept = self._lane.project(e, n), True
-        if self._kept_road is not None:
-            near = self.road.project(e, n)
-            lane = int(near.lane.reshape(-1)[0])
-            if lane >= 0 and self.road.lane_ids[lane].split(":")[0] != self._kept_road:
-                match, kept = near, False  # on another road (a junction): its lane
-        theta = float(match.heading.reshape(-1)[0])
-        on_map = float(match.lateral.reshape(-1)[0])
+        kept = self._kept
+        if kept is None:
+            match = self.road.project(e, n)
+            on_map, theta, width = (float(v.reshape(-1)[0]) for v in _fields(match))
+        else:
+            on_map, theta, width = kept.project(e, n)
         if not math.isfinite(on_map):
             return False
-        if self._markings and kept:
-            lane_width = float(match.width.reshape(-1)[0])
-            lateral += self._markings * (width if math.isfinite(width) else lane_width)
+        if self._markings and kept is not None and kept.on_kept:
+            lateral += self._markings * (seen_width if math.isfinite(seen_width) else width)
         normal = (-math.sin(theta), math.cos(theta), 0.0)
         rows.append((normal, lateral, on_map, self.noise.camera_var_m2))
         relative = float(frame.get("cam_heading", math.nan))
@@ -389,6 +390,55 @@ class FusedEstimator:
         sn, cs = math.sin(psi), math.cos(psi)  # the cross-track normal (−sin ψ, cos ψ)
         cross_var = sn * sn * p[0][0] - 2 * sn * cs * p[0][1] + cs * cs * p[1][1]
         return Estimate(e, n, psi, math.sqrt(max(cross_var, 0.0)), used_gnss, used_camera)
+
+
+def _fields(match: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return match.lateral, match.heading, match.width
+
+
+class _KeptLane:
+    """The camera's lane in the map, for a car that keeps lane ``lane_id``.
+
+    Across the road it is the kept lane (a neighbour lane of the same road is never
+    matched). Within :data:`JUNCTION_M` of the kept lane's ends, where lanes of other
+    roads meet it, the map's nearest lane is the camera's when it belongs to another road
+    (a junction, a roundabout entry). A straight lane (two points) is projected in closed
+    form on floats: :meth:`RoadMap.project` of one point costs ~0.1 ms.
+    """
+
+    def __init__(self, road: RoadMap, lane_id: str) -> None:
+        self.road = road
+        lane = road.lanes[road.lane_index(lane_id)]
+        self.lane = lane
+        self.own_road = lane_id.split(":")[0]
+        self.others = any(other.split(":")[0] != self.own_road for other in road.lane_ids)
+        self.single = RoadMap(f"{road.name} {lane_id}", (lane,))
+        (e0, n0), (e1, n1) = lane.points[0], lane.points[-1]
+        heading = float(lane.headings[0])
+        chord = math.atan2(n1 - n0, e1 - e0)
+        self.straight = len(lane.points) == 2 and abs(wrap_angle(heading - chord)) < 1e-12
+        self._line = (float(e0), float(n0), math.cos(heading), math.sin(heading), heading)
+        self.on_kept = True
+
+    def project(self, e: float, n: float) -> tuple[float, float, float]:
+        """(lateral, heading, width) of the camera's lane at (e, n); ``on_kept`` says
+        whether that is the kept lane."""
+        if self.straight:
+            e0, n0, c, s, heading = self._line
+            along = (e - e0) * c + (n - n0) * s
+            lateral, width = (n - n0) * c - (e - e0) * s, self.lane.width
+        else:
+            match = self.single.project(e, n)
+            along = float(match.s.reshape(-1)[0])
+            lateral, heading, width = (float(v.reshape(-1)[0]) for v in _fields(match))
+        self.on_kept = True
+        if self.others and (along < JUNCTION_M or along > self.lane.length - JUNCTION_M):
+            near = self.road.project(e, n)
+            index = int(near.lane.reshape(-1)[0])
+            if index >= 0 and self.road.lane_ids[index].split(":")[0] != self.own_road:
+                self.on_kept = False
+                return tuple(float(v.reshape(-1)[0]) for v in _fields(near))
+        return lateral, heading, width
 
 
 _FILTER: list[type] = []
