@@ -27,6 +27,7 @@ from spoofbench.errors import ConfigError, DataError
 from spoofbench.harm import OFF_ROAD_M, WRONG_WAY_M, closed_loop_harm
 from spoofbench.sensors import PROFILES
 from spoofbench.world import load_scenario
+from spoofbench.world.roadmap_export import road_map
 
 #: A profile without a lane camera whose GNSS can keep a car in its lane: RTK, the grade of
 #: FusionRipper's victim (Baidu Apollo's MSF fuses RTK GNSS with the IMU). Automotive GNSS
@@ -192,6 +193,7 @@ def test_episode_schema_and_what_the_monitor_sees(scenario):
     inside = np.abs(frame["kept_lateral"]) < 0.5 * frame["lane_width"]
     assert np.allclose(frame["kept_lateral"][inside], frame["lane_lateral"][inside])
     assert episode.meta["attack"]["name"] == "ramp"
+    assert episode.road_map == road_map(scenario)
     assert episode.meta["closed_loop"] == {
         "mitigation": False,
         "monitor": True,
@@ -218,7 +220,6 @@ def test_straight_kept_lane_is_the_maps_projection():
     map's own projection onto that lane (in front of, on and past the lane)."""
     from spoofbench.closed_loop.estimator import _KeptLane
     from spoofbench.roadmap import RoadMap
-    from spoofbench.world.roadmap_export import road_map
 
     road = road_map(load_scenario("highway"))
     rng = np.random.default_rng(0)

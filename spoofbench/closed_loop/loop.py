@@ -217,7 +217,8 @@ class ClosedLoop:
 
     # -- results -------------------------------------------------------------------------
     def episode(self) -> Episode:
-        """The frames so far as an Episode (observations + truth + :data:`LOOP_TRUTH_COLUMNS`)."""
+        """The frames so far as an Episode (observations + truth + :data:`LOOP_TRUTH_COLUMNS`),
+        with its scenario's road map as every synthetic episode has."""
         rec, sc = self.recipe, self.recipe.scenario
         names = [c for c in (*FRAME_COLUMNS, *LOOP_TRUTH_COLUMNS) if c in self._frames[0]]
         names += [c for c in self._frames[0] if c not in names]
@@ -237,7 +238,7 @@ class ClosedLoop:
             },
         }
         source = f"{sc.name} closed loop (seed {rec.seed}, sensor seed {rec.sensor_seed})"
-        return Episode.from_columns(columns, meta, source=source)
+        return Episode.from_columns(columns, meta, source=source, road_map=road_map(sc))
 
     def estimates(self) -> pd.DataFrame:
         """The estimate per frame (:data:`ESTIMATE_COLUMNS`): for plots, not for detectors."""
