@@ -241,6 +241,12 @@ def _perturb(
             v[rows] = rng.uniform(0.5, 150.0, k)
         elif col in ("speed", "gnss_speed"):
             v[rows] = rng.uniform(0.0, 40.0, k)
+        elif col == "cam_conf":  # a confidence; a quarter of the rows see no lane
+            v[rows] = np.where(rng.random(k) < 0.25, 0.0, rng.uniform(0.1, 1.0, k))
+        elif col == "cam_width":
+            v[rows] = rng.uniform(2.5, 5.0, k)
+        elif col == "cam_lateral":
+            v[rows] = rng.uniform(-2.0, 2.0, k)
         elif col == "segment":
             continue
         else:
@@ -259,7 +265,7 @@ def _perturb(
 def _with_obs(episode: Episode, obs: pd.DataFrame) -> Episode:
     frame = episode.frame.copy()
     frame[obs.columns] = obs.to_numpy()
-    return Episode(frame, episode.meta, source=episode.source)
+    return Episode(frame, episode.meta, source=episode.source, road_map=episode.road_map)
 
 
 # -- the check --------------------------------------------------------------------------------
@@ -445,7 +451,8 @@ class _Checker:
                     frame[col] = frame[col] + rng.normal(0.0, 100.0, len(frame))
             variants = {
                 "falsified in the episode": _stream(
-                    [self.fresh(key)], Episode(frame, ep.meta, source=ep.source)
+                    [self.fresh(key)],
+                    Episode(frame, ep.meta, source=ep.source, road_map=ep.road_map),
                 )[key]
             }
             for mode, how in (("strip", "stripped from info"), ("noise", "replaced in info")):
@@ -524,6 +531,7 @@ class _Checker:
         det = self.fresh()
         frames = self.obs[0].to_dict("records")[:LATENCY_STEPS]
         det.begin_episode()
+        det.road_map = self.obs[0].attrs.get("road_map")  # what a reset would hand it
         budget_us = DEFAULT_MAX_STEP_US if self.max_step_us is None else self.max_step_us
         allowed_ns = max(1e9, budget_us * 1e3 * len(frames))
         times: list[int] = []
@@ -570,6 +578,7 @@ class _Checker:
             if not all(m.equals(o) for m, o in zip(mine_all, self.obs, strict=True)):
                 raise _CheckFailed("score_many modified its input tables; work on a copy")
         det.begin_episode()
+        det.road_map = self.obs[0].attrs.get("road_map")  # what a reset would hand it
         for step, frame in enumerate(self.obs[0].to_dict("records")):
             mine_frame = dict(frame)
             det.observe(mine_frame)  # hands update this very dict
