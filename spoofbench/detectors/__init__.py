@@ -17,6 +17,7 @@ from spoofbench.detectors.baselines import Null, Quality, Random
 from spoofbench.detectors.bound import Bound
 from spoofbench.detectors.doppler import Doppler
 from spoofbench.detectors.kalman import EkfGate, Nis, NisWindow
+from spoofbench.detectors.lane import LANE_DETECTORS, LaneConsistency, MapMatch
 from spoofbench.detectors.learned import LEARNED_DETECTORS, LiquidHODetector
 from spoofbench.detectors.residual import Cusum, Residual
 
@@ -36,7 +37,9 @@ BUILTIN_DETECTORS: tuple[type[Detector], ...] = (
     Bound,
 )
 
-for _cls in (*BUILTIN_DETECTORS, *LEARNED_DETECTORS):
+#: Registered by name but not in the default run set: ``lane`` and ``map-match`` need the
+#: road map (and ``lane`` the lane camera), which most data do not have.
+for _cls in (*BUILTIN_DETECTORS, *LEARNED_DETECTORS, *LANE_DETECTORS):
     register_detector(_cls.name, _cls)
 
 
@@ -55,7 +58,9 @@ __all__ = [
     "Detector",
     "Doppler",
     "EkfGate",
+    "LaneConsistency",
     "LiquidHODetector",
+    "MapMatch",
     "Nis",
     "NisWindow",
     "Null",
