@@ -3,8 +3,9 @@
 Why: a lateral ramp of 0.2 m/s is noise against dead reckoning's drift, but not against
 the lane. A lane-keeping camera measures the car's offset from its lane centre, which no
 GNSS spoofer can touch; the road map turns the GNSS fix into the same quantity. LD³
-(Shen et al., "Detecting and Localizing Lane-Level Spoofing...", IROS 2023) compares the
-two and catches FusionRipper on real traces. docs/lanes.md has the statistics, the
+(Shen et al., "Lateral-Direction Localization Attack in High-Level Autonomous Driving:
+Domain-Specific Defense Opportunity via Lane Detection", IROS 2023) compares the two and
+catches FusionRipper on real traces. docs/lanes.md has the statistics, the
 figures and the sources.
 
 **The residual series.** Each detector turns its frames into one or more scalar series
