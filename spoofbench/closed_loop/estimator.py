@@ -28,6 +28,7 @@ is dead reckoning, held to the lane by the camera where there is one.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -78,8 +79,10 @@ class NoiseModel:
     camera_heading_var_rad2: float | None
 
 
+@functools.lru_cache(maxsize=64)
 def _steady_heading_var(profile: SensorProfile, dt: float) -> float:
-    """Steady-state variance of the onboard heading filter's heading (its P[0, 0])."""
+    """Steady-state variance of the onboard heading filter's heading (its P[0, 0]);
+    memoised per (profile, dt): the recursion costs ~20 ms, 5 % of a drive."""
     f, q, r, p = heading_model(profile, dt)
     h = np.array([[1.0, 0.0]])
     for _ in range(_RICCATI_STEPS):
