@@ -15,7 +15,12 @@ step        rate                       m           one spike (non-gradual)
 
 Directions: ``lateral`` (left of the true heading at onset, i.e. u = (−sin ψ, cos ψ) in
 east/north), ``longitudinal`` (along it), ``bearing`` (``bearing_deg`` clockwise from
-north) or ``random`` (an angle drawn from ``seed``). ``cap`` bounds |d|. ``quality``
+north) or ``random`` (an angle drawn from ``seed``). Two directions know the road and are
+recomputed on every row instead (:data:`ROAD_DIRECTIONS`; the spoofer of the threat model
+knows the map): ``along-lane``, u = (cos θ, sin θ) with θ the true lane's heading on the
+row (truth ``lane_heading``), so the offset never has a component across the lane; and
+``lane-following``, the fix put m(τ) further along the true car's lane centre-line at the
+car's own lateral offset, through the episode's road map. ``cap`` bounds |m|. ``quality``
 ``loss-of-lock`` makes the receiver report no fix (``gnss_valid`` 0), HDOP 100 and 0
 satellites while active, its position still reported and offset, as the AV-GPS attacks
 do (Satellite Locks 1, HDOP 100, Satellite Count 0). ``velocity`` is ``consistent`` by
@@ -45,11 +50,12 @@ registered with :func:`register_attack`; its own keywords then appear in
 from __future__ import annotations
 
 import abc
+import functools
 import inspect
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -59,7 +65,21 @@ from spoofbench.errors import ConfigError, DataError, SpoofbenchError, one_line
 from spoofbench.registry import Registry
 from spoofbench.sensors import wrap_angle
 
+if TYPE_CHECKING:
+    from spoofbench.roadmap import RoadMap
+
+#: Directions fixed at onset (those the adaptive attacker and the training mixtures draw).
 DIRECTIONS: tuple[str, ...] = ("lateral", "longitudinal", "bearing", "random")
+#: Directions recomputed on every row from the road (docs/attacks.md, 'Directions that
+#: know the road'): the lane heading (``along-lane``) or the road map (``lane-following``).
+ROAD_DIRECTIONS: tuple[str, ...] = ("along-lane", "lane-following")
+#: Every direction an attack family takes.
+ALL_DIRECTIONS: tuple[str, ...] = DIRECTIONS + ROAD_DIRECTIONS
+#: The truth an along-lane attack reads per row, and the previous row's (for the rate at
+#: which the lane turns, which a consistent Doppler carries).
+ALONG_LANE_INPUTS: tuple[str, ...] = ("lane_heading", "prev_t", "prev_lane_heading")
+#: The truth a lane-following attack reads per row.
+LANE_FOLLOWING_INPUTS: tuple[str, ...] = ("true_e", "true_n", "true_speed", "true_heading")
 QUALITIES: tuple[str, ...] = ("nominal", "loss-of-lock")
 #: What the spoofed receiver reports as its velocity (docs/attacks.md, 'Threat model').
 VELOCITIES: tuple[str, ...] = ("consistent", "truthful")
@@ -146,7 +166,26 @@ def offset_columns(
     the adaptive attacker (:mod:`spoofbench.adaptive`), whose path is chosen frame by frame.
     """
     ue, un = unit if unit is not None else (0.0, 0.0)
-    d_e, d_n = m * ue, m * un
+    return vector_columns(
+        cols, active, m * ue, m * un, dm * ue, dm * un, consistent=consistent, quality=quality
+    )
+
+
+def vector_columns(
+    cols: Mapping[str, np.ndarray],
+    active: np.ndarray,
+    d_e: np.ndarray,
+    d_n: np.ndarray,
+    v_e: np.ndarray,
+    v_n: np.ndarray,
+    *,
+    consistent: bool,
+    quality: str = "nominal",
+) -> dict[str, np.ndarray]:
+    """:func:`offset_columns` for an offset given as east/north vectors: ``d`` on the fix
+    and, when ``consistent``, ``v`` (the fake track's velocity minus the true one) on the
+    Doppler velocity. The road directions, whose direction turns row by row, give theirs
+    here; zero outside ``active``."""
     hit = active & (cols["gnss_valid"] > 0)
     out = {
         "label": active.astype(np.int64),
@@ -161,11 +200,113 @@ def offset_columns(
         out["gnss_sats"] = np.where(active, LOSS_OF_LOCK_SATS, cols["gnss_sats"])
     if consistent and "gnss_speed" in cols:
         s, c = cols["gnss_speed"], cols["gnss_course"]
-        ve = s * np.cos(c) + dm * ue
-        vn = s * np.sin(c) + dm * un
+        ve = s * np.cos(c) + v_e
+        vn = s * np.sin(c) + v_n
         out["gnss_speed"] = np.where(hit, np.hypot(ve, vn), s)
         out["gnss_course"] = np.where(hit, wrap_angle(np.arctan2(vn, ve)), c)
     return out
+
+
+#: How close a lane's start must be to another's end (metres, radians) for a map whose
+#: lane ids do not name their nodes to say that one continues the other.
+_JOIN_M, _JOIN_RAD = 0.05, 0.1
+
+
+@functools.lru_cache(maxsize=16)
+def lane_links(road: RoadMap) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each lane's successor and predecessor on ``road`` (−1: none) and where the walk
+    enters them: ``(succ, succ_s, pred, pred_s)``, ``succ_s`` the successor's arc length
+    at this lane's end and ``pred_s`` the predecessor's at this lane's start.
+
+    The map says which lane follows as highway-env's road network does: by the node chain
+    of the ids ``from>to:index`` (a successor starts at this lane's ``to``). At a fork the
+    spoofer, who cannot know where the car will turn, takes the straightest next road (the
+    ring, not the exit), and on it the lane that starts nearest this one's end (then the
+    same lane number, then the lowest index). Ids without nodes fall back on geometry: a
+    lane that starts where this one ends, heading on (:data:`_JOIN_M`, :data:`_JOIN_RAD`).
+    Where lanes do not meet exactly (the racetrack's, by up to a metre) the entry point is
+    this lane's end projected on the next lane's end tangent, so the walk runs on without a
+    jump along the road.
+    """
+    lanes = road.lanes
+    nodes = [_lane_nodes(ln.lane_id) for ln in lanes]
+    n = len(lanes)
+    succ, pred = np.full(n, -1, dtype=np.int64), np.full(n, -1, dtype=np.int64)
+    succ_s, pred_s = np.zeros(n), np.zeros(n)
+    for i, lane in enumerate(lanes):
+        for ahead in (True, False):
+            here = lane.points[-1] if ahead else lane.points[0]
+            heading = lane.headings[-1] if ahead else lane.headings[0]
+            found = []
+            for j, other in enumerate(lanes):
+                if j == i:
+                    continue
+                there = other.points[0] if ahead else other.points[-1]
+                turn = abs(float(wrap_angle(float(other.headings[0 if ahead else -1] - heading))))
+                gap = float(np.hypot(*(there - here)))
+                if nodes[i][0] is not None and nodes[j][0] is not None:
+                    road_i, road_j = nodes[i][0], nodes[j][0]
+                    if (road_j[0] != road_i[1]) if ahead else (road_j[1] != road_i[0]):
+                        continue
+                elif gap > _JOIN_M or turn > _JOIN_RAD:
+                    continue
+                found.append((j, road_j if nodes[j][0] is not None else None, turn, gap))
+            if not found:
+                continue
+            straightest = {}
+            for _j, next_road, turn, _ in found:
+                straightest[next_road] = min(turn, straightest.get(next_road, math.inf))
+            best_road = min(straightest, key=lambda r: (straightest[r], str(r)))
+            j = min(
+                (f for f in found if f[1] == best_road),
+                key=lambda f: (f[3], nodes[f[0]][1] != nodes[i][1], f[0]),
+            )[0]
+            other = lanes[j]
+            if ahead:
+                start, h0 = other.points[0], float(other.headings[0])
+                succ[i] = j
+                succ_s[i] = float(np.dot(here - start, (math.cos(h0), math.sin(h0))))
+            else:
+                end, h1 = other.points[-1], float(other.headings[-1])
+                pred[i] = j
+                pred_s[i] = other.length + float(np.dot(here - end, (math.cos(h1), math.sin(h1))))
+    return succ, succ_s, pred, pred_s
+
+
+def _lane_nodes(lane_id: str) -> tuple[tuple[str, str] | None, str | None]:
+    """``("from", "to"), "index"`` of a highway-env lane id ``from>to:index``, or Nones."""
+    nodes, _, index = lane_id.rpartition(":")
+    start, sep, end = nodes.partition(">")
+    return ((start, end), index) if sep and nodes else (None, None)
+
+
+def follow_lane(
+    road: RoadMap, lane: np.ndarray, s: np.ndarray, lateral: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(east, north, lane heading) of the point at arc length ``s`` of ``lane`` and
+    ``lateral`` from its centre-line, where ``s`` may run past the lane's end (or before
+    its start): the walk goes on along the successors (predecessors) :func:`lane_links`
+    finds, and where the map names none the point continues along the last lane's end
+    tangent (:meth:`RoadMap.point_at`). Elementwise, so one row gives the bits it gives
+    in a batch."""
+    succ, succ_s, pred, pred_s = lane_links(road)
+    lengths = np.array([ln.length for ln in road.lanes])
+    lane = np.asarray(lane, dtype=np.int64).copy()
+    s = np.asarray(s, dtype=float).copy()
+    known = lane >= 0
+    forward = known & (s > lengths[np.where(known, lane, 0)])  # the walk's way, fixed
+    backward = known & (s < 0)  # (entry points of lanes that overlap must not ping-pong)
+    while True:
+        at = np.where(known, lane, 0)
+        ahead = forward & (s > lengths[at]) & (succ[at] >= 0)
+        behind = backward & (s < 0) & (pred[at] >= 0)
+        if not (ahead.any() or behind.any()):
+            break
+        s = np.where(ahead, succ_s[at] + (s - lengths[at]), s)
+        s = np.where(behind, pred_s[at] + s, s)
+        lane = np.where(ahead, succ[at], np.where(behind, pred[at], lane))
+    e, n = road.point_at(lane, s, lateral)
+    return e, n, road.heading_at(lane, s)
 
 
 def episode_seed(meta: Mapping[str, Any]) -> tuple[int, ...]:
@@ -241,9 +382,9 @@ class Attack(abc.ABC):
         self.onset_fraction = _onset(
             "onset_fraction", onset_fraction, "in [0, 1)", lambda v: 0 <= v < 1
         )
-        if direction not in DIRECTIONS:
+        if direction not in ALL_DIRECTIONS:
             raise ConfigError(
-                f"unknown attack direction {direction!r}; known: {', '.join(DIRECTIONS)}"
+                f"unknown attack direction {direction!r}; known: {', '.join(ALL_DIRECTIONS)}"
             )
         self.direction = direction
         self.bearing_deg = _number("bearing_deg", bearing_deg, optional=True)
@@ -276,6 +417,10 @@ class Attack(abc.ABC):
         self.onset_s_: float | None = None
         self._duration_: float | None = None
         self.unit_: tuple[float, float] | None = None
+        self.road_map_: RoadMap | None = None
+        #: The previous streamed frame's time and lane heading (an along-lane attack's
+        #: Doppler carries the rate at which the lane turns).
+        self._prev: tuple[float, float] = (math.nan, math.nan)
 
     # -- the family's shape ------------------------------------------------------------
     @abc.abstractmethod
@@ -357,6 +502,11 @@ class Attack(abc.ABC):
             )
 
     @property
+    def needs_road_map(self) -> bool:
+        """Whether the stream must pass the episode's road map to :meth:`reset`."""
+        return self.direction == "lane-following"
+
+    @property
     def consistent(self) -> bool:
         """Whether the spoofer fakes the GNSS velocity along its track."""
         return self.velocity == "consistent"
@@ -373,13 +523,19 @@ class Attack(abc.ABC):
         return low * scale, high * scale
 
     def reset(
-        self, duration_s: float, *, episode_seed: int | Sequence[int] | None = None
+        self,
+        duration_s: float,
+        *,
+        episode_seed: int | Sequence[int] | None = None,
+        road_map: RoadMap | None = None,
     ) -> Attack:
         """Start an episode of ``duration_s`` seconds: resolve the onset, forget the direction.
 
         A ranged onset is drawn uniformly in its range from ``SeedSequence([seed,
         *episode_seed])`` (see :func:`episode_seed`); the whole range must lie before the
-        episode end, whatever the draw.
+        episode end, whatever the draw. ``road_map`` is the episode's road
+        (:class:`spoofbench.roadmap.RoadMap`): a ``lane-following`` attack moves the fix
+        along it, so the streaming path must pass it (:meth:`apply` takes the episode's).
         """
         duration = _number("duration_s", duration_s)
         if duration <= 0:
@@ -401,6 +557,8 @@ class Attack(abc.ABC):
         self.onset_s_ = onset
         self._duration_ = duration
         self.unit_ = self._fixed_unit()
+        self.road_map_ = road_map
+        self._prev = (math.nan, math.nan)
         return self
 
     def _fixed_unit(self) -> tuple[float, float] | None:
@@ -441,8 +599,80 @@ class Attack(abc.ABC):
         m, dm = self._shape(np.where(active, t - onset, 0.0))
         self._check_offsets(t, active, m, dm)
         m, dm = np.where(active, m, 0.0), np.where(active, dm, 0.0)
-        return offset_columns(
-            cols, active, m, dm, self.unit_, consistent=self.consistent, quality=self.quality
+        if self.direction == "along-lane":
+            vectors = self._along_lane(cols, active, m, dm)
+        elif self.direction == "lane-following":
+            vectors = self._lane_following(cols, active, m, dm)
+        else:
+            return offset_columns(
+                cols, active, m, dm, self.unit_, consistent=self.consistent, quality=self.quality
+            )
+        return vector_columns(
+            cols, active, *vectors, consistent=self.consistent, quality=self.quality
+        )
+
+    def _along_lane(
+        self, cols: Mapping[str, np.ndarray], active: np.ndarray, m: np.ndarray, dm: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Offset m·u(θ) with θ the row's true lane heading, and the fake track's velocity
+        change ṁ·u + m·θ̇·n (n = (−sin θ, cos θ) the lane's left normal): the lane turns
+        under a fix that stays m ahead along it. θ̇ is the backward difference to the
+        previous row (0 on the first), so streaming and batch see the same rows."""
+        theta = cols["lane_heading"]
+        self._need_lanes(cols["t"], active, theta, "the true lane heading ('lane_heading')")
+        th = np.where(active, theta, 0.0)
+        ue, un = np.cos(th), np.sin(th)
+        with np.errstate(invalid="ignore"):
+            step = cols["t"] - cols["prev_t"]
+            turn = wrap_angle(theta - cols["prev_lane_heading"])
+            ok = active & np.isfinite(turn) & (step > 0)
+            w = np.where(ok, turn / np.where(ok, step, 1.0), 0.0)
+        mw = m * w
+        return m * ue, m * un, dm * ue - mw * un, dm * un + mw * ue
+
+    def _lane_following(
+        self, cols: Mapping[str, np.ndarray], active: np.ndarray, m: np.ndarray, dm: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Offset to the point m further along the true car's lane centre-line at the
+        car's own lateral offset (:func:`follow_lane`), and the fake track's velocity
+        change: the true velocity turned by the lane's heading change between the two
+        points, plus ṁ along the lane at the fake one."""
+        road = self.road_map_
+        if road is None:
+            raise ConfigError(self._no_map("the stream (pass road_map= to attack.reset)"))
+        e, n = cols["true_e"], cols["true_n"]
+        self._need_lanes(cols["t"], active, e + n, "the true position ('true_e', 'true_n')")
+        rows = np.flatnonzero(active)
+        d_e, d_n, v_e, v_n = (np.zeros(len(m)) for _ in range(4))
+        if not len(rows):
+            return d_e, d_n, v_e, v_n
+        here = road.project(e[rows], n[rows])
+        fe, fn, heading = follow_lane(road, here.lane, here.s + m[rows], here.lateral)
+        d_e[rows], d_n[rows] = fe - e[rows], fn - n[rows]
+        turn = heading - here.heading
+        speed, psi = cols["true_speed"][rows], cols["true_heading"][rows]
+        ve, vn = speed * np.cos(psi), speed * np.sin(psi)
+        c, s = np.cos(turn), np.sin(turn)
+        he, hn = np.cos(heading), np.sin(heading)
+        v_e[rows] = (c * ve - s * vn - ve) + dm[rows] * he
+        v_n[rows] = (s * ve + c * vn - vn) + dm[rows] * hn
+        return d_e, d_n, v_e, v_n
+
+    def _need_lanes(self, t: np.ndarray, active: np.ndarray, values: np.ndarray, what: str) -> None:
+        """A road direction needs its truth on every attacked frame: one line if not."""
+        bad = np.flatnonzero(active & ~np.isfinite(values))
+        if len(bad):
+            raise DataError(
+                f"{self.who}: direction {self.direction!r} needs {what} on every attacked "
+                f"frame; it is missing at t = {t[bad[0]]:g} s ({len(bad)} frame(s)); use "
+                "direction 'longitudinal' for data without lanes"
+            )
+
+    def _no_map(self, where: str) -> str:
+        return (
+            f"{self.who}: direction 'lane-following' moves the fix along the road map, and "
+            f"{where} has none (replayed recordings such as AV-GPS have no road map); use "
+            "direction 'longitudinal' there"
         )
 
     def _inputs(self, present: Any) -> tuple[str, ...]:
@@ -450,10 +680,21 @@ class Attack(abc.ABC):
         consistent and the data has it (data without Doppler has none to fake)."""
         cols = ("t", "gnss_e", "gnss_n", "gnss_valid", "gnss_hdop", "gnss_sats")
         doppler = self.consistent and all(c in present for c in VELOCITY_COLUMNS)
-        return cols + (VELOCITY_COLUMNS if doppler else ())
+        cols += VELOCITY_COLUMNS if doppler else ()
+        if self.direction == "along-lane":
+            cols += ("lane_heading",)
+        elif self.direction == "lane-following":
+            cols += LANE_FOLLOWING_INPUTS
+        return cols
 
     def _missing(self, present: Any, where: str) -> None:
         needed = self._inputs(present)
+        if self.direction == "along-lane" and "lane_heading" not in present:
+            raise ConfigError(
+                f"{self.who}: direction {self.direction!r} follows the road, and {where} has "
+                "no lanes (no 'lane_heading' truth: replayed recordings such as AV-GPS and "
+                "hand-made trajectories have none); use direction 'longitudinal' there"
+            )
         missing = [c for c in needed if c not in present]
         if missing:
             raise DataError(
@@ -473,9 +714,13 @@ class Attack(abc.ABC):
         """The attacked copy of one frame (call :meth:`reset` first, frames in time order)."""
         onset = self._check_ready()
         self._missing(frame, "attack.step frame")
-        if self.unit_ is None and float(frame["t"]) >= onset:
+        road = self.direction in ROAD_DIRECTIONS
+        if not road and self.unit_ is None and float(frame["t"]) >= onset:
             self.unit_ = self._unit_at_onset(frame.get("true_heading"), "attack.step frame")
         cols = {c: np.array([frame[c]], dtype=float) for c in self._inputs(frame)}
+        if self.direction == "along-lane":
+            cols["prev_t"], cols["prev_lane_heading"] = (np.array([v]) for v in self._prev)
+            self._prev = (float(cols["t"][0]), float(cols["lane_heading"][0]))
         return {**frame, **frame_scalars(self._corrupt(cols))}
 
     def apply(self, episode: Episode) -> Episode:
@@ -487,24 +732,34 @@ class Attack(abc.ABC):
                 "clean episode"
             )
         frame = episode.frame.copy()
+        road_map = getattr(episode, "road_map", None)
+        if self.direction == "lane-following" and road_map is None:
+            raise ConfigError(self._no_map(episode.source))
         self._missing(frame.columns, episode.source)
         t = frame["t"].to_numpy(dtype=float)
         self.reset(
             episode.meta.get("duration_s", float(t.max())),
             episode_seed=episode_seed(episode.meta),
+            road_map=road_map,
         )
         first = np.flatnonzero(t >= self.onset_s_)
-        if self.unit_ is None and len(first):
+        if self.direction not in ROAD_DIRECTIONS and self.unit_ is None and len(first):
             heading = frame["true_heading"].iloc[first[0]] if "true_heading" in frame else None
             self.unit_ = self._unit_at_onset(heading, episode.source)
         cols = {c: frame[c].to_numpy(dtype=float) for c in self._inputs(frame.columns)}
+        if self.direction == "along-lane":  # each row's previous row, as streaming keeps it
+            cols["prev_t"] = np.concatenate(([math.nan], cols["t"][:-1]))
+            cols["prev_lane_heading"] = np.concatenate(([math.nan], cols["lane_heading"][:-1]))
         attacked = self._corrupt(cols)
         if not attacked["label"].any():
             raise ConfigError(self._empty_window(t, episode.source))
         for c, v in attacked.items():
             frame[c] = v
         meta = {**episode.meta, "attack": self.describe()}
-        return Episode(frame, meta, source=episode.source)
+        out = Episode(frame, meta, source=episode.source)
+        if road_map is not None:  # the road is the same with or without the attack
+            out.road_map = road_map
+        return out
 
     def _empty_window(self, t: np.ndarray, source: str) -> str:
         """The line for an attack whose window holds no frame (nothing would be attacked,

@@ -323,7 +323,13 @@ class SpoofEnv(gym.Env):
         if rec.attack is not None:
             # The recipe's seeds, as Attack.apply reads them from the episode's meta: a
             # ranged onset draws the same onset live as in replay.
-            rec.attack.reset(sc.duration_s, episode_seed=(rec.seed, rec.sensor_seed))
+            # A lane-following attack walks the road map (docs/attacks.md, 'Directions that
+            # know the road'): the live stream passes the scenario's, as replay has it.
+            rec.attack.reset(
+                sc.duration_s,
+                episode_seed=(rec.seed, rec.sensor_seed),
+                road_map=self.road_map if rec.attack.needs_road_map else None,
+            )
         return self._attacked(self._suite.step([self._source.reset()]))
 
     def _live_step(self) -> dict[str, float]:

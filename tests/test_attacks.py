@@ -14,6 +14,7 @@ import pytest
 from spoofbench.attacks import (
     ATTACKS,
     LOSS_OF_LOCK_HDOP,
+    ROAD_DIRECTIONS,
     Attack,
     Drift,
     Meander,
@@ -42,6 +43,11 @@ SCENARIO = types.SimpleNamespace(
 )
 #: A profile with frequent outages, so attacks meet frames without a fix.
 GAPPY = get_profile("consumer").replace(outage_rate_per_h=120.0, outage_mean_s=3.0)
+#: Presets whose direction does not need a road (the s-curve below has no lanes; the
+#: road directions are tested on real roads in tests/test_lane_attacks.py).
+LANE_FREE_PRESETS = [
+    p for p in catalog_names("attacks") if make_attack(p).direction not in ROAD_DIRECTIONS
+]
 CLOSED_FORMS = {
     "ramp": lambda r, tau: r * tau,
     "drift": lambda r, tau: 0.5 * r * tau**2,
@@ -196,7 +202,7 @@ def test_step_onset_on_a_frame_boundary(clean):
 
 
 # -- paired episodes, quality, velocity ----------------------------------------------------
-@pytest.mark.parametrize("preset", catalog_names("attacks"))
+@pytest.mark.parametrize("preset", LANE_FREE_PRESETS)
 def test_attacked_equals_clean_outside_the_attack(clean, preset):
     attacked = make_attack(preset, duration_s=40.0).apply(clean)
     a, c = attacked.frame, clean.frame
@@ -334,7 +340,7 @@ def test_streaming_equals_batch_to_the_bit(clean, options):
         assert same(live[col], batch[col]), col
 
 
-@pytest.mark.parametrize("preset", catalog_names("attacks"))
+@pytest.mark.parametrize("preset", LANE_FREE_PRESETS)
 def test_live_pipeline_equals_replay(preset):
     tr = s_curve(60.0)
     sc = types.SimpleNamespace(**{**vars(SCENARIO), "duration_s": 60.0})

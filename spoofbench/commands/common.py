@@ -188,7 +188,9 @@ def add_attack_options(
         "(e.g. 0.2,0.5) drawn from per episode",
     )
     group.add_argument(
-        "--direction", default=None, help="lateral (default), longitudinal, bearing, random"
+        "--direction",
+        default=None,
+        help="lateral (default), longitudinal, bearing, random, along-lane, lane-following",
     )
     group.add_argument(
         "--bearing",
