@@ -56,6 +56,15 @@ step per frame (``exact_kinematics``); an attack that adds m(τ)·u (a family th
 gives ``magnitude``); nominal receiver quality. Otherwise the detector still runs, but
 :attr:`Bound.status` names why it is only a *reference*, and run tables say so.
 
+**The road directions** (``along-lane``, ``lane-following``: docs/attacks.md) follow the
+lanes row by row. Where every lane of the scenario's map is straight and they all run one
+way (``road_heading``, an oracle of the attack from the static map, told through
+:meth:`Bound.params_for_context`), both are exactly m(τ)·u with u along that heading, and
+their consistent Doppler ṁ(τ)·u: the bound models them so and stays a bound. On any other
+road it models them as ``longitudinal`` (u from ψ̂ at the candidate's onset, fixed), which
+misses the lane's turning and the car's heading relative to the lane, so it is a
+reference there.
+
 **How it is computed.** Episodes with the same times are stepped in lockstep (``score_many``;
 ``score_batch`` is one of them), a block of frames at a time (:class:`_Run`): what does not
 depend on the filter's state is computed for the whole block, the per-frame loop holds only
@@ -88,6 +97,9 @@ if TYPE_CHECKING:
     from spoofbench.attacks import Attack
     from spoofbench.sensors import SensorProfile
 
+#: The attack directions that follow the road (spoofbench.attacks.ROAD_DIRECTIONS, checked
+#: equal in tests/test_lane_attacks.py; not imported, so loading the bound stays light).
+ROAD_DIRECTIONS: tuple[str, ...] = ("along-lane", "lane-following")
 #: Columns the bound reads (every channel of a synthetic frame but the satellite count).
 COLUMNS: tuple[str, ...] = (
     "t",
@@ -850,10 +862,21 @@ class Bound(Detector):
         profile: str = "automotive",
         exact_kinematics: bool = True,
         window_s: float = 120.0,
+        road_heading: float | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(env, **kwargs)
         number_option("bound", "window_s", window_s)
+        if road_heading is not None and not (
+            isinstance(road_heading, int | float)
+            and not isinstance(road_heading, bool)
+            and -math.tau <= road_heading <= math.tau
+        ):
+            raise ConfigError(
+                f"bound: option road_heading = {road_heading!r} must be a heading in radians "
+                "(the one heading of a straight road's lanes) or None"
+            )
+        self.road_heading = None if road_heading is None else float(road_heading)
         self.attack = dict(attack) if attack is not None else {"family": "ramp", "rate": 0.2}
         self.profile = profile
         self.exact_kinematics = bool(exact_kinematics)
@@ -879,13 +902,18 @@ class Bound(Detector):
 
     @classmethod
     def params_for_context(cls, scenario: Any, profile: str | None) -> dict[str, Any]:
-        """The sensor profile, and whether each frame is one simulation step of truth."""
+        """The sensor profile, whether each frame is one simulation step of truth, and on
+        a straight road (every lane straight, one heading) that heading."""
         substeps = scenario.env_config.get("simulation_frequency", scenario.policy_hz)
-        return {
+        context = {
             "profile": profile or scenario.profile,
             "exact_kinematics": scenario.policy_hz == scenario.gnss_hz
             and substeps == scenario.policy_hz,
         }
+        heading = straight_road_heading(scenario)
+        if heading is not None:  # a straight road: the road directions are fixed ones
+            context["road_heading"] = heading
+        return context
 
     @staticmethod
     def _shape_attack(spec: Mapping[str, Any]) -> Attack:
@@ -932,14 +960,26 @@ class Bound(Detector):
             return f"reference: the {attack.quality} receiver quality is not modelled"
         if not self.exact_kinematics:
             return "reference: frames span more than one simulation step of truth"
+        if attack.direction in ROAD_DIRECTIONS and self.road_heading is None:
+            return (
+                f"reference: the {attack.direction} offset follows the lanes row by row; "
+                "off a straight road the bound models it as longitudinal at onset"
+            )
         return "bound"
 
     @property
     def direction_kind(self) -> str:
-        return self._attack_.direction
+        """The direction the model uses: the attack's, but a road direction is ``fixed``
+        along a straight road's heading, else ``longitudinal`` (module docstring)."""
+        direction = self._attack_.direction
+        if direction in ROAD_DIRECTIONS:
+            return "longitudinal" if self.road_heading is None else "fixed"
+        return direction
 
     @property
     def fixed_unit(self) -> np.ndarray:
+        if self._attack_.direction in ROAD_DIRECTIONS and self.road_heading is not None:
+            return np.array([math.cos(self.road_heading), math.sin(self.road_heading)])
         return np.asarray(self._attack_._fixed_unit(), dtype=float)
 
     def shape(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1064,6 +1104,21 @@ class Bound(Detector):
             return [np.asarray(run.nis)[keep][:, e] for e in range(n_eps)]
         scores[0] = 0.0  # as streaming: the first frame of a segment cannot know the rate
         return scores
+
+
+def straight_road_heading(scenario: Any) -> float | None:
+    """The one heading of every lane of ``scenario``'s road map when they are all straight
+    and run one way (there a road direction is a fixed direction), else None; None too for
+    a scenario whose road cannot be exported as a map."""
+    from spoofbench.world.roadmap_export import road_map
+
+    try:
+        lanes = road_map(scenario).lanes
+    except ConfigError:
+        return None
+    headings = {float(lane.headings[0]) for lane in lanes}
+    straight = all(len(lane.points) == 2 for lane in lanes)
+    return headings.pop() if straight and len(headings) == 1 else None
 
 
 def _column(table: pd.DataFrame, name: str) -> np.ndarray:

@@ -298,6 +298,11 @@ def synthetic_metrics(sweep: Sweep, name: str, velocity: str) -> dict[str, Any]:
             "harm_margin_s_at": margin,
             "settings": settings,
             "errors": sorted({e for e in fam["error"] if e}),
+            # A bound's cells it cannot model (docs/scoring.md, 'The bound'): why, so the
+            # board labels them "(reference)"; empty for an exact bound and a competitor.
+            "reference": sorted(
+                {str(r) for r in fam.get("bound_status", ()) if str(r) not in ("", "bound")}
+            ),
         }
     return out
 

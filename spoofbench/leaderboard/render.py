@@ -124,7 +124,11 @@ def cells(board: Board, row: Row) -> list[Cell]:
     out = [rank, Cell(entry["name"], entry["name"])]
     for family in board.families:
         score = row.families[family]
-        out += [_mdr_cell(score, board.grids[family]), _delay_cell(score), _harm_cell(score)]
+        mdr = _mdr_cell(score, board.grids[family])
+        if (entry["synthetic"].get(family) or {}).get("reference"):
+            # The bound's model cannot represent this family's cells: shown, labelled.
+            mdr = Cell(f"{mdr.text} (reference)", mdr.value)
+        out += [mdr, _delay_cell(score), _harm_cell(score)]
     out.append(Cell(f"{100 * row.missed_share:.0f} %", row.missed_share))
     fa = entry["false_alarms_per_h"]
     out.append(Cell("–" if fa is None else f"{fa:.2g}" if fa < 10 else f"{fa:.0f}", fa))
