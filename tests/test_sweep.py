@@ -31,8 +31,9 @@ from spoofbench.sweep.report import COORDINATES, MDR_COLUMNS
 def test_packaged_suites_load_and_the_default_has_the_issues_rate_grid():
     assert {"default", "smoke", "paper"} <= set(suite_names())
     default = load_suite("default")
-    by_family = {a.family: a for a in default.attacks}
-    assert set(by_family) == {"ramp", "drift", "meander"}
+    by_family = {a.name: a for a in default.attacks}  # the presets of the same names
+    assert set(by_family) == {"ramp", "drift", "meander", "longitudinal-ramp", "lane-following"}
+    assert {by_family[n].family for n in ("longitudinal-ramp", "lane-following")} == {"ramp"}
     assert {0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0} <= set(by_family["ramp"].rates)
     assert len(by_family["drift"].rates) == len(by_family["meander"].rates) == 8
     assert by_family["drift"].rate_unit == "m/s²" and by_family["meander"].rate_unit == "m/s"
@@ -42,7 +43,7 @@ def test_packaged_suites_load_and_the_default_has_the_issues_rate_grid():
     assert "bound" in default.detectors
     smoke = load_suite("smoke")
     assert len(smoke.scenarios) == 1 and smoke.episodes <= 3
-    assert sum(len(a.rates) for a in smoke.attacks) == 2
+    assert sum(len(a.rates) for a in smoke.attacks) == 4  # a ramp at 2, the road ramps at 1
     paper = load_suite("paper")
     assert paper.threshold_rule == "gamma" and "liquid-ho-paper" in paper.detectors
     assert paper.scenarios[0].gnss_hz == 1
