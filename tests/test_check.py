@@ -361,3 +361,21 @@ def test_quick_check_leaves_the_long_checks_to_spoofbench_check():
     for cls in (FuturePeeker, SegmentLeak, NanAtStep, UndeclaredColumn):
         assert quick_check(cls) is None, cls.name
         assert not check_detector(cls).passed
+
+
+def test_a_detector_that_needs_the_map_is_checked_on_drives_with_map_and_camera(capsys):
+    from spoofbench.cli import main
+    from spoofbench.detectors.check import LANE_CHECK_SEGMENT_S, lane_episodes
+    from spoofbench.episode import CAMERA_COLUMNS
+
+    episodes, fit_on = lane_episodes(0)
+    for ep in episodes:
+        assert ep.road_map is not None and set(CAMERA_COLUMNS) <= set(ep.frame)
+        assert sorted(set(ep.frame["segment"])) == [0, 1]
+        assert ep.frame["t"].max() == LANE_CHECK_SEGMENT_S
+    assert not episodes[0].labels.any() and episodes[1].labels.any()
+    assert fit_on[0].attrs["road_map"] == episodes[0].road_map
+    # The command line checks 'lane' on them (the hand-made road has no map: it used to
+    # stop with "needs the episode's road map").
+    assert main(["check", "lane"]) == 0
+    assert "PASSED" in capsys.readouterr().out

@@ -145,6 +145,9 @@ class Detector(gym.Wrapper, gym.utils.RecordConstructorArgs, metaclass=_Detector
     #: map'): from the table's ``attrs["road_map"]`` in the batch path, from the env's
     #: ``road_map`` at each reset in streaming; None where the episode has none (AV-GPS).
     road_map: RoadMap | None = None
+    #: Whether the detector cannot score without the episode's road map (the conformance
+    #: check then checks it on synthetic episodes that have one, not hand-made ones).
+    needs_road_map: ClassVar[bool] = False
     _read: Callable[[Any], Frame] = staticmethod(_dict_frame)
     _action_space = None
     _observation_space = None
@@ -195,14 +198,13 @@ class Detector(gym.Wrapper, gym.utils.RecordConstructorArgs, metaclass=_Detector
         """Consume one observation frame (past and present only) and return its score."""
         raise NotImplementedError(f"{type(self).__name__} does not implement update(frame)")
 
-    def require_road_map(self) -> RoadMap:
+    def require_road_map(self, fix: str = "run it on a synthetic scenario's episodes") -> RoadMap:
         """The episode's road map, for a detector that cannot work without one: a
-        one-line DetectorError where the episode has none."""
+        one-line DetectorError where the episode has none, ending with ``fix``."""
         if self.road_map is None:
             raise DetectorError(
-                f"detector {self.info_key!r} needs a road map, but this episode has none "
-                "(AV-GPS and hand-made episodes have no map); run it on a synthetic "
-                "scenario's episodes"
+                f"detector {self.info_key!r} needs the episode's road map, and this episode "
+                f"has none (AV-GPS and hand-made episodes have no map); {fix}"
             )
         return self.road_map
 

@@ -121,6 +121,42 @@ class _CheckFailed(Exception):
 
 
 # -- default data ----------------------------------------------------------------------------
+#: The scenario a detector that needs a road map (and the lane camera) is checked on: the
+#: hand-made curvy road has neither (docs/lanes.md).
+LANE_CHECK_SCENARIO = "highway-lane"
+#: Seconds of each of its drives a check episode keeps (one segment per drive).
+LANE_CHECK_SEGMENT_S = 30.0
+
+
+def _two_segments(parts: Sequence[Episode]) -> Episode:
+    """The first :data:`LANE_CHECK_SEGMENT_S` of each drive, one segment each (``t``
+    restarts per segment, as the schema allows), with their shared road map."""
+    frames = []
+    for k, ep in enumerate(parts):
+        frame = ep.frame[ep.frame["t"] <= LANE_CHECK_SEGMENT_S]
+        frames.append(frame.assign(segment=k))
+    first = parts[0]
+    return Episode(
+        pd.concat(frames, ignore_index=True),
+        dict(first.meta),
+        source=f"{first.source} (check)",
+        road_map=first.road_map,
+    )
+
+
+def lane_episodes(seed: int = 0) -> tuple[list[Episode], list[pd.DataFrame]]:
+    """:func:`default_episodes` for a detector that needs the road map: synthetic drives
+    of :data:`LANE_CHECK_SCENARIO` (lane camera and map), a clean and a ramp-attacked
+    episode of two segments each, and a clean drive to fit on."""
+    from spoofbench.recipes import make_episode  # the simulator: only for these detectors
+
+    ramp = {"attack": "ramp", "rate": 0.5, "onset_s": 8.0}
+    clean = [make_episode(LANE_CHECK_SCENARIO, seed + k) for k in range(2)]
+    attacked = [make_episode(LANE_CHECK_SCENARIO, seed + k, **ramp) for k in range(2)]
+    fit_on = [make_episode(LANE_CHECK_SCENARIO, seed + 2).observations()]
+    return [_two_segments(clean), _two_segments(attacked)], fit_on
+
+
 def default_episodes(seed: int = 0) -> tuple[list[Episode], list[pd.DataFrame]]:
     """Small hand-made episodes to check on (a clean and a ramp-attacked one, both with
     two segments and a GNSS outage) and a clean calibration table to fit on."""
@@ -630,7 +666,8 @@ def check_detector(
 ) -> CheckReport:
     """Check a detector (a registered name or a class) built with ``params``.
 
-    ``episodes`` default to :func:`default_episodes` (hand-made, clean and attacked);
+    ``episodes`` default to :func:`default_episodes` (hand-made, clean and attacked), or
+    :func:`lane_episodes` for a detector that ``needs_road_map``;
     the detector is fitted on ``fit_on`` (default: the clean episodes among ``episodes``,
     else a hand-made clean table). ``seed`` drives the perturbations and, unless given in
     ``params``, the detector's own ``seed`` parameter if it has one. ``max_step_us=None``
@@ -639,14 +676,15 @@ def check_detector(
     ``benchmarks/bench_learned_latency.py`` instead.
     """
     cls = _resolve(name_or_cls)
+    defaults = lane_episodes if getattr(cls, "needs_road_map", False) else default_episodes
     if episodes is None:
-        eps, default_fit = default_episodes(seed)
+        eps, default_fit = defaults(seed)
     else:
         eps = [_as_episode(e, i) for i, e in enumerate(episodes)]
         if not eps:
             raise ConfigError("check_detector: episodes is empty; give at least one")
         clean = [e.observations() for e in eps if not e.labels.any()]
-        default_fit = clean or default_episodes(seed)[1]
+        default_fit = clean or defaults(seed)[1]
     fit_tables = list(fit_on) if fit_on is not None else default_fit
     names = cls.param_names()
     unknown = sorted(set(params) - set(names))

@@ -245,6 +245,7 @@ class _RoadDetector(Detector):
     """What ``lane`` and ``map-match`` share: the map, the GLR, fit and the batch loop."""
 
     score_kind = "statistic"
+    needs_road_map = True
     #: ≈ ln(36 000) plus the price of the onset search: a prior, the run calibrates it.
     default_threshold = 15.0
     relative_cost = 3.0
@@ -272,12 +273,7 @@ class _RoadDetector(Detector):
 
     # -- the map --------------------------------------------------------------------------
     def _map(self) -> RoadMap:
-        if self.road_map is None:
-            raise DetectorError(
-                f"detector {self.info_key!r} needs the episode's road map, and this episode "
-                f"has none (AV-GPS and hand-made episodes have no map); {self._map_fix}"
-            )
-        return self.road_map
+        return self.require_road_map(self._map_fix)
 
     _map_fix: ClassVar[str] = MAP_FIX
 
