@@ -32,6 +32,11 @@ deployment detector's ``score_many`` steps every segment of many tables together
 paths run a float64 copy of the float32 weights, so they agree to float64 rounding (far
 below the conformance check's 1e-9), not just to 1e-5.
 
+A detector only scores with its checkpoint, so it loads it ``scoring=True``: a deployment
+liquid-HO (``liquid-ho``, ``liquid-ho-blind``, any ``inputs``) then scores in numpy and
+never imports torch (:mod:`spoofbench.learned.numpy_liquid`; docs/learned.md, 'Scoring
+without torch'); every other model is its torch model.
+
 The GPS-IDS snapshot classifiers (scikit-learn MLP and random forest) are *not*
 registered: a scikit-learn model persists only as a pickle, which spoofbench refuses to
 load. :func:`snapshot_detector` turns an in-memory :class:`TrainedSnapshot` (trained on
@@ -63,7 +68,7 @@ from spoofbench.learned.features import (
     get_input_spec,
 )
 
-if TYPE_CHECKING:  # torch and scikit-learn load only when a detector is fitted
+if TYPE_CHECKING:  # torch and scikit-learn load only when a model of theirs is loaded
     from spoofbench.learned.baselines import SnapshotClassifier
     from spoofbench.learned.checkpoint import Checkpoint
 
@@ -203,8 +208,9 @@ class LearnedDetector(FeatureModelDetector):
         return shipped_checkpoint(self.arch, self.inputs, rate_hz, self.protocol)
 
     def fit(self, clean: Sequence[pd.DataFrame]) -> LearnedDetector:
-        """Read the sensor rate off the clean tables and load the matching checkpoint."""
-        from spoofbench.learned.checkpoint import load_checkpoint  # torch: only when used
+        """Read the sensor rate off the clean tables and load the matching checkpoint (for
+        scoring: in float64, a stream liquid-HO in numpy)."""
+        from spoofbench.learned.checkpoint import load_checkpoint
 
         rate = sampling_rate(clean)
         path = self.checkpoint_path(rate)
@@ -227,8 +233,8 @@ class LearnedDetector(FeatureModelDetector):
             inputs=self._spec,
             protocol=self.protocol,
             allow_mismatch=self.allow_mismatch,
+            scoring=True,
         )
-        ck.model.double()
         self.checkpoint_: Checkpoint = ck
         self.rate_hz_ = rate
         self.uses = ck.spec.uses
@@ -243,7 +249,7 @@ class LearnedDetector(FeatureModelDetector):
         from spoofbench.learned.inference import torch_threads
 
         # One episode's windows are a small batch: a second torch thread costs more than it
-        # saves (5x more when other processes share the cores).
+        # saves (5x more when other processes share the cores). No-op without torch.
         with torch_threads(1):
             return self.checkpoint_.score_rows(rows, segment)
 

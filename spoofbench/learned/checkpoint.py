@@ -10,6 +10,12 @@ so is a file whose tensors do not fit the architecture its config names. A check
 trained for another sensor rate, input set or protocol is refused unless
 ``allow_mismatch=True``.
 
+Loaded ``scoring=True`` (what the detectors do: they only score), a liquid-HO with stream
+memory, the deployment protocol's, is read with ``safetensors.numpy`` into a
+:class:`~spoofbench.learned.numpy_liquid.NumpyLiquidHO` in float64 and torch is never
+imported; every other model is its torch model in float64. The metadata and tensor checks
+are the same either way (docs/learned.md, 'Scoring without torch').
+
 A checkpoint records the protocol it was trained under (``paper``: endpoint probability,
 alarm at γ; ``deployment``: a stream-memory model whose calibrated logit ``scale·z +
 shift`` is the score, thresholded at a false-alarm rate; docs/learned.md, 'Deployment
@@ -20,20 +26,18 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
-import torch
 from safetensors import SafetensorError, safe_open
-from safetensors.torch import save
 
 from spoofbench import atomic
 from spoofbench.errors import ConfigError, DataError, SpoofbenchError
 from spoofbench.evidence import ResidualNormalizer
-from spoofbench.learned.base import WindowModel
 from spoofbench.learned.features import (
     FeatureScaler,
     FeatureStream,
@@ -49,9 +53,16 @@ from spoofbench.learned.inference import (
     score_rows,
     stream_logits,
 )
-from spoofbench.learned.models import build_model
-from spoofbench.learned.train import GAMMA
+from spoofbench.learned.numpy_liquid import (
+    LiquidWeights,
+    NumpyLiquidHO,
+    scores_in_numpy,
+    state_layout,
+)
 from spoofbench.provenance import provenance as run_provenance
+
+if TYPE_CHECKING:  # torch loads only to train, save or run a torch model
+    from spoofbench.learned.base import WindowModel
 
 FORMAT = "spoofbench-checkpoint/1"
 _META_KEY = "spoofbench"
@@ -61,9 +72,11 @@ PROTOCOLS: tuple[str, ...] = ("deployment", "paper")
 
 @dataclass
 class Checkpoint:
-    """A loaded checkpoint: the model (eval mode) and the statistics it was trained with."""
+    """A loaded checkpoint: the model (eval mode) and the statistics it was trained with
+    (``model`` a :class:`~spoofbench.learned.numpy_liquid.NumpyLiquidHO` when loaded for
+    scoring a stream liquid-HO)."""
 
-    model: WindowModel
+    model: WindowModel | NumpyLiquidHO
     spec: InputSpec
     scaler: FeatureScaler
     normalizer: ResidualNormalizer
@@ -138,6 +151,11 @@ def save_checkpoint(
     ``train_result`` is the protocol's training summary (it has ``to_dict``); a
     ``deployment`` checkpoint needs ``calibration``, a ``paper`` one takes none.
     """
+    from safetensors.torch import save
+
+    from spoofbench.learned.base import WindowModel
+    from spoofbench.learned.train import GAMMA
+
     if protocol not in PROTOCOLS:
         raise ConfigError(f"unknown protocol {protocol!r}; choose {' or '.join(PROTOCOLS)}")
     if (protocol == "deployment") != (calibration is not None):
@@ -192,15 +210,19 @@ def load_checkpoint(
     inputs: str | InputSpec | None = None,
     protocol: str | None = None,
     allow_mismatch: bool = False,
+    scoring: bool = False,
 ) -> Checkpoint:
     """Load and check a checkpoint.
 
     ``arch``, ``rate_hz``, ``inputs`` and ``protocol`` state what the caller needs; a
     checkpoint made for another architecture is always refused, one for another rate,
-    input set or protocol unless ``allow_mismatch`` is true.
+    input set or protocol unless ``allow_mismatch`` is true. ``scoring``: the model is
+    only scored with, in float64 (what the detectors score in): a stream liquid-HO loads
+    as a :class:`~spoofbench.learned.numpy_liquid.NumpyLiquidHO`, without torch.
     """
     path = Path(path)
     config, tensors = _open(path)
+    numpy = scoring and scores_in_numpy(config)
     if arch is not None and config["arch"] != arch:
         raise ConfigError(
             f"{path}: checkpoint is for architecture {config['arch']!r}, not "
@@ -209,15 +231,9 @@ def load_checkpoint(
     spec = InputSpec.from_dict(config["inputs"])
     if not allow_mismatch:
         _check_expected(path, config, spec, rate_hz, inputs, protocol)
-    try:
-        model = build_model(config["arch"], spec, int(config["window"]), **config["hparams"])
-    except (SpoofbenchError, TypeError) as exc:
-        raise DataError(
-            f"{path}: cannot rebuild architecture {config['arch']!r} from its config: {exc}"
-        ) from None
-    _check_tensors(path, config["arch"], model.state_dict(), tensors)
-    model.load_state_dict(tensors)
-    model.eval()
+    model = (_numpy_model if numpy else _torch_model)(path, config, spec, tensors)
+    if scoring and not numpy:
+        model.double()
     normalizer = ResidualNormalizer(eps=float(config["eps"])).set_sigma(np.array(config["sigma"]))
     return Checkpoint(
         model,
@@ -229,7 +245,51 @@ def load_checkpoint(
     )
 
 
-def _open(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+def _torch_model(
+    path: Path, config: dict[str, Any], spec: InputSpec, tensors: dict[str, np.ndarray]
+) -> WindowModel:
+    """The checkpoint's torch model with its checked weights, in eval mode."""
+    import torch
+
+    from spoofbench.learned.models import build_model
+
+    try:
+        model = build_model(config["arch"], spec, int(config["window"]), **config["hparams"])
+    except (SpoofbenchError, TypeError) as exc:
+        raise DataError(
+            f"{path}: cannot rebuild architecture {config['arch']!r} from its config: {exc}"
+        ) from None
+    _check_tensors(path, config["arch"], _layout(model.state_dict()), tensors)
+    model.load_state_dict({k: torch.from_numpy(v) for k, v in tensors.items()})
+    model.eval()
+    return model
+
+
+def _numpy_model(
+    path: Path, config: dict[str, Any], spec: InputSpec, tensors: dict[str, np.ndarray]
+) -> NumpyLiquidHO:
+    """A stream liquid-HO's weights checked as :func:`_torch_model` checks them (against
+    the layout its torch model would have) and held in float64 numpy arrays."""
+    hparams = config["hparams"]
+    streams = spec.stream_indices()
+    d_h, d_f = int(hparams["d_h"]), int(hparams["d_f"])
+    _check_tensors(path, config["arch"], state_layout([len(s) for s in streams], d_h, d_f), tensors)
+    weights = LiquidWeights.from_state(
+        tensors,
+        streams,
+        n_features=spec.n_features,
+        window=int(config["window"]),
+        tau_min=float(hparams.get("tau_min", 0.1)),
+        delta_l=float(hparams.get("delta_l", 1.0)),
+        memory=str(hparams["memory"]),
+        dtype=np.float64,
+    )
+    return NumpyLiquidHO(spec, int(config["window"]), weights, hparams)
+
+
+def _open(path: Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The config and the tensors (as numpy arrays: read without torch) of a checkpoint
+    file, refusing a pickle or anything not written by spoofbench."""
     if not path.is_file():
         raise DataError(
             f"checkpoint {path} not found; train one with `spoofbench train` or "
@@ -247,7 +307,7 @@ def _open(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
             "written by spoofbench"
         )
     try:
-        with safe_open(str(path), framework="pt") as fh:
+        with safe_open(str(path), framework="np") as fh:
             meta = fh.metadata() or {}
             tensors = {k: fh.get_tensor(k) for k in fh.keys()}  # noqa: SIM118
     except (SafetensorError, OSError, ValueError) as exc:
@@ -309,10 +369,20 @@ def _check_expected(
             )
 
 
+def _layout(tensors: Mapping[str, Any]) -> dict[str, tuple[tuple[int, ...], str]]:
+    """Name → (shape, dtype name) of torch tensors or numpy arrays alike."""
+    return {k: (tuple(v.shape), str(v.dtype).removeprefix("torch.")) for k, v in tensors.items()}
+
+
 def _check_tensors(
-    path: Path, arch: str, expected: dict[str, torch.Tensor], found: dict[str, torch.Tensor]
+    path: Path,
+    arch: str,
+    expected: Mapping[str, tuple[tuple[int, ...], str]],
+    found: Mapping[str, Any],
 ) -> None:
-    """Refuse tensors that do not fit ``arch`` with a message naming the first misfit."""
+    """Refuse tensors that do not fit ``arch`` (``expected``: name → (shape, dtype), a
+    torch model's :func:`_layout` or the numpy model's) naming the first misfit."""
+    found = _layout(found)
     missing = sorted(set(expected) - set(found))
     extra = sorted(set(found) - set(expected))
     if missing or extra:
@@ -322,10 +392,9 @@ def _check_tensors(
             f"{len(missing)} missing, {len(extra)} unexpected); the file is "
             "corrupt or from an incompatible version"
         )
-    for key, tensor in expected.items():
-        if found[key].shape != tensor.shape or found[key].dtype != tensor.dtype:
+    for key, (shape, dtype) in expected.items():
+        if found[key] != (shape, dtype):
             raise DataError(
                 f"{path}: weights do not match architecture {arch!r}: {key!r} "
-                f"is {tuple(found[key].shape)} {found[key].dtype}, expected "
-                f"{tuple(tensor.shape)} {tensor.dtype}"
+                f"is {found[key][0]} {found[key][1]}, expected {shape} {dtype}"
             )

@@ -4,37 +4,70 @@
 row of a (scaled) feature table over padded windows, and :class:`StreamingScorer` gives
 the same probabilities fed one row at a time (the tests hold them equal to 1e-5).
 The streaming scorer keeps the last L rows of the current segment, or, for liquid-HO,
-advances the L in-flight windows together (:class:`~spoofbench.learned.liquid_ho.LiquidStream`).
+advances the L in-flight windows together (:class:`~spoofbench.learned.numpy_liquid.LiquidStream`).
 It runs torch single-threaded while it steps: on a batch of one, waking a second thread
 costs more than it saves.
 
 Both paths compute in the model's dtype (float32 as trained; a detector may score with a
 float64 copy, ``model.double()``, so that batch and streaming agree to float64 rounding).
+
+torch and scikit-learn load only when a model of theirs is run: a deployment liquid-HO
+loaded for scoring is a :class:`~spoofbench.learned.numpy_liquid.NumpyLiquidHO`, and
+scoring it (:func:`stream_logits`, :class:`StreamingScorer`) imports neither
+(docs/learned.md, 'Scoring without torch').
 """
 
 from __future__ import annotations
 
+import sys
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
-import torch
 
 from spoofbench.episode import segment_slices
 from spoofbench.errors import ConfigError, DataError
-from spoofbench.learned.base import WindowModel
-from spoofbench.learned.baselines import SnapshotClassifier
 from spoofbench.learned.features import FeatureScaler
+from spoofbench.learned.numpy_liquid import NumpyLiquidHO
 from spoofbench.learned.windows import Windows, make_windows
 
-Model = WindowModel | SnapshotClassifier
+if TYPE_CHECKING:  # imported when a model of theirs exists (see _loaded)
+    import torch
+
+    from spoofbench.learned.base import WindowModel
+    from spoofbench.learned.baselines import SnapshotClassifier
+
+Model: TypeAlias = "WindowModel | SnapshotClassifier"
+
+
+def _loaded(module: str, name: str) -> Any:
+    """Class ``name`` of ``module`` if that module is imported, else None: an object of a
+    class never imported cannot exist, so isinstance tests need not import torch or
+    scikit-learn (seconds) to answer no."""
+    loaded = sys.modules.get(module)
+    return None if loaded is None else getattr(loaded, name)
+
+
+def _is_snapshot(model: object) -> bool:
+    """Whether ``model`` is a scikit-learn snapshot classifier."""
+    cls = _loaded("spoofbench.learned.baselines", "SnapshotClassifier")
+    return cls is not None and isinstance(model, cls)
+
+
+def _is_torch_model(model: object) -> bool:
+    """Whether ``model`` is a torch window model."""
+    cls = _loaded("spoofbench.learned.base", "WindowModel")
+    return cls is not None and isinstance(model, cls)
 
 
 @contextmanager
 def torch_threads(n: int | None) -> Iterator[None]:
-    """Run torch with ``n`` intra-op threads inside the block (None: leave as is)."""
-    if n is None:
+    """Run torch with ``n`` intra-op threads inside the block (None: leave as is; torch
+    not imported: nothing runs in torch there, and it is not imported to ask)."""
+    torch = sys.modules.get("torch")
+    if n is None or torch is None:
         yield
         return
     before = torch.get_num_threads()
@@ -57,6 +90,8 @@ def model_dtype(model: WindowModel) -> torch.dtype:
 
 def predict_logits(model: WindowModel, windows: Windows, batch_size: int = 4096) -> np.ndarray:
     """Endpoint logits of every window, in eval mode and without autograd."""
+    import torch
+
     was_training = model.training
     model.eval()
     dtype = model_dtype(model)
@@ -73,7 +108,7 @@ def predict_logits(model: WindowModel, windows: Windows, batch_size: int = 4096)
 
 def predict_proba(model: Model, windows: Windows, batch_size: int = 4096) -> np.ndarray:
     """P(attack) of every window's endpoint."""
-    if isinstance(model, SnapshotClassifier):
+    if _is_snapshot(model):
         return model.predict_proba(windows.endpoint_rows()[:, None, :])
     return probability(predict_logits(model, windows, batch_size))
 
@@ -98,7 +133,7 @@ def score_rows(
 ) -> np.ndarray:
     """P(attack) at every row of a scaled feature table, over zero-padded windows
     (σ of :func:`score_logits`; a snapshot classifier's own probability)."""
-    if isinstance(model, SnapshotClassifier):
+    if _is_snapshot(model):
         return predict_proba(model, make_windows(rows, segment, model.window), batch_size)
     return probability(score_logits(model, rows, segment, batch_size))
 
@@ -108,10 +143,17 @@ def is_stream(model: Model) -> bool:
     return getattr(model, "memory", "window") == "stream"
 
 
-def stream_logits(model: WindowModel, segments: list[np.ndarray]) -> list[np.ndarray]:
+def stream_logits(
+    model: WindowModel | NumpyLiquidHO, segments: list[np.ndarray]
+) -> list[np.ndarray]:
     """Stream memory: the logit at every row of each scaled segment ``(T_i, F)``, all
     segments stepped together (right-padded to the longest: the model is causal, so the
-    padding changes no logit of a real row), in eval mode without autograd."""
+    padding changes no logit of a real row), in eval mode without autograd. A
+    :class:`~spoofbench.learned.numpy_liquid.NumpyLiquidHO` steps them in numpy."""
+    if isinstance(model, NumpyLiquidHO):
+        return model.stream_logits(segments)
+    import torch
+
     was_training = model.training
     model.eval()
     dtype = model_dtype(model)
@@ -154,6 +196,8 @@ def score_by_segment(
 
 def _run_logits(model: WindowModel, windows: Windows, segment: np.ndarray) -> np.ndarray:
     """Endpoint logits of every window, one segment's padded run at a time."""
+    import torch
+
     was_training = model.training
     model.eval()
     dtype = model_dtype(model)
@@ -178,7 +222,7 @@ class StreamingScorer:
 
     def __init__(
         self,
-        model: Model,
+        model: Model | NumpyLiquidHO,
         scaler: FeatureScaler | None = None,
         *,
         threads: int | None = 1,
@@ -193,8 +237,9 @@ class StreamingScorer:
         self.window = model.window
         # A snapshot classifier's batch path scales float64 feature rows to float32 once;
         # casting the raw row to float32 first would round twice.
-        self._row_dtype = np.float64 if isinstance(model, SnapshotClassifier) else np.float32
-        if isinstance(model, WindowModel):
+        self._snapshot = _is_snapshot(model)
+        self._row_dtype = np.float64 if self._snapshot else np.float32
+        if _is_torch_model(model):
             model.eval()
             self._dtype = model_dtype(model)
         self._fast = model.streamer() if hasattr(model, "streamer") else None
@@ -234,10 +279,12 @@ class StreamingScorer:
         self._rows.append(row)
         window = np.zeros((1, self.window, len(row)), dtype=np.float32)
         window[0, self.window - len(self._rows) :] = np.stack(self._rows)
-        if isinstance(self.model, SnapshotClassifier):
+        if self._snapshot:
             if self.calibration is not None:
                 return self._score(float(self.model.logit(window)[0]))
             return float(self.model.predict_proba(window)[0])
+        import torch
+
         with torch_threads(self.threads), torch.inference_mode():
             logit = float(self.model(torch.from_numpy(window).to(self._dtype))[0])
         return self._score(logit)

@@ -41,6 +41,11 @@ L − 1 GEMMs of ``(3, 2d_h, d_h + d_x)`` per scored frame (the model's own arit
 a window restarts from zero, so its states are shared with no other window) plus the
 element-wise passes, about 2/3 of the time. The tests hold every path equal to a
 per-equation reference.
+
+Scoring a deployment (stream-memory) checkpoint needs no torch: the detectors load it into
+:class:`~spoofbench.learned.numpy_liquid.NumpyLiquidHO`, these equations in numpy, held
+equal to this module's float64 path (docs/learned.md, 'Scoring without torch'). The
+frame-by-frame :class:`~spoofbench.learned.numpy_liquid.LiquidStream` is numpy for both.
 """
 
 from __future__ import annotations
@@ -48,7 +53,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -56,6 +60,7 @@ from torch import nn
 from spoofbench.errors import ConfigError
 from spoofbench.learned.base import WindowModel, check_memory, positive
 from spoofbench.learned.features import InputSpec
+from spoofbench.learned.numpy_liquid import LiquidStream, LiquidWeights
 
 ENCODERS = ("liquid", "lstm", "gru")
 
@@ -564,89 +569,20 @@ class LiquidHO(WindowModel):
 
     def streamer(self) -> LiquidStream | None:
         """A fast exact streaming evaluator (liquid encoder only; None otherwise)."""
-        return LiquidStream(self) if self.encoder == "liquid" else None
+        return LiquidStream(self.numpy_weights()) if self.encoder == "liquid" else None
 
-
-class LiquidStream:
-    """Scores a stream frame by frame, exactly as independent zero-state windows would
-    (window memory), or as :meth:`LiquidHO.sequence_logits` would (stream memory: one
-    state carried from the segment start, a step is one position of a batch of 1).
-
-    The L windows that are in progress at any time advance together: each new row is one
-    batched liquid step over L states (column i has consumed i rows), the column holding
-    L rows is read out and a fresh zero state enters. At a segment start the columns hold
-    the states after 0…L−1 zero rows: the left padding of :func:`make_windows`. A step
-    thus costs one position of a batch of L, not L positions.
-
-    The step runs in numpy, in the model's dtype, on weights captured at construction
-    (inference only): for arrays this small, numpy's per-call cost is a fraction of
-    torch's dispatch, so a step takes about a third of the time of the same step in torch.
-    The arithmetic is that of :meth:`LiquidHO.liquid_update` and :meth:`LiquidHO.fuse`,
-    with softplus as ``logaddexp(0, x)`` (torch returns x itself above 20, a relative
-    difference below 1e-9).
-    """
-
-    def __init__(self, model: LiquidHO) -> None:
-        self.model = model
-        d_h, n_features = model.d_h, model.spec.n_features
-        with torch.no_grad():
-            w = model.fused_weights()
-            # The input projection is affine in the row: precompute it as one matrix.
-            rows = torch.cat([w.new_zeros(1, n_features), torch.eye(n_features, dtype=w.dtype)])
-            proj = torch.bmm(w[:, :, d_h:], model.stream_inputs(rows[:, None])[0])
-            proj = proj.permute(2, 0, 1).reshape(n_features + 1, -1)  # (1 + F, 6d_h)
-
-            def numpy(t: torch.Tensor):
-                return t.detach().numpy().copy()
-
-            self.w_rec = numpy(w[:, :, :d_h].transpose(1, 2))  # (3, d_h, 2d_h)
-            self.bias = numpy(proj[0].view(3, 1, 2 * d_h))
-            self.w_in = numpy((proj[1:] - proj[:1]).T)  # (6d_h, F)
-            self.layers = [
-                (numpy(layer.weight), numpy(layer.bias))
-                for layer in (model.coupling1, model.coupling2, model.fusion, model.readout)
-            ]
-        self.dtype = self.w_rec.dtype
-        self.carry = model.memory == "stream"
-        lanes = 1 if self.carry else model.window
-        h = np.zeros((3, lanes, d_h), dtype=self.dtype)
-        for _ in range(lanes - 1):
-            h, _ = self._advance(np.zeros(n_features, dtype=self.dtype), h)
-        self._padded = h
-        self.reset()
-
-    def reset(self) -> None:
-        """Start a new segment."""
-        self._h = self._padded
-
-    def _advance(self, row: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One liquid step of the L in-flight states; returns (shifted states, finished)."""
-        d_h, model = self.model.d_h, self.model
-        z = np.matmul(h, self.w_rec)  # (3, L, 2d_h)
-        z += (self.w_in @ row).reshape(3, 1, 2 * d_h)
-        z += self.bias
-        # softplus as max(a, 0) + log1p(e^−|a|): np.logaddexp(0, a)'s own formula, but
-        # with numpy's vectorised exp and log1p (logaddexp loops element by element).
-        pre = z[..., :d_h]
-        keep = np.exp(-np.abs(pre))
-        np.log1p(keep, out=keep)
-        keep += np.maximum(pre, 0.0)
-        keep += model.tau_min
-        np.exp(np.divide(-model.delta_l, keep, out=keep), out=keep)  # 1 − λ
-        cand = np.tanh(z[..., d_h:])
-        new = cand + keep * (h - cand)
-        if self.carry:
-            return new, new[:, -1]
-        shifted = np.empty_like(new)
-        shifted[:, 0] = 0.0
-        shifted[:, 1:] = new[:, :-1]
-        return shifted, new[:, -1]
-
-    def step(self, row: np.ndarray) -> float:
-        """Consume one (scaled) feature row ``(F,)``; return the logit of its window."""
-        self._h, done = self._advance(np.asarray(row, dtype=self.dtype), self._h)
-        (w1, b1), (w2, b2), (wf, bf), (wo, bo) = self.layers
-        h1 = np.tanh(w1 @ np.concatenate([done[1], done[0]]) + b1)
-        h2 = np.tanh(w2 @ np.concatenate([done[2], h1]) + b2)
-        f = np.tanh(wf @ np.concatenate([done[0], h1, h2]) + bf)
-        return float(wo[0] @ f + bo[0])
+    def numpy_weights(self) -> LiquidWeights:
+        """A copy of the weights as numpy arrays in the model's dtype, for the numpy
+        evaluators (:mod:`spoofbench.learned.numpy_liquid`; liquid encoder only)."""
+        if self.encoder != "liquid":
+            raise ConfigError(f"only the liquid encoder has numpy weights, not {self.encoder!r}")
+        state = {k: v.detach().cpu().numpy().copy() for k, v in self.state_dict().items()}
+        return LiquidWeights.from_state(
+            state,
+            self.spec.stream_indices(),
+            n_features=self.spec.n_features,
+            window=self.window,
+            tau_min=self.tau_min,
+            delta_l=self.delta_l,
+            memory=self.memory,
+        )
