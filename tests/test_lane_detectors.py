@@ -44,10 +44,9 @@ CAL_SEEDS = range(7000, 7040)
 TEST_SEEDS = range(20)
 #: The lateral ramp: FusionRipper's 0.2 m/s (attacks/fusionripper.toml).
 LATERAL = "fusionripper"
-#: The same rate along the road. On the straight highway "longitudinal" (along the true
-#: heading at onset) stays in the lane; the road-following "along-lane" preset
-#: (attacks/longitudinal-ramp.toml) replaces it once it lands.
-LONGITUDINAL = {"direction": "longitudinal"}
+#: The same rate along the road: the longitudinal-only spoof that stays in the lane
+#: (attacks/longitudinal-ramp.toml, direction "along-lane": same rate and onsets).
+LONGITUDINAL = "longitudinal-ramp"
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +55,7 @@ def drives():
     longitudinal ramp (one emulation per seed)."""
     cal = build_many([recipe(SCENARIO, s) for s in CAL_SEEDS])
     lateral = make_attack(LATERAL)
-    longitudinal = make_attack(LATERAL, **LONGITUDINAL)
+    longitudinal = make_attack(LONGITUDINAL)
     recs = []
     for s in TEST_SEEDS:
         recs += [
