@@ -115,6 +115,18 @@ def test_lane_camera_resists_the_ramp(scenario):
         assert run.harm.peak_deviation_m < OFF_ROAD_M / 2, run.harm
 
 
+def test_attacks_that_know_the_lane(scenario):
+    """The lane-aware attacks run in the loop (the lane-following one moves the fix along
+    the road map the loop hands the attack). On a straight road an offset along the lane
+    moves the estimate along the lane only, which lane keeping does not act on: neither
+    takes the car out of its lane, even without a camera."""
+    for direction in ("longitudinal", "lane-following"):
+        rec = recipes.recipe(scenario, 0, profile=NO_CAMERA, attack=ramp(direction=direction))
+        run = run_closed_loop(rec)
+        assert run.episode.meta["attack"]["direction"] == direction
+        assert math.isnan(run.harm.lane_departure_s), (direction, run.harm)
+
+
 def oracle(at_s: float):
     """A monitor that alarms from ``at_s`` on (an oracle standing in for a detector)."""
     return lambda obs: obs["t"] >= at_s

@@ -140,8 +140,11 @@ class ClosedLoop:
             get_profile(rec.profile), sc.gnss_hz, sc.policy_hz, rec.sensor_seed
         )
         if rec.attack is not None:
-            # The recipe's seeds, as Attack.apply reads them from an episode's meta.
-            rec.attack.reset(sc.duration_s, episode_seed=(rec.seed, rec.sensor_seed))
+            # The recipe's seeds, as Attack.apply reads them from an episode's meta, and
+            # the road a lane-following attack moves the fix along.
+            rec.attack.reset(
+                sc.duration_s, episode_seed=(rec.seed, rec.sensor_seed), road_map=road_map(sc)
+            )
         self._frames: list[dict[str, Any]] = []
         self._estimates: list[tuple[float, ...]] = []
         self._first_alarm: float | None = None
