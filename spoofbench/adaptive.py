@@ -276,7 +276,9 @@ class _Path:
             self.cols, self.active, m, dm, self.unit, consistent=self.consistent
         ).items():
             frame[c] = v
-        return Episode(frame, {**clean.meta, "attack": describe}, source=clean.source)
+        return Episode(
+            frame, {**clean.meta, "attack": describe}, source=clean.source, road_map=clean.road_map
+        )
 
 
 def _score(det: Detector, frame: Mapping[str, Any]) -> tuple[Detector, float]:

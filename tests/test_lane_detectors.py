@@ -33,7 +33,13 @@ from spoofbench.detectors.curvy_road import handmade_episode
 from spoofbench.detectors.lane import LaneConsistency, MapMatch, RampGLR, SeriesNoise
 from spoofbench.env import SpoofEnv
 from spoofbench.errors import DetectorError
-from spoofbench.evaluation import CalibrationSet, TargetFalseAlarmRate, TestSet, judge
+from spoofbench.evaluation import (
+    CalibrationSet,
+    TargetFalseAlarmRate,
+    TestSet,
+    judge,
+    judge_all,
+)
 from spoofbench.recipes import build_many, make_episode, recipe
 from spoofbench.roadmap import Lane, RoadMap
 from tests.conftest import short_spec
@@ -223,3 +229,16 @@ def test_glr_sees_a_ramp_and_not_a_level() -> None:
     ramp = run(white + np.where(t > 10.0, 0.5 * (t - 10.0), 0.0))
     quiet = run(white)
     assert ramp[t > 15.0].min() > 10 * quiet.max()
+
+
+def test_streaming_through_the_env_scores_as_the_batch_path(drives) -> None:
+    # The streaming harness hands the env an episode stripped of truth: the road map,
+    # which is no truth, must survive it, and the streamed scores equal the batch ones.
+    cal = CalibrationSet(fit=tuple(drives["cal"][:2]))
+    test = TestSet(tuple(drives["lateral"][:2]), clean=tuple(drives["clean"][:2]))
+    rule = TargetFalseAlarmRate(1.0)
+    batch = judge_all([make_detector("lane")], cal, test, rule)[0]
+    stream = judge_all([make_detector("lane")], cal, test, rule, stream=True)[0]
+    assert batch.error is None and stream.error is None, (batch.error, stream.error)
+    for a, b in zip(batch.scores, stream.scores, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)

@@ -920,10 +920,13 @@ def _relative_cost(det: DetectorLike) -> float:
 
 def blind_episode(episode: Episode) -> Episode:
     """``episode`` with nothing but its observations (labels 0, no truth columns, no
-    metadata but the rate): what the streaming harness gives the env its detectors
-    wrap, so that not even ``env.unwrapped.episode`` holds the truth."""
+    metadata but the rate, and its static road map, which is no truth): what the
+    streaming harness gives the env its detectors wrap, so that not even
+    ``env.unwrapped.episode`` holds the truth."""
     frame = episode.observations().assign(label=0)
-    return Episode(frame, {"rate_hz": episode.rate_hz}, source=episode.source)
+    return Episode(
+        frame, {"rate_hz": episode.rate_hz}, source=episode.source, road_map=episode.road_map
+    )
 
 
 class _StackStop(BaseException):  # noqa: N818
