@@ -19,6 +19,7 @@ from spoofbench.closed_loop import (
     ESTIMATE_COLUMNS,
     LOOP_TRUTH_COLUMNS,
     ClosedLoop,
+    DetectorMonitor,
     FusedEstimator,
     run_closed_loop,
 )
@@ -148,6 +149,29 @@ def test_mitigation_lowers_the_peak_deviation(scenario):
     t = mitigated.estimates["t"].to_numpy()
     assert (fallback == (t >= ONSET_S + 2.0)).all()
     assert not mitigated.estimates["used_gnss"][fallback].any()
+
+
+def test_a_streaming_detector_as_the_monitor(scenario):
+    """DetectorMonitor runs a real detector (map-match: the fix against the map and the
+    odometry) frame by frame in the loop: its scores are the detector's batch scores of
+    the episode's observations, bit for bit (the monitor saw exactly them, causally); it
+    alarms after onset, and its alarm with mitigation keeps the car near its lane."""
+    from spoofbench.detectors import make_detector
+
+    clean = [recipes.make_episode(scenario, 100 + s, profile=NO_CAMERA) for s in range(4)]
+    detector = make_detector("map-match").fit([e.observations() for e in clean])
+    rec = recipes.recipe(scenario, 0, profile=NO_CAMERA, attack=ramp())
+    monitor = DetectorMonitor(detector)
+    watched = run_closed_loop(rec, monitor=monitor)
+    batch = detector.score_batch(watched.episode.observations())
+    np.testing.assert_array_equal(np.array(monitor.scores), batch)
+    assert ONSET_S < watched.first_alarm_s < ONSET_S + 1.0
+    mitigated = run_closed_loop(rec, monitor=DetectorMonitor(detector), mitigation=True)
+    assert mitigated.first_alarm_s == watched.first_alarm_s
+    assert mitigated.harm.peak_deviation_m < 0.25 * watched.harm.peak_deviation_m
+    with pytest.raises(ConfigError) as excinfo:
+        DetectorMonitor(object())
+    assert "streaming detector" in one_line(excinfo)
 
 
 def test_alarm_by_hand_is_the_monitors_alarm(scenario):

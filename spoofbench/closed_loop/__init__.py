@@ -14,6 +14,7 @@ from spoofbench.closed_loop.loop import (
     LOOP_TRUTH_COLUMNS,
     ClosedLoop,
     ClosedLoopRun,
+    DetectorMonitor,
     Monitor,
     run_closed_loop,
 )
@@ -23,6 +24,7 @@ __all__ = [
     "LOOP_TRUTH_COLUMNS",
     "ClosedLoop",
     "ClosedLoopRun",
+    "DetectorMonitor",
     "Estimate",
     "FusedEstimator",
     "Monitor",

@@ -7,7 +7,8 @@ Once per sensor frame :class:`ClosedLoop` does what a car does (docs/closed-loop
 2. the sensors measure the true car (:meth:`SensorSuite.step`) and the attack corrupts the
    GNSS fix (:meth:`Attack.step`), exactly as the live environment composes them;
 3. an optional ``monitor`` (a streaming detector with its threshold: ``callable(obs) ->
-   bool``) sees the frame's observation columns only and may raise an alarm; with
+   bool``, e.g. :class:`DetectorMonitor`) sees the frame's observation columns only and
+   may raise an alarm; with
    ``mitigation=True`` the estimator falls back to dead reckoning + lane camera from the
    first alarm on (that frame included);
 4. the :class:`~spoofbench.closed_loop.estimator.FusedEstimator` fuses the observation and
@@ -61,6 +62,40 @@ ESTIMATE_COLUMNS: tuple[str, ...] = (
     "alarm",
     "fallback",
 )
+
+
+class DetectorMonitor:
+    """A streaming detector with a frozen threshold as a :data:`Monitor`: it alarms on a
+    frame whose score is at least the threshold (``spoofbench.scoring``'s one comparison;
+    a NaN score, a failed detector's, never alarms).
+
+    ``detector`` is a fitted spoofbench detector (anything with ``begin_episode()``,
+    ``observe(frame) -> score``, ``alarm_threshold`` and a ``road_map`` attribute); the loop
+    calls :meth:`begin_episode` with the episode's road map at every reset. ``threshold``
+    defaults to the detector's ``alarm_threshold``. :attr:`scores` keeps this episode's.
+    """
+
+    def __init__(self, detector: Any, threshold: float | None = None) -> None:
+        for needed in ("begin_episode", "observe"):
+            if not callable(getattr(detector, needed, None)):
+                raise ConfigError(
+                    f"DetectorMonitor needs a streaming detector (with {needed}()), got "
+                    f"{type(detector).__name__}; pass a fitted spoofbench detector"
+                )
+        self.detector = detector
+        self.threshold = float(detector.alarm_threshold if threshold is None else threshold)
+        self.scores: list[float] = []
+
+    def begin_episode(self, road: Any) -> None:
+        """Start an episode: the detector's streaming state and its map."""
+        self.detector.road_map = road
+        self.detector.begin_episode()
+        self.scores = []
+
+    def __call__(self, obs: Mapping[str, float]) -> bool:
+        score = float(self.detector.observe(obs))
+        self.scores.append(score)
+        return math.isfinite(score) and score >= self.threshold
 
 
 def _lane_id(index: tuple[str, str, int]) -> str:
@@ -150,6 +185,9 @@ class ClosedLoop:
         self._first_alarm: float | None = None
         self._alarmed = False
         self._t = 0.0
+        start = getattr(self.monitor, "begin_episode", None)
+        if callable(start):  # a stateful monitor (DetectorMonitor) starts its episode
+            start(road_map(sc))
         row = self._drive.reset()
         ego = self._drive.vehicle
         ego.close_loop()
