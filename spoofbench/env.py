@@ -17,12 +17,17 @@ Two modes give the same frames for the same seeds:
 - ``live``: steps highway-env, the sensors and the attack once per frame, for users who
   want the simulator in the loop.
 
-The action is the agent's alarm (``Discrete(2)``); it does not change the world and the
-reward is always 0 — spoofbench scores detectors from ``info``, not from rewards.
+A third, ``closed-loop``, steps :class:`~spoofbench.closed_loop.ClosedLoop`: the ego steers
+by its fused estimate, so the spoof moves the real car, and truth has the car's harm.
+
+The action is the agent's alarm (``Discrete(2)``); it does not change the world (in closed
+loop with ``mitigation=True`` it makes the ego fall back to dead reckoning) and the reward
+is always 0 — spoofbench scores detectors from ``info``, not from rewards.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -32,9 +37,11 @@ from gymnasium import spaces
 
 from spoofbench import recipes
 from spoofbench.attacks import Attack
+from spoofbench.closed_loop import LOOP_TRUTH_COLUMNS, ClosedLoop
 from spoofbench.env_ids import ENV_ID, FLAT_ENV_ID, register_envs
 from spoofbench.episode import TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError
+from spoofbench.harm import closed_loop_harm
 from spoofbench.roadmap import RoadMap
 from spoofbench.sensors import SensorSuite, get_profile, observation_columns
 from spoofbench.world import Drive, Scenario
@@ -44,7 +51,12 @@ __all__ = ["ENV_ID", "FLAT_ENV_ID", "MODES", "OBS_MODES", "SpoofEnv", "register_
 
 #: The ``info`` key holding this frame's truth (scoring only).
 TRUTH_KEY = "truth"
-MODES = ("replay", "live")
+#: What ``info["truth"]`` holds of a simulated frame: the truth columns, and a closed
+#: loop's own (the real car's offset from its kept lane, whether it crashed).
+INFO_TRUTH: tuple[str, ...] = (*TRUTH_COLUMNS, *LOOP_TRUTH_COLUMNS)
+MODES = ("replay", "live", "closed-loop")
+#: The ``info`` key of a closed-loop episode's harm, on its last frame (with truth in info).
+HARM_KEY = "harm"
 #: ``"dict"``: a ``Dict`` of scalar ``Box``es; ``"box"``: one flat float32 ``Box``.
 OBS_MODES = ("dict", "box")
 #: Unseeded resets draw the next traffic seed uniformly below this bound (from np_random).
@@ -136,6 +148,7 @@ class SpoofEnv(gym.Env):
         cache_dir: str | Path | None = None,
         obs_mode: str = "dict",
         truth_in_info: bool = True,
+        mitigation: bool = False,
     ) -> None:
         if mode not in MODES:
             raise ConfigError(f"unknown SpoofEnv mode {mode!r}; known: {', '.join(MODES)}")
@@ -147,6 +160,19 @@ class SpoofEnv(gym.Env):
             raise ConfigError(
                 "live mode simulates its own episode; pass a scenario and "
                 "seed instead of an episode"
+            )
+        if mode == "closed-loop" and episode is not None:
+            raise ConfigError(
+                "closed-loop mode drives the car by its own estimate, and a given episode "
+                "(AV-GPS, a saved CSV) is a replay that cannot react; pass a scenario and "
+                "seed instead of an episode"
+            )
+        if not isinstance(mitigation, bool):
+            raise ConfigError(f"SpoofEnv: mitigation must be True or False, got {mitigation!r}")
+        if mitigation and mode != "closed-loop":
+            raise ConfigError(
+                "SpoofEnv: mitigation acts on the car, which only mode='closed-loop' drives; "
+                "pass mode='closed-loop' or leave mitigation out"
             )
         if sensor_seed is not None and seed is None:
             raise ConfigError(
@@ -160,6 +186,10 @@ class SpoofEnv(gym.Env):
         seed = _seed_value(seed, "SpoofEnv(seed=...)")
         sensor_seed = _seed_value(sensor_seed, "SpoofEnv(sensor_seed=...)")
         self.mode = mode
+        self.mitigation = mitigation
+        #: The closed-loop drive of the current episode (mode ``"closed-loop"``; its
+        #: ``episode()`` and ``estimates()`` are complete once the episode has ended).
+        self.closed_loop: ClosedLoop | None = None
         self.obs_mode = obs_mode
         self.truth_in_info = truth_in_info
         self.cache_dir = cache_dir
@@ -214,6 +244,8 @@ class SpoofEnv(gym.Env):
         self._index = 0
         if self.mode == "live":
             frame = self._start_live()
+        elif self.mode == "closed-loop":
+            frame = self._start_closed_loop()
         else:
             self.episode = (
                 self._fixed
@@ -233,9 +265,14 @@ class SpoofEnv(gym.Env):
         if self._index >= self._n - 1:
             raise gym.error.ResetNeeded("the episode has ended; call reset()")
         self._index += 1
-        frame = self._live_step() if self.mode == "live" else None
+        if self.mode == "closed-loop":
+            frame = self._closed_loop_step(action)
+        else:
+            frame = self._live_step() if self.mode == "live" else None
         obs, info = self._emit(frame)
         terminated = self._index >= self._n - 1
+        if terminated and self.closed_loop is not None and self.truth_in_info:
+            info[HARM_KEY] = dataclasses.asdict(closed_loop_harm(self.closed_loop.episode().frame))
         return obs, 0.0, terminated, False, info
 
     @property
@@ -244,7 +281,7 @@ class SpoofEnv(gym.Env):
         'The road map'): the scenario's in live mode, the episode's in replay (the given
         episode's before the first reset; None for a recipe before it, and for an episode
         without one, such as AV-GPS)."""
-        if self.mode == "live":
+        if self.mode in ("live", "closed-loop"):
             return road_map(self._recipe.scenario) if self._recipe is not None else None
         episode = self.episode if self.episode is not None else self._fixed
         return None if episode is None else episode.road_map
@@ -262,10 +299,10 @@ class SpoofEnv(gym.Env):
         )
 
     def _check_episode(self, episode: Any) -> Episode:
-        if self.mode == "live":
+        if self.mode != "replay":
             raise ConfigError(
-                "reset(options={'episode': ...}) replays an episode; live mode cannot, "
-                "make the env with mode='replay'"
+                f"reset(options={{'episode': ...}}) replays an episode; {self.mode} mode "
+                "cannot, make the env with mode='replay'"
             )
         if not isinstance(episode, Episode):
             raise ConfigError(
@@ -301,7 +338,7 @@ class SpoofEnv(gym.Env):
         else:
             row = np.nan_to_num(np.array([frame[c] for c in self.columns], dtype=np.float64))
             t = float(frame["t"])
-            truth = {c: float(frame[c]) for c in TRUTH_COLUMNS if c in frame}
+            truth = {c: float(frame[c]) for c in INFO_TRUTH if c in frame}
         if self.obs_mode == "box":
             obs: Any = np.array(row, dtype=np.float32)
         else:
@@ -331,6 +368,24 @@ class SpoofEnv(gym.Env):
                 road_map=self.road_map if rec.attack.needs_road_map else None,
             )
         return self._attacked(self._suite.step([self._source.reset()]))
+
+    def _start_closed_loop(self) -> dict[str, Any]:
+        """Start the closed-loop drive of the recipe (docs/environment.md, 'Closed loop')."""
+        if self.closed_loop is not None:
+            self.closed_loop.close()
+        self.closed_loop = ClosedLoop(self._recipe, mitigation=self.mitigation)
+        self._n = self.closed_loop.n_frames
+        return self.closed_loop.reset()
+
+    def _closed_loop_step(self, action: Any) -> dict[str, Any]:
+        """The agent's alarm (action 1) reaches the car: with ``mitigation`` it falls back
+        to dead reckoning (+ lane camera) from the next frame on."""
+        if int(action) == 1:
+            self.closed_loop.alarm()
+        frame = self.closed_loop.step()
+        if self.closed_loop.done:
+            self.closed_loop.close()  # the highway-env env goes back to the spares
+        return frame
 
     def _live_step(self) -> dict[str, float]:
         rows = [self._source.step() for _ in range(self._ratio)]

@@ -34,6 +34,9 @@ OFF_ROAD_M = 0.895
 WRONG_WAY_M = 2.405
 #: Truth columns the lane test needs; data without them (AV-GPS) has no lane exit.
 LANE_COLUMNS: tuple[str, ...] = ("lane_lateral", "lane_width", "lane_heading")
+#: Truth column of a closed-loop episode: the real car's signed offset from the centre-line
+#: of the lane it keeps (spoofbench.closed_loop); ``lane_lateral`` stands in without it.
+KEPT_LATERAL = "kept_lateral"
 
 
 @dataclass(frozen=True)
@@ -84,11 +87,28 @@ def harm_times(frame: pd.DataFrame) -> HarmTimes:
     """The first frame time of each harm of one episode's table (see :class:`HarmTimes`).
 
     Rows are taken in table order and times are the table's ``t``; an episode without
-    offset columns never comes to harm (all NaN).
+    offset columns never comes to harm (all NaN). A closed-loop episode (one with the
+    truth column :data:`KEPT_LATERAL`) comes to harm when the *real car* does: off-road at
+    a deviation from its lane's centre of :data:`OFF_ROAD_M`, lane exit when its centre
+    leaves the lane (deviation > half the lane width), wrong way at :data:`WRONG_WAY_M`
+    (docs/closed-loop.md, 'Harm'): where the car reacts, the offset alone says nothing.
     """
     t = frame["t"].to_numpy(dtype=float)
     if "offset_e" not in frame or "offset_n" not in frame:
         return HarmTimes(math.nan, math.nan, math.nan)
+    if KEPT_LATERAL in frame:
+        deviation = lateral_deviation(frame)
+        with np.errstate(invalid="ignore"):
+            exits = (
+                deviation > 0.5 * frame["lane_width"].to_numpy(dtype=float)
+                if "lane_width" in frame
+                else None
+            )
+            return HarmTimes(
+                off_road_s=_first_time(t, deviation >= OFF_ROAD_M),
+                lane_exit_s=math.nan if exits is None else _first_time(t, exits),
+                wrong_way_s=_first_time(t, deviation >= WRONG_WAY_M),
+            )
     norm = np.hypot(
         frame["offset_e"].to_numpy(dtype=float), frame["offset_n"].to_numpy(dtype=float)
     )
@@ -104,10 +124,6 @@ def _has_lanes(frame: pd.DataFrame) -> bool:
 
 
 # -- closed loop: harm to the real car ------------------------------------------------------
-
-#: Truth column of a closed-loop episode: the real car's signed offset from the centre-line
-#: of the lane it keeps (spoofbench.closed_loop); ``lane_lateral`` stands in without it.
-KEPT_LATERAL = "kept_lateral"
 
 
 @dataclass(frozen=True)

@@ -333,3 +333,57 @@ def test_bad_options_are_one_line(scenario):
     with pytest.raises(DataError) as excinfo:
         FusedEstimator(NO_CAMERA, 10).reset({"t": 0.0, "gnss_e": math.nan, "gnss_n": 1.0})
     assert "no GNSS position" in one_line(excinfo)
+
+
+# -- SpoofEnv(mode="closed-loop") ---------------------------------------------------------------
+def _drive_env(env, alarm_at_s: float | None) -> tuple[list[np.ndarray], dict]:
+    """Step ``env`` to the end, alarming (action 1) from ``alarm_at_s`` on."""
+    from gymnasium.spaces.utils import flatten
+
+    obs, info = env.reset(seed=3)
+    seen, done = [flatten(env.observation_space, obs)], False
+    while not done:
+        action = int(alarm_at_s is not None and info["t"] >= alarm_at_s)
+        obs, reward, done, truncated, info = env.step(action)
+        assert reward == 0.0 and not truncated
+        seen.append(flatten(env.observation_space, obs))
+    return seen, info
+
+
+def test_the_env_in_closed_loop_is_the_loop_and_its_alarm_mitigates(scenario):
+    from gymnasium.utils.env_checker import check_env
+
+    from spoofbench.env import HARM_KEY, SpoofEnv
+
+    kw = {"scenario": scenario, "profile": NO_CAMERA, "attack": ramp(), "mode": "closed-loop"}
+    check_env(SpoofEnv(**kw), skip_render_check=True)
+    plain = SpoofEnv(**kw)
+    frames, info = _drive_env(plain, None)
+    # The env's frames are the loop's: same observations and harm as run_closed_loop.
+    run = run_closed_loop(recipes.recipe(scenario, 3, profile=NO_CAMERA, attack=ramp()))
+    want = run.episode.frame[list(plain.unwrapped.columns)].fillna(0.0).to_numpy()
+    np.testing.assert_array_equal(np.array(frames), want)
+    assert info[HARM_KEY] == pytest.approx(dataclasses.asdict(run.harm), nan_ok=True)
+    assert {"kept_lateral", "crashed"} <= set(info["truth"])
+    # Without mitigation an alarm changes nothing; with it the car falls back and the
+    # peak deviation drops (an alarm 1 s after onset, before the 0.895 m departure).
+    ignored = _drive_env(SpoofEnv(**kw), ONSET_S + 1.0)[1][HARM_KEY]
+    assert ignored == pytest.approx(info[HARM_KEY], nan_ok=True)
+    mitigated = _drive_env(SpoofEnv(**kw, mitigation=True), ONSET_S + 1.0)[1][HARM_KEY]
+    assert mitigated["peak_deviation_m"] < 0.5 * info[HARM_KEY]["peak_deviation_m"]
+    assert _drive_env(SpoofEnv(**kw, mitigation=True), ONSET_S + 1.0)[1][HARM_KEY] == (
+        pytest.approx(mitigated, nan_ok=True)
+    )
+
+
+def test_the_env_refuses_closed_loop_on_replayed_data_and_mitigation_in_open_loop(scenario):
+    from spoofbench.detectors.curvy_road import handmade_episode
+    from spoofbench.env import SpoofEnv
+
+    with pytest.raises(ConfigError, match="closed-loop mode .* a given episode .* cannot react"):
+        SpoofEnv(handmade_episode(0, duration_s=10.0), mode="closed-loop")
+    with pytest.raises(ConfigError, match="mitigation acts on the car, which only mode="):
+        SpoofEnv(scenario=scenario, mitigation=True)
+    env = SpoofEnv(scenario=scenario, profile=NO_CAMERA, mode="closed-loop")
+    with pytest.raises(ConfigError, match="closed-loop mode cannot, make the env with mode="):
+        env.reset(options={"episode": handmade_episode(0, duration_s=10.0)})
