@@ -72,6 +72,14 @@ class RunConfig:
     #: run at one rate, which stays ``attack_options["rate"]`` (one rate given here is
     #: moved there), so a one-rate run is recorded and named as before curves existed.
     rates: tuple[float, ...] = ()
+    #: Drive every episode in closed loop (``--closed-loop``, docs/closed-loop.md): the ego
+    #: steers by its fused estimate, so the attack moves the real car, and harm is the car's.
+    closed_loop: bool = False
+    #: Detectors whose alarm makes the closed-loop car fall back to dead reckoning (+ lane
+    #: camera) in a second drive of every attacked episode (``--mitigate``); the harm avoided
+    #: is measured against no mitigation and against the bound's alarm (docs/closed-loop.md,
+    #: 'Mitigation in a run').
+    mitigate: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         _check_types(self)
@@ -107,6 +115,7 @@ class RunConfig:
         if self.rates:  # the attack takes a rate of the type the rates are
             check_attack_options(self.attack, {**self.attack_options, "rate": self.rates[0]})
         object.__setattr__(self, "params", check_params(self.params, self.detectors))
+        _check_closed_loop(self)
 
     @property
     def run_name(self) -> str:
@@ -125,12 +134,13 @@ class RunConfig:
     def recorded(self) -> dict[str, Any]:
         """Every option as config.json and metrics.json record it: the fields, less an
         empty ``rates`` (a one-rate run is recorded, and hashed, as before curves
-        existed)."""
+        existed) and an open-loop run's ``closed_loop``/``mitigate`` (likewise)."""
         from dataclasses import asdict
 
         options = asdict(self)
-        if not options["rates"]:
-            del options["rates"]
+        for name in ("rates", "closed_loop", "mitigate"):  # recorded only where they are set
+            if not options[name]:
+                del options[name]
         return options
 
     @property
@@ -152,6 +162,34 @@ NOT_RESULT_FIELDS: tuple[str, ...] = ("out", "cache_dir", "workers", "stream", "
 def attack_options_at(config: RunConfig, rate: float | None) -> dict[str, Any]:
     """The attack options of ``config`` at one of its rates (None: as given, one rate)."""
     return dict(config.attack_options) if rate is None else {**config.attack_options, "rate": rate}
+
+
+def _check_closed_loop(config: RunConfig) -> None:
+    """``--mitigate`` names detectors the run scores, once each, in a closed-loop run at
+    one rate; one line otherwise."""
+    names = tuple(config.mitigate)
+    object.__setattr__(config, "mitigate", names)
+    if not names:
+        return
+    if not config.closed_loop:
+        raise ConfigError(
+            "--mitigate makes the car fall back on an alarm, and only a closed-loop run "
+            "drives the car; add --closed-loop"
+        )
+    if config.rates:
+        raise ConfigError(
+            "--mitigate measures harm at one attack rate; give one --rate (a curve run "
+            "of several rates cannot mitigate)"
+        )
+    scored = run_detectors(config.detectors)
+    for name in names:
+        if not isinstance(name, str) or name not in scored:
+            raise ConfigError(
+                f"--mitigate {name}: not a detector this run scores ({', '.join(scored)}); "
+                "name one of them, or add it with --detector +NAME"
+            )
+        if names.count(name) > 1:
+            raise ConfigError(f"--mitigate {name} is given twice; give each detector once")
 
 
 def _normalise_rates(config: RunConfig) -> None:
@@ -323,6 +361,8 @@ _OPTION_OF = {
     "detector_timeout_s": "--detector-timeout",
     "force": "--force",
     "rates": "--rate",
+    "closed_loop": "--closed-loop",
+    "mitigate": "--mitigate",
 }
 _NUMBER = (int, float)
 _TYPES: dict[str, tuple[tuple[type, ...], str, bool]] = {
@@ -346,6 +386,8 @@ _TYPES: dict[str, tuple[tuple[type, ...], str, bool]] = {
     "detector_timeout_s": (_NUMBER, "a number of seconds", True),
     "force": ((bool,), "true or false", False),
     "rates": ((tuple, list), "a list of attack rates", False),
+    "closed_loop": ((bool,), "true or false", False),
+    "mitigate": ((tuple, list), "a list of detector names", False),
 }
 
 
@@ -599,7 +641,7 @@ def load_run_config(path: str | Path) -> RunConfig:
             f"--config {path}: unknown option(s) {', '.join(unknown)} in 'options' (written "
             f"by another spoofbench version?); known: {', '.join(sorted(known))}"
         )
-    for key in ("detectors", "plugins", "rates"):
+    for key in ("detectors", "plugins", "rates", "mitigate"):
         if isinstance(options.get(key), list):
             options[key] = tuple(options[key])
     try:

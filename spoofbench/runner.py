@@ -50,6 +50,8 @@ import pandas as pd
 
 from spoofbench import atomic
 from spoofbench.atomic import TABLE_ID_PREFIX, RunFolderWriter, scores_header_name
+from spoofbench.closed_loop import ClosedLoopRun
+from spoofbench.closed_loop.many import check_lane_keeping, drive_many
 from spoofbench.curves import DEFAULT_HORIZON_S, MDR_PROBABILITY, curve_rows
 from spoofbench.curves import minimum_detectable_rate as mdr_of
 from spoofbench.detectors import DETECTORS, Detector, make_detector
@@ -69,6 +71,7 @@ from spoofbench.evaluation import (
 )
 from spoofbench.evaluation.compare import bound_beaten, span
 from spoofbench.harm import OFF_ROAD_M
+from spoofbench.mitigation import Mitigator, format_mitigation, mitigation_table
 from spoofbench.parallel import fork_map
 from spoofbench.provenance import code_fingerprint, plugin_versions, provenance
 from spoofbench.recipes import EpisodeRecipe, as_attack, build_many, recipe
@@ -108,6 +111,10 @@ class RunResult:
     calibration_episodes: int = 0
     #: This execution's id, recorded in every file of its run folder.
     run_id: str = ""
+    #: A closed-loop run's drives: clean ones that left their lane with no attack, of all.
+    clean_departures: tuple[int, int] | None = None
+    #: ``--mitigate``'s table (:func:`spoofbench.mitigation.mitigation_table`).
+    mitigation: pd.DataFrame | None = None
 
     @property
     def calibration_resolved(self) -> bool:
@@ -164,7 +171,25 @@ class RunResult:
 
     def notes(self) -> list[str]:
         """The lines printed and written under the table (one place: add a note here)."""
-        return self.calibration_notes() + self.rate_notes()
+        return self.calibration_notes() + self.rate_notes() + self.closed_loop_notes()
+
+    def closed_loop_notes(self) -> list[str]:
+        """A closed-loop run's: how often the car left its lane with no attack at all."""
+        if self.clean_departures is None:
+            return []
+        gone, total = self.clean_departures
+        line = (
+            f"closed loop ({self.profile}): {gone} of {total} clean drives (calibration and "
+            f"twins) left their lane ({OFF_ROAD_M:g} m) with no attack"
+        )
+        if gone:
+            line += "; part of the harm below is the sensors', not the attack's"
+        return [line]
+
+    @property
+    def profile(self) -> str:
+        """The sensor profile the run's episodes were made with."""
+        return self.config.profile or load_scenario(self.config.env).profile
 
     def calibration_notes(self) -> list[str]:
         """The notes that hold for every rate of a run: the calibration and what the
@@ -185,11 +210,16 @@ class RunResult:
         basis = (
             "; roc_auc time-matched against the clean twins" if bases == {"time-matched"} else ""
         )
+        harm = (
+            f"the car deviates {OFF_ROAD_M:g} m from its lane's centre / its centre leaves the "
+            "lane (closed loop: the real car's harm)"
+            if self.config.closed_loop
+            else f"the offset reaches {OFF_ROAD_M:g} m / the spoofed fix leaves the lane"
+        )
         lines.append(
             f"[low,high]: {CONFIDENCE:.0%} intervals (Wilson for rates, bootstrap over episodes "
             f"for the median delay); before_off_road / before_lane_exit: share of attacked "
-            f"episodes alarmed before the offset reaches {OFF_ROAD_M:g} m / the spoofed fix "
-            f"leaves the lane{basis}"
+            f"episodes alarmed before {harm}{basis}"
         )
         return lines
 
@@ -246,6 +276,16 @@ class RunResult:
             "detectors": [d.to_dict() for d in self.detectors],
             "bound_beaten": self.bound_beaten(),
             "timings_s": self.timings,
+            **(
+                {}
+                if self.clean_departures is None
+                else {"closed_loop": {"clean_departures": list(self.clean_departures)}}
+            ),
+            **(
+                {}
+                if self.mitigation is None
+                else {"mitigation": self.mitigation.to_dict(orient="records")}
+            ),
         }
 
 
@@ -322,6 +362,7 @@ class CurveResult:
         files = ", ".join(CURVE_FIGURES.values())
         return [
             *self.runs[0].calibration_notes(),
+            *self.runs[0].closed_loop_notes(),
             f"curves: median delay, share detected within {self.horizon_s:g} s and offset at "
             f"detection against rate in {files} (the CSV beside each); every rate on the "
             "same episodes, clean twins and thresholds",
@@ -406,6 +447,8 @@ def run(
     """
     say = log or (lambda _msg: None)
     scenario = load_scenario(config.env)
+    if config.closed_loop and not config.force:
+        check_lane_keeping(config.profile or scenario.profile, scenario.name)
     rates: list[float | None] = list(config.rates) or [None]
     attacks = [as_attack(config.attack, **attack_options_at(config, r)) for r in rates]
     rule = run_rule(config.threshold_rule, config.target_far_per_hour)
@@ -449,12 +492,15 @@ def run(
             f"{len(calib)} clean calibration episodes ({scenario.name}; {cost.frames:.3g} frames, "
             f"at most about {say_seconds(cost.seconds)} with a cold cache)"
         )
-        built = build_many(
-            [*(r for per_rate in tests for r in per_rate), *clean, *calib],
-            cache_dir=config.cache_dir,
-            workers=config.workers,
-            progress=progress,
-        )
+        every = [*(r for per_rate in tests for r in per_rate), *clean, *calib]
+        drives: list[ClosedLoopRun] = []
+        if config.closed_loop:  # every drive reacts to its own attack: none is cached
+            drives = drive_many(every, workers=config.workers, progress=progress)
+            built = [d.episode for d in drives]
+        else:
+            built = build_many(
+                every, cache_dir=config.cache_dir, workers=config.workers, progress=progress
+            )
         n, k = len(seeds), len(tests)
         test_eps = [built[i * n : (i + 1) * n] for i in range(k)]
         clean_eps = built[k * n : (k + 1) * n]
@@ -485,9 +531,34 @@ def run(
             per_rate = _judge_rates(detectors, bounds, calibration, test_sets, rule, judge_options)
         timings["detectors"] = time.perf_counter() - clock  # fit, threshold, score, measure
 
+        mitigation = None
+        if config.mitigate:
+            clock = time.perf_counter()
+            say(f"driving the {n} attacked episodes again, mitigating on each alarm")
+            mitigators = _mitigators(per_rate[0], names, attacks[0], scenario, config, calibration)
+            mitigation = mitigation_table(
+                mitigators, tests[0], drives[:n], workers=config.workers, progress=progress
+            )
+            timings["mitigation"] = time.perf_counter() - clock
+        clean_departures = (
+            (
+                sum(not math.isnan(d.harm.lane_departure_s) for d in drives[k * n :]),
+                len(drives) - k * n,
+            )
+            if config.closed_loop
+            else None
+        )
         runs = [
             RunResult(
-                config, folder, results, calibration.hours(), timings, len(calib), writer.run_id
+                config,
+                folder,
+                results,
+                calibration.hours(),
+                timings,
+                len(calib),
+                writer.run_id,
+                clean_departures=clean_departures,
+                mitigation=mitigation,
             )
             for results in per_rate
         ]
@@ -516,6 +587,34 @@ def run(
         with writer.publish() as tmp:
             _write_curve_folder(result, tmp, tests, calib, test_eps, clean_eps, plugins, described)
         return result
+
+
+def _mitigators(
+    results: Sequence[DetectorResult],
+    names: Sequence[str],
+    attack: Any,
+    scenario: Any,
+    config: RunConfig,
+    calibration: CalibrationSet,
+) -> dict[str, Mitigator]:
+    """The detectors ``--mitigate`` names, and the run's bounds, each refitted on the
+    calibration data (fitting is deterministic: the judged detector's state) at the
+    threshold the run set for it; one that failed is left out (its row says why)."""
+    judged = {r.name: r for r in results}
+    wanted = [
+        *config.mitigate,
+        *(r.name for r in results if r.is_bound and r.name not in config.mitigate),
+    ]
+    out = {}
+    fit_on = [ep.observations() for ep in calibration.fit]
+    for name in wanted:
+        result = judged[name]
+        if result.error is not None or not math.isfinite(result.threshold):
+            continue
+        det = _make(name, attack, scenario, config)
+        det.fit(fit_on)
+        out[name] = Mitigator(det, float(result.threshold), bool(result.is_bound))
+    return out
 
 
 def _make(name: str, attack: Any, scenario: Any, config: RunConfig) -> Detector:
@@ -923,10 +1022,17 @@ def format_report(result: RunResult | CurveResult) -> str:
     """The table and the notes under it: what ``spoofbench run`` prints and ``table.txt``
     holds. A curve run gives one such table per rate, each under its heading with the
     notes of its rate (the bound's), then the notes that hold for every rate and the
-    curve's."""
+    curve's. A closed-loop run with ``--mitigate`` ends with the mitigation table."""
     if isinstance(result, CurveResult):
         lines = []
         for rate, run in zip(result.rates, result.runs, strict=True):
             lines += [result.heading(rate), format_table(run.table()), *run.rate_notes()]
         return "\n".join([*lines, *result.notes()])
-    return "\n".join([format_table(result.table()), *result.notes()])
+    lines = [format_table(result.table()), *result.notes()]
+    if result.mitigation is not None:
+        lines += [
+            "mitigation (the attacked drives again, the car falling back to dead reckoning"
+            " from each monitor's first alarm; docs/closed-loop.md, 'Mitigation in a run'):",
+            format_mitigation(result.mitigation),
+        ]
+    return "\n".join(lines)

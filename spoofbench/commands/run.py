@@ -47,6 +47,14 @@ curves:
   0.895 m harm line) in the run folder, one line per detector, the bound dashed
   (docs/scoring.md, 'Curves').
 
+closed loop:
+  spoofbench run --closed-loop --profile rtk --attack fusionripper --mitigate cusum
+  drives every episode in closed loop (the car follows its spoofed estimate; the clean
+  calibration drives too), times each alarm against the real car's harm (before_off_road:
+  before it deviates 0.895 m from its lane centre), then drives the attacked episodes again
+  with the car falling back on cusum's alarm and on the bound's, and prints the harm
+  avoided (docs/closed-loop.md, 'Mitigation in a run').
+
 rerunning a run:
   spoofbench run --config results/runs/NAME/config.json
   reruns the recorded options (plugins included) into a fresh folder NAME-rerun (or
@@ -86,6 +94,7 @@ _FIELDS = {
     "threshold": "threshold_rule",
     "detector_timeout": "detector_timeout_s",
     "force": "force",
+    "closed_loop": "closed_loop",
 }
 #: Fields that may name a file or folder: recorded absolute, so a rerun from another
 #: working directory finds them.
@@ -196,6 +205,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="run even with an implausible --rate or an estimated cost of hours "
         "(--episodes, --calibration-hours), which are refused otherwise",
+    )
+    loop = parser.add_argument_group("closed loop (docs/closed-loop.md)")
+    loop.add_argument(
+        "--closed-loop",
+        action="store_true",
+        default=None,
+        help="drive every episode in closed loop: the ego steers by its fused estimate, so "
+        "the attack moves the real car and harm is the car's (needs a profile whose car keeps "
+        "its lane: rtk, or automotive-lane with a lane camera)",
+    )
+    loop.add_argument(
+        "--mitigate",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="with --closed-loop: drive the attacked episodes again, the car falling back to "
+        "dead reckoning (+ lane camera) from NAME's first alarm, and report the harm avoided "
+        "beside the bound's (repeatable)",
     )
     parser.add_argument(
         "--stream",
@@ -328,6 +355,8 @@ def config_from_args(args: argparse.Namespace) -> tuple[Any, Path | None]:
     for name, given in det_params.items():
         params[name] = {**params.get(name, {}), **given}
     options["params"] = params
+    if args.mitigate is not None:
+        options["mitigate"] = tuple(args.mitigate)
     options["plugins"] = (*base["plugins"], *(p for p in args.plugin if p not in base["plugins"]))
     return RunConfig(**options), recorded_path
 
