@@ -280,6 +280,9 @@ def test_what_the_model_cannot_represent_is_a_reference(highway):
     assert context == {"profile": "consumer", "exact_kinematics": False}
     assert Bound(**context).status.startswith("reference: frames span")
     assert Bound(**Bound.params_for_context(highway, "rtk")).status == "bound"
+    # A lane camera is a channel the model lacks (and the lane detector reads).
+    camera = Bound(**Bound.params_for_context(load_scenario("highway-lane"), None))
+    assert camera.status.startswith("reference: the lane camera is not modelled")
 
 
 class Wobble(Attack):

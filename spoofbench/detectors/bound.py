@@ -958,6 +958,11 @@ class Bound(Detector):
             )
         if getattr(attack, "quality", "nominal") != "nominal":
             return f"reference: the {attack.quality} receiver quality is not modelled"
+        if self._profile_.lane_camera:
+            return (
+                "reference: the lane camera is not modelled (the bound reads GNSS, IMU and "
+                "odometry), so a detector that uses it may do better"
+            )
         if not self.exact_kinematics:
             return "reference: frames span more than one simulation step of truth"
         if attack.direction in ROAD_DIRECTIONS and self.road_heading is None:
