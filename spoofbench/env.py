@@ -37,7 +37,6 @@ from gymnasium import spaces
 
 from spoofbench import recipes
 from spoofbench.attacks import Attack
-from spoofbench.closed_loop import LOOP_TRUTH_COLUMNS, ClosedLoop
 from spoofbench.env_ids import ENV_ID, FLAT_ENV_ID, register_envs
 from spoofbench.episode import TRUTH_COLUMNS, Episode
 from spoofbench.errors import ConfigError
@@ -51,9 +50,6 @@ __all__ = ["ENV_ID", "FLAT_ENV_ID", "MODES", "OBS_MODES", "SpoofEnv", "register_
 
 #: The ``info`` key holding this frame's truth (scoring only).
 TRUTH_KEY = "truth"
-#: What ``info["truth"]`` holds of a simulated frame: the truth columns, and a closed
-#: loop's own (the real car's offset from its kept lane, whether it crashed).
-INFO_TRUTH: tuple[str, ...] = (*TRUTH_COLUMNS, *LOOP_TRUTH_COLUMNS)
 MODES = ("replay", "live", "closed-loop")
 #: The ``info`` key of a closed-loop episode's harm, on its last frame (with truth in info).
 HARM_KEY = "harm"
@@ -189,7 +185,10 @@ class SpoofEnv(gym.Env):
         self.mitigation = mitigation
         #: The closed-loop drive of the current episode (mode ``"closed-loop"``; its
         #: ``episode()`` and ``estimates()`` are complete once the episode has ended).
-        self.closed_loop: ClosedLoop | None = None
+        self.closed_loop: Any = None
+        #: What ``info["truth"]`` holds of a simulated frame: the truth columns, and in
+        #: closed loop its own (the real car's offset from its kept lane, whether it crashed).
+        self._truth_keys: tuple[str, ...] = TRUTH_COLUMNS
         self.obs_mode = obs_mode
         self.truth_in_info = truth_in_info
         self.cache_dir = cache_dir
@@ -338,7 +337,7 @@ class SpoofEnv(gym.Env):
         else:
             row = np.nan_to_num(np.array([frame[c] for c in self.columns], dtype=np.float64))
             t = float(frame["t"])
-            truth = {c: float(frame[c]) for c in INFO_TRUTH if c in frame}
+            truth = {c: float(frame[c]) for c in self._truth_keys if c in frame}
         if self.obs_mode == "box":
             obs: Any = np.array(row, dtype=np.float32)
         else:
@@ -371,9 +370,12 @@ class SpoofEnv(gym.Env):
 
     def _start_closed_loop(self) -> dict[str, Any]:
         """Start the closed-loop drive of the recipe (docs/environment.md, 'Closed loop')."""
+        from spoofbench.closed_loop import LOOP_TRUTH_COLUMNS, ClosedLoop  # only when used
+
         if self.closed_loop is not None:
             self.closed_loop.close()
         self.closed_loop = ClosedLoop(self._recipe, mitigation=self.mitigation)
+        self._truth_keys = (*TRUTH_COLUMNS, *LOOP_TRUTH_COLUMNS)
         self._n = self.closed_loop.n_frames
         return self.closed_loop.reset()
 

@@ -50,8 +50,6 @@ import pandas as pd
 
 from spoofbench import atomic
 from spoofbench.atomic import TABLE_ID_PREFIX, RunFolderWriter, scores_header_name
-from spoofbench.closed_loop import ClosedLoopRun
-from spoofbench.closed_loop.many import check_lane_keeping, drive_many
 from spoofbench.curves import DEFAULT_HORIZON_S, MDR_PROBABILITY, curve_rows
 from spoofbench.curves import minimum_detectable_rate as mdr_of
 from spoofbench.detectors import DETECTORS, Detector, make_detector
@@ -71,7 +69,6 @@ from spoofbench.evaluation import (
 )
 from spoofbench.evaluation.compare import bound_beaten, span
 from spoofbench.harm import OFF_ROAD_M
-from spoofbench.mitigation import Mitigator, format_mitigation, mitigation_table
 from spoofbench.parallel import fork_map
 from spoofbench.provenance import code_fingerprint, plugin_versions, provenance
 from spoofbench.recipes import EpisodeRecipe, as_attack, build_many, recipe
@@ -447,8 +444,12 @@ def run(
     """
     say = log or (lambda _msg: None)
     scenario = load_scenario(config.env)
-    if config.closed_loop and not config.force:
-        check_lane_keeping(config.profile or scenario.profile, scenario.name)
+    if config.closed_loop:  # the closed loop's modules load only for a closed-loop run
+        from spoofbench.closed_loop.many import check_lane_keeping, drive_many
+        from spoofbench.mitigation import mitigation_table
+
+        if not config.force:
+            check_lane_keeping(config.profile or scenario.profile, scenario.name)
     rates: list[float | None] = list(config.rates) or [None]
     attacks = [as_attack(config.attack, **attack_options_at(config, r)) for r in rates]
     rule = run_rule(config.threshold_rule, config.target_far_per_hour)
@@ -493,7 +494,7 @@ def run(
             f"at most about {say_seconds(cost.seconds)} with a cold cache)"
         )
         every = [*(r for per_rate in tests for r in per_rate), *clean, *calib]
-        drives: list[ClosedLoopRun] = []
+        drives: list[Any] = []  # a closed-loop run's drives (closed_loop.ClosedLoopRun)
         if config.closed_loop:  # every drive reacts to its own attack: none is cached
             drives = drive_many(every, workers=config.workers, progress=progress)
             built = [d.episode for d in drives]
@@ -535,7 +536,7 @@ def run(
         if config.mitigate:
             clock = time.perf_counter()
             say(f"driving the {n} attacked episodes again, mitigating on each alarm")
-            mitigators = _mitigators(per_rate[0], names, attacks[0], scenario, config, calibration)
+            mitigators = _mitigators(per_rate[0], attacks[0], scenario, config, calibration)
             mitigation = mitigation_table(
                 mitigators, tests[0], drives[:n], workers=config.workers, progress=progress
             )
@@ -591,15 +592,16 @@ def run(
 
 def _mitigators(
     results: Sequence[DetectorResult],
-    names: Sequence[str],
     attack: Any,
     scenario: Any,
     config: RunConfig,
     calibration: CalibrationSet,
-) -> dict[str, Mitigator]:
+) -> dict[str, Any]:
     """The detectors ``--mitigate`` names, and the run's bounds, each refitted on the
     calibration data (fitting is deterministic: the judged detector's state) at the
     threshold the run set for it; one that failed is left out (its row says why)."""
+    from spoofbench.mitigation import Mitigator
+
     judged = {r.name: r for r in results}
     wanted = [
         *config.mitigate,
@@ -1030,6 +1032,8 @@ def format_report(result: RunResult | CurveResult) -> str:
         return "\n".join([*lines, *result.notes()])
     lines = [format_table(result.table()), *result.notes()]
     if result.mitigation is not None:
+        from spoofbench.mitigation import format_mitigation
+
         lines += [
             "mitigation (the attacked drives again, the car falling back to dead reckoning"
             " from each monitor's first alarm; docs/closed-loop.md, 'Mitigation in a run'):",
