@@ -749,10 +749,9 @@ def _scoring_params(det: Detector) -> dict[str, Any]:
 
 def _preload() -> None:
     """Import here, once, the libraries that every forked worker of a run needs and that
-    the package loads lazily (the sensors' filterpy, scikit-learn's metrics): the workers
-    then inherit them instead of each importing its own (about a second apiece)."""
+    the package loads lazily (the sensors' filterpy): the workers then inherit them
+    instead of each importing its own (about half a second apiece)."""
     import filterpy.kalman  # noqa: F401
-    import sklearn.metrics  # noqa: F401
 
 
 def context_params(name: str, attack: Any, scenario: Any, profile: str | None) -> dict[str, Any]:

@@ -312,15 +312,44 @@ def step_metrics(
     }
 
 
+def _counts_at_thresholds(y: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """True and false positives at every distinct score, highest first: scikit-learn's
+    ``confusion_matrix_at_thresholds`` for unit weights (its counts are integer sums,
+    exact in float64 whatever the order of tied scores)."""
+    order = np.argsort(-s, kind="stable")
+    ranked, hits = s[order], y[order].astype(np.float64)
+    ends = np.concatenate([np.flatnonzero(np.diff(ranked)), [len(ranked) - 1]])
+    tps = np.cumsum(hits, dtype=np.float64)[ends]
+    return tps, 1 + ends.astype(np.float64) - tps
+
+
 def _ranking(y: np.ndarray, s: np.ndarray) -> tuple[float, float]:
-    """ROC-AUC and PR-AUC of checked arrays; NaN unless both classes are present."""
+    """ROC-AUC and PR-AUC of checked arrays; NaN unless both classes are present.
+
+    scikit-learn's ``roc_auc_score`` and ``average_precision_score``, the same operations
+    in the same order (``tests/test_scoring.py`` holds them equal to scikit-learn's bit
+    for bit): written out here because importing ``sklearn.metrics`` costs ~0.8 s, most
+    of the main job's start-up.
+    """
     if not 0 < int(y.sum()) < len(y):
         return math.nan, math.nan
-    # scikit-learn loads here, on first use: importing scoring stays light (~1 s less
-    # start-up for every command).
-    from sklearn.metrics import average_precision_score, roc_auc_score
-
-    return float(roc_auc_score(y, s)), float(average_precision_score(y, s))
+    tps, fps = _counts_at_thresholds(y, s)
+    # ROC: the corner points only (roc_curve's drop_intermediate), from (0, 0).
+    if len(fps) > 2:
+        corner = np.logical_or(np.diff(fps, 2), np.diff(tps, 2))
+        keep = np.flatnonzero(np.concatenate([[True], corner, [True]]))
+        roc_tps, roc_fps = tps[keep], fps[keep]
+    else:
+        roc_tps, roc_fps = tps, fps
+    fpr = np.concatenate([[0.0], roc_fps]) / roc_fps[-1]
+    tpr = np.concatenate([[0.0], roc_tps]) / roc_tps[-1]
+    roc = float(np.add.reduce(np.diff(fpr) * (tpr[1:] + tpr[:-1]) / 2.0))  # trapezoid
+    # Average precision: the step integral of precision over recall.
+    ps = tps + fps
+    precision = np.concatenate([np.where(ps != 0, tps / ps, 0.0)[::-1], [1.0]])
+    recall = np.concatenate([(tps / tps[-1])[::-1], [0.0]])
+    pr = float(max(0.0, -np.sum(np.diff(recall) * precision[:-1])))
+    return roc, pr
 
 
 def ranking_metrics(labels: ArrayLike, scores: ArrayLike) -> dict[str, float]:

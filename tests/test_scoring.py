@@ -640,3 +640,29 @@ def test_calibration_warns_when_data_are_too_short():
 def test_calibration_validation(scores, times, target, error, match):
     with pytest.raises(error, match=match):
         calibrate_threshold(scores, times, target)
+
+
+def test_the_aucs_are_scikit_learns_bit_for_bit():
+    # spoofbench computes them itself (importing sklearn.metrics costs ~0.8 s of every
+    # run's start-up); scikit-learn stays the reference, with ties, few positives and
+    # constant stretches as detectors' scores have them.
+    from sklearn.metrics import average_precision_score, roc_auc_score
+
+    from spoofbench.scoring import ranking_metrics
+
+    rng = np.random.default_rng(7)
+    for trial in range(400):
+        n = int(rng.integers(2, 2000))
+        y = (rng.random(n) < rng.uniform(0.01, 0.99)).astype(np.int8)
+        if not 0 < y.sum() < n:
+            continue
+        shapes = (
+            rng.normal(size=n),
+            np.round(rng.normal(size=n), 1),
+            rng.integers(0, 3, n).astype(float),
+            np.where(rng.random(n) < 0.5, 0.0, rng.exponential(size=n)),
+        )
+        s = shapes[trial % 4] + y * rng.random() * (trial % 4 != 2)
+        got = ranking_metrics(y, s)
+        assert got["roc_auc"] == roc_auc_score(y, s), trial
+        assert got["pr_auc"] == average_precision_score(y, s), trial

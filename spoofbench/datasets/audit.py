@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sklearn.metrics import roc_auc_score
 
 from spoofbench.datasets.avgps import (
     EKF_COLUMN,
@@ -32,7 +31,7 @@ from spoofbench.datasets.avgps import (
     open_avgps,
 )
 from spoofbench.datasets.shortcuts import SHORTCUT_COLUMNS
-from spoofbench.scoring import event_metrics, step_metrics
+from spoofbench.scoring import event_metrics, ranking_metrics, step_metrics
 
 #: A column whose orientation-free ROC-AUC alone reaches this is flagged as a shortcut.
 SHORTCUT_AUC = 0.95
@@ -188,7 +187,7 @@ def score_column(values: np.ndarray, labels: np.ndarray) -> tuple[float, str, in
     y = labels[ok]
     if len(y) == 0 or y.min() == y.max():
         return None
-    auc = float(roc_auc_score(y, values[ok]))
+    auc = ranking_metrics(y, values[ok])["roc_auc"]
     direction = (
         "higher in attack" if auc > 0.5 else "lower in attack" if auc < 0.5 else "no difference"
     )
