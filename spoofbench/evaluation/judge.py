@@ -192,8 +192,8 @@ def _table(ep: Episode) -> pd.DataFrame:
     """``ep.observations()`` built as one block per dtype, its arrays made read-only: the
     shared original every detector gets a view of (same values, same dtypes), with the
     episode's road map in ``attrs["road_map"]`` (the handed copies keep it)."""
-    obs = ep.observations()
-    table = pd.DataFrame({c: obs[c].to_numpy() for c in obs.columns}, index=obs.index)
+    frame = ep.frame  # its columns straight from the episode (no observations() copy)
+    table = pd.DataFrame({c: frame[c].to_numpy() for c in ep.obs_columns}, index=frame.index)
     table.attrs["road_map"] = getattr(ep, "road_map", None)
     return _freeze(table)
 
