@@ -35,11 +35,15 @@ attack's ``seed`` and the episode's seeds (:func:`episode_seed`), so a detector 
 learn "late means attack", and the live environment and :meth:`Attack.apply` draw the
 same onset for the same recipe.
 
-Streaming (:meth:`Attack.step`, one frame at a time, for the live environment) and batch
-(:meth:`Attack.apply`, vectorised over an episode) share one elementwise kernel, so they
-agree to the bit. Families are registered by name in :data:`ATTACKS` (entry-point group
-``spoofbench.attacks``); :func:`make_attack` builds one from a preset in ``attacks/``, a
-TOML path, or a family name.
+Streaming (:meth:`Attack.step`, one frame at a time, for the live environment and the
+closed loop) and batch (:meth:`Attack.apply`, vectorised over an episode) share one
+elementwise kernel (:meth:`Attack._offset`, :func:`vector_columns`), so they agree to the
+bit (but for the sign of the zero offset before onset, where a stream does not know the
+direction yet): streaming runs it on the frame's Python floats
+(:class:`~spoofbench.sensors.FloatOps`), batch on arrays; the lane-following direction and
+a family that overrides the kernel stream through 1-frame arrays instead. Families are
+registered by name in :data:`ATTACKS` (entry-point group ``spoofbench.attacks``);
+:func:`make_attack` builds one from a preset in ``attacks/``, a TOML path, or a family name.
 
 A family of your own subclasses :class:`Attack`, gives :meth:`Attack.magnitude`, stores
 each constructor keyword under its own name (as scikit-learn estimators do) and is
@@ -60,10 +64,10 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from spoofbench.catalog import catalog_names, resolve
-from spoofbench.episode import Episode, frame_scalars
+from spoofbench.episode import INT_COLUMNS, Episode, frame_scalars
 from spoofbench.errors import ConfigError, DataError, SpoofbenchError, one_line
 from spoofbench.registry import Registry
-from spoofbench.sensors import wrap_angle
+from spoofbench.sensors import ARRAY_OPS, FLOAT_OPS, ArrayOps, FloatOps, wrap_angle
 
 if TYPE_CHECKING:
     from spoofbench.roadmap import RoadMap
@@ -99,6 +103,17 @@ LOSS_OF_LOCK_SATS = 0
 #: 1,000 km, far beyond any spoof a road vehicle's receiver would follow, and below where
 #: observations leave the environment's declared space.
 MAX_OFFSET_M = 1e6
+#: The methods of the shared kernel: a family overriding one streams through the array path.
+_KERNEL_METHODS = (
+    "_corrupt",
+    "_corrupt_one",
+    "_offset",
+    "_along_lane",
+    "_shape",
+    "_elementwise",
+    "_check_offsets",
+    "_need_lanes",
+)
 #: Preset keys that are not constructor options.
 _PRESET_ONLY = ("family", "description")
 
@@ -157,17 +172,28 @@ def offset_columns(
     *,
     consistent: bool,
     quality: str = "nominal",
-) -> dict[str, np.ndarray]:
+    ops: ArrayOps | FloatOps = ARRAY_OPS,
+) -> dict[str, Any]:
     """The GNSS columns (and ``label``/``offset_e``/``offset_n``) of an offset path m·u
     whose Doppler carries dm·u: the one place an offset reaches a receiver's report.
 
     Elementwise over the frames of ``cols`` (the kernel's inputs, :meth:`Attack._inputs`);
     ``m``/``dm`` are already zero outside ``active``. Shared by every family's kernel and by
     the adaptive attacker (:mod:`spoofbench.adaptive`), whose path is chosen frame by frame.
+    Arrays by default; one frame of Python floats with a :class:`~spoofbench.sensors.FloatOps`
+    (:meth:`Attack.step`'s fast path), the same operations either way.
     """
     ue, un = unit if unit is not None else (0.0, 0.0)
     return vector_columns(
-        cols, active, m * ue, m * un, dm * ue, dm * un, consistent=consistent, quality=quality
+        cols,
+        active,
+        m * ue,
+        m * un,
+        dm * ue,
+        dm * un,
+        consistent=consistent,
+        quality=quality,
+        ops=ops,
     )
 
 
@@ -181,29 +207,33 @@ def vector_columns(
     *,
     consistent: bool,
     quality: str = "nominal",
-) -> dict[str, np.ndarray]:
+    ops: ArrayOps | FloatOps = ARRAY_OPS,
+) -> dict[str, Any]:
     """:func:`offset_columns` for an offset given as east/north vectors: ``d`` on the fix
     and, when ``consistent``, ``v`` (the fake track's velocity minus the true one) on the
     Doppler velocity. The road directions, whose direction turns row by row, give theirs
-    here; zero outside ``active``."""
+    here; zero outside ``active``. ``ops`` as in :func:`offset_columns`."""
     hit = active & (cols["gnss_valid"] > 0)
     out = {
-        "label": active.astype(np.int64),
+        "label": ops.to_int(active),
         "offset_e": d_e,
         "offset_n": d_n,
-        "gnss_e": np.where(hit, cols["gnss_e"] + d_e, cols["gnss_e"]),
-        "gnss_n": np.where(hit, cols["gnss_n"] + d_n, cols["gnss_n"]),
+        "gnss_e": ops.where(hit, cols["gnss_e"] + d_e, cols["gnss_e"]),
+        "gnss_n": ops.where(hit, cols["gnss_n"] + d_n, cols["gnss_n"]),
     }
     if quality == "loss-of-lock":
-        out["gnss_valid"] = np.where(active, 0, cols["gnss_valid"])
-        out["gnss_hdop"] = np.where(active, LOSS_OF_LOCK_HDOP, cols["gnss_hdop"])
-        out["gnss_sats"] = np.where(active, LOSS_OF_LOCK_SATS, cols["gnss_sats"])
+        out["gnss_valid"] = ops.where(active, 0, cols["gnss_valid"])
+        out["gnss_hdop"] = ops.where(active, LOSS_OF_LOCK_HDOP, cols["gnss_hdop"])
+        out["gnss_sats"] = ops.where(active, LOSS_OF_LOCK_SATS, cols["gnss_sats"])
     if consistent and "gnss_speed" in cols:
         s, c = cols["gnss_speed"], cols["gnss_course"]
-        ve = s * np.cos(c) + v_e
-        vn = s * np.sin(c) + v_n
-        out["gnss_speed"] = np.where(hit, np.hypot(ve, vn), s)
-        out["gnss_course"] = np.where(hit, wrap_angle(np.arctan2(vn, ve)), c)
+        if ops.any(hit):  # else every frame keeps the measured velocity
+            ve = s * ops.cos(c) + v_e
+            vn = s * ops.sin(c) + v_n
+            out["gnss_speed"] = ops.where(hit, ops.hypot(ve, vn), s)
+            out["gnss_course"] = ops.where(hit, wrap_angle(ops.arctan2(vn, ve)), c)
+        else:
+            out["gnss_speed"], out["gnss_course"] = s, c
     return out
 
 
@@ -421,6 +451,7 @@ class Attack(abc.ABC):
         #: The previous streamed frame's time and lane heading (an along-lane attack's
         #: Doppler carries the rate at which the lane turns).
         self._prev: tuple[float, float] = (math.nan, math.nan)
+        self._fast = False  # set by reset: whether step may take the float path
 
     # -- the family's shape ------------------------------------------------------------
     @abc.abstractmethod
@@ -559,6 +590,11 @@ class Attack(abc.ABC):
         self.unit_ = self._fixed_unit()
         self.road_map_ = road_map
         self._prev = (math.nan, math.nan)
+        # The streaming fast path runs the kernel on floats: not for the lane-following
+        # direction (its road map works on arrays) nor for a family that changes the kernel.
+        self._fast = self.direction != "lane-following" and all(
+            getattr(type(self), name) is getattr(Attack, name) for name in _KERNEL_METHODS
+        )
         return self
 
     def _fixed_unit(self) -> tuple[float, float] | None:
@@ -599,34 +635,74 @@ class Attack(abc.ABC):
         m, dm = self._shape(np.where(active, t - onset, 0.0))
         self._check_offsets(t, active, m, dm)
         m, dm = np.where(active, m, 0.0), np.where(active, dm, 0.0)
-        if self.direction == "along-lane":
-            vectors = self._along_lane(cols, active, m, dm)
-        elif self.direction == "lane-following":
+        if self.direction == "lane-following":
             vectors = self._lane_following(cols, active, m, dm)
-        else:
-            return offset_columns(
-                cols, active, m, dm, self.unit_, consistent=self.consistent, quality=self.quality
+            return vector_columns(
+                cols, active, *vectors, consistent=self.consistent, quality=self.quality
             )
-        return vector_columns(
-            cols, active, *vectors, consistent=self.consistent, quality=self.quality
+        return self._offset(cols, active, m, dm, ARRAY_OPS)
+
+    def _corrupt_one(self, cols: Mapping[str, float]) -> dict[str, Any]:
+        """:meth:`_corrupt` of one frame as Python floats (:meth:`step`'s fast path; not the
+        lane-following direction, whose road map works on arrays). The family's magnitude
+        still sees a 1-element τ array, as in a batch; the offset goes through the same
+        :meth:`_offset` kernel."""
+        onset = self._check_ready()
+        t = cols["t"]
+        active = t >= onset
+        if self.duration_s is not None:
+            active &= (t - onset) < self.duration_s
+        m_arr, dm_arr = self._shape(np.array((t - onset if active else 0.0,)))
+        m, dm = m_arr.item(), dm_arr.item()
+        if active and not (math.isfinite(m) and math.isfinite(dm) and abs(m) <= MAX_OFFSET_M):
+            self._check_offsets(np.array((t,)), np.array((True,)), m_arr, dm_arr)  # raises
+        m, dm = (m, dm) if active else (0.0, 0.0)
+        return self._offset(cols, active, m, dm, FLOAT_OPS)
+
+    def _offset(
+        self, cols: Mapping[str, Any], active: Any, m: Any, dm: Any, ops: ArrayOps | FloatOps
+    ) -> dict[str, Any]:
+        """The attacked columns of the offset magnitude ``m`` (rate ``dm``, both zero
+        outside ``active``) along the attack's direction: the elementwise kernel that batch
+        (:data:`~spoofbench.sensors.ARRAY_OPS`) and streaming (``FloatOps``) share, for
+        every direction but lane-following."""
+        if self.direction == "along-lane":
+            vectors = self._along_lane(cols, active, m, dm, ops)
+            return vector_columns(
+                cols, active, *vectors, consistent=self.consistent, quality=self.quality, ops=ops
+            )
+        return offset_columns(
+            cols,
+            active,
+            m,
+            dm,
+            self.unit_,
+            consistent=self.consistent,
+            quality=self.quality,
+            ops=ops,
         )
 
     def _along_lane(
-        self, cols: Mapping[str, np.ndarray], active: np.ndarray, m: np.ndarray, dm: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        self,
+        cols: Mapping[str, Any],
+        active: Any,
+        m: Any,
+        dm: Any,
+        ops: ArrayOps | FloatOps = ARRAY_OPS,
+    ) -> tuple[Any, Any, Any, Any]:
         """Offset m·u(θ) with θ the row's true lane heading, and the fake track's velocity
         change ṁ·u + m·θ̇·n (n = (−sin θ, cos θ) the lane's left normal): the lane turns
         under a fix that stays m ahead along it. θ̇ is the backward difference to the
         previous row (0 on the first), so streaming and batch see the same rows."""
         theta = cols["lane_heading"]
-        self._need_lanes(cols["t"], active, theta, "the true lane heading ('lane_heading')")
-        th = np.where(active, theta, 0.0)
-        ue, un = np.cos(th), np.sin(th)
+        self._need_lanes(cols["t"], active, theta, "the true lane heading ('lane_heading')", ops)
+        th = ops.where(active, theta, 0.0)
+        ue, un = ops.cos(th), ops.sin(th)
         with np.errstate(invalid="ignore"):
             step = cols["t"] - cols["prev_t"]
             turn = wrap_angle(theta - cols["prev_lane_heading"])
-            ok = active & np.isfinite(turn) & (step > 0)
-            w = np.where(ok, turn / np.where(ok, step, 1.0), 0.0)
+            ok = active & ops.isfinite(turn) & (step > 0)
+            w = ops.where(ok, turn / ops.where(ok, step, 1.0), 0.0)
         mw = m * w
         return m * ue, m * un, dm * ue - mw * un, dm * un + mw * ue
 
@@ -658,9 +734,19 @@ class Attack(abc.ABC):
         v_n[rows] = (s * ve + c * vn - vn) + dm[rows] * hn
         return d_e, d_n, v_e, v_n
 
-    def _need_lanes(self, t: np.ndarray, active: np.ndarray, values: np.ndarray, what: str) -> None:
+    def _need_lanes(
+        self,
+        t: Any,
+        active: Any,
+        values: Any,
+        what: str,
+        ops: ArrayOps | FloatOps = ARRAY_OPS,
+    ) -> None:
         """A road direction needs its truth on every attacked frame: one line if not."""
-        bad = np.flatnonzero(active & ~np.isfinite(values))
+        if ops.all(ops.where(active, ops.isfinite(values), True)):
+            return
+        t, values = np.atleast_1d(np.asarray(t, dtype=float)), np.atleast_1d(values)
+        bad = np.flatnonzero(np.atleast_1d(active) & ~np.isfinite(values))
         if len(bad):
             raise DataError(
                 f"{self.who}: direction {self.direction!r} needs {what} on every attacked "
@@ -711,17 +797,39 @@ class Attack(abc.ABC):
 
     # -- streaming and batch ---------------------------------------------------------------
     def step(self, frame: Mapping[str, Any]) -> dict[str, Any]:
-        """The attacked copy of one frame (call :meth:`reset` first, frames in time order)."""
+        """The attacked copy of one frame (call :meth:`reset` first, frames in time order).
+
+        Plain numbers go through :meth:`_corrupt_one` (Python floats, the kernel batch
+        runs); the lane-following direction, a family that overrides the kernel, or values
+        that are not plain numbers (None reads as NaN) take the 1-frame array path.
+        """
         onset = self._check_ready()
-        self._missing(frame, "attack.step frame")
+        inputs = self._inputs(frame)
+        if not all(c in frame for c in inputs) or (
+            self.consistent and ("gnss_speed" in frame) != ("gnss_course" in frame)
+        ):
+            self._missing(frame, "attack.step frame")  # says which column is missing
         road = self.direction in ROAD_DIRECTIONS
         if not road and self.unit_ is None and float(frame["t"]) >= onset:
             self.unit_ = self._unit_at_onset(frame.get("true_heading"), "attack.step frame")
-        cols = {c: np.array([frame[c]], dtype=float) for c in self._inputs(frame)}
+        cols: dict[str, Any] | None = None
+        if self._fast:
+            try:
+                cols = {c: float(frame[c]) for c in inputs}
+            except (TypeError, ValueError):
+                cols = None
+        if cols is None:
+            cols = {c: np.array([frame[c]], dtype=float) for c in inputs}
+            if self.direction == "along-lane":
+                cols["prev_t"], cols["prev_lane_heading"] = (np.array([v]) for v in self._prev)
+                self._prev = (float(cols["t"][0]), float(cols["lane_heading"][0]))
+            return {**frame, **frame_scalars(self._corrupt(cols))}
         if self.direction == "along-lane":
-            cols["prev_t"], cols["prev_lane_heading"] = (np.array([v]) for v in self._prev)
-            self._prev = (float(cols["t"][0]), float(cols["lane_heading"][0]))
-        return {**frame, **frame_scalars(self._corrupt(cols))}
+            cols["prev_t"], cols["prev_lane_heading"] = self._prev
+            self._prev = (cols["t"], cols["lane_heading"])
+        out = self._corrupt_one(cols)
+        # frame_scalars' types: int for the integer columns, float for the rest
+        return {**frame, **{c: int(v) if c in INT_COLUMNS else float(v) for c, v in out.items()}}
 
     def apply(self, episode: Episode) -> Episode:
         """The attacked copy of a clean episode (batch; equal to :meth:`step` per frame)."""

@@ -39,9 +39,12 @@ frame (the models and every figure: docs/sensors.md, 'Sensors'):
 Reproducibility: every noise stream has its own child of ``SeedSequence(seed)``, so
 changing one profile parameter rescales its stream without reshuffling the others. The
 truth-independent noise is drawn in fixed blocks of :data:`BLOCK` frames; streaming
-(:meth:`SensorSuite.step`, one frame at a time, as the live environment does) and batch
-(:meth:`SensorSuite.run`, vectorised, behind :func:`emulate`) consume the same blocks and
-apply the same array operations, so they agree to the bit.
+(:meth:`SensorSuite.step`, one frame at a time, as the live environment and the closed
+loop do) and batch (:meth:`SensorSuite.run`, vectorised, behind :func:`emulate`) consume
+the same blocks and run one elementwise kernel (:func:`_measure`, :func:`_camera_columns`),
+so they agree to the bit: batch on arrays (:class:`ArrayOps`), streaming on the frame's
+Python floats (:class:`FloatOps`: the same IEEE arithmetic, numpy's own transcendental
+functions), which costs a few µs a frame instead of the ~90 µs of 1-frame arrays.
 """
 
 from __future__ import annotations
@@ -140,6 +143,122 @@ def wrap_angle(angle: Any) -> Any:
         return w + math.tau if w <= -math.pi else w
     w = np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2 * np.pi)
     return np.where(w <= -np.pi, w + 2 * np.pi, w)
+
+
+class ArrayOps:
+    """The operations of the shared elementwise kernels on arrays of ``n`` frames: numpy's.
+
+    The kernels (:func:`_measure`, :func:`_camera_columns`, the attacks' ``vector_columns``)
+    are written once against an ``ops`` object, so batch (these) and streaming
+    (:class:`FloatOps`) run the same source. Arithmetic (+ − × ÷, comparisons) is written
+    inline: numpy float64 arrays and Python floats are both IEEE doubles, so it gives the
+    same bits either way.
+    """
+
+    where = staticmethod(np.where)
+    isfinite = staticmethod(np.isfinite)
+    rint = staticmethod(np.rint)
+    tan = staticmethod(np.tan)
+    arctan = staticmethod(np.arctan)
+    cos = staticmethod(np.cos)
+    sin = staticmethod(np.sin)
+    hypot = staticmethod(np.hypot)
+    arctan2 = staticmethod(np.arctan2)
+
+    @staticmethod
+    def zeros(like: np.ndarray) -> np.ndarray:
+        """Zeros, one per frame of ``like`` (``zeros_int``: as int64)."""
+        return np.zeros(len(like))
+
+    @staticmethod
+    def zeros_int(like: np.ndarray) -> np.ndarray:
+        return np.zeros(len(like), dtype=np.int64)
+
+    @staticmethod
+    def any(mask: np.ndarray) -> bool:
+        """Whether any frame is selected (a kernel may skip work no frame uses)."""
+        return bool(mask.any())
+
+    @staticmethod
+    def all(mask: np.ndarray) -> bool:
+        return bool(mask.all())
+
+    @staticmethod
+    def to_int(mask: np.ndarray) -> np.ndarray:
+        return mask.astype(np.int64)
+
+
+#: The array operations (stateless: one for every batch kernel).
+ARRAY_OPS = ArrayOps()
+
+
+def _float_ufunc(ufunc: np.ufunc) -> Any:
+    """``ufunc`` on Python floats, through 1-element arrays: the loop (and the SIMD code,
+    which may differ from :mod:`math` by an ulp) that the batch path runs."""
+    if ufunc.nin == 1:
+
+        def one(x: float) -> float:
+            return ufunc(np.array((x,))).item()
+
+        return staticmethod(one)
+
+    def two(x: float, y: float) -> float:
+        return ufunc(np.array((x,)), np.array((y,))).item()
+
+    return staticmethod(two)
+
+
+class FloatOps:
+    """:class:`ArrayOps` for one frame as Python floats: the streaming fast path.
+
+    Selection and tests are plain Python; the transcendental functions stay numpy's
+    (:func:`_float_ufunc`), so one frame gives the bits of the same frame in a batch.
+    Stateless, like :class:`ArrayOps` (:data:`FLOAT_OPS`).
+    """
+
+    isfinite = staticmethod(math.isfinite)
+    tan = _float_ufunc(np.tan)
+    arctan = _float_ufunc(np.arctan)
+    cos = _float_ufunc(np.cos)
+    sin = _float_ufunc(np.sin)
+    hypot = _float_ufunc(np.hypot)
+    arctan2 = _float_ufunc(np.arctan2)
+
+    @staticmethod
+    def where(condition: bool, a: Any, b: Any) -> Any:
+        return a if condition else b
+
+    @staticmethod
+    def rint(x: float) -> float:
+        """numpy's rint: half to even (as :func:`round`), keeping the sign of a zero."""
+        if not math.isfinite(x):
+            return x
+        r = float(round(x))
+        return r if r else math.copysign(0.0, x)
+
+    @staticmethod
+    def zeros(like: float) -> float:
+        return 0.0
+
+    @staticmethod
+    def zeros_int(like: float) -> int:
+        return 0
+
+    @staticmethod
+    def any(mask: bool) -> bool:
+        return bool(mask)
+
+    @staticmethod
+    def all(mask: bool) -> bool:
+        return bool(mask)
+
+    @staticmethod
+    def to_int(mask: bool) -> int:
+        return int(mask)
+
+
+#: The float operations (stateless: one for every streamed frame).
+FLOAT_OPS = FloatOps()
 
 
 @dataclass(frozen=True)
@@ -460,6 +579,7 @@ class _NoiseBank:
             "outage": 0,
         }
         self._block: dict[str, np.ndarray] = {}
+        self._lists: dict[str, list[Any]] | None = None  # the block as Python scalars
         self._pos = 0
 
     def _phi(self, tau_s: float) -> float:
@@ -520,17 +640,39 @@ class _NoiseBank:
 
     def take(self, n: int) -> dict[str, np.ndarray]:
         """The next ``n`` frames of every noise quantity."""
-        parts: list[dict[str, np.ndarray]] = []
-        while n > 0:
-            if not self._block or self._pos == BLOCK:
-                self._block, self._pos = self._draw_block(), 0
-            k = min(n, BLOCK - self._pos)
-            parts.append({key: v[self._pos : self._pos + k] for key, v in self._block.items()})
-            self._pos += k
-            n -= k
-        if len(parts) == 1:
-            return parts[0]
-        return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+        return _take(self, n)
+
+    def take_one(self) -> dict[str, Any]:
+        """The next frame of every noise quantity as Python scalars (the streaming fast
+        path: the same draws as :meth:`take`, read from the block once converted)."""
+        return _take_one(self)
+
+
+def _take(bank: _NoiseBank | _LaneCamera, n: int) -> dict[str, np.ndarray]:
+    """The next ``n`` frames of a block-drawn noise source (``_draw_block``, ``_block``,
+    ``_pos``, ``_lists``), drawing a new block of :data:`BLOCK` frames when one runs out."""
+    parts: list[dict[str, np.ndarray]] = []
+    while n > 0:
+        if not bank._block or bank._pos == BLOCK:
+            bank._block, bank._pos, bank._lists = bank._draw_block(), 0, None
+        k = min(n, BLOCK - bank._pos)
+        parts.append({key: v[bank._pos : bank._pos + k] for key, v in bank._block.items()})
+        bank._pos += k
+        n -= k
+    if len(parts) == 1:
+        return parts[0]
+    return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+
+
+def _take_one(bank: _NoiseBank | _LaneCamera) -> dict[str, Any]:
+    """:func:`_take` of one frame, as Python scalars (``tolist`` keeps every bit)."""
+    if not bank._block or bank._pos == BLOCK:
+        bank._block, bank._pos, bank._lists = bank._draw_block(), 0, None
+    if bank._lists is None:
+        bank._lists = {key: v.tolist() for key, v in bank._block.items()}
+    pos = bank._pos
+    bank._pos = pos + 1
+    return {key: v[pos] for key, v in bank._lists.items()}
 
 
 class _LaneCamera:
@@ -553,6 +695,7 @@ class _LaneCamera:
         self._bias: np.ndarray | None = None
         self._dropout = 0
         self._block: dict[str, np.ndarray] = {}
+        self._lists: dict[str, list[Any]] | None = None
         self._pos = 0
         self._prev_lateral = math.nan
         self._last_crossing = -math.inf
@@ -576,25 +719,11 @@ class _LaneCamera:
             "heading": p.cam_heading_bias_sigma_rad * bias[:, 1]
             + p.cam_heading_white_rad * white[:, 1],
             "width": p.cam_width_white_m * white[:, 2],
-            "dropout": dropout,
+            "kept": ~dropout,  # no dropout: the camera sees the lane if it is there
         }
-
-    def _take(self, n: int) -> dict[str, np.ndarray]:
-        parts: list[dict[str, np.ndarray]] = []
-        while n > 0:
-            if not self._block or self._pos == BLOCK:
-                self._block, self._pos = self._draw_block(), 0
-            k = min(n, BLOCK - self._pos)
-            parts.append({key: v[self._pos : self._pos + k] for key, v in self._block.items()})
-            self._pos += k
-            n -= k
-        if len(parts) == 1:
-            return parts[0]
-        return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
 
     def measure(self, rows: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The camera columns of ``(frames, rows)`` truth blocks (advances its state)."""
-        p = self.p
         lateral_rows, width_rows = rows["lane_lateral"], rows["lane_width"]
         # A crossing: the lateral jumps by more than half a lane between two truth rows,
         # as highway-env's lane of the car changes (the lateral goes from ±w/2 to ∓w/2).
@@ -606,23 +735,47 @@ class _LaneCamera:
         times = np.where(crossed, t, -np.inf)
         last = np.maximum.accumulate(np.concatenate(([self._last_crossing], times)))[1:]
         self._last_crossing = float(last[-1])
-        recent = (t - last) < p.cam_crossing_s
-        noise = self._take(len(t))
-        lateral, width = lateral_rows[:, -1], width_rows[:, -1]
-        lane_heading = rows["lane_heading"][:, -1]
-        relative = wrap_angle(wrap_angle(rows["true_heading"][:, -1]) - lane_heading)
-        seen = (
-            np.isfinite(lateral)
-            & np.isfinite(width)
-            & np.isfinite(lane_heading)
-            & ~noise["dropout"]
-        )
-        return {
-            "cam_lateral": np.where(seen, lateral + noise["lateral"], np.nan),
-            "cam_heading": np.where(seen, wrap_angle(relative + noise["heading"]), np.nan),
-            "cam_width": np.where(seen, width + noise["width"], np.nan),
-            "cam_conf": np.where(seen, np.where(recent, p.cam_conf_crossing, p.cam_conf_seen), 0.0),
-        }
+        recent = (t - last) < self.p.cam_crossing_s
+        last_row = {c: rows[c][:, -1] for c in ("lane_lateral", "lane_width", "lane_heading")}
+        last_row["true_heading"] = rows["true_heading"][:, -1]
+        return _camera_columns(last_row, recent, _take(self, len(t)), self.p, ARRAY_OPS)
+
+    def measure_one(
+        self, lateral_rows: Sequence[float], width_rows: Sequence[float], last: Mapping[str, float]
+    ) -> dict[str, float]:
+        """:meth:`measure` of one frame as Python floats: the lateral and lane width of each
+        truth row of the interval, and the truth at the frame instant (``last``)."""
+        prev, crossed = self._prev_lateral, False
+        for lateral, width in zip(lateral_rows, width_rows, strict=True):
+            crossed |= abs(lateral - prev) > 0.5 * width  # as measure's abs(diff) > w/2
+            prev = lateral
+        self._prev_lateral = prev
+        t = last["t"]
+        if crossed:
+            self._last_crossing = max(self._last_crossing, t)
+        recent = (t - self._last_crossing) < self.p.cam_crossing_s
+        return _camera_columns(last, recent, _take_one(self), self.p, FLOAT_OPS)
+
+
+def _camera_columns(
+    last: Mapping[str, Any],
+    recent: Any,
+    noise: Mapping[str, Any],
+    p: SensorProfile,
+    ops: ArrayOps | FloatOps,
+) -> dict[str, Any]:
+    """The lane camera's elementwise kernel (batch and streaming run this one source):
+    ``last`` the lane truth and ``true_heading`` at the frame instants, ``recent`` whether
+    a lane crossing is under ``cam_crossing_s`` old."""
+    lateral, width, lane_heading = last["lane_lateral"], last["lane_width"], last["lane_heading"]
+    relative = wrap_angle(wrap_angle(last["true_heading"]) - lane_heading)
+    seen = ops.isfinite(lateral) & ops.isfinite(width) & ops.isfinite(lane_heading) & noise["kept"]
+    return {
+        "cam_lateral": ops.where(seen, lateral + noise["lateral"], math.nan),
+        "cam_heading": ops.where(seen, wrap_angle(relative + noise["heading"]), math.nan),
+        "cam_width": ops.where(seen, width + noise["width"], math.nan),
+        "cam_conf": ops.where(seen, ops.where(recent, p.cam_conf_crossing, p.cam_conf_seen), 0.0),
+    }
 
 
 def _check_lane_truth(
@@ -782,56 +935,66 @@ def _interval_mean(x: np.ndarray) -> np.ndarray:
 
 
 def _measure(
-    rows: Mapping[str, np.ndarray],
-    noise: Mapping[str, np.ndarray],
+    last: Mapping[str, Any],
+    mean: Mapping[str, Any],
+    noise: Mapping[str, Any],
     profile: SensorProfile,
     wheel_scale: float,
-) -> dict[str, np.ndarray]:
-    """Every frame column except ``heading`` from ``(frames, rows)`` truth and the noise.
+    ops: ArrayOps | FloatOps,
+) -> dict[str, Any]:
+    """Every frame column except ``heading`` from the truth and the noise of the frames.
 
-    Also returns the raw ``compass`` reading the heading filter needs. Only elementwise
-    array operations, so one frame at a time gives the same bits as all at once.
+    ``last``: the truth inputs (and lane columns) at each frame instant; ``mean``: the
+    interval means of ``true_speed``, ``yaw_rate``, ``accel_long`` and ``accel_lat``
+    (:func:`_interval_mean`). Arrays with :class:`ArrayOps` (batch) or floats with
+    :class:`FloatOps` (one streamed frame): the same elementwise operations either way, so
+    one frame at a time gives the bits of all at once. Also returns the raw ``compass``
+    reading the heading filter needs.
     """
-    last = {c: rows[c][:, -1] for c in (*TRUTH_INPUTS, *LANE_INPUTS)}
     psi = wrap_angle(last["true_heading"])
     v = last["true_speed"]
     valid = noise["valid"] > 0
     # Doppler sees the velocity vector, which the kinematic bicycle points along the
     # course ψ + β (slip β = atan(½ tan δ)), not along the heading ψ.
-    course = psi + np.arctan(0.5 * np.tan(last["steering"]))
-    ve = v * np.cos(course) + noise["vel_e"]
-    vn = v * np.sin(course) + noise["vel_n"]
-    wheel = wheel_scale * _interval_mean(rows["true_speed"]) + noise["wheel"]
+    course = psi + ops.arctan(0.5 * ops.tan(last["steering"]))
+    ve = v * ops.cos(course) + noise["vel_e"]
+    vn = v * ops.sin(course) + noise["vel_n"]
+    wheel = wheel_scale * mean["true_speed"] + noise["wheel"]
     if profile.wheel_quant_mps > 0:
-        wheel = np.rint(wheel / profile.wheel_quant_mps) * profile.wheel_quant_mps
-    zeros = np.zeros(len(v))
+        wheel = ops.rint(wheel / profile.wheel_quant_mps) * profile.wheel_quant_mps
+    zero, nan = ops.zeros(v), math.nan
     return {
         "t": last["t"],
-        "segment": zeros.astype(np.int64),
-        "gnss_e": np.where(valid, last["true_e"] + noise["err_e"], np.nan),
-        "gnss_n": np.where(valid, last["true_n"] + noise["err_n"], np.nan),
+        "segment": ops.zeros_int(v),
+        "gnss_e": ops.where(valid, last["true_e"] + noise["err_e"], nan),
+        "gnss_n": ops.where(valid, last["true_n"] + noise["err_n"], nan),
         "gnss_valid": noise["valid"],
         "gnss_hdop": noise["hdop"],
         "gnss_sats": noise["sats"],
         "speed": wheel,
-        "yaw_rate": _interval_mean(rows["yaw_rate"]) + noise["gyro"],
-        "accel_long": _interval_mean(rows["accel_long"]) + noise["accel_long"],
-        "accel_lat": _interval_mean(rows["accel_lat"]) + noise["accel_lat"],
+        "yaw_rate": mean["yaw_rate"] + noise["gyro"],
+        "accel_long": mean["accel_long"] + noise["accel_long"],
+        "accel_lat": mean["accel_lat"] + noise["accel_lat"],
         "steering": last["steering"] + noise["steering"],
-        "gnss_speed": np.where(valid, np.hypot(ve, vn), np.nan),
-        "gnss_course": np.where(valid, wrap_angle(np.arctan2(vn, ve)), np.nan),
+        "gnss_speed": ops.where(valid, ops.hypot(ve, vn), nan),
+        "gnss_course": ops.where(valid, wrap_angle(ops.arctan2(vn, ve)), nan),
         "true_e": last["true_e"],
         "true_n": last["true_n"],
         "true_heading": psi,
         "true_speed": v,
-        "label": zeros.astype(np.int64),
-        "offset_e": zeros,
-        "offset_n": zeros,
+        "label": ops.zeros_int(v),
+        "offset_e": zero,
+        "offset_n": zero,
         "lane_lateral": last["lane_lateral"],
         "lane_width": last["lane_width"],
         "lane_heading": last["lane_heading"],
         "compass": psi + noise["compass"],
     }
+
+
+#: The truth inputs averaged over a GNSS interval (as a real IMU and odometer integrate).
+MEAN_INPUTS: tuple[str, ...] = ("true_speed", "yaw_rate", "accel_long", "accel_lat")
+_TRUTH_INDEX = {c: j for j, c in enumerate(TRUTH_INPUTS)}
 
 
 def _columns_of(
@@ -927,7 +1090,11 @@ class SensorSuite:
     def _frames(self, rows: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """Measure ``(frames, rows_needed)`` truth blocks; advances the streams and filter."""
         n = len(rows["t"])
-        cols = _measure(rows, self._noise.take(n), self.profile, self._noise.wheel_scale)
+        last = {c: rows[c][:, -1] for c in (*TRUTH_INPUTS, *LANE_INPUTS)}
+        mean = {c: _interval_mean(rows[c]) for c in MEAN_INPUTS}
+        cols = _measure(
+            last, mean, self._noise.take(n), self.profile, self._noise.wheel_scale, ARRAY_OPS
+        )
         gyro, compass = cols["yaw_rate"].tolist(), cols.pop("compass").tolist()
         cols["heading"] = self._heading.run(gyro, compass, start=self.frames_done == 0)
         if self._camera is not None:  # no camera: no camera columns, no draw from its stream
@@ -935,8 +1102,64 @@ class SensorSuite:
         self.frames_done += n
         return {c: cols[c] for c in self._columns}
 
+    def _frame_one(self, truth_rows: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
+        """:meth:`step`'s fast path: one frame as Python floats, through the same kernels
+        (:class:`FloatOps`), the same noise draws and the same filter as :meth:`_frames`.
+
+        None, with nothing advanced, where the rows are not plain finite numbers of the
+        right count (:meth:`step` then checks them and says what is wrong, or takes them
+        as its array path does, e.g. a lane value of None).
+        """
+        n = len(truth_rows)
+        if n != self.rows_needed:
+            return None
+        first = truth_rows[0]
+        present = [c in first for c in LANE_INPUTS]  # as _columns_of: NaN where absent
+        if self._camera is not None and not all(present):
+            return None
+        try:
+            values = [[float(row[c]) for c in TRUTH_INPUTS] for row in truth_rows]
+            lanes = [c for c, has in zip(LANE_INPUTS, present, strict=True) if has]
+            lane_values = [
+                [float(row[c]) if c in lanes else math.nan for c in LANE_INPUTS]
+                for row in truth_rows
+            ]
+        except (KeyError, TypeError, ValueError):
+            return None
+        isfinite = math.isfinite
+        if not all(isfinite(v) for row in values for v in row):
+            return None
+        last = dict(zip(TRUTH_INPUTS, values[-1], strict=True))
+        last.update(zip(LANE_INPUTS, lane_values[-1], strict=True))
+        mean = {}
+        for c in MEAN_INPUTS:  # _interval_mean: summed left to right, then divided
+            j = _TRUTH_INDEX[c]
+            acc = values[0][j]
+            for row in values[1:]:
+                acc += row[j]
+            mean[c] = acc / n
+        noise = self._noise
+        cols = _measure(last, mean, noise.take_one(), self.profile, noise.wheel_scale, FLOAT_OPS)
+        start = self.frames_done == 0
+        compass = cols.pop("compass")
+        cols["heading"] = float(self._heading.run((cols["yaw_rate"],), (compass,), start=start)[0])
+        if self._camera is not None:
+            cols.update(
+                self._camera.measure_one(
+                    [row[0] for row in lane_values], [row[1] for row in lane_values], last
+                )
+            )
+        self.frames_done += 1
+        return {c: cols[c] for c in self._columns}
+
     def step(self, truth_rows: pd.DataFrame | Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         """One frame from the truth rows of one GNSS interval (last row = frame instant)."""
+        records = (
+            truth_rows.to_dict("records") if isinstance(truth_rows, pd.DataFrame) else truth_rows
+        )
+        frame = self._frame_one(records)
+        if frame is not None:
+            return frame
         cols = _columns_of(truth_rows, "SensorSuite.step")
         _check_lane_truth(
             self.profile, truth_rows, "the truth rows given to SensorSuite.step", whole=False
