@@ -6,8 +6,9 @@ Prints the ``nn.LSTM`` reference line of ``benchmarks/bench_liquid.py`` first (t
 scale with it), then, for each of ``--repeats`` fresh ``spoofbench run`` processes (the
 embedded defaults, ``--detector cusum`` so the rest of the run is short), the phase as the
 run books it (``metrics.json``, ``timings_s.episodes``), and, in as many fresh processes,
-its two parts as the runner runs them: the libraries it imports once for its forked
-workers (``runner._preload``) and ``recipes.build_many`` over the run's recipes.
+its two parts as the runner runs them: the libraries an older runner imported once for its
+forked workers (``runner._preload``, gone since the sensors need no filterpy; 0 here) and
+``recipes.build_many`` over the run's recipes.
 
 Goal (issue 9's warm main job, the episodes phase): <= 1.5 s on a 2-core machine where the
 reference runs 230k windows/s, scaled by the reference measured here (with torch's default
@@ -57,7 +58,8 @@ recs += [
     )
 ]
 t1 = time.perf_counter()
-runner._preload()
+if hasattr(runner, "_preload"):  # an older checkout's import of filterpy for the workers
+    runner._preload()
 t2 = time.perf_counter()
 built = build_many(recs, cache_dir=config.cache_dir, workers=config.workers)
 t3 = time.perf_counter()

@@ -466,7 +466,6 @@ def run(
     with RunFolderWriter(folder) as writer:  # checked and locked; Ctrl-C: RunInterrupted
         timings: dict[str, float] = {}
         clock = time.perf_counter()
-        _preload()
         if preflight == "quick":
             preflight = functools.partial(
                 quick_check_uncertified,
@@ -745,13 +744,6 @@ def _jsonable(value: Any) -> Any:
 def _scoring_params(det: Detector) -> dict[str, Any]:
     """The parameters that can change a detector's scores (not its ``key`` or ``strict``)."""
     return {k: v for k, v in det.get_params().items() if k not in RUN_OWNED_PARAMS}
-
-
-def _preload() -> None:
-    """Import here, once, the libraries that every forked worker of a run needs and that
-    the package loads lazily (the sensors' filterpy): the workers then inherit them
-    instead of each importing its own (about half a second apiece)."""
-    import filterpy.kalman  # noqa: F401
 
 
 def context_params(name: str, attack: Any, scenario: Any, profile: str | None) -> dict[str, Any]:

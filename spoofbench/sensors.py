@@ -822,27 +822,22 @@ def heading_model(
 class _Gains:
     """The gains of the heading filter, step by step, as filterpy computes them.
 
-    The covariance and gain of a linear Kalman filter do not depend on the data, so a
-    filterpy :class:`~filterpy.kalman.KalmanFilter` runs once per ``(profile, dt)`` on zero
-    inputs and its gain after every update is kept (extended on demand); every episode
-    then replays only the state recursion (:class:`_HeadingFilter`). filterpy's own
-    predict/update loop cost ~50 µs a frame, most of the episode-building time.
+    The covariance and gain of a linear Kalman filter do not depend on the data, so the
+    covariance recursion runs once per ``(profile, dt)`` and its gain after every update
+    is kept (extended on demand); every episode then replays only the state recursion
+    (:class:`_HeadingFilter`). The recursion is filterpy's
+    :class:`~filterpy.kalman.KalmanFilter` ``predict``/``update`` covariance lines,
+    operation for operation (``tests/test_sensors.py`` holds the gains equal to a filterpy
+    filter's bit for bit): importing filterpy pulls in scipy.stats, about a second of every
+    run's start-up, for four 2×2 products a step.
     """
 
     def __init__(self, profile: SensorProfile, dt: float) -> None:
-        from filterpy.kalman import KalmanFilter  # loaded on first use (it pulls in scipy.stats)
-
         f, q, r, p0 = heading_model(profile, dt)
-        kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
-        kf.F = f
-        kf.B = np.array([[dt], [0.0]])
-        kf.H = np.array([[1.0, 0.0]])
-        kf.Q = q
-        kf.R = np.array([[r]])
-        kf.inv = np.reciprocal  # the innovation covariance is 1×1: no LAPACK call needed
-        kf.x = np.zeros((2, 1))
-        kf.P = p0
-        self.kf = kf
+        self.f, self.q, self.r = f, q, np.array([[r]])
+        self.h = np.array([[1.0, 0.0]])
+        self.eye = np.eye(2)
+        self.p = p0
         self.k0: list[float] = []
         self.k1: list[float] = []
         self._lock = threading.Lock()  # suites in several threads share one table
@@ -852,12 +847,17 @@ class _Gains:
         if len(self.k0) >= n:
             return self.k0, self.k1
         with self._lock:
-            kf = self.kf
+            f, q, r, h, eye = self.f, self.q, self.r, self.h, self.eye
+            p = self.p
             while len(self.k0) < n:
-                kf.predict(u=0.0)
-                kf.update(0.0)
-                self.k1.append(float(kf.K[1, 0]))
-                self.k0.append(float(kf.K[0, 0]))  # last: k0's length says k1 is there
+                p = 1.0 * np.dot(np.dot(f, p), f.T) + q  # predict (filterpy's alpha² = 1)
+                pht = np.dot(p, h.T)  # update
+                k = np.dot(pht, np.reciprocal(np.dot(h, pht) + r))
+                i_kh = eye - np.dot(k, h)
+                p = np.dot(np.dot(i_kh, p), i_kh.T) + np.dot(np.dot(k, r), k.T)
+                self.k1.append(float(k[1, 0]))
+                self.k0.append(float(k[0, 0]))  # last: k0's length says k1 is there
+            self.p = p
             return self.k0, self.k1
 
 

@@ -622,3 +622,26 @@ def test_episodes_are_those_of_filterpy_and_lfilter(profile, policy_hz, gnss_hz,
         for col in want.columns:
             assert got[col].dtype == want[col].dtype, col
             assert np.array_equal(bits(got[col]), bits(want[col])), col
+
+
+def test_the_heading_gains_are_a_filterpy_filters_bit_for_bit():
+    # The sensors replay the heading filter's gains from their own copy of filterpy's
+    # covariance recursion (importing filterpy costs every run ~1 s); filterpy is the
+    # reference, on every profile and rate, past the first table extension.
+    from filterpy.kalman import KalmanFilter
+
+    from spoofbench.sensors import _Gains, heading_model
+
+    for profile in PROFILES.values():
+        for dt in (0.1, 0.2, 1.0):
+            gains = _Gains(profile, dt)
+            gains.upto(300)
+            k0, k1 = gains.upto(700)
+            f, q, r, p0 = heading_model(profile, dt)
+            kf = KalmanFilter(dim_x=2, dim_z=1, dim_u=1)
+            kf.F, kf.B, kf.H, kf.Q = f, np.array([[dt], [0.0]]), np.array([[1.0, 0.0]]), q
+            kf.R, kf.inv, kf.x, kf.P = np.array([[r]]), np.reciprocal, np.zeros((2, 1)), p0
+            for i in range(700):
+                kf.predict(u=0.0)
+                kf.update(0.0)
+                assert (k0[i], k1[i]) == (float(kf.K[0, 0]), float(kf.K[1, 0])), (profile.name, i)
