@@ -978,6 +978,7 @@ TABLE_FORMATS: dict[str, str] = {
     "median_delay_s": "{:.1f}",
     "median_offset_m": "{:.2f}",
     "before_off_road": "{:.2f}",
+    "margin_s": "{:.1f}",
     "before_lane_exit": "{:.2f}",
     "false_alarms_per_h": "{:.2f}",
     "f1": "{:.3f}",

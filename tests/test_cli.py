@@ -70,6 +70,7 @@ def test_main_job_table_and_json(tmp_path, highway_short, cache_dir) -> None:
         "median_delay_s",
         "median_offset_m",
         "before_off_road",
+        "margin_s",
         "before_lane_exit",
         "false_alarms_per_h",
         "f1",

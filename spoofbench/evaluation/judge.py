@@ -173,6 +173,7 @@ class DetectorResult:
             "median_delay_s_high": ev.get("median_delay_s_high", math.nan),
             "median_offset_m": ev.get("median_offset_at_detection_m", math.nan),
             "before_off_road": harm.get("before_off_road", math.nan),
+            "margin_s": harm.get("median_margin_off_road_s", math.nan),
             "before_lane_exit": harm.get("before_lane_exit", math.nan),
             "false_alarms_per_h": self.false_alarms_per_hour,
             "f1": self.step.get("f1", math.nan),
