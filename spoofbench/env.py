@@ -28,6 +28,7 @@ is always 0 — spoofbench scores detectors from ``info``, not from rewards.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -204,6 +205,8 @@ class SpoofEnv(gym.Env):
                 attack=recipes.as_attack(attack, **(attack_options or {})),
             )
             names = observation_columns(self._recipe.profile)
+            if mode == "closed-loop":
+                _warn_if_lane_is_lost(self._recipe)
         else:
             self._recipe = None
             names = tuple(episode.obs_columns)
@@ -396,6 +399,22 @@ class SpoofEnv(gym.Env):
     def _attacked(self, frame: dict[str, float]) -> dict[str, float]:
         attack = self._recipe.attack
         return attack.step(frame) if attack is not None else frame
+
+
+def _warn_if_lane_is_lost(rec: recipes.EpisodeRecipe) -> None:
+    """One warning where the closed-loop car cannot keep its lane with no attack (its
+    profile has no lane camera and no RTK-grade GNSS; `spoofbench run --closed-loop`
+    refuses it): its harm would be the sensors', not the attack's."""
+    from spoofbench.closed_loop.many import keeps_its_lane
+
+    if not keeps_its_lane(rec.profile):
+        warnings.warn(
+            f"SpoofEnv(mode='closed-loop'): on profile {rec.profile!r} the car leaves its "
+            "lane by its GNSS bias with no attack (no lane camera); use profile 'rtk' or "
+            "'automotive-lane' to measure the attack's harm (docs/closed-loop.md)",
+            UserWarning,
+            stacklevel=3,
+        )
 
 
 def _seed_value(seed: Any, where: str) -> int | None:

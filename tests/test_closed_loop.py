@@ -387,3 +387,6 @@ def test_the_env_refuses_closed_loop_on_replayed_data_and_mitigation_in_open_loo
     env = SpoofEnv(scenario=scenario, profile=NO_CAMERA, mode="closed-loop")
     with pytest.raises(ConfigError, match="closed-loop mode cannot, make the env with mode="):
         env.reset(options={"episode": handmade_episode(0, duration_s=10.0)})
+    # A profile whose car wanders out of its lane with no attack is warned about.
+    with pytest.warns(UserWarning, match="on profile 'automotive' the car leaves its lane"):
+        SpoofEnv(scenario=scenario, mode="closed-loop")
