@@ -28,6 +28,8 @@ best distance found so far, so a 900-row episode projects in a few milliseconds.
 
 from __future__ import annotations
 
+import bisect
+import functools
 import hashlib
 import json
 import math
@@ -44,12 +46,39 @@ _BLOCK = 8
 _CHUNK = 2048
 #: Tolerance of a given ``s`` against the arc length of the points (metres).
 _S_TOLERANCE = 1e-6
+#: The one-point path (:meth:`RoadMap.project_one`) skips a segment or block only when its
+#: bounding circle is this much (metres) farther than the best distance so far: far above
+#: the rounding of either distance for coordinates within :data:`_ONE_LIMIT`, so a skipped
+#: segment can neither win nor tie.
+_ONE_MARGIN = 1e-6
+#: Coordinates (metres) within which the one-point path runs; beyond, the array path does.
+_ONE_LIMIT = 1e6
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
     """Angles wrapped to (−π, π] (the project's heading convention)."""
     wrapped = np.mod(angle + np.pi, 2 * np.pi) - np.pi
     return np.where(wrapped == -np.pi, np.pi, wrapped)
+
+
+def _wrap_one(angle: float) -> float:
+    """:func:`_wrap` of a Python float: Python's float ``%`` is numpy's floor-mod (fmod,
+    then the same sign fix), so the bits are the same."""
+    wrapped = (angle + math.pi) % math.tau - math.pi
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def _ufunc_one(ufunc: np.ufunc, *values: float) -> list[float]:
+    """``ufunc`` of a few Python floats through one small array: numpy's loop (the SIMD
+    code the array path runs, which may differ from :mod:`math` by an ulp)."""
+    return ufunc(np.array(values)).tolist()
+
+
+def _clip_one(u: float, high: float) -> float:
+    """``np.clip(u, 0.0, high)`` of a finite float: numpy's clip takes the bound on a
+    tie (``-0.0`` clips to ``0.0``), which ``max``/``min`` would not."""
+    low = u if u > 0.0 else 0.0
+    return low if low < high else high
 
 
 def _frozen(values: Any, dtype: type = np.float64) -> np.ndarray:
@@ -348,6 +377,90 @@ def _local(
     return s, lateral, _wrap(heading)
 
 
+@dataclass(frozen=True)
+class _OnePoint:
+    """The map's segments as Python floats for the one-point path (the map is immutable,
+    so these are built once, on the first one-point call)."""
+
+    frame: list[tuple[float, ...]]  # per segment: e0, n0, tx, ty, κ, e1, n1, cx, cy
+    local: list[tuple[float, ...]]  # per segment: s0, heading, length, end heading
+    circle: list[tuple[float, ...]]  # per segment: bounding circle (e, n, r)
+    lane: list[int]  # lane index of each segment
+    blocks: list[range]  # the segments of each block
+    knots: list[list[float]]  # each lane's s
+    offsets: list[int]  # each lane's first segment
+    widths: list[float]
+    usable: bool  # the map lies within _ONE_LIMIT (else every call takes the array path)
+
+
+def _one_point(seg: _Segments, lanes: tuple[Lane, ...]) -> _OnePoint:
+    chord = np.hypot(seg.e1 - seg.e0, seg.n1 - seg.n0)
+    # the arc lies in the chord × sagitta box, within chord/2 + sagitta of its middle
+    sagitta = 0.5 * chord * np.tan(np.abs(seg.curvature * seg.length) / 4)
+    radius = (0.5 * chord + sagitta) * (1 + 1e-9)
+    points = np.concatenate([lane.points for lane in lanes])
+
+    def rows(*columns: np.ndarray) -> list[tuple[float, ...]]:
+        return [tuple(row) for row in np.stack(columns, axis=1).tolist()]
+
+    return _OnePoint(
+        frame=rows(seg.e0, seg.n0, seg.tx, seg.ty, seg.curvature, seg.e1, seg.n1, seg.cx, seg.cy),
+        local=rows(seg.s0, seg.heading, seg.length, seg.end_heading),
+        circle=rows(0.5 * (seg.e0 + seg.e1), 0.5 * (seg.n0 + seg.n1), radius),
+        lane=seg.lane.tolist(),
+        blocks=[
+            range(a, a + b)
+            for a, b in zip(seg.block_start.tolist(), seg.block_size.tolist(), strict=True)
+        ],
+        knots=[lane.s.tolist() for lane in lanes],
+        offsets=np.concatenate(([0], np.cumsum([len(ln.s) - 1 for ln in lanes]))).tolist(),
+        widths=[lane.width for lane in lanes],
+        usable=bool(np.abs(points).max() < _ONE_LIMIT),
+    )
+
+
+def _distance_one(p: tuple[float, ...], e: float, n: float) -> float:
+    """:func:`_distance` of one point to one segment (``p`` from :class:`_OnePoint`), the
+    same operations in the same order on Python floats."""
+    e0, n0, tx, ty, k, e1, n1, cx, cy = p
+    dx = e - e0
+    dy = n - n0
+    x = dx * tx + dy * ty
+    y = dy * tx - dx * ty
+    one = 1.0 - k * y
+    ex = e - e1
+    ey = n - n1
+    if x >= 0 and one > 0 and ex * cx + ey * cy <= 0:
+        kx = k * x
+        return abs((2.0 * y - k * (x * x + y * y)) / (1.0 + math.sqrt(one * one + kx * kx)))
+    return math.sqrt(min(dx * dx + dy * dy, ex * ex + ey * ey))
+
+
+def _local_one(
+    p: tuple[float, ...], q: tuple[float, ...], e: float, n: float
+) -> tuple[float, float, float]:
+    """:func:`_local` of one point on one segment (``p``, ``q`` from :class:`_OnePoint`)."""
+    e0, n0, tx, ty, k, e1, n1, cx, cy = p
+    s0, heading, length, end_heading = q
+    dx = e - e0
+    dy = n - n0
+    x = dx * tx + dy * ty
+    y = dy * tx - dx * ty
+    one = 1.0 - k * y
+    kx = k * x
+    ex = e - e1
+    ey = n - n1
+    if x >= 0 and one > 0 and ex * cx + ey * cy <= 0:
+        lateral = (2.0 * y - k * (x * x + y * y)) / (1.0 + math.sqrt(one * one + kx * kx))
+        u = x
+        if k != 0:
+            u = np.arctan2(np.array((kx,)), np.array((one,))).item() / k
+        return s0 + u, lateral, _wrap_one(heading + k * u)
+    if dx * dx + dy * dy <= ex * ex + ey * ey:
+        return s0 + x, y, _wrap_one(heading)
+    return s0 + length + ex * cx + ey * cy, ey * cx - ex * cy, _wrap_one(end_heading)
+
+
 @dataclass(frozen=True, eq=False)
 class RoadMap:
     """The static road map of an episode: its lanes' centre-lines (see the module doc)."""
@@ -533,6 +646,113 @@ class RoadMap:
         i = segment[ok]
         heading[ok] = seg.heading[i] + seg.curvature[i] * np.clip(u[ok], 0.0, seg.length[i])
         return _wrap(heading).reshape(shape)
+
+    # ------------------------------------------------------------------ one point
+
+    @functools.cached_property
+    def _one(self) -> _OnePoint:
+        return _one_point(self._segments, self.lanes)
+
+    def project_one(self, e: float, n: float) -> tuple[int, float, float, float, float]:
+        """:meth:`project` of one point as Python numbers, ``(lane, s, lateral, heading,
+        width)``, bit for bit: the streamed frame's path (one point a frame), without the
+        array path's per-call numpy overhead.
+
+        The same two passes as :meth:`_nearest` on the same block distances (one numpy
+        call over the blocks), then the segments in Python floats with the same
+        operations; a segment or block whose bounding circle is :data:`_ONE_MARGIN`
+        farther than the best so far is skipped (it can neither win nor tie).
+        """
+        e, n = float(e), float(n)
+        one = self._one
+        if not (math.isfinite(e) and math.isfinite(n)):
+            return -1, math.nan, math.nan, math.nan, math.nan
+        if not (one.usable and abs(e) < _ONE_LIMIT and abs(n) < _ONE_LIMIT):
+            m = self.project(e, n)
+            return int(m.lane), float(m.s), float(m.lateral), float(m.heading), float(m.width)
+        seg = self._segments
+        to_centre = np.hypot(e - seg.block_e, n - seg.block_n)
+        inside = to_centre - seg.block_radius
+        frame, circle, sqrt, margin = one.frame, one.circle, math.sqrt, _ONE_MARGIN
+        known: dict[int, float] = {}
+        bound = math.inf  # pass 1: the best distance over the two likely blocks
+        for block in {int(to_centre.argmin()), int(inside.argmin())}:
+            for j in one.blocks[block]:
+                ce, cn, r = circle[j]
+                de, dn = e - ce, n - cn
+                if sqrt(de * de + dn * dn) - r > bound + margin:
+                    continue
+                known[j] = d = _distance_one(frame[j], e, n)
+                if d < bound:
+                    bound = d
+        best, winner = math.inf, -1  # pass 2: every block whose circle beats the bound
+        reach = inside.tolist()
+        for block in np.flatnonzero(inside <= bound).tolist():
+            if reach[block] > best + margin:
+                continue
+            for j in one.blocks[block]:
+                d = known.get(j)
+                if d is None:
+                    ce, cn, r = circle[j]
+                    de, dn = e - ce, n - cn
+                    if sqrt(de * de + dn * dn) - r > best + margin:
+                        continue
+                    d = _distance_one(frame[j], e, n)
+                if d < best:  # blocks and their segments run in index order: ties stay
+                    best, winner = d, j
+        s, lateral, heading = _local_one(frame[winner], one.local[winner], e, n)
+        lane = one.lane[winner]
+        return lane, s, lateral, heading, one.widths[lane]
+
+    def _locate_one(self, lane: Any, s: float, lateral: float) -> tuple[int, float] | None:
+        """:meth:`_locate` of one point: (segment, arc length within it), ``(-1, nan)``
+        where undefined, None for a lane the array path must judge (it raises)."""
+        if type(lane) is not int or not -1 <= lane < len(self.lanes):
+            return None
+        if lane < 0 or not (math.isfinite(s) and math.isfinite(lateral)):
+            return -1, math.nan
+        knots = self._one.knots[lane]
+        local = min(max(bisect.bisect_right(knots, s) - 1, 0), len(knots) - 2)
+        return self._one.offsets[lane] + local, s - knots[local]
+
+    def point_at_one(self, lane: int, s: float, lateral: float = 0.0) -> tuple[float, float]:
+        """:meth:`point_at` of one point as Python floats, bit for bit (the streamed
+        frame's path)."""
+        s, lateral = float(s), float(lateral)
+        found = self._locate_one(lane, s, lateral)
+        if found is None:
+            e_a, n_a = self.point_at(lane, s, lateral)
+            return float(e_a), float(n_a)
+        i, u = found
+        if i < 0:
+            return math.nan, math.nan
+        e0, n0, tx, ty, k = self._one.frame[i][:5]
+        tu = _clip_one(u, self._one.local[i][2])
+        turn = k * tu
+        heading = self._one.local[i][1] + turn
+        sin_turn, sin_half, sn = _ufunc_one(np.sin, turn, turn / 2, heading)
+        (cs,) = _ufunc_one(np.cos, heading)
+        if k != 0:
+            x = sin_turn / k
+            y = 2 * (sin_half * sin_half) / k
+        else:
+            x, y = tu, 0.0
+        pe = e0 + x * tx - y * ty
+        pn = n0 + x * ty + y * tx
+        rest = u - tu
+        return pe + rest * cs - lateral * sn, pn + rest * sn + lateral * cs
+
+    def heading_at_one(self, lane: int, s: float) -> float:
+        """:meth:`heading_at` of one point as a Python float, bit for bit."""
+        s = float(s)
+        found = self._locate_one(lane, s, 0.0)
+        if found is None:
+            return float(self.heading_at(lane, s))
+        i, u = found
+        if i < 0:
+            return math.nan
+        _, heading, length, _ = self._one.local[i]
+        return _wrap_one(heading + self._one.frame[i][4] * _clip_one(u, length))
 
     def _locate(
         self, lane: Any, s: Any, lateral: Any

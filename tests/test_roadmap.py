@@ -276,3 +276,76 @@ def test_the_map_is_shared_not_copied() -> None:
     table = pd.DataFrame({"a": [1.0, 2.0]})
     table.attrs["road_map"] = road
     assert table[["a"]].attrs["road_map"] is road
+
+
+def _bits(values: object) -> bytes:
+    """The bytes of float64 values: equality of these is bit equality (NaN and −0.0 too)."""
+    return np.asarray(values, dtype=np.float64).tobytes()
+
+
+def _hard_points(road: RoadMap, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Points where the one-point path could part from the array path: random ones over
+    the map and around it, on and beside the centre-lines (arcs and their sample points),
+    at lane ends and beyond, midway between lanes (ties), NaN, inf, −0.0 and far away."""
+    points = np.concatenate([lane.points for lane in road.lanes])
+    low, high = points.min(axis=0) - 40.0, points.max(axis=0) + 40.0
+    e = [rng.uniform(low[0], high[0], 1500)]
+    n = [rng.uniform(low[1], high[1], 1500)]
+    for index, lane in enumerate(road.lanes):
+        s = np.concatenate((rng.uniform(-20.0, lane.length + 20.0, 40), lane.s, [0.0, -0.0]))
+        for lateral in (0.0, lane.width / 2, -lane.width / 2, rng.normal(0.0, 3.0)):
+            pe, pn = road.point_at(np.full(len(s), index), s, lateral)
+            e.append(pe)
+            n.append(pn)
+        e.append(lane.points[:, 0])  # the samples themselves, and lane ends where lanes join
+        n.append(lane.points[:, 1])
+    if len(road.lanes) > 1:  # midway between two lanes' samples: ties between lanes
+        a, b = road.lanes[0].points, road.lanes[1].points
+        k = min(len(a), len(b))
+        e.append(0.5 * (a[:k, 0] + b[:k, 0]))
+        n.append(0.5 * (a[:k, 1] + b[:k, 1]))
+    odd = [math.nan, 0.0, math.inf, -0.0, 1e7, -3e6, 2e5, 5.0]
+    e.append(np.array(odd))
+    n.append(np.array(odd[::-1]))
+    return np.concatenate(e), np.concatenate(n)
+
+
+@pytest.mark.parametrize("name", scenario_names())
+def test_one_point_projection_is_the_array_projection_bit_for_bit(name: str) -> None:
+    """project_one / point_at_one / heading_at_one (the streamed frame's path) give the
+    array path's bits on every scenario's map."""
+    road = road_map(load_scenario(name))
+    rng = np.random.default_rng(7)
+    e, n = _hard_points(road, rng)
+    m = road.project(e, n)
+    one = [road.project_one(a, b) for a, b in zip(e.tolist(), n.tolist(), strict=True)]
+    assert [r[0] for r in one] == m.lane.tolist()
+    for k, key in enumerate(("s", "lateral", "heading", "width"), start=1):
+        assert _bits([r[k] for r in one]) == _bits(getattr(m, key)), key
+    assert (m.lane >= 0).sum() > len(e) - 10  # the odd points are few; the rest matched
+
+    lanes = np.concatenate((rng.integers(-1, len(road.lanes), 3000), m.lane))
+    s = np.concatenate((rng.uniform(-60.0, 400.0, 3000), m.s))
+    s[:6] = (0.0, -0.0, math.nan, math.inf, -1e-300, road.lanes[0].length)
+    lateral = np.concatenate((rng.normal(0.0, 3.0, 3000), m.lateral))
+    lateral[6:8] = (math.nan, -0.0)
+    pe, pn = road.point_at(lanes, s, lateral)
+    heading = road.heading_at(lanes, s)
+    rows = zip(lanes.tolist(), s.tolist(), lateral.tolist(), strict=True)
+    at = [(*road.point_at_one(ln, a, b), road.heading_at_one(ln, a)) for ln, a, b in rows]
+    assert _bits([r[0] for r in at]) == _bits(pe)
+    assert _bits([r[1] for r in at]) == _bits(pn)
+    assert _bits([r[2] for r in at]) == _bits(heading)
+    with pytest.raises(DataError, match="lane must be an index"):
+        road.point_at_one(len(road.lanes), 0.0)
+
+
+def test_one_point_projection_breaks_ties_as_the_array_path() -> None:
+    """Two identical lanes: every point ties, and both paths name the lower lane."""
+    lane = _toy_map().lanes[0]
+    twin = Lane("c>d:0", lane.points, lane.width, headings=lane.headings)
+    road = RoadMap("twins", (lane, twin))
+    rng = np.random.default_rng(3)
+    e, n = rng.uniform(-20.0, 30.0, 300), rng.uniform(-10.0, 30.0, 300)
+    lanes = [road.project_one(a, b)[0] for a, b in zip(e.tolist(), n.tolist(), strict=True)]
+    assert lanes == road.project(e, n).lane.tolist() == [0] * 300

@@ -281,8 +281,8 @@ class _RoadDetector(Detector):
         fix = _fix(frame)
         if fix is None:
             return None
-        m = self._map().project(fix[0], fix[1])
-        return float(m.lateral), float(m.heading), float(m.width)
+        _, _, lateral, heading, width = self._map().project_one(fix[0], fix[1])
+        return lateral, heading, width  # project's bits, without its per-call array work
 
     def _match_all(self, obs: pd.DataFrame) -> list[tuple[float, float, float] | None]:
         """Every row's :meth:`_match_one`, in one projection (the batch path)."""
