@@ -9,7 +9,11 @@ interval per call), this prints µs per call, best of ``--repeats``:
 - ``SensorSuite.step`` per profile (a lane-camera profile also without its camera, so the
   camera's share shows), beside ``SensorSuite.run``'s cost per frame on the same rows;
 - ``Attack.step`` per attack preset on the frames of the first profile, beside
-  ``Attack.apply``'s cost per frame.
+  ``Attack.apply``'s cost per frame (``lane-following`` streams on the road map's
+  one-point path, ``RoadMap.project_one``);
+- the road map's projection of one point, ``RoadMap.project_one`` (the streamed frame's
+  path: the lane-following attack, the ``lane`` and ``map-match`` detectors) beside
+  ``RoadMap.project`` on a 1-element array, on the drive's true positions.
 
     python benchmarks/bench_stream.py --repeats 5
 """
@@ -89,6 +93,26 @@ def attack_costs(scenario, profile: str, attacks: list[str], table: pd.DataFrame
         )
 
 
+def road_costs(scenario, table: pd.DataFrame, repeats: int) -> None:
+    road = road_map(scenario)
+    points = list(zip(table["true_e"].tolist(), table["true_n"].tolist(), strict=True))
+
+    def one() -> None:
+        for e, n in points:
+            road.project_one(e, n)
+
+    def array() -> None:
+        for e, n in points:
+            road.project(e, n)
+
+    one_us = best(one, repeats) / len(points) * 1e6
+    array_us = best(array, repeats) / len(points) * 1e6
+    print(
+        f"RoadMap.project_one {scenario.name:<25} {one_us:7.1f} us/call   "
+        f"(project on 1 point {array_us:5.1f} us, {len(points)} points)"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="highway")
@@ -102,6 +126,7 @@ def main() -> None:
     table = simulate(scenario, 0)
     sensor_costs(scenario, args.profiles, table, args.repeats)
     attack_costs(scenario, args.profiles[0], args.attacks, table, args.repeats)
+    road_costs(scenario, table, args.repeats)
 
 
 if __name__ == "__main__":

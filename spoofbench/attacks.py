@@ -40,8 +40,9 @@ closed loop) and batch (:meth:`Attack.apply`, vectorised over an episode) share 
 elementwise kernel (:meth:`Attack._offset`, :func:`vector_columns`), so they agree to the
 bit (but for the sign of the zero offset before onset, where a stream does not know the
 direction yet): streaming runs it on the frame's Python floats
-(:class:`~spoofbench.sensors.FloatOps`), batch on arrays; the lane-following direction and
-a family that overrides the kernel stream through 1-frame arrays instead. Families are
+(:class:`~spoofbench.sensors.FloatOps`; the lane-following direction on the road map's
+one-point path, :meth:`~spoofbench.roadmap.RoadMap.project_one`), batch on arrays; a
+family that overrides the kernel streams through 1-frame arrays instead. Families are
 registered by name in :data:`ATTACKS` (entry-point group ``spoofbench.attacks``);
 :func:`make_attack` builds one from a preset in ``attacks/``, a TOML path, or a family name.
 
@@ -109,6 +110,8 @@ _KERNEL_METHODS = (
     "_corrupt_one",
     "_offset",
     "_along_lane",
+    "_lane_following",
+    "_lane_following_one",
     "_shape",
     "_elementwise",
     "_check_offsets",
@@ -337,6 +340,57 @@ def follow_lane(
         lane = np.where(ahead, succ[at], np.where(behind, pred[at], lane))
     e, n = road.point_at(lane, s, lateral)
     return e, n, road.heading_at(lane, s)
+
+
+@functools.lru_cache(maxsize=16)
+def _lane_walk(road: RoadMap) -> tuple[list[int], list[float], list[int], list[float], list[float]]:
+    """:func:`lane_links` and the lanes' lengths as Python lists (for :func:`follow_lane_one`)."""
+    succ, succ_s, pred, pred_s = lane_links(road)
+    lengths = [ln.length for ln in road.lanes]
+    return succ.tolist(), succ_s.tolist(), pred.tolist(), pred_s.tolist(), lengths
+
+
+def follow_lane_one(
+    road: RoadMap, lane: int, s: float, lateral: float
+) -> tuple[float, float, float]:
+    """:func:`follow_lane` of one point as Python floats, bit for bit: the same walk on
+    the same numbers, then :meth:`RoadMap.point_at_one` and :meth:`RoadMap.heading_at_one`
+    (the streamed frame's path, without the array path's per-call numpy overhead)."""
+    succ, succ_s, pred, pred_s, lengths = _lane_walk(road)
+    known = lane >= 0
+    forward = known and s > lengths[lane if known else 0]  # the walk's way, fixed
+    backward = known and s < 0
+    while True:
+        at = lane if known else 0
+        ahead = forward and s > lengths[at] and succ[at] >= 0
+        behind = backward and s < 0 and pred[at] >= 0
+        if not (ahead or behind):
+            break
+        if ahead:
+            s = succ_s[at] + (s - lengths[at])
+        if behind:
+            s = pred_s[at] + s
+        lane = succ[at] if ahead else (pred[at] if behind else lane)
+    e, n = road.point_at_one(lane, s, lateral)
+    return e, n, road.heading_at_one(lane, s)
+
+
+def _follow_one(
+    road: RoadMap, cols: Mapping[str, float], m: float, dm: float
+) -> tuple[float, float, float, float]:
+    """``Attack._lane_following`` of one active frame in Python floats: the same operations
+    in the same order on the road map's one-point path, numpy's own cos and sin."""
+    e, n = cols["true_e"], cols["true_n"]
+    lane, s, lateral, here_heading, _ = road.project_one(e, n)
+    fe, fn, heading = follow_lane_one(road, lane, s + m, lateral)
+    turn = heading - here_heading
+    speed, psi = cols["true_speed"], cols["true_heading"]
+    cos_psi, c, he = np.cos(np.array((psi, turn, heading))).tolist()
+    sin_psi, sn, hn = np.sin(np.array((psi, turn, heading))).tolist()
+    ve, vn = speed * cos_psi, speed * sin_psi
+    v_e = (c * ve - sn * vn - ve) + dm * he
+    v_n = (sn * ve + c * vn - vn) + dm * hn
+    return fe - e, fn - n, v_e, v_n
 
 
 def episode_seed(meta: Mapping[str, Any]) -> tuple[int, ...]:
@@ -590,9 +644,9 @@ class Attack(abc.ABC):
         self.unit_ = self._fixed_unit()
         self.road_map_ = road_map
         self._prev = (math.nan, math.nan)
-        # The streaming fast path runs the kernel on floats: not for the lane-following
-        # direction (its road map works on arrays) nor for a family that changes the kernel.
-        self._fast = self.direction != "lane-following" and all(
+        # The streaming fast path runs the kernel on floats (the road map's one-point path
+        # for lane-following): not for a family that changes the kernel.
+        self._fast = all(
             getattr(type(self), name) is getattr(Attack, name) for name in _KERNEL_METHODS
         )
         return self
@@ -643,10 +697,10 @@ class Attack(abc.ABC):
         return self._offset(cols, active, m, dm, ARRAY_OPS)
 
     def _corrupt_one(self, cols: Mapping[str, float]) -> dict[str, Any]:
-        """:meth:`_corrupt` of one frame as Python floats (:meth:`step`'s fast path; not the
-        lane-following direction, whose road map works on arrays). The family's magnitude
-        still sees a 1-element τ array, as in a batch; the offset goes through the same
-        :meth:`_offset` kernel."""
+        """:meth:`_corrupt` of one frame as Python floats (:meth:`step`'s fast path). The
+        family's magnitude still sees a 1-element τ array, as in a batch; the offset goes
+        through the same :meth:`_offset` kernel (lane-following: :meth:`_lane_following_one`
+        and the same :func:`vector_columns`)."""
         onset = self._check_ready()
         t = cols["t"]
         active = t >= onset
@@ -657,6 +711,16 @@ class Attack(abc.ABC):
         if active and not (math.isfinite(m) and math.isfinite(dm) and abs(m) <= MAX_OFFSET_M):
             self._check_offsets(np.array((t,)), np.array((True,)), m_arr, dm_arr)  # raises
         m, dm = (m, dm) if active else (0.0, 0.0)
+        if self.direction == "lane-following":
+            vectors = self._lane_following_one(cols, active, m, dm)
+            return vector_columns(
+                cols,
+                active,
+                *vectors,
+                consistent=self.consistent,
+                quality=self.quality,
+                ops=FLOAT_OPS,
+            )
         return self._offset(cols, active, m, dm, FLOAT_OPS)
 
     def _offset(
@@ -722,6 +786,10 @@ class Attack(abc.ABC):
         d_e, d_n, v_e, v_n = (np.zeros(len(m)) for _ in range(4))
         if not len(rows):
             return d_e, d_n, v_e, v_n
+        if len(m) == 1:  # one streamed frame: the one-point map path, the same bits
+            one = {c: float(cols[c][0]) for c in LANE_FOLLOWING_INPUTS}
+            vectors = _follow_one(road, one, float(m[0]), float(dm[0]))
+            return tuple(np.array((v,)) for v in vectors)  # type: ignore[return-value]
         here = road.project(e[rows], n[rows])
         fe, fn, heading = follow_lane(road, here.lane, here.s + m[rows], here.lateral)
         d_e[rows], d_n[rows] = fe - e[rows], fn - n[rows]
@@ -733,6 +801,21 @@ class Attack(abc.ABC):
         v_e[rows] = (c * ve - s * vn - ve) + dm[rows] * he
         v_n[rows] = (s * ve + c * vn - vn) + dm[rows] * hn
         return d_e, d_n, v_e, v_n
+
+    def _lane_following_one(
+        self, cols: Mapping[str, float], active: bool, m: float, dm: float
+    ) -> tuple[float, float, float, float]:
+        """:meth:`_lane_following` of one frame as Python floats (:meth:`step`'s fast path):
+        the same checks, then :func:`_follow_one`."""
+        road = self.road_map_
+        if road is None:
+            raise ConfigError(self._no_map("the stream (pass road_map= to attack.reset)"))
+        e, n = cols["true_e"], cols["true_n"]
+        what = "the true position ('true_e', 'true_n')"
+        self._need_lanes(cols["t"], active, e + n, what, FLOAT_OPS)
+        if not active:
+            return 0.0, 0.0, 0.0, 0.0
+        return _follow_one(road, cols, m, dm)
 
     def _need_lanes(
         self,
@@ -800,8 +883,8 @@ class Attack(abc.ABC):
         """The attacked copy of one frame (call :meth:`reset` first, frames in time order).
 
         Plain numbers go through :meth:`_corrupt_one` (Python floats, the kernel batch
-        runs); the lane-following direction, a family that overrides the kernel, or values
-        that are not plain numbers (None reads as NaN) take the 1-frame array path.
+        runs); a family that overrides the kernel, or values that are not plain numbers
+        (None reads as NaN) take the 1-frame array path.
         """
         onset = self._check_ready()
         inputs = self._inputs(frame)
