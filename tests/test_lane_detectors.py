@@ -4,7 +4,11 @@ The issue's test: on ``envs/highway-lane.toml`` (the default profile plus a lane
 ``lane`` detects FusionRipper's 0.2 m/s lateral ramp in ≥ 95 % of episodes at 1 FA/h, with
 the threshold set by the evaluation core's target-FA/h rule on clean calibration drives
 whose traffic seeds are disjoint from the test's, and a ramp of the same rate along the
-road is not caught.
+road is not caught. Added with the velocity channel (docs/lanes.md): against the
+consistent (default) FusionRipper, whose Doppler follows the fake track, ``lane`` alarms
+before the 0.895 m of highway lane departure (median offset at detection); against the
+truthful-velocity one, whose Doppler stays on the true track, the position channel alone
+still detects ≥ 95 %.
 
 Episode counts, as small as the statistics allow (the CI has minutes for everything):
 
@@ -30,9 +34,15 @@ from spoofbench.catalog import catalog_dir
 from spoofbench.detectors import make_detector
 from spoofbench.detectors.check import check_detector
 from spoofbench.detectors.curvy_road import handmade_episode
-from spoofbench.detectors.lane import LaneConsistency, MapMatch, RampGLR, SeriesNoise
+from spoofbench.detectors.lane import (
+    LaneConsistency,
+    MapMatch,
+    RampGLR,
+    SeriesNoise,
+    lateral_velocity_residual,
+)
 from spoofbench.env import SpoofEnv
-from spoofbench.errors import DetectorError
+from spoofbench.errors import ConfigError, DetectorError
 from spoofbench.evaluation import (
     CalibrationSet,
     TargetFalseAlarmRate,
@@ -50,6 +60,8 @@ CAL_SEEDS = range(7000, 7040)
 TEST_SEEDS = range(20)
 #: The lateral ramp: FusionRipper's 0.2 m/s (attacks/fusionripper.toml).
 LATERAL = "fusionripper"
+#: Highway off-road harm starts near 0.895 m of lateral deviation (attacks/fusionripper.toml).
+LANE_DEPARTURE_M = 0.895
 #: The same rate along the road: the longitudinal-only spoof that stays in the lane
 #: (attacks/longitudinal-ramp.toml, direction "along-lane": same rate and onsets).
 LONGITUDINAL = "longitudinal-ramp"
@@ -57,10 +69,11 @@ LONGITUDINAL = "longitudinal-ramp"
 
 @pytest.fixture(scope="module")
 def drives():
-    """Calibration drives, and per test seed the clean twin, the lateral and the
-    longitudinal ramp (one emulation per seed)."""
+    """Calibration drives, and per test seed the clean twin, the lateral ramp (consistent
+    and truthful velocity) and the longitudinal ramp (one emulation per seed)."""
     cal = build_many([recipe(SCENARIO, s) for s in CAL_SEEDS])
     lateral = make_attack(LATERAL)
+    truthful = make_attack(LATERAL, velocity="truthful")
     longitudinal = make_attack(LONGITUDINAL)
     recs = []
     for s in TEST_SEEDS:
@@ -68,13 +81,15 @@ def drives():
             recipe(SCENARIO, s),
             recipe(SCENARIO, s, attack=lateral),
             recipe(SCENARIO, s, attack=longitudinal),
+            recipe(SCENARIO, s, attack=truthful),
         ]
     built = build_many(recs)
     return {
         "cal": cal,
-        "clean": built[0::3],
-        "lateral": built[1::3],
-        "longitudinal": built[2::3],
+        "clean": built[0::4],
+        "lateral": built[1::4],
+        "longitudinal": built[2::4],
+        "truthful": built[3::4],
     }
 
 
@@ -91,18 +106,35 @@ def _judge(name: str, drives, attacked: str):
     return result
 
 
-def test_lane_detects_the_lateral_ramp(drives) -> None:
-    res = _judge("lane", drives, "lateral")
+def _report(res, what: str) -> tuple[float, float]:
     ev = res.events
     offset = ev["median_offset_at_detection_m"]
     print(
-        f"\nlane vs {LATERAL} (0.2 m/s lateral), {len(TEST_SEEDS)} drives at 1 FA/h "
+        f"\nlane vs {what}, {len(TEST_SEEDS)} drives at 1 FA/h "
         f"(threshold {res.threshold:.2f}): detection rate {ev['detection_rate']:.2f}, "
-        f"median delay {ev['median_delay_s']:.1f} s, median offset at detection "
-        f"{offset:.2f} m (lane departure: 0.895 m), false alarms on the clean twins "
+        f"median delay {ev['median_delay_s']:.2f} s, median offset at detection "
+        f"{offset:.3f} m (lane departure: {LANE_DEPARTURE_M} m), before lane exit "
+        f"{res.harm.get('before_lane_exit', math.nan):.2f}, false alarms on the clean twins "
         f"{res.false_alarms_per_hour:.2f}/h"
     )
-    assert ev["detection_rate"] >= 0.95
+    return ev["detection_rate"], offset
+
+
+def test_lane_detects_the_lateral_ramp_before_lane_departure(drives) -> None:
+    """The consistent spoofer's Doppler steps by the ramp's rate across the lane: the
+    velocity channel alarms within about a second, before 0.895 m."""
+    res = _judge("lane", drives, "lateral")
+    rate, offset = _report(res, f"{LATERAL} (0.2 m/s lateral, consistent velocity)")
+    assert rate >= 0.95
+    assert math.isfinite(offset) and 0 < offset < LANE_DEPARTURE_M
+
+
+def test_lane_detects_the_truthful_velocity_ramp(drives) -> None:
+    """Doppler left on the true track: the velocity channel is silent, the position
+    channel still catches the ramp (late: docs/lanes.md, 'Figures')."""
+    res = _judge("lane", drives, "truthful")
+    rate, offset = _report(res, f"{LATERAL} (0.2 m/s lateral, truthful velocity)")
+    assert rate >= 0.95
     assert math.isfinite(offset) and offset > 0
 
 
@@ -242,3 +274,77 @@ def test_streaming_through_the_env_scores_as_the_batch_path(drives) -> None:
     assert batch.error is None and stream.error is None, (batch.error, stream.error)
     for a, b in zip(batch.scores, stream.scores, strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+
+
+def test_glr_step_series_sees_a_step() -> None:
+    """A series flagged as a step: the statistic grows on a step of the mean, where the
+    ramp-shaped series of the same data needs the step to keep growing."""
+    noise = (SeriesNoise(white=0.01, level=1e-5, drift=0.0),)
+    rng = np.random.default_rng(1)
+    t = np.arange(300) * 0.1
+    white = 0.1 * rng.standard_normal(300)
+
+    def run(y: np.ndarray, steps: tuple[bool, ...]) -> np.ndarray:
+        glr = RampGLR(noise, window_s=20.0, steps=steps)
+        return np.array([glr.step(tk, [yk], [0.1]) for tk, yk in zip(t, y, strict=True)])
+
+    step = white + np.where(t >= 10.0, 0.2, 0.0)
+    quiet = run(white, (True,))
+    seen = run(step, (True,))
+    assert seen[(t >= 11.0) & (t < 20.0)].min() > 2 * quiet.max()
+    with pytest.raises(DetectorError) as exc:
+        RampGLR(noise, window_s=20.0, steps=(True, False))
+    assert "one per series" in _one_line(exc)
+
+
+def test_velocity_residual_steps_by_the_consistent_rate(drives) -> None:
+    """The velocity channel's input (Doppler across the map's lane minus the camera's
+    heading in the lane, with slip): its mean moves by the ramp's 0.2 m/s at onset when
+    the Doppler follows the fake track, by nothing when it stays truthful (the labels,
+    truth, serve only this test)."""
+    det = make_detector("lane")
+
+    def shift(episodes) -> float:
+        moved = []
+        for ep in episodes:
+            obs = ep.observations()
+            det.road_map = obs.attrs["road_map"]
+            matches = det._match_all(obs)
+            z = np.array(
+                [
+                    math.nan if m is None else lateral_velocity_residual(f, m[1])
+                    for f, m in zip(obs.to_dict("records"), matches, strict=True)
+                ]
+            )
+            on = ep.frame["label"].to_numpy() > 0
+            moved.append(np.nanmean(z[on]) - np.nanmean(z[~on]))
+        return float(np.median(moved))
+
+    assert abs(shift(drives["lateral"][:5]) - 0.2) < 0.05
+    assert abs(shift(drives["truthful"][:5])) < 0.05
+    assert abs(shift(drives["longitudinal"][:5])) < 0.05
+
+
+def test_lane_without_doppler_falls_back_to_the_position_channel(tmp_path) -> None:
+    """Data without the GNSS Doppler columns: fit runs the position channel alone, and
+    scores as velocity=False does; a detector fitted with Doppler refuses data without
+    it in one line; a non-boolean option is one line."""
+    spec = short_spec(tmp_path, "highway-lane", 30)
+    fit_on = make_episode(spec, 5).observations()
+    test = make_episode(spec, 4, attack=make_attack("ramp", rate=0.5, onset_fraction=0.3))
+    obs = test.observations()
+    bare = obs.drop(columns=["gnss_speed", "gnss_course"])
+    no_doppler = LaneConsistency().fit([fit_on.drop(columns=["gnss_speed", "gnss_course"])])
+    assert no_doppler.series == ("lateral",)
+    position_only = LaneConsistency(velocity=False).fit([fit_on])
+    assert position_only.series == ("lateral",)
+    np.testing.assert_array_equal(no_doppler.score_batch(bare), position_only.score_batch(obs))
+    both = LaneConsistency().fit([fit_on])
+    assert both.series == ("lateral", "velocity")
+    assert both.score_batch(obs).max() > position_only.score_batch(obs).max()
+    with pytest.raises(DetectorError) as exc:
+        both.score_batch(bare)
+    assert "gnss_speed" in _one_line(exc) and "velocity=False" in str(exc.value)
+    with pytest.raises(ConfigError) as cfg:
+        LaneConsistency(velocity="yes")
+    assert "velocity" in _one_line(cfg)

@@ -21,6 +21,16 @@ y (NaN where a frame has no measurement):
   wrap does not eat a real change; an absolute wrap of y itself would, since the
   automotive GNSS bias (1.5 m) often exceeds half a lane. Frames without a lane seen
   (``cam_conf`` = 0) or without a fix hold the state.
+- ``lane``, second series (the velocity channel, when the data have GNSS Doppler):
+  z = ``gnss_speed``·sin(``gnss_course`` − ψ_map) − ``speed``·sin(``cam_heading`` + β),
+  ψ_map the map's lane heading at the fix and β = atan(½ tan ``steering``) the slip (the
+  velocity points along heading + slip). The first term is the Doppler's velocity across
+  the lane, the second the camera's (heading in the lane) with the wheels: a consistent
+  spoofer (docs/attacks.md, 'Threat model') moves the Doppler along its fake track, so
+  its lateral ramp of rate r *steps* z by r at onset, and z has no slowly wandering GNSS
+  bias to hide it (white ≈ 0.1 m/s: 0.05 m/s Doppler, 0.2° camera heading at 25 m/s). A
+  truthful spoofer leaves it at 0; a ramp along the lane moves the Doppler along it, not
+  across.
 - ``map-match``: two series, the fix's displacement since the previous fix minus the
   odometry's (wheel speed along the heading, trapezoid-integrated), split into the
   along-road and lateral-to-road components of the map's lane direction there. A
@@ -38,7 +48,9 @@ trace in the innovations is c·ρ_k, ρ_k = (t_k − t₀) − (H F μ_{k−1}),
 response to the unit ramp, and Λ(t₀) = Σ_series V²/(2Q), V = Σ ρν/F, Q = Σ ρ²/F. The
 score is max Λ over the onsets of the last ``window_s`` seconds. Its reaction to a change
 of the residual, not its level, is what lets it ignore the GNSS bias: the bias is a
-level to the filter, a ramp is not.
+level to the filter, a ramp is not. ``lane``'s velocity series is tested for a step
+(signature 1 instead of t − t₀) in the same Λ, at the same onset: the joint GLR of
+"position ramp and velocity step of unknown sizes from t₀", one threshold for both.
 
 **Calibration** (:meth:`fit`, clean tables only): σ_w², q and the drift's prior variance
 come from the structure function E[(y_{k+L} − y_k)²] = 2σ_w² + q·τ + r·τ² of the clean
@@ -62,7 +74,7 @@ import pandas as pd
 from spoofbench.detectors.base import Detector
 from spoofbench.detectors.options import number_option
 from spoofbench.detectors.residual import finish_batch
-from spoofbench.errors import DataError, DetectorError
+from spoofbench.errors import ConfigError, DataError, DetectorError
 from spoofbench.roadmap import RoadMap
 
 #: Observation columns ``lane`` reads.
@@ -74,6 +86,15 @@ LANE_INPUTS: tuple[str, ...] = (
     "gnss_valid",
     "cam_lateral",
     "cam_conf",
+)
+#: What ``lane``'s velocity channel adds: the GNSS Doppler velocity, the camera's heading
+#: in the lane, and the wheels and steering (the car's own speed and its slip angle).
+LANE_VELOCITY_INPUTS: tuple[str, ...] = (
+    "gnss_speed",
+    "gnss_course",
+    "cam_heading",
+    "speed",
+    "steering",
 )
 #: Observation columns ``map-match`` reads.
 MAP_MATCH_INPUTS: tuple[str, ...] = (
@@ -124,11 +145,22 @@ class RampGLR:
     :meth:`step` takes one frame: its time, the C measurements (all NaN: none this
     frame) and the C regressor increments since the previous frame, and returns the
     score. The filters run on Python floats, the candidate onsets in numpy arrays.
+    A series flagged in ``steps`` is tested for a step at the onset instead of a ramp
+    (its signature is 1 instead of t − t₀): ``lane``'s velocity residual, where a
+    position ramp shows as a step of its rate.
     """
 
-    def __init__(self, noise: Sequence[SeriesNoise], window_s: float) -> None:
+    def __init__(
+        self, noise: Sequence[SeriesNoise], window_s: float, steps: Sequence[bool] = ()
+    ) -> None:
         self.noise = tuple(noise)
         self.window_s = float(window_s)
+        self.steps = tuple(bool(x) for x in steps) or (False,) * len(self.noise)
+        if len(self.steps) != len(self.noise):
+            raise DetectorError(
+                f"RampGLR: {len(self.steps)} step flags for {len(self.noise)} series; "
+                "give one per series"
+            )
         self.reset()
 
     def reset(self) -> None:
@@ -170,6 +202,7 @@ class RampGLR:
         ramp = t - self.t0
         for i, y in enumerate(ys):
             x, p, nz = self.x[i], self.p[i], self.noise[i]
+            shape = 1.0 if self.steps[i] else ramp
             paa, pab, pbb = p
             f = paa + nz.white
             ka, kb = paa / f, pab / f
@@ -177,7 +210,7 @@ class RampGLR:
             x[0] += ka * nu
             x[1] += kb * nu
             p[0], p[1], p[2] = paa - ka * paa, pab - ka * pab, pbb - kb * pab
-            rho = ramp - self.mu_a[i]
+            rho = shape - self.mu_a[i]
             self.v[i] += rho * (nu / f)
             self.q[i] += rho * rho / f
             self.mu_a[i] += ka * rho
@@ -249,8 +282,10 @@ class _RoadDetector(Detector):
     #: ≈ ln(36 000) plus the price of the onset search: a prior, the run calibrates it.
     default_threshold = 15.0
     relative_cost = 3.0
-    #: Series names (one GLR channel each).
-    series: ClassVar[tuple[str, ...]] = ()
+    #: Series names (one GLR channel each); a subclass may narrow it per instance in fit.
+    series: tuple[str, ...] = ()
+    #: The series tested for a step instead of a ramp (:class:`RampGLR`).
+    step_series: ClassVar[frozenset[str]] = frozenset()
 
     def __init__(self, env=None, *, window_s: float = 20.0, **kwargs: Any) -> None:
         super().__init__(env, **kwargs)
@@ -315,8 +350,12 @@ class _RoadDetector(Detector):
             fit_series_noise(s, float(self.window_s), f"{self.info_key} ({name})")
             for s, name in zip(per_series, self.series, strict=True)
         )
-        self._glr = RampGLR(self.noise_, float(self.window_s))
+        self._glr = self._make_glr()
         return self
+
+    def _make_glr(self) -> RampGLR:
+        steps = [name in self.step_series for name in self.series]
+        return RampGLR(self.noise_, float(self.window_s), steps)
 
     def _require_fitted(self) -> RampGLR:
         if not hasattr(self, "_glr"):
@@ -376,19 +415,30 @@ def _segment_bounds(segment: np.ndarray) -> list[tuple[int, int]]:
 
 class LaneConsistency(_RoadDetector):
     """LD³-style lane consistency: the map lateral offset of the GNSS fix against the lane
-    camera's, a GLR of a ramp in their (unwrapped) difference.
+    camera's (a ramp), and the GNSS Doppler's velocity across the map's lane against the
+    camera's heading in the lane (a step), in one GLR at a common onset.
 
-    Needs the lane camera (profile ``automotive-lane``) and the road map; see the module
-    doc for the lane-change unwrapping, dropouts and the test.
+    Needs the lane camera (profile ``automotive-lane``) and the road map; without GNSS
+    Doppler columns (or with ``velocity=False``) only the position channel runs. See
+    the module doc for the lane-change unwrapping, dropouts and the test.
     """
 
     name: ClassVar[str] = "lane"
     description: ClassVar[str] = (
-        "LD3-style: map lateral of the GNSS fix vs the lane camera's, GLR of a ramp"
+        "LD3-style: map lateral of the GNSS fix vs the lane camera's (ramp) and the "
+        "Doppler across the lane vs the camera heading (step), one GLR"
     )
-    uses: ClassVar[tuple[str, ...]] = LANE_INPUTS
-    series: ClassVar[tuple[str, ...]] = ("lateral",)
+    uses: ClassVar[tuple[str, ...]] = LANE_INPUTS + LANE_VELOCITY_INPUTS
+    #: ("lateral", "velocity") once fitted on data with Doppler (:meth:`fit`).
+    series: tuple[str, ...] = ("lateral",)
+    step_series: ClassVar[frozenset[str]] = frozenset({"velocity"})
     _map_fix: ClassVar[str] = LANE_FIX
+
+    def __init__(self, env=None, *, velocity: bool = True, **kwargs: Any) -> None:
+        super().__init__(env, **kwargs)
+        if not isinstance(velocity, bool):
+            raise ConfigError(f"lane: option velocity must be true or false, got {velocity!r}")
+        self.velocity = velocity
 
     def _check_table(self, obs: pd.DataFrame) -> None:
         missing = [c for c in ("cam_lateral", "cam_conf") if c not in obs]
@@ -397,8 +447,17 @@ class LaneConsistency(_RoadDetector):
                 f"detector {self.info_key!r} needs the lane camera, and the data have no "
                 f"{', '.join(missing)}; {LANE_FIX}"
             )
+        if "velocity" in self.series:
+            missing = [c for c in LANE_VELOCITY_INPUTS if c not in obs]
+            if missing:
+                raise DetectorError(
+                    f"detector {self.info_key!r} was fitted with its velocity channel, and "
+                    f"these data have no {', '.join(missing)}; score data with GNSS Doppler "
+                    "or fit it on data without (or with velocity=False)"
+                )
 
     def fit(self, clean: Sequence[pd.DataFrame]) -> LaneConsistency:
+        self.series = ("lateral",)
         for obs in clean:
             self._check_table(obs)
         if not any((obs["cam_conf"].to_numpy(dtype=float) > 0).any() for obs in clean):
@@ -406,6 +465,8 @@ class LaneConsistency(_RoadDetector):
                 f"detector {self.info_key!r} needs the lane camera, and no clean frame sees "
                 f"a lane (cam_conf is 0 throughout: the profile has no camera); {LANE_FIX}"
             )
+        if self.velocity and all(_has_doppler(obs) for obs in clean):
+            self.series = ("lateral", "velocity")
         super().fit(clean)
         return self
 
@@ -421,9 +482,10 @@ class LaneConsistency(_RoadDetector):
         u = 0.0 if math.isnan(self._t) else t - self._t
         self._t = t
         cam = frame["cam_lateral"]
+        velocity = "velocity" in self.series
         if match is None or not (frame["cam_conf"] > 0 and math.isfinite(cam)):
-            return [math.nan], [u]
-        lateral, _, width = match
+            return ([math.nan, math.nan], [u, u]) if velocity else ([math.nan], [u])
+        lateral, lane_heading, width = match
         r = lateral - cam
         if math.isnan(self._ref):
             y = self._ref = r
@@ -431,7 +493,29 @@ class LaneConsistency(_RoadDetector):
             y = self._ref + _wrap(r - self._ref, width)
             self._ref += min(1.0, (t - self._t_ref) / UNWRAP_TAU_S) * (y - self._ref)
         self._t_ref = t
-        return [y], [u]
+        if not velocity:
+            return [y], [u]
+        return [y, lateral_velocity_residual(frame, lane_heading)], [u, u]
+
+
+def _has_doppler(obs: pd.DataFrame) -> bool:
+    """Whether a table carries what the velocity channel reads, with some Doppler in it."""
+    if any(c not in obs for c in LANE_VELOCITY_INPUTS):
+        return False
+    return bool(np.isfinite(obs["gnss_speed"].to_numpy(dtype=float)).any())
+
+
+def lateral_velocity_residual(frame: Mapping[str, float], lane_heading: float) -> float:
+    """The Doppler's velocity across the map's lane at the fix minus the camera's: the
+    wheel speed along the car's heading in its lane plus the bicycle slip angle
+    atan(½ tan δ) (the velocity points along heading + slip, docs/sensors.md). NaN when
+    either is missing. A consistent spoofer's lateral ramp of rate r steps it by r."""
+    v, course = frame["gnss_speed"], frame["gnss_course"]
+    cam_heading, wheel, steering = frame["cam_heading"], frame["speed"], frame["steering"]
+    z = v * math.sin(course - lane_heading) - wheel * math.sin(
+        cam_heading + math.atan(0.5 * math.tan(steering))
+    )
+    return z if math.isfinite(z) else math.nan
 
 
 class MapMatch(_RoadDetector):
@@ -447,7 +531,7 @@ class MapMatch(_RoadDetector):
         "map only: fix motion along/across the lane vs odometry, GLR of a ramp"
     )
     uses: ClassVar[tuple[str, ...]] = MAP_MATCH_INPUTS
-    series: ClassVar[tuple[str, ...]] = ("along", "lateral")
+    series: tuple[str, ...] = ("along", "lateral")
 
     def _start(self) -> None:
         self._prev: tuple[float, float, float, float] | None = None  # t, speed, cos, sin
@@ -492,7 +576,7 @@ class MapMatch(_RoadDetector):
         v2 = v2[np.isfinite(v2)]
         mean_v2 = float(v2.mean()) if len(v2) and v2.mean() > 0 else 1.0
         self.noise_ = tuple(nz._replace(drift=nz.drift / mean_v2) for nz in self.noise_)
-        self._glr = RampGLR(self.noise_, float(self.window_s))
+        self._glr = self._make_glr()
         return self
 
 
