@@ -331,11 +331,36 @@ def test_other_vehicle_classes_keep_their_own_code(tmp_path):
     assert np.array_equal(ref.view(np.uint64), fast.view(np.uint64))
 
 
-def test_install_leaves_other_roads_alone():
+def test_install_leaves_other_roads_alone(monkeypatch):
     """A road class other than highway-env's plain Road (the intersection's RegulatedRoad)
     keeps its own act and step, and its vehicles keep theirs."""
+    from spoofbench.world.drive import IDM_CLASS_CONSTANTS
+
+    for name in IDM_CLASS_CONSTANTS:  # the intersection env sets them class-wide: undo after
+        monkeypatch.setattr(IDMVehicle, name, getattr(IDMVehicle, name))
     env = _network("intersection-v2")
     kinds = [type(v) for v in env.road.vehicles]
     assert traffic.install(env) is False
     assert type(env.road).__name__ == "RegulatedRoad"
     assert [type(v) for v in env.road.vehicles] == kinds
+
+
+def test_an_intersection_env_does_not_change_later_drives():
+    """highway-env's intersection env sets IDMVehicle's DISTANCE_WANTED, COMFORT_ACC_MAX and
+    COMFORT_ACC_MIN on the class whenever it makes vehicles; a drive after it must be the
+    drive before it (world.drive restores them at every reset). Without the restore the
+    traffic follows with 7 m gaps and another comfort band, and the drive differs."""
+    from spoofbench.world.drive import IDM_CLASS_CONSTANTS
+
+    scenario = load_scenario("highway")
+    before = simulate(scenario, 1).to_numpy()
+    stock = {name: getattr(IDMVehicle, name) for name in IDM_CLASS_CONSTANTS}
+    try:
+        _network("intersection-v2")
+        assert {name: getattr(IDMVehicle, name) for name in IDM_CLASS_CONSTANTS} != stock
+        after = simulate(scenario, 1).to_numpy()
+        assert {name: getattr(IDMVehicle, name) for name in IDM_CLASS_CONSTANTS} == stock
+    finally:
+        for name, value in stock.items():
+            setattr(IDMVehicle, name, value)
+    assert np.array_equal(before.view(np.uint64), after.view(np.uint64))

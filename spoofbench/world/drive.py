@@ -67,6 +67,27 @@ TRAJ_COLUMNS: tuple[str, ...] = (
 _EGO_STREAM_SALT = 0x5B0E60
 
 
+#: The IDM constants highway-env's intersection env overwrites on the ``IDMVehicle`` class
+#: itself whenever it makes its vehicles (``vehicle_type.DISTANCE_WANTED = 7``, …): after
+#: one intersection env, every later drive of any scenario in the process would follow with
+#: other gaps and accelerations. :func:`_restore_idm_constants` puts back, at every drive's
+#: reset, the values the class had at the process's first drive (:data:`_IDM_CONSTANTS`).
+IDM_CLASS_CONSTANTS: tuple[str, ...] = ("DISTANCE_WANTED", "COMFORT_ACC_MAX", "COMFORT_ACC_MIN")
+_IDM_CONSTANTS: dict[str, float] = {}
+
+
+def _restore_idm_constants() -> None:
+    """Give ``IDMVehicle`` back the class constants it had at the process's first drive,
+    if an env (the intersection) changed them process-wide since."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    if not _IDM_CONSTANTS:
+        _IDM_CONSTANTS.update({k: getattr(IDMVehicle, k) for k in IDM_CLASS_CONSTANTS})
+    for name, value in _IDM_CONSTANTS.items():
+        if getattr(IDMVehicle, name) != value:
+            setattr(IDMVehicle, name, value)
+
+
 #: highway-env envs that closed drives left, for the next drive of the same env id and
 #: config in this thread (see :func:`_take_env`).
 _SPARE_ENVS = threading.local()
@@ -160,6 +181,7 @@ class Drive:
             config.update(policy_frequency=self.scenario.policy_hz, offscreen_rendering=True)
             self._env_key = _env_key(self.scenario.env_id, config)
             self._env, self._resolved = _take_env(self.scenario.env_id, config)
+        _restore_idm_constants()  # before the reset: an env that sets its own sets them there
         self._env.reset(seed=self.seed)
         self._speed_rng = np.random.default_rng([_EGO_STREAM_SALT, self.seed])
         self._ego = self._install_ego(self._draw_speed())
