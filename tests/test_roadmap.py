@@ -254,7 +254,8 @@ def test_a_detector_that_needs_a_map_on_an_episode_without_one_is_a_one_line_err
     episode = make_episode("highway", 0)
     bare = Episode(episode.frame, dict(episode.meta), source="bare.csv")  # e.g. read from CSV
     assert bare.road_map is None and SpoofEnv(bare).road_map is None
-    with pytest.raises(DetectorError, match="needs the episode.s road map, and this episode has none") as e:
+    missing = "needs the episode.s road map, and this episode has none"
+    with pytest.raises(DetectorError, match=missing) as e:
         _MapLateral().score_batch(_hand(_table(bare)))
     assert "\n" not in str(e.value)
     with pytest.raises(DataError, match="road_map must be a spoofbench.roadmap.RoadMap"):
