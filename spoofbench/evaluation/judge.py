@@ -536,7 +536,8 @@ def _records(
 def _harm_known(ep: Episode, harm: str) -> bool:
     """Whether ``ep`` has the truth a harm time is computed from (AV-GPS has neither)."""
     columns = ("offset_e", "offset_n") + (LANE_COLUMNS if harm == "lane_exit" else ())
-    return all(c in ep.frame and ep.frame[c].notna().any() for c in columns)
+    frame = ep.frame  # numpy's NaN test: pandas' notna().any() cost ~70 µs a column
+    return all(c in frame and not np.isnan(frame[c].to_numpy(dtype=float)).all() for c in columns)
 
 
 def _harm_fields(ep: Episode, start: int, stop: int, detection_s: float | None) -> dict[str, Any]:
