@@ -87,7 +87,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from statistics import NormalDist
 from typing import Any
@@ -112,6 +112,8 @@ __all__ = [
     "calibrate_threshold",
     "clean_hours",
     "event_metrics",
+    "event_rows",
+    "events_frame",
     "false_alarms_per_hour",
     "ranking_metrics",
     "resolves",
@@ -592,6 +594,18 @@ def event_metrics(
     without it ``offset_at_detection_m`` is NaN. Missed events have ``detected`` False and
     missing (``<NA>``/NaN) detection fields.
     """
+    return events_frame(event_rows(labels, alarms, t, segment, offset_norm))
+
+
+def event_rows(
+    labels: ArrayLike,
+    alarms: ArrayLike,
+    t: ArrayLike,
+    segment: ArrayLike | None = None,
+    offset_norm: ArrayLike | None = None,
+) -> list[dict[str, Any]]:
+    """:func:`event_metrics`'s rows as dicts (None/NaN where it has ``<NA>``/NaN): what a
+    caller pooling many episodes collects before building one table (:func:`events_frame`)."""
     y = _binary(labels, "labels")
     a = _binary(alarms, "alarms", len(y))
     seg = _segment_ids(segment, len(y))
@@ -627,6 +641,12 @@ def event_metrics(
                 "alarms_before_onset": int(onsets[ev.normal_start : ev.start].sum()),
             }
         )
+    return rows
+
+
+def events_frame(rows: Sequence[Mapping[str, Any]]) -> pd.DataFrame:
+    """The events table (columns :data:`EVENT_COLUMNS`, their dtypes) of :func:`event_rows`'
+    rows, of one episode or many pooled."""
     # Columns built in their dtypes at once: DataFrame(rows).astype(...) cost ~1.5 ms per
     # call, paid per episode and detector in every run.
     return pd.DataFrame(

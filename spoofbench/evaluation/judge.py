@@ -53,7 +53,8 @@ from spoofbench.parallel import fork_map
 from spoofbench.scoring import (
     alarms_from_scores,
     clean_hours,
-    event_metrics,
+    event_rows,
+    events_frame,
     false_alarms_per_hour,
     step_metrics,
     summarize_events,
@@ -500,33 +501,39 @@ def _compress(ep: Episode, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
 
 
 def _records(
-    i: int, ep: Episode, table: pd.DataFrame, index: np.ndarray, first: np.ndarray, s: np.ndarray
+    i: int,
+    ep: Episode,
+    events: Sequence[dict[str, Any]],
+    index: np.ndarray,
+    first: np.ndarray,
+    s: np.ndarray,
 ) -> list[dict[str, Any]]:
-    """One dict per event of ``table`` (rows of the compressed arrays) in episode rows."""
+    """One dict per event of ``events`` (:func:`~spoofbench.scoring.event_rows`, rows of
+    the compressed arrays) in episode rows."""
     seg = ep.frame["segment"].to_numpy()
     out = []
-    for ev in table.itertuples(index=False):
-        k = int(ev.detection_row) if ev.detected else None
-        start, stop = int(index[ev.onset_row]), int(index[ev.stop_row - 1]) + 1
-        harm = _harm_fields(ep, start, stop, None if k is None else float(ev.detection_s))
+    for ev in events:
+        k = int(ev["detection_row"]) if ev["detected"] else None
+        start, stop = int(index[ev["onset_row"]]), int(index[ev["stop_row"] - 1]) + 1
+        harm = _harm_fields(ep, start, stop, None if k is None else float(ev["detection_s"]))
         out.append(
             {
                 "episode": i,
-                "segment": int(seg[index[ev.onset_row]]),
+                "segment": int(seg[index[ev["onset_row"]]]),
                 "onset_row": start,
                 "stop_row": stop,
-                "onset_s": float(ev.onset_s),
+                "onset_s": float(ev["onset_s"]),
                 # The attack starts inside the scored rows, not at a stretch's first row,
                 # so its delay means something.
-                "onset_observed": not bool(first[ev.onset_row]),
+                "onset_observed": not bool(first[ev["onset_row"]]),
                 "detected": k is not None,
                 "detection_row": None if k is None else int(index[k]),
-                "detection_s": None if k is None else float(ev.detection_s),
-                "delay_steps": None if k is None else int(ev.delay_steps),
-                "delay_s": None if k is None else float(ev.delay_s),
-                "offset_at_detection_m": _none_if_nan(ev.offset_at_detection_m),
+                "detection_s": None if k is None else float(ev["detection_s"]),
+                "delay_steps": None if k is None else int(ev["delay_steps"]),
+                "delay_s": None if k is None else float(ev["delay_s"]),
+                "offset_at_detection_m": _none_if_nan(ev["offset_at_detection_m"]),
                 "score_at_detection": None if k is None else float(s[k]),
-                "alarms_before_onset": int(ev.alarms_before_onset),
+                "alarms_before_onset": int(ev["alarms_before_onset"]),
                 **harm,
             }
         )
@@ -587,7 +594,7 @@ def measure(scores: Sequence[np.ndarray], test: TestSet, threshold: float) -> Me
     episodes = test.all_episodes
     if len(scores) != len(episodes):
         raise ConfigError(f"measure: {len(scores)} score arrays for {len(episodes)} episodes")
-    labels, values, alarms, tables, records, cluster = [], [], [], [], [], []
+    labels, values, alarms, rows, records, cluster = [], [], [], [], [], []
     for i, ep in enumerate(test.episodes):
         index, stretch_id, first = _compress(ep, scored_rows(ep, test.scored))
         if not len(index):
@@ -596,21 +603,23 @@ def measure(scores: Sequence[np.ndarray], test: TestSet, threshold: float) -> Me
         a = alarms_from_scores(s, threshold)
         y = ep.labels[index]
         t = ep.frame["t"].to_numpy()[index]
-        table = event_metrics(y, a, t, stretch_id, offset_norm(ep)[index])
+        mine = event_rows(y, a, t, stretch_id, offset_norm(ep)[index])
         labels.append(y)
         values.append(s)
         alarms.append(a)
-        tables.append(table)
-        cluster.append(np.full(len(table), i))
-        records += _records(i, ep, table, index, first, s)
+        rows += mine
+        cluster.append(np.full(len(mine), i))
+        records += _records(i, ep, mine, index, first, s)
     step: dict[str, float] = {}
     events: dict[str, Any] = {}
-    if tables:
+    if labels:
         step = step_metrics(np.concatenate(labels), np.concatenate(alarms), np.concatenate(values))
         # The bootstrap resamples episodes; one episode (an AV-GPS file) resamples events.
         episode_of = np.concatenate(cluster)
         by = episode_of if len(np.unique(episode_of)) > 1 else None
-        events = summarize_events(pd.concat(tables, ignore_index=True), by)
+        # One table of every episode's events (one per episode, then concatenated, cost
+        # ~2 ms an episode and detector).
+        events = summarize_events(events_frame(rows), by)
     basis = "per-row"
     if test.clean and step:
         step.update(_time_matched(scores, test))
