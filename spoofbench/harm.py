@@ -146,6 +146,17 @@ class ClosedLoopHarm:
     collision_s: float
     time_to_harm_s: float
 
+    @property
+    def harm_s(self) -> float:
+        """When the car came to harm: the first of lane departure and collision (NaN if
+        neither), the time :attr:`time_to_harm_s` counts to."""
+        return _first_harm(self.lane_departure_s, self.collision_s)
+
+
+def _first_harm(departure_s: float, collision_s: float) -> float:
+    """The earlier of two harm times; NaN if neither happened."""
+    return float(np.fmin(departure_s, collision_s))
+
 
 def lateral_deviation(frame: pd.DataFrame) -> np.ndarray:
     """|offset of the real car from its lane's centre-line| per row (see
@@ -177,7 +188,7 @@ def closed_loop_harm(frame: pd.DataFrame) -> ClosedLoopHarm:
         else np.zeros(len(t), dtype=bool)
     )
     collision = _first_time(t, crashed)
-    harm = float(np.fmin(departure, collision))  # the earlier of the two; NaN if neither
+    harm = _first_harm(departure, collision)
     return ClosedLoopHarm(
         onset_s=onset,
         peak_deviation_m=peak_m,

@@ -59,18 +59,6 @@ class Mitigator:
     is_bound: bool = False
 
 
-def _first_alarm_s(run: ClosedLoopRun) -> float:
-    """``t`` of the drive's first alarm (NaN: none)."""
-    alarm = run.estimates["alarm"].to_numpy(dtype=bool)
-    t = run.estimates["t"].to_numpy(dtype=float)
-    return float(t[np.argmax(alarm)]) if alarm.any() else math.nan
-
-
-def _harm_s(run: ClosedLoopRun) -> float:
-    """When the drive came to harm: its first lane departure or collision (NaN: never)."""
-    return float(np.fmin(run.harm.lane_departure_s, run.harm.collision_s))
-
-
 def _row(
     name: str,
     monitor: Mitigator | None,
@@ -81,8 +69,8 @@ def _row(
     base = np.array([r.harm.peak_deviation_m for r in unmitigated], dtype=float)
     departed = [not math.isnan(r.harm.lane_departure_s) for r in runs]
     departed_before = [not math.isnan(r.harm.lane_departure_s) for r in unmitigated]
-    alarms = [_first_alarm_s(r) if monitor is not None else math.nan for r in runs]
-    harm = [_harm_s(r) for r in unmitigated]
+    alarms = [r.first_alarm_s if monitor is not None else math.nan for r in runs]
+    harm = [r.harm.harm_s for r in unmitigated]
     before = [
         not math.isnan(a) and (math.isnan(h) or a < h) for a, h in zip(alarms, harm, strict=True)
     ]
