@@ -42,6 +42,13 @@ MDR_PROBABILITY = 0.9
 #: lateral ramp at 0.05 m/s has pulled the fix 1 m (past the 0.895 m harm line) by then.
 DEFAULT_HORIZON_S = 20.0
 
+#: Columns a curve written before they existed may lack; read back as NaN.
+LATER_COLUMNS: tuple[str, ...] = (
+    "before_harm",
+    "before_harm_low",
+    "before_harm_high",
+    "median_harm_margin_s",
+)
 #: The columns of :func:`curve_rows`, in order (docs/scoring.md, 'Curves').
 CURVE_COLUMNS: tuple[str, ...] = (
     "rate",
@@ -66,22 +73,12 @@ CURVE_COLUMNS: tuple[str, ...] = (
     "offset_q75_m",
     "false_alarms_per_h",
     "threshold",
-    "before_harm",
-    "before_harm_low",
-    "before_harm_high",
-    "median_harm_margin_s",
+    *LATER_COLUMNS,
 )
 #: The harm the ``before_harm`` columns time alarms against (a key of the core's
 #: ``HARMS``): the offset reaching 0.895 m, known for every synthetic episode (docs/
 #: scoring.md, 'Harm'; in closed loop the real car's deviation, docs/closed-loop.md).
 CURVE_HARM = "off_road"
-#: Columns a curve written before they existed may lack; read back as NaN.
-LATER_COLUMNS: tuple[str, ...] = (
-    "before_harm",
-    "before_harm_low",
-    "before_harm_high",
-    "median_harm_margin_s",
-)
 
 #: Text columns: empty text, never NaN, where there is nothing to say.
 _TEXT = ("detector", "bound_status", "error")
